@@ -1,0 +1,74 @@
+"""The ``encircle`` command line: a thin layer that parses, calls the library, prints.
+
+Each area of the package registers its commands from its own module (see
+``_COMMAND_MODULES``); this module owns the top-level group, the ``reproduce`` group and
+the error policy: success exits 0; bad input exits 2 with exactly one line on stderr
+(``encircle: error: ...``) and no traceback; an interrupted run exits 130.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+import click
+
+from encircle import __version__
+from encircle.errors import EncircleError
+
+#: Modules that add commands; each defines ``register(main, reproduce)``.
+_COMMAND_MODULES: tuple[str, ...] = (
+    "encircle.cli.design",
+    "encircle.cli.allocate",
+    "encircle.cli.flight",
+    "encircle.cli.runtime",
+)
+
+CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+
+
+@click.group(context_settings=CONTEXT_SETTINGS)
+@click.version_option(__version__, prog_name="encircle")
+def cli() -> None:
+    """Decentralized drone fleets that surround any planar shape.
+
+    Design a shape (Fourier descriptors of a polar signature around a reference point),
+    let anonymous drones agree on evenly spaced bearing slots, simulate the flight, or fly
+    it for real over MAVLink.  Every command takes --help; most take --json.
+    """
+
+
+@cli.group()
+def reproduce() -> None:
+    """Regenerate the paper's tables and figures beside its published numbers."""
+
+
+for _name in _COMMAND_MODULES:
+    importlib.import_module(_name).register(cli, reproduce)
+
+
+def _fail(message: str, code: int = 2) -> int:
+    line = " ".join(str(message).split())  # exactly one line
+    click.echo(f"encircle: error: {line}", err=True)
+    return code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI and return its exit status (the console-script entry point)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    try:
+        cli.main(args=args, prog_name="encircle", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    except click.exceptions.Abort:
+        return _fail("interrupted", 130)
+    except click.ClickException as exc:
+        return _fail(exc.format_message(), 2 if exc.exit_code in (1, 2) else exc.exit_code)
+    except EncircleError as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        return _fail("interrupted", 130)
+    except BrokenPipeError:
+        return 0
+    return 0

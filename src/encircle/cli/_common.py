@@ -1,0 +1,59 @@
+"""Helpers shared by the command modules: JSON output, progress bars, option parsing."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Iterable, Iterator
+from typing import Any, TypeVar
+
+import click
+from tqdm import tqdm
+
+T = TypeVar("T")
+
+
+def _jsonable(obj: Any) -> Any:
+    """Turn numpy scalars/arrays and non-finite floats into plain JSON values."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def print_json(obj: Any) -> None:
+    """Print ``obj`` as indented JSON on stdout (numpy values converted)."""
+    click.echo(json.dumps(_jsonable(obj), indent=2, allow_nan=False))
+
+
+def progress(iterable: Iterable[T], *, total: int | None = None, desc: str = "") -> Iterator[T]:
+    """A tqdm progress bar on stderr, shown only when stderr is a terminal."""
+    yield from tqdm(
+        iterable,
+        total=total,
+        desc=desc,
+        file=sys.stderr,
+        disable=not sys.stderr.isatty(),
+        leave=False,
+        dynamic_ncols=True,
+    )
+
+
+def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
+    """Parse ``"a,b,c"`` into ``count`` finite floats or raise ``click.BadParameter``."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != count:
+        raise click.BadParameter(f"{what} needs {count} comma-separated numbers, got {text!r}")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise click.BadParameter(f"{what} must be numbers, got {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise click.BadParameter(f"{what} must be finite, got {text!r}")
+    return values
