@@ -1,0 +1,1 @@
+"""The real runtime: UDP multicast transport, one agent process per drone, fleet launcher."""

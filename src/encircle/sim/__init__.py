@@ -1,0 +1,1 @@
+"""Simulation hosts: the seeded broadcast medium and the multi-drone world."""

@@ -1,0 +1,1 @@
+"""Matplotlib plots and animations (Agg backend; files only, never a window)."""
