@@ -1,0 +1,221 @@
+"""Repulsive collision avoidance of eq. (16)–(18), vectorised over pairs of drones.
+
+For drones i and j at distance ``D_ij`` (3D, eq. 17) below the threshold ``D̄``, drone i is
+pushed away from j with the speed of eq. (18)::
+
+    |V_ij| = V̄ cos(π D_ij / (2 D̄))      if D_ij < D̄,  0 otherwise
+
+along the unit vector from j to i.  Eq. (16) writes that vector in the drone's yaw frame
+with the bearing β_ij and altitude angle γ_ij of j seen from i
+(``cos(β_ij - ψ_i) cos γ_ij``, ``sin(β_ij - ψ_i) cos γ_ij``, ``sin γ_ij``); in NED it is
+simply ``-(p_j - p_i)/D_ij``, which is what is computed here (the yaw rotation is applied
+by the velocity loop).  The pair terms are antisymmetric: ``v_ij = -v_ji``.
+
+Deviations (see docs/flight.md):
+
+* ``swirl``: a sideways term ``swirl · |V_ij| · (u_ij turned 90° right, horizontal)``; it is
+  antisymmetric too and breaks the head-on deadlock of two drones on one line.
+* ``target_aware``: the threshold of a pair is ``clip(target_fraction · |M_i - M_j|,
+  min_threshold, D̄)``.  Two drones whose slots on the shape are 3 m apart then do not push
+  each other off their slots forever (the paper's Fig. 20 only shows transit), while
+  drones crossing each other still see the full D̄.  Each drone knows its neighbours'
+  slots from their state broadcasts, so this stays decentralized.
+* Static obstacles (position + radius): the distance is to the obstacle's surface.
+
+Neighbour search is the dense distance matrix up to ``kdtree_above`` drones and
+``scipy.spatial.cKDTree.query_pairs`` beyond.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from encircle.control.config import AvoidanceConfig
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def repulsion_speed(
+    distance_m: NDArray[np.float64], threshold_m: NDArray[np.float64] | float, max_speed_ms: float
+) -> FloatArray:
+    """Eq. (18): ``V̄ cos(π D / (2 D̄))`` below the threshold, 0 at and beyond it (m/s)."""
+    d = np.asarray(distance_m, dtype=np.float64)
+    t = np.asarray(threshold_m, dtype=np.float64)
+    inside = d < t
+    ratio = np.clip(d / t, 0.0, 1.0)
+    return np.where(inside, max_speed_ms * np.cos(0.5 * np.pi * ratio), 0.0)
+
+
+def candidate_pairs(
+    positions_ned: NDArray[np.float64], radius_m: float, config: AvoidanceConfig | None = None
+) -> IntArray:
+    """Index pairs (P, 2) with i < j of drones closer than ``radius_m`` (3D, m).
+
+    Uses the dense distance matrix for at most ``kdtree_above`` drones, else a cKDTree.
+    """
+    cfg = config if config is not None else AvoidanceConfig()
+    p = np.asarray(positions_ned, dtype=np.float64)
+    n = len(p)
+    if n < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    if n <= cfg.kdtree_above:
+        i, j = np.triu_indices(n, k=1)
+        d = np.linalg.norm(p[i] - p[j], axis=1)
+        keep = d < radius_m
+        return np.stack([i[keep], j[keep]], axis=1).astype(np.int64)
+    pairs = cKDTree(p).query_pairs(radius_m, output_type="ndarray")
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def pair_thresholds(
+    pairs: IntArray, targets_ned: NDArray[np.float64] | None, config: AvoidanceConfig
+) -> FloatArray:
+    """The threshold D̄ of each pair (P,), m: shrunk for pairs whose targets are close."""
+    full = np.full(len(pairs), config.threshold_m)
+    if targets_ned is None or not config.target_aware or len(pairs) == 0:
+        return full
+    t = np.asarray(targets_ned, dtype=np.float64)
+    gap = np.linalg.norm(t[pairs[:, 0]] - t[pairs[:, 1]], axis=1)
+    lower = min(config.min_threshold_m, config.threshold_m)
+    return np.asarray(np.clip(config.target_fraction * gap, lower, config.threshold_m))
+
+
+def _pair_vectors(
+    offset_ij: FloatArray, distance: FloatArray, threshold: FloatArray, cfg: AvoidanceConfig
+) -> FloatArray:
+    """Repulsive velocity (P, 3) on i from j, given ``p_j - p_i`` (P, 3) and D_ij (P,)."""
+    speed = repulsion_speed(distance, threshold, cfg.max_repulsion_ms)
+    safe = np.maximum(distance, 1e-9)
+    u = offset_ij / safe[:, None]
+    # coincident drones: push along a fixed horizontal direction (antisymmetric by index)
+    coincident = distance < 1e-9
+    if np.any(coincident):
+        u = np.where(coincident[:, None], np.array([1.0, 0.0, 0.0]), u)
+    v = -speed[:, None] * u
+    if cfg.swirl > 0.0:
+        right = np.stack([-u[:, 1], u[:, 0], np.zeros(len(u))], axis=1)
+        v = v - cfg.swirl * speed[:, None] * right
+    if cfg.vertical_weight != 1.0:
+        v[:, 2] *= cfg.vertical_weight
+    return np.asarray(v)
+
+
+def repulsion_velocity(
+    positions_ned: NDArray[np.float64],
+    config: AvoidanceConfig | None = None,
+    *,
+    targets_ned: NDArray[np.float64] | None = None,
+    obstacles_ned: NDArray[np.float64] | None = None,
+    obstacle_radii_m: NDArray[np.float64] | None = None,
+    pairs: IntArray | None = None,
+) -> FloatArray:
+    """The repulsive velocities (N, 3) m/s NED of a whole fleet (eq. 16–18).
+
+    Parameters
+    ----------
+    positions_ned : (N, 3) array
+        Positions as the drones know them (their own GPS and their neighbours' state
+        broadcasts), m, NED relative to C.
+    config : AvoidanceConfig, optional
+    targets_ned : (N, 3) array, optional
+        Each drone's target; enables the target-aware thresholds.
+    obstacles_ned : (K, 3) array, optional
+        Centres of static obstacles (vertical cylinders are not modelled: spheres), m.
+    obstacle_radii_m : (K,) array, optional
+        Their radii (m); the distance used in eq. (18) is to the surface.
+    pairs : (P, 2) int array, optional
+        Precomputed candidate pairs (i < j), e.g. a Verlet list from
+        :func:`candidate_pairs` with a larger radius; exact distances are recomputed.
+
+    Returns
+    -------
+    (N, 3) array
+        Sum over neighbours (and obstacles) of the pair terms; zero for a drone with no
+        neighbour closer than its thresholds.  Inputs are not modified.
+    """
+    cfg = config if config is not None else AvoidanceConfig()
+    p = np.asarray(positions_ned, dtype=np.float64)
+    n = len(p)
+    out = np.zeros((n, 3))
+    if pairs is None:
+        pairs = candidate_pairs(p, cfg.threshold_m, cfg)
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        offset = p[j] - p[i]
+        dist = np.linalg.norm(offset, axis=1)
+        thr = pair_thresholds(pairs, targets_ned, cfg)
+        near = dist < thr
+        if np.any(near):
+            i, j, offset, dist, thr = i[near], j[near], offset[near], dist[near], thr[near]
+            v = _pair_vectors(offset, dist, thr, cfg)
+            np.add.at(out, i, v)
+            np.add.at(out, j, -v)
+    if obstacles_ned is not None and len(obstacles_ned):
+        out += obstacle_repulsion(p, obstacles_ned, obstacle_radii_m, cfg)
+    return out
+
+
+def obstacle_repulsion(
+    positions_ned: NDArray[np.float64],
+    obstacles_ned: NDArray[np.float64],
+    radii_m: NDArray[np.float64] | None,
+    config: AvoidanceConfig | None = None,
+) -> FloatArray:
+    """Repulsion (N, 3) from K static obstacles (centres (K, 3), radii (K,), m).
+
+    The distance of eq. (18) is from the drone to the obstacle's surface, the threshold is
+    the full D̄ (obstacles have no slot).  Vectorised over N × K (K is small).
+    """
+    cfg = config if config is not None else AvoidanceConfig()
+    p = np.asarray(positions_ned, dtype=np.float64)
+    o = np.asarray(obstacles_ned, dtype=np.float64).reshape(-1, 3)
+    r = np.zeros(len(o)) if radii_m is None else np.asarray(radii_m, dtype=np.float64)
+    offset = o[None, :, :] - p[:, None, :]  # (N, K, 3) from drone to obstacle centre
+    centre_d = np.linalg.norm(offset, axis=2)
+    surface_d = np.maximum(centre_d - r[None, :], 0.0)
+    speed = repulsion_speed(surface_d, cfg.threshold_m, cfg.max_repulsion_ms)
+    u = offset / np.maximum(centre_d, 1e-9)[:, :, None]
+    v = -speed[:, :, None] * u
+    if cfg.swirl > 0.0:
+        right = np.stack([-u[..., 1], u[..., 0], np.zeros(u.shape[:2])], axis=2)
+        v = v - cfg.swirl * speed[:, :, None] * right
+    return np.asarray(v.sum(axis=1))
+
+
+def repulsion_from_neighbours(
+    position_ned: NDArray[np.float64],
+    neighbours_ned: NDArray[np.float64],
+    config: AvoidanceConfig | None = None,
+    *,
+    target_ned: NDArray[np.float64] | None = None,
+    neighbour_targets_ned: NDArray[np.float64] | None = None,
+) -> FloatArray:
+    """Repulsion (3,) m/s NED on one drone at ``position_ned`` (3,) from M neighbours (M, 3).
+
+    The single-drone form used by a real drone that knows its neighbours from their state
+    broadcasts; it equals the row of :func:`repulsion_velocity` for that drone.
+    """
+    cfg = config if config is not None else AvoidanceConfig()
+    own = np.asarray(position_ned, dtype=np.float64).reshape(1, 3)
+    others = np.asarray(neighbours_ned, dtype=np.float64).reshape(-1, 3)
+    if len(others) == 0:
+        return np.zeros(3)
+    offset = others - own
+    dist = np.linalg.norm(offset, axis=1)
+    thr = np.full(len(others), cfg.threshold_m)
+    if cfg.target_aware and target_ned is not None and neighbour_targets_ned is not None:
+        gap = np.linalg.norm(
+            np.asarray(neighbour_targets_ned, dtype=np.float64).reshape(-1, 3)
+            - np.asarray(target_ned, dtype=np.float64).reshape(1, 3),
+            axis=1,
+        )
+        lower = min(cfg.min_threshold_m, cfg.threshold_m)
+        thr = np.clip(cfg.target_fraction * gap, lower, cfg.threshold_m)
+    near = dist < thr
+    if not np.any(near):
+        return np.zeros(3)
+    v = _pair_vectors(offset[near], dist[near], thr[near], cfg)
+    return np.asarray(v.sum(axis=0))

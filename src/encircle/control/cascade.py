@@ -1,0 +1,288 @@
+"""The cascade controller of §4.1: position loop (outer) and velocity loop (inner).
+
+Frames and conventions: every position is NED (x north, y east, z down) in metres
+relative to the reference point C; velocities in m/s NED; angles in rad; bearing and yaw
+measured from north towards east.  Arrays are vectorised over N drones: positions (N, 3),
+yaw (N,).  Every function is pure: it returns new arrays and a new state and never
+modifies its inputs.
+
+Position loop (eq. 11–14) in the paper's polar form.  For a target point M (from the
+Fourier shape) with horizontal distance ``d_M = |M_xy|`` and horizontal bearing ``β_M``
+from C, and the drone's smoothed horizontal distance ``d̂`` and bearing ``ψ̂`` from C::
+
+    ep_x = d̂ cos(ψ̂ - β_M) - d_M        radial error  (along β_M, outward positive)
+    ep_y = d̂ sin(ψ̂ - β_M)              tangential error (towards east of β_M positive)
+    ep_z = Z - Z_M                     vertical error (NED, down positive)
+
+i.e. the drone's offset from M written in the frame turned by β_M.  The paper prints
+``d̂ cos(β-ψ̂) cos γ - d_β`` and ``d̂ sin(β-ψ̂) sin γ``: the ``cos γ`` belongs to the target
+(``d_M = d_β cos γ`` is the horizontal projection of the tilted target) and the ``sin γ``
+of the tangential error is read as a typo (it would make the tangential error vanish on
+an untilted shape).  Each axis gets ``V = -f(Σ k_j ε_j, V̄, D̄, 0)`` (eq. 13–14) and the
+result is turned back to NED by ``β_M``.
+
+Velocity loop (eq. 7–10): the NED velocity error is turned into the yaw frame of the
+drone (forward, right, down) and saturated into pitch, roll and a vertical acceleration::
+
+    pitch = -f(Σ kv_j εv_forward, Θ̄, V̄x, 0)     (nose down to speed up forward)
+    roll  = +f(Σ kv_j εv_right,   Φ̄, V̄y, 0)     (right wing down to go right)
+    Az    =  f(-Σ kv_j εv_down,   Āz, V̄z, g)    (upward specific thrust, hover = g)
+
+The yaw setpoint (``Ψ = β`` in the paper, "towards C" in its figures) is the bearing from
+the drone to C: the camera keeps pointing at the reference point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from encircle.control.config import (
+    ControllerConfig,
+    PIDWeights,
+    PositionLoopConfig,
+    VelocityLoopConfig,
+)
+from encircle.control.saturation import in_linear_region, saturate
+from encircle.control.smoothing import DoubleExponentialSmoother, HoltState, wrap_angle
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class AttitudeCommand:
+    """The inner loop's output for N drones (the flight controller's inputs).
+
+    ``roll_rad``, ``pitch_rad``, ``yaw_rad`` (N,) and ``az_ms2`` (N,): the upward vertical
+    component of the specific thrust (m/s², hover = g), the "vertical acceleration" of the
+    paper's flight-controller API.
+    """
+
+    roll_rad: FloatArray
+    pitch_rad: FloatArray
+    yaw_rad: FloatArray
+    az_ms2: FloatArray
+
+
+@dataclass(frozen=True)
+class VelocityCommand:
+    """The outer loop's output for N drones: ``velocity_ned`` (N, 3) m/s, ``yaw_rad`` (N,)."""
+
+    velocity_ned: FloatArray
+    yaw_rad: FloatArray
+
+
+@dataclass(frozen=True)
+class PIDState:
+    """Integral (N, 3) and previous error (N, 3) of a three-axis weighted loop."""
+
+    integral: FloatArray
+    previous_error: FloatArray
+    started: bool = False
+
+    @staticmethod
+    def zeros(n: int) -> PIDState:
+        """A fresh state for ``n`` drones."""
+        return PIDState(np.zeros((n, 3)), np.zeros((n, 3)), False)
+
+
+@dataclass(frozen=True)
+class PositionLoopState:
+    """State of the outer loop: Holt filters of distance and bearing, and the PID terms."""
+
+    distance: HoltState
+    bearing: HoltState
+    pid: PIDState
+
+    @staticmethod
+    def start(position_ned: NDArray[np.float64]) -> PositionLoopState:
+        """Start the filters at the current positions (N, 3) NED relative to C."""
+        p = np.asarray(position_ned, dtype=np.float64)
+        d = np.hypot(p[:, 0], p[:, 1])
+        b = np.arctan2(p[:, 1], p[:, 0])
+        return PositionLoopState(HoltState.start(d), HoltState.start(b), PIDState.zeros(len(p)))
+
+
+def _weighted(
+    error: FloatArray,
+    state: PIDState,
+    dt: float,
+    weights: tuple[PIDWeights, PIDWeights, PIDWeights],
+    limits: FloatArray,
+) -> tuple[FloatArray, PIDState]:
+    """Σ k_j ε_j per axis for errors (N, 3) and the new PID state (conditional integration)."""
+    kp = np.array([w.proportional for w in weights])
+    ki = np.array([w.integral for w in weights])
+    kd = np.array([w.derivative for w in weights])
+    ilim = np.array([w.integral_limit for w in weights])
+    if state.started and dt > 0.0:
+        derivative = (error - state.previous_error) / dt
+    else:
+        derivative = np.zeros_like(error)
+    unclamped = kp * error + ki * state.integral + kd * derivative
+    linear = in_linear_region(unclamped, limits)
+    integral = np.where(linear, state.integral + error * dt, state.integral)
+    integral = np.clip(integral, -ilim, ilim)
+    total = kp * error + ki * integral + kd * derivative
+    return total, PIDState(integral, np.array(error, dtype=np.float64), True)
+
+
+def yaw_toward_center(position_ned: NDArray[np.float64], fallback_rad: FloatArray) -> FloatArray:
+    """Bearing (rad) from each drone (N, 3) NED to C at the origin; ``fallback`` within 0.5 m."""
+    p = np.asarray(position_ned, dtype=np.float64)
+    yaw = np.arctan2(-p[:, 1], -p[:, 0])
+    near = np.hypot(p[:, 0], p[:, 1]) < 0.5
+    return np.where(near, np.asarray(fallback_rad, dtype=np.float64), yaw)
+
+
+def polar_errors(
+    distance_m: FloatArray, bearing_rad: FloatArray, target_ned: NDArray[np.float64]
+) -> tuple[FloatArray, FloatArray]:
+    """Eq. (11): errors (N, 3) (radial, tangential, down) and the target bearings β_M (N,).
+
+    ``distance_m``/``bearing_rad`` (N,) are the (smoothed) horizontal distance and bearing
+    of the drones from C; the vertical component of the returned error is filled with 0
+    (the caller knows the altitude).  ``target_ned`` (N, 3) in metres relative to C.
+    """
+    m = np.asarray(target_ned, dtype=np.float64)
+    d_m = np.hypot(m[:, 0], m[:, 1])
+    beta_m = np.arctan2(m[:, 1], m[:, 0])
+    delta = bearing_rad - beta_m
+    err = np.zeros((len(m), 3))
+    err[:, 0] = distance_m * np.cos(delta) - d_m
+    err[:, 1] = distance_m * np.sin(delta)
+    return err, beta_m
+
+
+def position_step(
+    state: PositionLoopState,
+    position_ned: NDArray[np.float64],
+    target_ned: NDArray[np.float64],
+    dt: float,
+    config: ControllerConfig | None = None,
+    *,
+    repulsion_ned: NDArray[np.float64] | None = None,
+    fresh: NDArray[np.bool_] | None = None,
+) -> tuple[VelocityCommand, PositionLoopState]:
+    """One step of the outer loop for N drones.
+
+    Parameters
+    ----------
+    state : PositionLoopState
+        From :meth:`PositionLoopState.start` or the previous call.
+    position_ned : (N, 3) array
+        Measured (GPS) positions, m, NED relative to C.
+    target_ned : (N, 3) array
+        Target points M(β) on the shape, m, NED relative to C.
+    dt : float
+        Time since the previous call, s.
+    config : ControllerConfig, optional
+    repulsion_ned : (N, 3) array, optional
+        Repulsive velocity of eq. (16), m/s NED, already signed (it points away from the
+        neighbours; :func:`encircle.control.repulsion_velocity` computes it).  Eq. (16)
+        subtracts ``Σ |V_ij| u_ij`` from the attraction; this argument is that difference's
+        second term with its sign.
+    fresh : (N,) bool array, optional
+        Which drones have a new GPS fix this step (the smoothers only predict otherwise).
+
+    Returns
+    -------
+    (VelocityCommand, PositionLoopState)
+        Velocity setpoints (N, 3) m/s NED — horizontal norm bounded by
+        ``max_speed_ms``, vertical by ``max_vz_ms`` — and yaw toward C (N,) rad.
+    """
+    cfg = config if config is not None else ControllerConfig()
+    pcfg: PositionLoopConfig = cfg.position
+    p = np.asarray(position_ned, dtype=np.float64)
+    dist_f = DoubleExponentialSmoother(cfg.smoothing)
+    bear_f = DoubleExponentialSmoother(cfg.smoothing, angular=True)
+    raw_d = np.hypot(p[:, 0], p[:, 1])
+    raw_b = np.arctan2(p[:, 1], p[:, 0])
+    d_state = dist_f.step(state.distance, raw_d, dt, fresh)
+    b_state = bear_f.step(state.bearing, raw_b, dt, fresh)
+    d_hat = np.maximum(dist_f.estimate(d_state), 0.0)
+    psi_hat = bear_f.estimate(b_state)
+
+    err, beta_m = polar_errors(d_hat, psi_hat, target_ned)
+    err[:, 2] = p[:, 2] - np.asarray(target_ned, dtype=np.float64)[:, 2]
+    limits = np.array([pcfg.lim_dx_m, pcfg.lim_dy_m, pcfg.lim_dz_m])
+    maxima = np.array([pcfg.max_vx_ms, pcfg.max_vy_ms, pcfg.max_vz_ms])
+    weighted, pid = _weighted(
+        err, state.pid, dt, (pcfg.weights_xy, pcfg.weights_xy, pcfg.weights_z), limits
+    )
+    v_polar = -saturate(weighted, maxima, limits)
+    c, s = np.cos(beta_m), np.sin(beta_m)
+    v = np.empty_like(v_polar)
+    v[:, 0] = v_polar[:, 0] * c - v_polar[:, 1] * s
+    v[:, 1] = v_polar[:, 0] * s + v_polar[:, 1] * c
+    v[:, 2] = v_polar[:, 2]
+    if repulsion_ned is not None:
+        v = v + np.asarray(repulsion_ned, dtype=np.float64)
+    v = _limit_speed(v, pcfg.max_speed_ms, pcfg.max_vz_ms)
+    fallback = wrap_angle(beta_m + np.pi)
+    yaw = yaw_toward_center(p, fallback)
+    return VelocityCommand(v, yaw), PositionLoopState(d_state, b_state, pid)
+
+
+def _limit_speed(v: FloatArray, max_horizontal: float, max_vertical: float) -> FloatArray:
+    """Scale the horizontal part of (N, 3) velocities to norm <= max, clip the vertical."""
+    out = np.array(v, dtype=np.float64)
+    h = np.hypot(out[:, 0], out[:, 1])
+    scale = np.minimum(1.0, max_horizontal / np.maximum(h, 1e-12))
+    out[:, 0] *= scale
+    out[:, 1] *= scale
+    out[:, 2] = np.clip(out[:, 2], -max_vertical, max_vertical)
+    return out
+
+
+def velocity_step(
+    state: PIDState,
+    velocity_setpoint_ned: NDArray[np.float64],
+    velocity_ned: NDArray[np.float64],
+    yaw_rad: NDArray[np.float64],
+    yaw_setpoint_rad: NDArray[np.float64],
+    dt: float,
+    config: ControllerConfig | None = None,
+) -> tuple[AttitudeCommand, PIDState]:
+    """One step of the inner loop for N drones.
+
+    Parameters
+    ----------
+    state : PIDState
+        ``PIDState.zeros(N)`` or the previous call's.
+    velocity_setpoint_ned, velocity_ned : (N, 3) arrays
+        Setpoint and measured velocity, m/s NED.
+    yaw_rad : (N,) array
+        Measured yaw (rad), used to turn the error into the drone's frame.
+    yaw_setpoint_rad : (N,) array
+        Passed through as the yaw command Ψ.
+    dt : float
+        Time step, s.
+
+    Returns
+    -------
+    (AttitudeCommand, PIDState)
+        ``|pitch| <= Θ̄``, ``|roll| <= Φ̄``, ``|Az - g| <= Āz`` always.
+    """
+    cfg = config if config is not None else ControllerConfig()
+    vcfg: VelocityLoopConfig = cfg.velocity
+    e = np.asarray(velocity_setpoint_ned, dtype=np.float64) - np.asarray(
+        velocity_ned, dtype=np.float64
+    )
+    psi = np.asarray(yaw_rad, dtype=np.float64)
+    c, s = np.cos(psi), np.sin(psi)
+    body = np.empty_like(e)
+    body[:, 0] = c * e[:, 0] + s * e[:, 1]
+    body[:, 1] = -s * e[:, 0] + c * e[:, 1]
+    body[:, 2] = e[:, 2]
+    limits = np.array([vcfg.lim_vx_ms, vcfg.lim_vy_ms, vcfg.lim_vz_ms])
+    weighted, new_state = _weighted(
+        body, state, dt, (vcfg.weights_xy, vcfg.weights_xy, vcfg.weights_z), limits
+    )
+    pitch = -saturate(weighted[:, 0], vcfg.max_pitch_rad, vcfg.lim_vx_ms)
+    roll = saturate(weighted[:, 1], vcfg.max_roll_rad, vcfg.lim_vy_ms)
+    az = saturate(-weighted[:, 2], vcfg.max_az_ms2, vcfg.lim_vz_ms, cfg.gravity_ms2)
+    yaw_cmd = np.array(yaw_setpoint_rad, dtype=np.float64)
+    return AttitudeCommand(roll, pitch, yaw_cmd, az), new_state

@@ -1,0 +1,480 @@
+"""A vectorised quadrotor model of the closed-loop dynamics the paper's controller commands.
+
+The paper's controller does not command motors: it sends roll, pitch, yaw and a vertical
+acceleration to the manufacturer's flight controller, whose closed loop the authors used
+in Simulink to tune their gains (§4.1.2).  This module models that closed loop for N
+drones at once, in the style of ``updfcn(t, x, u, params)``: the state is a frozen
+:class:`QuadState` of (N, ...) arrays, :meth:`QuadrotorModel.step` is a pure function of
+(state, command, dt, rng), and the simulation loop lives elsewhere.
+
+Dynamics (NED, z down; positions relative to C)::
+
+    roll, pitch   first order toward the (tilt-limited) command, time constant τ_att
+    yaw           first order toward the command, rate limited (the shortest way round)
+    thrust T      first order toward Az / (cos φ cos θ) (the flight controller's tilt
+                  compensation), clipped to [0, T_max]; 0 when disarmed
+    wind w        mean wind + per-drone Ornstein–Uhlenbeck gusts (std σ_g, time τ_g)
+    acceleration  a = -T · z_body + g e_z - k_drag (v - w) - k_quad |v - w| (v - w)
+    ground        z <= ground_z_ned (a drone on the ground stays there until T > g)
+
+GPS: fixes at ``rate_hz`` with white noise (σ_h horizontal, σ_v vertical) plus an
+optional slowly wandering bias; between fixes the last fix is held.  The velocity
+estimate (the flight controller's EKF) gets a small white noise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from encircle.control.cascade import AttitudeCommand, PIDState, velocity_step
+from encircle.control.config import GRAVITY, ControllerConfig
+from encircle.control.smoothing import wrap_angle
+from encircle.vehicle.base import (
+    AttitudeSetpoint,
+    Command,
+    Vehicle,
+    VehicleState,
+    VelocitySetpoint,
+)
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """Mean wind ``mean_ned`` (3,) m/s (the velocity of the air, NED) and gusts.
+
+    Gusts are an Ornstein–Uhlenbeck process per drone and axis, std ``gust_std_ms`` (m/s),
+    correlation time ``gust_tau_s`` (s); the vertical gust is scaled by
+    ``vertical_fraction``.
+    """
+
+    mean_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_ms: float = 0.0
+    gust_tau_s: float = 2.0
+    vertical_fraction: float = 0.3
+
+    def __post_init__(self) -> None:
+        if len(self.mean_ned) != 3 or not all(math.isfinite(v) for v in self.mean_ned):
+            raise ValueError(f"WindConfig.mean_ned must be 3 finite numbers, got {self.mean_ned}")
+        if not math.isfinite(self.gust_std_ms) or self.gust_std_ms < 0.0:
+            raise ValueError(f"WindConfig.gust_std_ms must be >= 0, got {self.gust_std_ms}")
+        if not math.isfinite(self.gust_tau_s) or self.gust_tau_s <= 0.0:
+            raise ValueError(f"WindConfig.gust_tau_s must be > 0, got {self.gust_tau_s}")
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    """GPS fix rate (Hz), white noise std (m) horizontal/vertical, bias std (m) and time (s)."""
+
+    rate_hz: float = 10.0
+    noise_horizontal_m: float = 0.15
+    noise_vertical_m: float = 0.25
+    bias_std_m: float = 0.0
+    bias_tau_s: float = 60.0
+    velocity_noise_ms: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.rate_hz) or self.rate_hz <= 0.0:
+            raise ValueError(f"GpsConfig.rate_hz must be > 0, got {self.rate_hz}")
+        for name in ("noise_horizontal_m", "noise_vertical_m", "bias_std_m", "velocity_noise_ms"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0.0:
+                raise ValueError(f"GpsConfig.{name} must be >= 0, got {value}")
+        if not math.isfinite(self.bias_tau_s) or self.bias_tau_s <= 0.0:
+            raise ValueError(f"GpsConfig.bias_tau_s must be > 0, got {self.bias_tau_s}")
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Closed-loop parameters (SI).  Defaults: a 1.5 kg F450-class quadrotor."""
+
+    tau_attitude_s: float = 0.15
+    tau_yaw_s: float = 0.4
+    max_yaw_rate_rads: float = math.radians(120.0)
+    tau_thrust_s: float = 0.10
+    max_tilt_rad: float = math.radians(35.0)
+    max_thrust_ms2: float = 2.0 * GRAVITY
+    drag_linear_s: float = 0.25
+    drag_quadratic_m: float = 0.01
+    gravity_ms2: float = GRAVITY
+    ground_z_ned: float = math.inf
+    wind: WindConfig = field(default_factory=WindConfig)
+    gps: GpsConfig = field(default_factory=GpsConfig)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "tau_attitude_s",
+            "tau_yaw_s",
+            "max_yaw_rate_rads",
+            "tau_thrust_s",
+            "max_tilt_rad",
+            "max_thrust_ms2",
+        ):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0.0:
+                raise ValueError(f"QuadrotorParams.{name} must be finite and > 0, got {value}")
+        for name in ("drag_linear_s", "drag_quadratic_m"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0.0:
+                raise ValueError(f"QuadrotorParams.{name} must be finite and >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class QuadState:
+    """True state of N drones.
+
+    ``position_ned`` (N, 3) m, ``velocity_ned`` (N, 3) m/s, ``attitude_rad`` (N, 3) roll,
+    pitch, yaw; ``thrust_ms2`` (N,) specific thrust along -z_body; ``gust_ned`` (N, 3) m/s;
+    ``armed`` (N,) bool.
+    """
+
+    position_ned: FloatArray
+    velocity_ned: FloatArray
+    attitude_rad: FloatArray
+    thrust_ms2: FloatArray
+    gust_ned: FloatArray
+    armed: BoolArray
+
+    @property
+    def n(self) -> int:
+        """The number of drones."""
+        return int(self.position_ned.shape[0])
+
+    @staticmethod
+    def at_rest(
+        position_ned: NDArray[np.float64],
+        yaw_rad: NDArray[np.float64] | None = None,
+        *,
+        armed: bool = False,
+        hovering: bool = False,
+    ) -> QuadState:
+        """N drones at rest at ``position_ned`` (N, 3); ``hovering`` starts with thrust g."""
+        p = np.array(position_ned, dtype=np.float64).reshape(-1, 3)
+        n = len(p)
+        att = np.zeros((n, 3))
+        if yaw_rad is not None:
+            att[:, 2] = np.asarray(yaw_rad, dtype=np.float64)
+        thrust = np.full(n, GRAVITY if hovering else 0.0)
+        return QuadState(
+            p, np.zeros((n, 3)), att, thrust, np.zeros((n, 3)), np.full(n, armed or hovering)
+        )
+
+    def select(self, index: NDArray[np.int64] | NDArray[np.bool_]) -> QuadState:
+        """The sub-fleet at ``index`` (integer indices or a boolean mask)."""
+        return QuadState(
+            self.position_ned[index],
+            self.velocity_ned[index],
+            self.attitude_rad[index],
+            self.thrust_ms2[index],
+            self.gust_ned[index],
+            self.armed[index],
+        )
+
+    def concat(self, other: QuadState) -> QuadState:
+        """This fleet followed by ``other``."""
+        return QuadState(
+            np.concatenate([self.position_ned, other.position_ned]),
+            np.concatenate([self.velocity_ned, other.velocity_ned]),
+            np.concatenate([self.attitude_rad, other.attitude_rad]),
+            np.concatenate([self.thrust_ms2, other.thrust_ms2]),
+            np.concatenate([self.gust_ned, other.gust_ned]),
+            np.concatenate([self.armed, other.armed]),
+        )
+
+
+@dataclass(frozen=True)
+class GpsState:
+    """Held GPS output of N drones: last fix ``position_ned`` (N, 3), ``velocity_ned`` (N, 3),
+    ``bias_ned`` (N, 3) and ``phase_s`` (N,) time left until the next fix."""
+
+    position_ned: FloatArray
+    velocity_ned: FloatArray
+    bias_ned: FloatArray
+    phase_s: FloatArray
+
+    def select(self, index: NDArray[np.int64] | NDArray[np.bool_]) -> GpsState:
+        """The sub-fleet at ``index``."""
+        return GpsState(
+            self.position_ned[index],
+            self.velocity_ned[index],
+            self.bias_ned[index],
+            self.phase_s[index],
+        )
+
+    def concat(self, other: GpsState) -> GpsState:
+        """This fleet followed by ``other``."""
+        return GpsState(
+            np.concatenate([self.position_ned, other.position_ned]),
+            np.concatenate([self.velocity_ned, other.velocity_ned]),
+            np.concatenate([self.bias_ned, other.bias_ned]),
+            np.concatenate([self.phase_s, other.phase_s]),
+        )
+
+
+class QuadrotorModel:
+    """The closed-loop quadrotor of the module docstring, vectorised over N drones."""
+
+    def __init__(self, params: QuadrotorParams | None = None) -> None:
+        self.params = params if params is not None else QuadrotorParams()
+
+    def step(
+        self,
+        state: QuadState,
+        command: AttitudeCommand,
+        dt: float,
+        rng: np.random.Generator | None = None,
+    ) -> QuadState:
+        """Advance N drones by ``dt`` seconds under ``command`` (each field (N,)).
+
+        ``rng`` drives the gusts (none without it).  Returns a new state; the inputs are
+        not modified.
+        """
+        prm = self.params
+        att = state.attitude_rad
+        k_att = 1.0 - math.exp(-dt / prm.tau_attitude_s)
+        roll_cmd = np.clip(command.roll_rad, -prm.max_tilt_rad, prm.max_tilt_rad)
+        pitch_cmd = np.clip(command.pitch_rad, -prm.max_tilt_rad, prm.max_tilt_rad)
+        roll = att[:, 0] + (roll_cmd - att[:, 0]) * k_att
+        pitch = att[:, 1] + (pitch_cmd - att[:, 1]) * k_att
+        yaw_err = wrap_angle(np.asarray(command.yaw_rad) - att[:, 2])
+        yaw_rate = np.clip(yaw_err / prm.tau_yaw_s, -prm.max_yaw_rate_rads, prm.max_yaw_rate_rads)
+        yaw = wrap_angle(att[:, 2] + yaw_rate * dt)
+
+        cr, sr = np.cos(roll), np.sin(roll)
+        cp, sp = np.cos(pitch), np.sin(pitch)
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        t_cmd = np.clip(
+            np.asarray(command.az_ms2) / np.maximum(cr * cp, 0.3), 0.0, prm.max_thrust_ms2
+        )
+        k_t = 1.0 - math.exp(-dt / prm.tau_thrust_s)
+        thrust = state.thrust_ms2 + (t_cmd - state.thrust_ms2) * k_t
+        thrust = np.where(state.armed, thrust, 0.0)
+
+        gust = state.gust_ned
+        wind = prm.wind
+        if rng is not None and wind.gust_std_ms > 0.0:
+            a = math.exp(-dt / wind.gust_tau_s)
+            sigma = wind.gust_std_ms * math.sqrt(1.0 - a * a)
+            noise = rng.standard_normal(gust.shape) * sigma
+            noise[:, 2] *= wind.vertical_fraction
+            gust = gust * a + noise
+        air = state.velocity_ned - (np.asarray(wind.mean_ned) + gust)
+
+        # body z axis in NED (third column of R = Rz(yaw) Ry(pitch) Rx(roll))
+        zb = np.empty((state.n, 3))
+        zb[:, 0] = cr * sp * cy + sr * sy
+        zb[:, 1] = cr * sp * sy - sr * cy
+        zb[:, 2] = cr * cp
+        acc = -thrust[:, None] * zb
+        acc[:, 2] += prm.gravity_ms2
+        acc -= prm.drag_linear_s * air
+        if prm.drag_quadratic_m > 0.0:
+            acc -= prm.drag_quadratic_m * np.linalg.norm(air, axis=1)[:, None] * air
+        vel = state.velocity_ned + acc * dt
+        pos = state.position_ned + vel * dt
+        if math.isfinite(prm.ground_z_ned):
+            grounded = pos[:, 2] >= prm.ground_z_ned
+            if np.any(grounded):
+                pos[:, 2] = np.minimum(pos[:, 2], prm.ground_z_ned)
+                vel = np.where(grounded[:, None], np.minimum(vel, 0.0) * [0.0, 0.0, 1.0], vel)
+        attitude = np.stack([roll, pitch, yaw], axis=1)
+        return QuadState(pos, vel, attitude, thrust, gust, state.armed.copy())
+
+    def gps_start(self, state: QuadState, rng: np.random.Generator) -> GpsState:
+        """A GPS output for N drones, first fix now, fix phases staggered at random."""
+        period = 1.0 / self.params.gps.rate_hz
+        n = state.n
+        return GpsState(
+            state.position_ned.copy(),
+            state.velocity_ned.copy(),
+            np.zeros((n, 3)),
+            rng.uniform(0.0, period, n),
+        )
+
+    def gps_step(
+        self, gps: GpsState, state: QuadState, dt: float, rng: np.random.Generator
+    ) -> tuple[GpsState, BoolArray]:
+        """Advance the GPS by ``dt``; returns the new held output and which drones got a fix."""
+        cfg = self.params.gps
+        period = 1.0 / cfg.rate_hz
+        phase = gps.phase_s - dt
+        fresh = phase <= 0.0
+        phase = np.where(fresh, phase + period, phase)
+        bias = gps.bias_ned
+        if cfg.bias_std_m > 0.0:
+            a = math.exp(-dt / cfg.bias_tau_s)
+            bias = bias * a + rng.standard_normal(bias.shape) * cfg.bias_std_m * math.sqrt(
+                1.0 - a * a
+            )
+        position = gps.position_ned
+        velocity = gps.velocity_ned
+        k = int(np.count_nonzero(fresh))
+        if k:
+            noise = rng.standard_normal((k, 3))
+            noise[:, :2] *= cfg.noise_horizontal_m
+            noise[:, 2] *= cfg.noise_vertical_m
+            position = position.copy()
+            position[fresh] = state.position_ned[fresh] + bias[fresh] + noise
+        if cfg.velocity_noise_ms > 0.0:
+            velocity = state.velocity_ned + rng.standard_normal(state.velocity_ned.shape) * (
+                cfg.velocity_noise_ms
+            )
+        else:
+            velocity = state.velocity_ned.copy()
+        return GpsState(position, velocity, bias, phase), fresh
+
+
+def closed_loop_velocity_step(
+    model: QuadrotorModel,
+    state: QuadState,
+    loop: PIDState,
+    velocity_setpoint_ned: NDArray[np.float64],
+    yaw_setpoint_rad: NDArray[np.float64],
+    dt: float,
+    *,
+    config: ControllerConfig | None = None,
+    measured_velocity_ned: NDArray[np.float64] | None = None,
+    rng: np.random.Generator | None = None,
+) -> tuple[QuadState, PIDState, AttitudeCommand]:
+    """Velocity + yaw setpoints (N, 3)/(N,) -> inner loop -> dynamics, for N drones.
+
+    The path a simulated MAVLink copter needs: it receives velocity setpoints (e.g.
+    ``SET_POSITION_TARGET_LOCAL_NED``), runs the paper's velocity loop
+    (:func:`encircle.control.velocity_step`) and advances :class:`QuadrotorModel`.
+    ``measured_velocity_ned`` defaults to the true velocity.  Returns the new model
+    state, the new loop state and the attitude command that was applied.
+    """
+    v_meas = state.velocity_ned if measured_velocity_ned is None else measured_velocity_ned
+    cmd, loop2 = velocity_step(
+        loop, velocity_setpoint_ned, v_meas, state.attitude_rad[:, 2], yaw_setpoint_rad, dt, config
+    )
+    return model.step(state, cmd, dt, rng), loop2, cmd
+
+
+class SimulatedQuadrotor(Vehicle):
+    """One simulated drone behind the :class:`~encircle.vehicle.base.Vehicle` interface.
+
+    Time is advanced explicitly with :meth:`advance` (simulated seconds), so a host can
+    run it faster or slower than real time.  ``send`` takes a velocity setpoint (run
+    through the paper's velocity loop here) or an attitude setpoint (applied directly).
+    ``takeoff``/``land`` fly built-in vertical velocity profiles.
+    """
+
+    def __init__(
+        self,
+        position_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        *,
+        yaw_rad: float = 0.0,
+        params: QuadrotorParams | None = None,
+        config: ControllerConfig | None = None,
+        seed: int = 0,
+        dt: float = 0.01,
+    ) -> None:
+        prm = params if params is not None else QuadrotorParams()
+        if not math.isfinite(prm.ground_z_ned):
+            prm = replace(prm, ground_z_ned=float(position_ned[2]))
+        self.model = QuadrotorModel(prm)
+        self.config = config if config is not None else ControllerConfig()
+        self.dt = dt
+        self._rng = np.random.default_rng(seed)
+        self._state = QuadState.at_rest(np.array([position_ned]), np.array([yaw_rad]))
+        self._gps = self.model.gps_start(self._state, self._rng)
+        self._fresh = True
+        self._loop = PIDState.zeros(1)
+        self._time = 0.0
+        self._command: Command = VelocitySetpoint(np.zeros(3), yaw_rad)
+        self._mode = "idle"  # idle | takeoff | command | land
+        self._takeoff_z = 0.0
+
+    @property
+    def true_state(self) -> QuadState:
+        """The model's true state (1 drone)."""
+        return self._state
+
+    def state(self) -> VehicleState:
+        """The measured state (GPS position, estimated velocity)."""
+        fresh, self._fresh = self._fresh, False
+        return VehicleState(
+            time_s=self._time,
+            position_ned=self._gps.position_ned[0].copy(),
+            velocity_ned=self._gps.velocity_ned[0].copy(),
+            attitude_rad=self._state.attitude_rad[0].copy(),
+            armed=bool(self._state.armed[0]),
+            in_air=bool(self._state.position_ned[0, 2] < self.model.params.ground_z_ned - 0.05),
+            fresh_fix=fresh,
+        )
+
+    def send(self, command: Command) -> None:
+        """Hold ``command`` until the next one (ignored while taking off or landing)."""
+        if self._mode in ("takeoff", "land"):
+            return
+        self._command = command
+        self._mode = "command"
+
+    def arm(self) -> None:
+        """Arm the motors."""
+        self._state = replace(self._state, armed=np.array([True]))
+
+    def takeoff(self, altitude_m: float) -> None:
+        """Climb vertically to ``altitude_m`` above the ground, then hover."""
+        self.arm()
+        self._takeoff_z = self.model.params.ground_z_ned - float(altitude_m)
+        self._mode = "takeoff"
+
+    def land(self) -> None:
+        """Descend at 1 m/s and disarm on touchdown."""
+        self._mode = "land"
+
+    def advance(self, duration_s: float) -> None:
+        """Run the simulation for ``duration_s`` simulated seconds."""
+        steps = max(1, round(duration_s / self.dt))
+        for _ in range(steps):
+            self._advance_one()
+
+    def _advance_one(self) -> None:
+        dt = self.dt
+        z = float(self._state.position_ned[0, 2])
+        yaw = float(self._state.attitude_rad[0, 2])
+        cmd = self._command
+        if self._mode == "takeoff":
+            vz = float(np.clip((self._takeoff_z - z) * 0.8, -2.0, 2.0))
+            cmd = VelocitySetpoint(np.array([0.0, 0.0, vz]), yaw)
+            if abs(self._takeoff_z - z) < 0.2:
+                self._mode = "command"
+                self._command = VelocitySetpoint(np.zeros(3), yaw)
+        elif self._mode == "land":
+            cmd = VelocitySetpoint(np.array([0.0, 0.0, 1.0]), yaw)
+            if z >= self.model.params.ground_z_ned - 0.01:
+                self._state = replace(self._state, armed=np.array([False]))
+                self._mode = "idle"
+        elif self._mode == "idle":
+            cmd = AttitudeSetpoint(0.0, 0.0, yaw, 0.0)
+        if isinstance(cmd, VelocitySetpoint):
+            self._state, self._loop, _ = closed_loop_velocity_step(
+                self.model,
+                self._state,
+                self._loop,
+                np.asarray(cmd.velocity_ned, dtype=np.float64).reshape(1, 3),
+                np.array([cmd.yaw_rad]),
+                dt,
+                config=self.config,
+                measured_velocity_ned=self._gps.velocity_ned,
+                rng=self._rng,
+            )
+        else:
+            att = AttitudeCommand(
+                np.array([cmd.roll_rad]),
+                np.array([cmd.pitch_rad]),
+                np.array([cmd.yaw_rad]),
+                np.array([cmd.az_ms2]),
+            )
+            self._state = self.model.step(self._state, att, dt, self._rng)
+        self._gps, fresh = self.model.gps_step(self._gps, self._state, dt, self._rng)
+        self._fresh = self._fresh or bool(fresh[0])
+        self._time += dt
