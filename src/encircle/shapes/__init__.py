@@ -10,6 +10,7 @@ Public API::
 
 from __future__ import annotations
 
+from encircle.shapes.design import Design, design_shape
 from encircle.shapes.fourier import (
     METHODS,
     Harmonics,
@@ -19,6 +20,10 @@ from encircle.shapes.fourier import (
     nyquist_limit,
     synthesize,
 )
+from encircle.shapes.metrics import RetrievalError, retrieval_error
+from encircle.shapes.polygon import LocalPolygon, parse_polygon, polygon_signature
+from encircle.shapes.pruning import prune_count, prune_error, prune_threshold
+from encircle.shapes.samples import SampledSignature, from_builtin, from_points, parse_samples_csv
 from encircle.shapes.shape import (
     PAPER_HARMONICS,
     PAPER_SAMPLES,
@@ -43,20 +48,34 @@ __all__ = [
     "PAPER_HARMONICS",
     "PAPER_SAMPLES",
     "PAPER_SCALE",
+    "Design",
     "Harmonics",
+    "LocalPolygon",
     "Pose",
+    "RetrievalError",
+    "SampledSignature",
     "Shape",
     "altitude_angle",
     "analyze",
     "axis_angle_quaternion",
     "builtin",
     "canonical_name",
+    "design_shape",
+    "from_builtin",
+    "from_points",
     "from_samples",
     "lanczos",
     "lowest",
     "nyquist_limit",
+    "parse_polygon",
+    "parse_samples_csv",
+    "polygon_signature",
+    "prune_count",
+    "prune_error",
+    "prune_threshold",
     "quaternion_matrix",
     "resolve_params",
+    "retrieval_error",
     "rotate_vectors",
     "slot_bearings",
     "synthesize",
