@@ -1,9 +1,567 @@
-"""Commands of this area (registered on the top-level group by ``register``)."""
+"""Shape commands: ``encircle design``, ``encircle targets``, ``encircle reproduce shapes``."""
 
 from __future__ import annotations
 
+import hashlib
+import math
+from pathlib import Path
+from typing import Any
+
 import click
+import numpy as np
+
+from encircle._io import atomic_write_bytes, atomic_write_text, staged_output_dir
+from encircle.cli._common import parse_floats, print_json
+from encircle.errors import ShapeError
+from encircle.geo import Reference, ned_to_geodetic
+from encircle.mission import Mission, dumps_mission, load_mission
+from encircle.shapes import METHODS, Pose, canonical_name, resolve_params, slot_bearings
+from encircle.shapes.design import Design, design_shape
+from encircle.shapes.polygon import parse_polygon, polygon_signature
+from encircle.shapes.samples import SampledSignature, from_builtin, parse_samples_csv
+
+_DEFAULT_REFERENCE = Reference(0.0, 0.0, 0.0)
+
+
+def _read_text(path: str, what: str) -> tuple[str, str]:
+    """Text of a user file and its sha256; ShapeError naming the file if unreadable."""
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ShapeError(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8-sig"), hashlib.sha256(raw).hexdigest()
+    except UnicodeDecodeError:
+        raise ShapeError(f"{path}: {what} is not UTF-8 text") from None
+
+
+def _parse_params(items: tuple[str, ...]) -> dict[str, float]:
+    params: dict[str, float] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise click.BadParameter(f"--param needs NAME=VALUE, got {item!r}")
+        try:
+            params[key.strip()] = float(value)
+        except ValueError:
+            raise click.BadParameter(
+                f"--param {key.strip()} must be a number, got {value!r}"
+            ) from None
+    return params
+
+
+def _table(rows: list[list[str]], header: list[str], right: set[int] | None = None) -> str:
+    """Aligned plain-text table (numbers right-aligned by default)."""
+    right = set(range(1, len(header))) if right is None else right
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+
+    def fmt(r: list[str]) -> str:
+        cells = [
+            str(c).rjust(widths[i]) if i in right else str(c).ljust(widths[i])
+            for i, c in enumerate(r)
+        ]
+        return "  ".join(cells).rstrip()
+
+    sep = "  ".join("-" * w for w in widths)
+    return "\n".join([fmt(header), sep, *(fmt(r) for r in rows)])
+
+
+def _g(v: float, digits: int = 5) -> str:
+    return f"{v:.{digits}g}"
+
+
+@click.command("design")
+@click.option("--shape", "shape_name", metavar="NAME", help="Built-in signature (see below).")
+@click.option(
+    "--param", "params", multiple=True, metavar="K=V", help="Shape parameter (repeatable)."
+)
+@click.option(
+    "--samples",
+    "samples_file",
+    metavar="FILE.csv",
+    help="CSV with header beta_deg|beta_rad,distance_m (distances in m).",
+)
+@click.option(
+    "--polygon",
+    "polygon_file",
+    metavar="FILE",
+    help="Closed polygon: GeoJSON Polygon (lon/lat), or north_m/east_m JSON or CSV (m).",
+)
+@click.option(
+    "--samples-count",
+    type=click.IntRange(min=3),
+    default=1000,
+    show_default=True,
+    help="Points of the uniform analysis grid.",
+)
+@click.option(
+    "--harmonics",
+    type=int,
+    default=None,
+    help="Keep the H lowest harmonics n = 0..H-1 [default: min(250, samples/2)].",
+)
+@click.option(
+    "--threshold",
+    type=float,
+    default=None,
+    help="Drop harmonics whose cosine amplitude is below T (unit-scale signature).",
+)
+@click.option(
+    "--max-error",
+    type=float,
+    default=None,
+    help="Fewest harmonics with mean relative error <= E (e.g. 0.01).",
+)
+@click.option(
+    "--method",
+    type=click.Choice(METHODS),
+    default="exact",
+    show_default=True,
+    help="exact real series, or eq. (3) literally (paper).",
+)
+@click.option("--lanczos", is_flag=True, help="Apply Lanczos σ smoothing (discontinuous shapes).")
+@click.option("--scale", type=float, default=1.0, show_default=True, help="m per signature unit.")
+@click.option(
+    "--rotation-deg",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="Planar rotation, from north towards east.",
+)
+@click.option(
+    "--tilt-axis", default="1,0,0", show_default=True, metavar="N,E,D", help="3D tilt axis in NED."
+)
+@click.option(
+    "--tilt-angle-deg",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="3D tilt angle about the axis.",
+)
+@click.option(
+    "--reference",
+    "reference_text",
+    metavar="LAT,LON,ALT",
+    default=None,
+    help="Reference point C (deg, deg, m) [default: 0,0,0; GeoJSON: its centroid].",
+)
+@click.option(
+    "-o", "--output", "output", metavar="MISSION.toml", default=None, help="Write the mission file."
+)
+@click.option(
+    "--plot",
+    "plot_file",
+    metavar="FILE.png",
+    default=None,
+    help="Write signature, retrieved shape and spectrum in one figure.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def design_cmd(
+    shape_name: str | None,
+    params: tuple[str, ...],
+    samples_file: str | None,
+    polygon_file: str | None,
+    samples_count: int,
+    harmonics: int | None,
+    threshold: float | None,
+    max_error: float | None,
+    method: str,
+    lanczos: bool,
+    scale: float,
+    rotation_deg: float,
+    tilt_axis: str,
+    tilt_angle_deg: float,
+    reference_text: str | None,
+    output: str | None,
+    plot_file: str | None,
+    as_json: bool,
+) -> None:
+    """Design a shape: sample a signature, keep harmonics, write the mission.
+
+    Built-in shapes: astroid (star; n), peanut (n), shell (offset), pear (offset,
+    amplitude, divisor), square (square_signal; low, high), circle (radius), ellipse
+    (a, b), cardioid (a, k).  Example:
+
+        encircle design --shape pear --scale 20 --reference 49.44,1.09,60 -o pear.toml
+    """
+    sources = [s for s in (shape_name, samples_file, polygon_file) if s is not None]
+    if len(sources) != 1:
+        raise click.UsageError("give exactly one source: --shape, --samples or --polygon")
+    if params and shape_name is None:
+        raise click.UsageError("--param only applies to --shape")
+    if threshold is not None and max_error is not None:
+        raise click.UsageError("--threshold and --max-error are exclusive")
+    for name, value in (
+        ("--scale", scale),
+        ("--rotation-deg", rotation_deg),
+        ("--tilt-angle-deg", tilt_angle_deg),
+    ):
+        if not math.isfinite(value):
+            raise click.BadParameter(f"{name} must be finite")
+    if harmonics is not None and harmonics < 1:
+        raise click.BadParameter(f"--harmonics must be >= 1, got {harmonics}")
+    axis = parse_floats(tilt_axis, 3, "--tilt-axis")
+    reference = None
+    if reference_text is not None:
+        lat, lon, alt = parse_floats(reference_text, 3, "--reference")
+        reference = Reference(lat, lon, alt)
+    pose = Pose(
+        scale=scale,
+        rotation_rad=math.radians(rotation_deg),
+        tilt_axis=(axis[0], axis[1], axis[2]),
+        tilt_angle_rad=math.radians(tilt_angle_deg),
+    )
+
+    source: dict[str, Any]
+    signature: SampledSignature
+    if shape_name is not None:
+        canon = canonical_name(shape_name)
+        merged = resolve_params(canon, _parse_params(params))
+        signature = from_builtin(canon, merged, samples_count)
+        source = {"kind": "builtin", "name": canon, "params": merged}
+        describe = (
+            f"built-in shape {canon!r} (" + ", ".join(f"{k}={v:g}" for k, v in merged.items()) + ")"
+        )
+    elif samples_file is not None:
+        text, digest = _read_text(samples_file, "samples file")
+        signature = parse_samples_csv(text, samples_file, samples_count)
+        source = {
+            "kind": "samples",
+            "file": samples_file,
+            "sha256": digest,
+            "rows": int(signature.sample_beta.size),
+            "resampled": signature.resampled,
+        }
+        describe = f"{signature.sample_beta.size} samples from {samples_file}" + (
+            " (resampled: non-uniform angles)" if signature.resampled else ""
+        )
+    else:
+        assert polygon_file is not None
+        text, digest = _read_text(polygon_file, "polygon file")
+        poly = parse_polygon(text, polygon_file, reference)
+        if poly.reference is not None and reference is None:
+            reference = poly.reference
+        signature = polygon_signature(poly.north_m, poly.east_m, samples_count, polygon_file)
+        source = {
+            "kind": "polygon",
+            "file": polygon_file,
+            "sha256": digest,
+            "vertices": int(poly.north_m.size),
+            "geodetic": poly.reference is not None,
+        }
+        describe = f"polygon of {poly.north_m.size} vertices from {polygon_file}"
+    source.update({"samples": signature.sample_count, "method": method, "lanczos": lanczos})
+    for key, val in (("harmonics", harmonics), ("threshold", threshold), ("max_error", max_error)):
+        if val is not None:
+            source[key] = val
+
+    result = design_shape(
+        signature,
+        harmonics=harmonics,
+        threshold=threshold,
+        max_error=max_error,
+        method=method,
+        smooth=lanczos,
+        pose=pose,
+    )
+    mission = Mission(reference or _DEFAULT_REFERENCE, result.shape, source)
+    mission_text = dumps_mission(mission) if output else None
+    png = None
+    if plot_file:
+        from encircle.viz.shapes import figure_png, plot_design
+
+        png = figure_png(plot_design(result, title=describe))
+    # everything computed: only now write (each atomically)
+    if png is not None and plot_file:
+        atomic_write_bytes(plot_file, png)
+    if mission_text is not None and output:
+        atomic_write_text(output, mission_text)
+
+    err = _metres(result)
+    if as_json:
+        print_json(
+            {
+                "harmonics_kept": len(result.shape.harmonics),
+                "error": err,
+                "method": method,
+                "samples": signature.sample_count,
+                "harmonic_index": result.shape.harmonics.index,
+                "mission": output,
+                "plot": plot_file,
+            }
+        )
+        return
+    _print_design(result, describe, mission, err, output, plot_file)
+
+
+def _metres(result: Design) -> dict[str, float]:
+    """The six metrics with absolute errors in metres (scale applied)."""
+    s = result.shape.pose.scale
+    e = result.error
+    return {
+        "abs_mean": e.abs_mean * s,
+        "abs_max": e.abs_max * s,
+        "abs_var": e.abs_var * s * s,
+        "rel_mean": e.rel_mean,
+        "rel_max": e.rel_max,
+        "rel_var": e.rel_var,
+    }
+
+
+def _print_design(
+    result: Design,
+    describe: str,
+    mission: Mission,
+    err: dict[str, float],
+    output: str | None,
+    plot_file: str | None,
+) -> None:
+    h = result.shape.harmonics
+    p = result.shape.pose
+    idx = ", ".join(str(int(n)) for n in h.index[:12]) + (" ..." if len(h) > 12 else "")
+    ref = mission.reference
+    lines = [
+        f"source      {describe}",
+        f"grid        {result.signature.sample_count} bearings; errors measured at "
+        f"{result.signature.sample_beta.size} sample angles",
+        f"harmonics   {len(h)} kept of {len(result.spectrum)} (n = {idx})",
+        f"method      {result.shape.method}",
+        f"pose        scale {p.scale:g} m, rotation {math.degrees(p.rotation_rad):g} deg, "
+        f"tilt {math.degrees(p.tilt_angle_rad):g} deg about "
+        f"({', '.join(f'{v:g}' for v in p.tilt_axis)}) NED",
+        f"reference   lat {ref.lat_deg:.7f} deg, lon {ref.lon_deg:.7f} deg, alt {ref.alt_m:g} m",
+        "",
+        _table(
+            [
+                ["absolute (m)", _g(err["abs_mean"]), _g(err["abs_max"]), _g(err["abs_var"])],
+                ["relative", _g(err["rel_mean"]), _g(err["rel_max"]), _g(err["rel_var"])],
+            ],
+            ["error", "mean", "max", "variance"],
+        ),
+        f"mean relative error: {100 * err['rel_mean']:.4g} %",
+    ]
+    if output:
+        lines.append(f"mission written to {output}")
+    if plot_file:
+        lines.append(f"plot written to {plot_file}")
+    click.echo("\n".join(lines))
+
+
+@click.command("targets")
+@click.argument("mission_file", metavar="MISSION")
+@click.option("--drones", type=int, required=True, help="Fleet size N (slots 0..N-1).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def targets_cmd(mission_file: str, drones: int, as_json: bool) -> None:
+    """Where each slot's drone goes: bearing 2πk/N, target M relative to C, lat/lon/alt."""
+    if drones < 1:
+        raise click.BadParameter(f"--drones must be >= 1, got {drones}")
+    mission = load_mission(mission_file)
+    targets = compute_targets(mission, drones)
+    if as_json:
+        print_json({"targets": targets})
+        return
+    rows = [
+        [
+            str(t["slot"]),
+            f"{t['beta_deg']:.2f}",
+            f"{t['north_m']:.3f}",
+            f"{t['east_m']:.3f}",
+            f"{t['down_m']:.3f}",
+            f"{t['distance_m']:.3f}",
+            f"{t['gamma_deg']:.3f}",
+            f"{t['lat']:.8f}",
+            f"{t['lon']:.8f}",
+            f"{t['alt_m']:.3f}",
+        ]
+        for t in targets
+    ]
+    click.echo(
+        _table(
+            rows,
+            [
+                "slot",
+                "beta_deg",
+                "north_m",
+                "east_m",
+                "down_m",
+                "distance_m",
+                "gamma_deg",
+                "lat",
+                "lon",
+                "alt_m",
+            ],
+        )
+    )
+
+
+def compute_targets(mission: Mission, drones: int) -> list[dict[str, Any]]:
+    """Target of each slot k = 0..N-1 (see ``encircle targets``)."""
+    beta = slot_bearings(drones)
+    pts = mission.shape.points_ned(beta)
+    dist = np.linalg.norm(pts, axis=1)
+    gamma = mission.shape.gamma(beta)
+    lat, lon, alt = ned_to_geodetic(pts, mission.reference)
+    return [
+        {
+            "slot": k,
+            "beta_deg": math.degrees(float(beta[k])),
+            "north_m": float(pts[k, 0]),
+            "east_m": float(pts[k, 1]),
+            "down_m": float(pts[k, 2]),
+            "distance_m": float(dist[k]),
+            "gamma_deg": math.degrees(float(gamma[k])) + 0.0,
+            "lat": float(lat[k]),
+            "lon": float(lon[k]),
+            "alt_m": float(alt[k]),
+        }
+        for k in range(drones)
+    ]
+
+
+@click.command("shapes")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@click.option(
+    "--out",
+    "out_dir",
+    default=None,
+    metavar="DIR",
+    help="Write tables (JSON) and Figs. 12, 13, A3, 14 (PNG) to DIR.",
+)
+def reproduce_shapes_cmd(as_json: bool, out_dir: str | None) -> None:
+    """Tables A1, A2, A3 and 1 with both methods beside the published numbers."""
+    from encircle.reproduce.shapes import reproduce_shapes, write_figures
+
+    result = reproduce_shapes()
+    written: list[str] = []
+    if out_dir is not None:
+        import json
+
+        with staged_output_dir(out_dir) as stage:
+            atomic_write_text(stage / "shapes_tables.json", json.dumps(result, indent=2) + "\n")
+            names = [p.name for p in write_figures(result, stage)]
+        written = [str(Path(out_dir) / n) for n in ["shapes_tables.json", *names]]
+    if as_json:
+        print_json({**result, "written": written})
+        return
+    click.echo(_format_reproduction(result))
+    for w in written:
+        click.echo(f"written {w}")
+
+
+def _format_reproduction(result: dict[str, Any]) -> str:
+    out: list[str] = []
+    out.append(
+        "Table A3 — mean relative error (%) by number of harmonics "
+        "(published | method=paper | exact | exact+Lanczos)"
+    )
+    shapes = list(dict.fromkeys(r["shape"] for r in result["table_A3"]))
+    counts = list(dict.fromkeys(r["harmonics"] for r in result["table_A3"]))
+    by = {(r["harmonics"], r["shape"]): r for r in result["table_A3"]}
+    rows = []
+    for h in counts:
+        row = [str(h)]
+        for s in shapes:
+            r = by[(h, s)]
+            row.append(
+                f"{r['paper_percent']:.2f} | {r['paper_method_percent']:.2f} | "
+                f"{r['exact_percent']:.3g} | {r['exact_lanczos_percent']:.3g}"
+            )
+        rows.append(row)
+    out.append(_table(rows, ["harm.", *shapes]))
+    out.append("")
+    out.append(
+        "Table 1 — harmonics with cosine amplitude < 1e-3 dropped (unit scale), "
+        "method=paper vs published"
+    )
+    rows = [
+        [
+            r["shape"],
+            str(r["paper_harmonics_kept"]),
+            str(r["harmonics_kept"]),
+            _g(r["paper_rel_mean"]),
+            _g(r["paper_method_rel_mean"]),
+            _g(r["paper_rel_max"]),
+            _g(r["paper_method_rel_max"]),
+            _g(r["paper_rel_var"]),
+            _g(r["paper_method_rel_ms"]),
+            f"{r['exact_percent']:.3g}",
+        ]
+        for r in result["table_1"]
+    ]
+    out.append(
+        _table(
+            rows,
+            [
+                "shape",
+                "kept(pub)",
+                "kept",
+                "mean(pub)",
+                "mean",
+                "max(pub)",
+                "max",
+                "var(pub)",
+                "mean sq.",
+                "exact %",
+            ],
+        )
+    )
+    for key, title in (
+        ("table_A1", "Table A1 — peanut n + |cos β|"),
+        ("table_A2", "Table A2 — astroid (|cos|^n + |sin|^n)^(-1/n)"),
+    ):
+        out.append("")
+        out.append(
+            f"{title}: published vs method=paper (abs. in m at scale 20; "
+            "'mean sq.' = mean(rel²), which is what the paper's 'Var.' matches)"
+        )
+        rows = [
+            [
+                f"{r['coeff']:g}",
+                _g(r["paper_abs_mean"]),
+                _g(r["paper_method_abs_mean"]),
+                _g(r["paper_abs_max"]),
+                _g(r["paper_method_abs_max"]),
+                _g(r["paper_rel_mean"]),
+                _g(r["paper_method_rel_mean"]),
+                _g(r["paper_rel_max"]),
+                _g(r["paper_method_rel_max"]),
+                _g(r["paper_rel_var"]),
+                _g(r["paper_method_rel_ms"]),
+                f"{r['paper_percent']:.2f}",
+                f"{r['paper_method_percent']:.2f}",
+                f"{r['exact_percent']:.3g}",
+            ]
+            for r in result[key]
+        ]
+        out.append(
+            _table(
+                rows,
+                [
+                    "n",
+                    "abs.mean(pub)",
+                    "abs.mean",
+                    "abs.max(pub)",
+                    "abs.max",
+                    "rel.mean(pub)",
+                    "rel.mean",
+                    "rel.max(pub)",
+                    "rel.max",
+                    "var(pub)",
+                    "mean sq.",
+                    "%(pub)",
+                    "%",
+                    "exact %",
+                ],
+            )
+        )
+    return "\n".join(out)
 
 
 def register(main: click.Group, reproduce: click.Group) -> None:
-    """Add this module's commands to main and reproduce."""
+    """Add ``design`` and ``targets`` to main and ``shapes`` to reproduce."""
+    main.add_command(design_cmd)
+    main.add_command(targets_cmd)
+    reproduce.add_command(reproduce_shapes_cmd)
+
+
+__all__ = ["compute_targets", "register"]
