@@ -17,6 +17,7 @@ no randomness.  Typical use for N drones::
 from encircle.control.avoidance import (
     candidate_pairs,
     obstacle_repulsion,
+    pair_offsets,
     pair_thresholds,
     repulsion_from_neighbours,
     repulsion_speed,
@@ -61,6 +62,7 @@ __all__ = [
     "candidate_pairs",
     "in_linear_region",
     "obstacle_repulsion",
+    "pair_offsets",
     "pair_thresholds",
     "polar_errors",
     "position_step",

@@ -78,7 +78,8 @@ def pair_thresholds(
     if targets_ned is None or not config.target_aware or len(pairs) == 0:
         return full
     t = np.asarray(targets_ned, dtype=np.float64)
-    gap = np.linalg.norm(t[pairs[:, 0]] - t[pairs[:, 1]], axis=1)
+    diff = t[pairs[:, 0]] - t[pairs[:, 1]]
+    gap = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     lower = min(config.min_threshold_m, config.threshold_m)
     return np.asarray(np.clip(config.target_fraction * gap, lower, config.threshold_m))
 
@@ -143,18 +144,75 @@ def repulsion_velocity(
     if pairs is None:
         pairs = candidate_pairs(p, cfg.threshold_m, cfg)
     if len(pairs):
-        i, j = pairs[:, 0], pairs[:, 1]
-        offset = p[j] - p[i]
-        dist = np.linalg.norm(offset, axis=1)
-        thr = pair_thresholds(pairs, targets_ned, cfg)
-        near = dist < thr
-        if np.any(near):
-            i, j, offset, dist, thr = i[near], j[near], offset[near], dist[near], thr[near]
-            v = _pair_vectors(offset, dist, thr, cfg)
-            np.add.at(out, i, v)
-            np.add.at(out, j, -v)
+        out += _fleet_pairs(p, np.asarray(pairs, dtype=np.int64), targets_ned, cfg)
     if obstacles_ned is not None and len(obstacles_ned):
         out += obstacle_repulsion(p, obstacles_ned, obstacle_radii_m, cfg)
+    return out
+
+
+def pair_offsets(
+    columns: tuple[FloatArray, FloatArray, FloatArray], i: IntArray, j: IntArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``p_j - p_i`` per axis and the distance for pairs (i, j), from per-axis columns.
+
+    ``np.take`` on contiguous 1-D columns is an order of magnitude faster than fancy
+    indexing of (N, 3) rows for 10⁵ pairs, hence this layout.
+    """
+    dx = np.take(columns[0], j) - np.take(columns[0], i)
+    dy = np.take(columns[1], j) - np.take(columns[1], i)
+    dz = np.take(columns[2], j) - np.take(columns[2], i)
+    return dx, dy, dz, np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def _fleet_pairs(
+    p: FloatArray, pairs: IntArray, targets_ned: NDArray[np.float64] | None, cfg: AvoidanceConfig
+) -> FloatArray:
+    """Sum of the pair terms (N, 3) for candidate pairs (P, 2)."""
+    n = len(p)
+    out = np.zeros((n, 3))
+    cols = (
+        np.ascontiguousarray(p[:, 0]),
+        np.ascontiguousarray(p[:, 1]),
+        np.ascontiguousarray(p[:, 2]),
+    )
+    i = np.ascontiguousarray(pairs[:, 0])
+    j = np.ascontiguousarray(pairs[:, 1])
+    dx, dy, dz, dist = pair_offsets(cols, i, j)
+    near = dist < cfg.threshold_m
+    if not np.all(near):
+        idx = np.flatnonzero(near)
+        i, j, dx, dy, dz, dist = (np.take(a, idx) for a in (i, j, dx, dy, dz, dist))
+    if len(i) == 0:
+        return out
+    if targets_ned is not None and cfg.target_aware:
+        t = np.asarray(targets_ned, dtype=np.float64)
+        tcols = tuple(np.ascontiguousarray(t[:, k]) for k in range(3))
+        _, _, _, gap = pair_offsets((tcols[0], tcols[1], tcols[2]), i, j)
+        lower = min(cfg.min_threshold_m, cfg.threshold_m)
+        thr = np.clip(cfg.target_fraction * gap, lower, cfg.threshold_m)
+        inside = dist < thr
+        if not np.all(inside):
+            idx = np.flatnonzero(inside)
+            i, j, dx, dy, dz, dist, thr = (np.take(a, idx) for a in (i, j, dx, dy, dz, dist, thr))
+        if len(i) == 0:
+            return out
+    else:
+        thr = np.full(len(i), cfg.threshold_m)
+    speed = repulsion_speed(dist, thr, cfg.max_repulsion_ms)
+    coincident = dist < 1e-9
+    inv = np.where(coincident, 0.0, speed / np.maximum(dist, 1e-9))
+    vx = -inv * dx
+    vy = -inv * dy
+    vz = -inv * dz * cfg.vertical_weight
+    if np.any(coincident):
+        vx = np.where(coincident, -speed, vx)
+    if cfg.swirl > 0.0:
+        # right of the unit vector u = (ux, uy): (-uy, ux); the term is -swirl·|V|·right
+        vx = vx + cfg.swirl * inv * dy
+        vy = vy - cfg.swirl * inv * dx
+    for axis, v in enumerate((vx, vy, vz)):
+        out[:, axis] += np.bincount(i, weights=v, minlength=n)
+        out[:, axis] -= np.bincount(j, weights=v, minlength=n)
     return out
 
 

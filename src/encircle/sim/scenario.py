@@ -1,0 +1,734 @@
+"""Scenario files (TOML) for the multi-drone world: parse, validate, write back.
+
+A scenario names a shape (a built-in signature with parameters, or a samples file
+relative to the scenario file), its pose, the reference point C, the fleet and how it
+takes off, the network, avoidance, weather and GPS, timed events and the run settings.
+Every key is checked: an unknown key or a bad value raises :class:`ScenarioError` naming
+the file, the table and the key.  ``docs/flight.md`` lists every key with its default.
+
+Frames: positions in a scenario are metres NED relative to C (``[north, east]`` or
+``[north, east, down]``); angles are degrees at this edge only (names ending ``_deg``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from encircle.control.config import AvoidanceConfig
+from encircle.errors import EncircleError, ScenarioError
+from encircle.geo import Reference
+from encircle.shapes import Pose, Shape, builtin, from_samples
+from encircle.vehicle.model import GpsConfig, WindConfig
+
+TAKEOFF_PATTERNS = ("line", "grid", "random", "explicit")
+EVENT_KINDS = ("leave", "join", "obstacle", "pose", "follow")
+
+
+@dataclass(frozen=True)
+class ShapeSpec:
+    """Where the shape comes from: ``kind`` (built-in) + ``params``, or ``samples`` (a file).
+
+    ``harmonics`` keeps the lowest harmonics; ``threshold`` instead drops harmonics whose
+    magnitude (unit scale) is below it (Table 1 of the paper uses 1e-3).  ``samples`` is
+    resolved relative to the scenario file and stored as given.
+    """
+
+    kind: str | None = "pear"
+    params: Mapping[str, float] = field(default_factory=dict)
+    samples: str | None = None
+    harmonics: int | None = None
+    threshold: float | None = None
+    scale_m: float = 20.0
+    rotation_deg: float = 0.0
+    tilt_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    tilt_angle_deg: float = 0.0
+
+    @property
+    def pose(self) -> Pose:
+        """The pose (scale, rotation, tilt) in SI units."""
+        return Pose(
+            scale=self.scale_m,
+            rotation_rad=math.radians(self.rotation_deg),
+            tilt_axis=self.tilt_axis,
+            tilt_angle_rad=math.radians(self.tilt_angle_deg),
+        )
+
+
+@dataclass(frozen=True)
+class FleetSpec:
+    """The initial fleet: ``drones`` taking off in a ``takeoff`` pattern.
+
+    ``spacing_m``: distance between neighbours on the ground; ``origin_m``: centre of the
+    pattern (north, east) relative to C; ``ground_below_m``: the ground is this far below C
+    (the formation flies at C's altitude); ``positions_m``: (north, east) per drone for
+    ``takeoff = "explicit"``; ``protocol``: the allocation protocol (None: the default).
+    """
+
+    drones: int = 20
+    takeoff: str = "line"
+    spacing_m: float = 3.0
+    origin_m: tuple[float, float] = (0.0, 0.0)
+    ground_below_m: float = 20.0
+    positions_m: tuple[tuple[float, float], ...] = ()
+    protocol: str | None = None
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """The broadcast medium: loss probability, delay range (ms), duplication, reordering."""
+
+    loss: float = 0.0
+    delay_ms: tuple[float, float] = (1.0, 20.0)
+    duplicate: float = 0.0
+    reorder: bool = False
+
+
+@dataclass(frozen=True)
+class Event:
+    """A timed event at ``t_s`` seconds.
+
+    ``kind`` is one of ``leave`` (``count`` drones, ``silent`` for a crash without LEAVE,
+    optional explicit ``drones`` ids), ``join`` (``count`` new drones from the ground),
+    ``obstacle`` (``position_m`` (3,) NED, ``radius_m``), ``pose`` (a new ``pose`` and/or
+    ``reference`` broadcast to the fleet) or ``follow`` (drone ``drone`` advances its
+    bearing at ``rate_deg_s``, Figs. 17–19).
+    """
+
+    t_s: float
+    kind: str
+    count: int = 0
+    silent: bool = False
+    drones: tuple[int, ...] = ()
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    radius_m: float = 0.0
+    pose: Pose | None = None
+    reference: Reference | None = None
+    drone: int = 0
+    rate_deg_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Run settings: duration and step (s), seed, log rate (Hz), formation tolerance (m)."""
+
+    duration_s: float = 180.0
+    dt_s: float = 0.02
+    seed: int = 1
+    log_rate_hz: float = 10.0
+    formation_tolerance_m: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario; ``shape`` is built from ``shape_spec`` at load time."""
+
+    shape_spec: ShapeSpec
+    shape: Shape
+    reference: Reference
+    fleet: FleetSpec
+    network: NetworkSpec
+    avoidance: AvoidanceConfig
+    wind: WindConfig
+    gps: GpsConfig
+    events: tuple[Event, ...]
+    run: RunSpec
+    base_dir: Path = field(default=Path("."), compare=False)
+    name: str = field(default="scenario", compare=False)
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+class _Reader:
+    """Typed access to one TOML table with error messages naming file, table and key."""
+
+    def __init__(self, table: Mapping[str, Any], where: str, origin: str) -> None:
+        if not isinstance(table, Mapping):
+            raise ScenarioError(f"{origin}: [{where}] must be a table")
+        self.table = table
+        self.where = where
+        self.origin = origin
+        self.used: set[str] = set()
+
+    def fail(self, key: str, what: str) -> ScenarioError:
+        return ScenarioError(f"{self.origin}: [{self.where}] {key}: {what}")
+
+    def has(self, key: str) -> bool:
+        return key in self.table
+
+    def raw(self, key: str) -> Any:
+        self.used.add(key)
+        return self.table[key]
+
+    def number(
+        self,
+        key: str,
+        default: float,
+        *,
+        low: float | None = None,
+        high: float | None = None,
+        strict_low: bool = False,
+    ) -> float:
+        if key not in self.table:
+            return default
+        value = self.raw(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, f"must be a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise self.fail(key, f"must be finite, got {value!r}")
+        if low is not None and (v < low or (strict_low and v <= low)):
+            sign = ">" if strict_low else ">="
+            raise self.fail(key, f"must be {sign} {low:g}, got {value!r}")
+        if high is not None and v > high:
+            raise self.fail(key, f"must be <= {high:g}, got {value!r}")
+        return v
+
+    def integer(self, key: str, default: int, *, low: int | None = None) -> int:
+        if key not in self.table:
+            return default
+        value = self.raw(key)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, f"must be an integer, got {value!r}")
+        if low is not None and value < low:
+            raise self.fail(key, f"must be >= {low}, got {value!r}")
+        return int(value)
+
+    def boolean(self, key: str, default: bool) -> bool:
+        if key not in self.table:
+            return default
+        value = self.raw(key)
+        if not isinstance(value, bool):
+            raise self.fail(key, f"must be true or false, got {value!r}")
+        return value
+
+    def string(
+        self, key: str, default: str | None, choices: Sequence[str] | None = None
+    ) -> str | None:
+        if key not in self.table:
+            return default
+        value = self.raw(key)
+        if not isinstance(value, str) or not value:
+            raise self.fail(key, f"must be a non-empty string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def vector(self, key: str, default: tuple[float, ...], length: int) -> tuple[float, ...]:
+        if key not in self.table:
+            return default
+        value = self.raw(key)
+        if not isinstance(value, list) or len(value) != length:
+            raise self.fail(key, f"must be a list of {length} numbers, got {value!r}")
+        out = []
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise self.fail(key, f"must be a list of {length} finite numbers, got {value!r}")
+            out.append(float(v))
+        return tuple(out)
+
+    def table_of(self, key: str) -> _Reader:
+        return _Reader(self.raw(key), f"{self.where}.{key}", self.origin)
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.table) - self.used)
+        if unknown:
+            raise self.fail(unknown[0], "unknown key")
+
+
+def _section(doc: Mapping[str, Any], name: str, origin: str) -> _Reader:
+    table = doc.get(name, {})
+    return _Reader(table, name, origin)
+
+
+def _parse_shape(r: _Reader) -> ShapeSpec:
+    kind = r.string("kind", None)
+    samples = r.string("samples", None)
+    if kind is not None and samples is not None:
+        raise r.fail("samples", "give either kind or samples, not both")
+    if kind is None and samples is None:
+        kind = "pear"
+    params: dict[str, float] = {}
+    if r.has("params"):
+        pr = r.table_of("params")
+        for key in list(pr.table):
+            params[key] = pr.number(key, 0.0)
+        pr.finish()
+        if samples is not None:
+            raise r.fail("params", "only applies to a built-in kind")
+    harmonics = r.integer("harmonics", 0, low=1) if r.has("harmonics") else None
+    threshold = r.number("threshold", 0.0, low=0.0, strict_low=True) if r.has("threshold") else None
+    if harmonics is not None and threshold is not None:
+        raise r.fail("threshold", "give either harmonics or threshold, not both")
+    scale = r.number("scale_m", 20.0, low=0.0, strict_low=True)
+    rotation = r.number("rotation_deg", 0.0)
+    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    angle = 0.0
+    if r.has("tilt"):
+        tr = r.table_of("tilt")
+        ax = tr.vector("axis", (1.0, 0.0, 0.0), 3)
+        axis = (ax[0], ax[1], ax[2])
+        if math.hypot(*axis) < 1e-12:
+            raise tr.fail("axis", "must not be the zero vector")
+        angle = tr.number("angle_deg", 0.0)
+        tr.finish()
+    r.finish()
+    return ShapeSpec(kind, params, samples, harmonics, threshold, scale, rotation, axis, angle)
+
+
+def read_samples_file(path: Path) -> np.ndarray:
+    """Read a samples file: one distance per line, or ``beta,distance`` CSV rows.
+
+    Blank lines and lines starting with ``#`` are skipped, as is a header row.  With two
+    columns the rows are sorted by β and must be uniform; the distances are returned.
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read samples file ({exc.strerror})") from None
+    rows: list[list[float]] = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = [p.strip() for p in s.replace(";", ",").split(",") if p.strip()]
+        try:
+            rows.append([float(p) for p in parts])
+        except ValueError:
+            if not rows:
+                continue  # a header row
+            raise ScenarioError(f"{path}: line {lineno}: not a number: {s!r}") from None
+    if len(rows) < 8:
+        raise ScenarioError(f"{path}: needs at least 8 samples, found {len(rows)}")
+    widths = {len(r) for r in rows}
+    if len(widths) != 1 or widths.pop() not in (1, 2):
+        raise ScenarioError(f"{path}: every row must be 'distance' or 'beta,distance'")
+    data = np.array(rows, dtype=np.float64)
+    d = data[:, -1]
+    if data.shape[1] == 2:
+        d = d[np.argsort(data[:, 0])]
+    if not np.all(np.isfinite(d)) or np.any(d <= 0.0):
+        raise ScenarioError(f"{path}: distances must be finite and > 0")
+    return d
+
+
+def build_shape(spec: ShapeSpec, base_dir: Path, origin: str) -> Shape:
+    """Build the :class:`Shape` of a spec (samples resolved relative to ``base_dir``)."""
+    try:
+        if spec.samples is not None:
+            path = Path(spec.samples)
+            if not path.is_absolute():
+                path = base_dir / path
+            d = read_samples_file(path)
+            count = spec.harmonics
+            if spec.threshold is not None:
+                count = None
+            shape = from_samples(d, harmonics=count, pose=spec.pose)
+        else:
+            assert spec.kind is not None
+            shape = builtin(
+                spec.kind,
+                dict(spec.params) or None,
+                harmonics=None if spec.threshold is not None else spec.harmonics,
+                pose=spec.pose,
+            )
+        if spec.threshold is not None:
+            h = shape.harmonics
+            keep = np.asarray(h.magnitude) >= spec.threshold
+            if not np.any(keep):
+                raise ScenarioError(
+                    f"{origin}: [shape] threshold: removes every harmonic ({spec.threshold:g})"
+                )
+            shape = Shape(h.select(keep), shape.pose, shape.method)
+    except ScenarioError:
+        raise
+    except EncircleError as exc:
+        raise ScenarioError(f"{origin}: [shape]: {exc}") from None
+    return shape
+
+
+def _parse_fleet(r: _Reader) -> FleetSpec:
+    drones = r.integer("drones", 20, low=1)
+    takeoff = r.string("takeoff", "line", TAKEOFF_PATTERNS)
+    assert takeoff is not None
+    spacing = r.number("spacing_m", 3.0, low=0.0, strict_low=True)
+    origin = r.vector("origin_m", (0.0, 0.0), 2)
+    ground = r.number("ground_below_m", 20.0, low=0.0)
+    positions: tuple[tuple[float, float], ...] = ()
+    if r.has("positions_m"):
+        raw = r.raw("positions_m")
+        if not isinstance(raw, list) or not all(
+            isinstance(p, list)
+            and len(p) == 2
+            and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in p
+            )
+            for p in raw
+        ):
+            raise r.fail("positions_m", "must be a list of [north, east] pairs of numbers")
+        positions = tuple((float(p[0]), float(p[1])) for p in raw)
+    if takeoff == "explicit":
+        if not positions:
+            raise r.fail("positions_m", 'is required with takeoff = "explicit"')
+        if r.has("drones") and drones != len(positions):
+            raise r.fail("drones", f"is {drones} but positions_m lists {len(positions)} drones")
+        drones = len(positions)
+    elif positions:
+        raise r.fail("positions_m", 'only applies to takeoff = "explicit"')
+    protocol = r.string("protocol", None)
+    if protocol is not None:
+        try:
+            from encircle.protocol import PROTOCOLS
+        except ImportError:  # pragma: no cover - the protocol package ships with encircle
+            PROTOCOLS = ()
+        if PROTOCOLS and protocol not in PROTOCOLS:
+            raise r.fail(
+                "protocol",
+                f"unknown protocol {protocol!r}; use one of {', '.join(sorted(PROTOCOLS))}",
+            )
+    r.finish()
+    return FleetSpec(drones, takeoff, spacing, (origin[0], origin[1]), ground, positions, protocol)
+
+
+def _parse_network(r: _Reader) -> NetworkSpec:
+    loss = r.number("loss", 0.0, low=0.0, high=0.95)
+    delay = r.vector("delay_ms", (1.0, 20.0), 2)
+    if delay[0] < 0.0 or delay[1] < delay[0]:
+        raise r.fail("delay_ms", f"must be [low, high] with 0 <= low <= high, got {list(delay)}")
+    dup = r.number("duplicate", 0.0, low=0.0, high=0.95)
+    reorder = r.boolean("reorder", False)
+    r.finish()
+    return NetworkSpec(loss, (delay[0], delay[1]), dup, reorder)
+
+
+def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
+    d = AvoidanceConfig()
+    thr = r.number("threshold_m", d.threshold_m, low=0.0, strict_low=True)
+    safety = r.number("safety_radius_m", d.safety_radius_m, low=0.0)
+    if safety >= thr:
+        raise r.fail("safety_radius_m", f"must be below threshold_m ({thr:g}), got {safety:g}")
+    vmax = r.number("max_speed_ms", d.max_repulsion_ms, low=0.0, strict_low=True)
+    swirl = r.number("swirl", d.swirl, low=0.0, high=2.0)
+    aware = r.boolean("target_aware", d.target_aware)
+    min_thr = r.number("min_threshold_m", min(d.min_threshold_m, thr), low=0.0, strict_low=True)
+    r.finish()
+    return AvoidanceConfig(
+        threshold_m=thr,
+        safety_radius_m=safety,
+        max_repulsion_ms=vmax,
+        swirl=swirl,
+        target_aware=aware,
+        min_threshold_m=min(min_thr, thr),
+    )
+
+
+def _parse_wind(r: _Reader) -> WindConfig:
+    mean = r.vector("mean_ms", (0.0, 0.0), 2)
+    gust = r.number("gust_std_ms", 0.0, low=0.0, high=20.0)
+    tau = r.number("gust_tau_s", 2.0, low=0.0, strict_low=True)
+    r.finish()
+    return WindConfig(mean_ned=(mean[0], mean[1], 0.0), gust_std_ms=gust, gust_tau_s=tau)
+
+
+def _parse_gps(r: _Reader) -> GpsConfig:
+    d = GpsConfig()
+    rate = r.number("rate_hz", d.rate_hz, low=0.0, strict_low=True, high=100.0)
+    noise = r.number("noise_m", d.noise_horizontal_m, low=0.0, high=50.0)
+    noise_v = r.number("noise_vertical_m", d.noise_vertical_m, low=0.0, high=50.0)
+    bias = r.number("bias_m", d.bias_std_m, low=0.0, high=50.0)
+    r.finish()
+    return GpsConfig(
+        rate_hz=rate, noise_horizontal_m=noise, noise_vertical_m=noise_v, bias_std_m=bias
+    )
+
+
+def _parse_reference(r: _Reader) -> Reference:
+    lat = r.number("lat", 49.443, low=-90.0, high=90.0)
+    lon = r.number("lon", 1.099, low=-180.0, high=180.0)
+    alt = r.number("alt_m", 60.0)
+    r.finish()
+    return Reference(lat, lon, alt)
+
+
+def _parse_pose_table(r: _Reader, base: ShapeSpec) -> Pose:
+    scale = r.number("scale_m", base.scale_m, low=0.0, strict_low=True)
+    rot = r.number("rotation_deg", base.rotation_deg)
+    axis = base.tilt_axis
+    angle = base.tilt_angle_deg
+    if r.has("tilt"):
+        tr = r.table_of("tilt")
+        ax = tr.vector("axis", axis, 3)
+        axis = (ax[0], ax[1], ax[2])
+        if math.hypot(*axis) < 1e-12:
+            raise tr.fail("axis", "must not be the zero vector")
+        angle = tr.number("angle_deg", angle)
+        tr.finish()
+    r.finish()
+    return Pose(scale, math.radians(rot), axis, math.radians(angle))
+
+
+def _parse_event(r: _Reader, base: ShapeSpec, duration: float) -> Event:
+    if not r.has("t_s"):
+        raise r.fail("t_s", "is required")
+    t = r.number("t_s", 0.0, low=0.0)
+    kinds = [k for k in EVENT_KINDS if r.has(k)]
+    if len(kinds) != 1:
+        raise r.fail("t_s", f"an event needs exactly one of {', '.join(EVENT_KINDS)}")
+    kind = kinds[0]
+    if kind == "leave":
+        count = r.integer("leave", 0, low=1)
+        silent = r.boolean("silent", False)
+        drones: tuple[int, ...] = ()
+        if r.has("drones"):
+            raw = r.raw("drones")
+            if (
+                not isinstance(raw, list)
+                or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in raw)
+                or len(set(raw)) != len(raw)
+                or len(raw) != count
+            ):
+                raise r.fail("drones", f"must list {count} distinct drone ids >= 0")
+            drones = tuple(raw)
+        r.finish()
+        return Event(t, "leave", count=count, silent=silent, drones=drones)
+    if kind == "join":
+        count = r.integer("join", 0, low=1)
+        r.finish()
+        return Event(t, "join", count=count)
+    if kind == "obstacle":
+        ob = r.table_of("obstacle")
+        pos = ob.vector("position_m", (0.0, 0.0, 0.0), 3)
+        radius = ob.number("radius_m", 1.0, low=0.0)
+        ob.finish()
+        r.finish()
+        return Event(t, "obstacle", position_m=(pos[0], pos[1], pos[2]), radius_m=radius)
+    if kind == "pose":
+        pr = r.table_of("pose")
+        ref: Reference | None = None
+        if pr.has("reference"):
+            ref = _parse_reference(pr.table_of("reference"))
+        pose = _parse_pose_table(pr, base)
+        r.finish()
+        return Event(t, "pose", pose=pose, reference=ref)
+    fr = r.table_of("follow")
+    drone = fr.integer("drone", 0, low=0)
+    rate = fr.number("rate_deg_s", 0.5)
+    fr.finish()
+    r.finish()
+    return Event(t, "follow", drone=drone, rate_deg_s=rate)
+
+
+def parse_scenario(
+    doc: Mapping[str, Any], *, origin: str = "scenario", base_dir: Path | None = None
+) -> Scenario:
+    """Validate a parsed TOML document into a :class:`Scenario`.
+
+    ``origin`` names the file in error messages; ``base_dir`` resolves a samples file.
+    Raises :class:`ScenarioError` naming the table and key of the first problem.
+    """
+    if not isinstance(doc, Mapping):
+        raise ScenarioError(f"{origin}: a scenario must be a TOML table")
+    known = ("shape", "reference", "fleet", "network", "avoidance", "wind", "gps", "events", "run")
+    for key in doc:
+        if key not in known:
+            raise ScenarioError(f"{origin}: [{key}]: unknown table (known: {', '.join(known)})")
+    base = base_dir if base_dir is not None else Path(".")
+    shape_spec = _parse_shape(_section(doc, "shape", origin))
+    reference = _parse_reference(_section(doc, "reference", origin))
+    fleet = _parse_fleet(_section(doc, "fleet", origin))
+    network = _parse_network(_section(doc, "network", origin))
+    avoidance = _parse_avoidance(_section(doc, "avoidance", origin))
+    wind = _parse_wind(_section(doc, "wind", origin))
+    gps = _parse_gps(_section(doc, "gps", origin))
+    rr = _section(doc, "run", origin)
+    duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=86400.0)
+    dt = rr.number("dt_s", 0.02, low=0.0, strict_low=True, high=0.1)
+    seed = rr.integer("seed", 1, low=0)
+    log_rate = rr.number("log_rate_hz", 10.0, low=0.0, high=100.0)
+    tol = rr.number("formation_tolerance_m", 1.0, low=0.0, strict_low=True)
+    rr.finish()
+    run = RunSpec(duration, dt, seed, log_rate, tol)
+
+    raw_events = doc.get("events", [])
+    if not isinstance(raw_events, list):
+        raise ScenarioError(f"{origin}: [[events]] must be an array of tables")
+    events = []
+    for k, table in enumerate(raw_events):
+        events.append(
+            _parse_event(_Reader(table, f"events #{k + 1}", origin), shape_spec, duration)
+        )
+    events.sort(key=lambda e: e.t_s)
+    # fleet-size bookkeeping: more leaves than drones is an error
+    present = fleet.drones
+    for k, ev in enumerate(events):
+        if ev.kind == "leave":
+            if ev.count > present:
+                raise ScenarioError(
+                    f"{origin}: [events] leave: {ev.count} drones leave at t_s = {ev.t_s:g} "
+                    f"but only {present} are flying"
+                )
+            present -= ev.count
+        elif ev.kind == "join":
+            present += ev.count
+        elif ev.kind == "follow" and ev.drone >= fleet.drones + sum(
+            e.count for e in events[:k] if e.kind == "join"
+        ):
+            raise ScenarioError(f"{origin}: [events] follow.drone: no drone {ev.drone}")
+    shape = build_shape(shape_spec, base, origin)
+    name = Path(origin).stem if origin != "scenario" else "scenario"
+    return Scenario(
+        shape_spec,
+        shape,
+        reference,
+        fleet,
+        network,
+        avoidance,
+        wind,
+        gps,
+        tuple(events),
+        run,
+        base,
+        name,
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file (errors name the file and the key)."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read scenario ({exc.strerror})") from None
+    try:
+        doc = tomllib.loads(data.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
+    return parse_scenario(doc, origin=str(p), base_dir=p.parent)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _pose_table(pose: Pose) -> dict[str, Any]:
+    return {
+        "scale_m": pose.scale,
+        "rotation_deg": math.degrees(pose.rotation_rad),
+        "tilt": {"axis": list(pose.tilt_axis), "angle_deg": math.degrees(pose.tilt_angle_rad)},
+    }
+
+
+def scenario_to_dict(s: Scenario) -> dict[str, Any]:
+    """The TOML document of a scenario (every key explicit); ``parse_scenario`` inverts it."""
+    sp = s.shape_spec
+    shape: dict[str, Any] = {}
+    if sp.samples is not None:
+        shape["samples"] = sp.samples
+    else:
+        assert sp.kind is not None
+        shape["kind"] = sp.kind
+        if sp.params:
+            shape["params"] = dict(sp.params)
+    if sp.harmonics is not None:
+        shape["harmonics"] = sp.harmonics
+    if sp.threshold is not None:
+        shape["threshold"] = sp.threshold
+    shape.update(
+        scale_m=sp.scale_m,
+        rotation_deg=sp.rotation_deg,
+        tilt={"axis": list(sp.tilt_axis), "angle_deg": sp.tilt_angle_deg},
+    )
+    fleet: dict[str, Any] = {
+        "drones": s.fleet.drones,
+        "takeoff": s.fleet.takeoff,
+        "spacing_m": s.fleet.spacing_m,
+        "origin_m": list(s.fleet.origin_m),
+        "ground_below_m": s.fleet.ground_below_m,
+    }
+    if s.fleet.positions_m:
+        fleet["positions_m"] = [list(p) for p in s.fleet.positions_m]
+    if s.fleet.protocol is not None:
+        fleet["protocol"] = s.fleet.protocol
+    events: list[dict[str, Any]] = []
+    for ev in s.events:
+        e: dict[str, Any] = {"t_s": ev.t_s}
+        if ev.kind == "leave":
+            e["leave"] = ev.count
+            e["silent"] = ev.silent
+            if ev.drones:
+                e["drones"] = list(ev.drones)
+        elif ev.kind == "join":
+            e["join"] = ev.count
+        elif ev.kind == "obstacle":
+            e["obstacle"] = {"position_m": list(ev.position_m), "radius_m": ev.radius_m}
+        elif ev.kind == "pose":
+            assert ev.pose is not None
+            pt = _pose_table(ev.pose)
+            if ev.reference is not None:
+                pt["reference"] = {
+                    "lat": ev.reference.lat_deg,
+                    "lon": ev.reference.lon_deg,
+                    "alt_m": ev.reference.alt_m,
+                }
+            e["pose"] = pt
+        else:
+            e["follow"] = {"drone": ev.drone, "rate_deg_s": ev.rate_deg_s}
+        events.append(e)
+    a = s.avoidance
+    doc: dict[str, Any] = {
+        "shape": shape,
+        "reference": {
+            "lat": s.reference.lat_deg,
+            "lon": s.reference.lon_deg,
+            "alt_m": s.reference.alt_m,
+        },
+        "fleet": fleet,
+        "network": {
+            "loss": s.network.loss,
+            "delay_ms": list(s.network.delay_ms),
+            "duplicate": s.network.duplicate,
+            "reorder": s.network.reorder,
+        },
+        "avoidance": {
+            "threshold_m": a.threshold_m,
+            "safety_radius_m": a.safety_radius_m,
+            "max_speed_ms": a.max_repulsion_ms,
+            "swirl": a.swirl,
+            "target_aware": a.target_aware,
+            "min_threshold_m": a.min_threshold_m,
+        },
+        "wind": {
+            "mean_ms": list(s.wind.mean_ned[:2]),
+            "gust_std_ms": s.wind.gust_std_ms,
+            "gust_tau_s": s.wind.gust_tau_s,
+        },
+        "gps": {
+            "rate_hz": s.gps.rate_hz,
+            "noise_m": s.gps.noise_horizontal_m,
+            "noise_vertical_m": s.gps.noise_vertical_m,
+            "bias_m": s.gps.bias_std_m,
+        },
+        "run": {
+            "duration_s": s.run.duration_s,
+            "dt_s": s.run.dt_s,
+            "seed": s.run.seed,
+            "log_rate_hz": s.run.log_rate_hz,
+            "formation_tolerance_m": s.run.formation_tolerance_m,
+        },
+    }
+    if events:
+        doc["events"] = events
+    return doc
+
+
+def dump_scenario(s: Scenario) -> str:
+    """The scenario as TOML text."""
+    return tomli_w.dumps(scenario_to_dict(s))
