@@ -1,9 +1,420 @@
-"""Commands of this area (registered on the top-level group by ``register``)."""
+"""Runtime commands: ``keygen``, ``agent``, ``vehicle-sim`` and ``fleet``."""
 
 from __future__ import annotations
 
+import json
+import math
+import signal
+from pathlib import Path
+from typing import Any
+
 import click
+
+from encircle.cli._common import parse_floats, print_json
+from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
+
+_GROUP_HELP = f"multicast group ADDR:PORT [default {DEFAULT_GROUP}:{DEFAULT_PORT}]"
+
+
+def _parse_hostport(text: str, what: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise click.BadParameter(f"{what} must be HOST:PORT, got {text!r}")
+    try:
+        value = int(port)
+    except ValueError:
+        raise click.BadParameter(f"{what}: port must be an integer, got {port!r}") from None
+    if not 0 <= value <= 65535:
+        raise click.BadParameter(f"{what}: port {value} is not in 0..65535")
+    return host, value
+
+
+def _group(text: str) -> tuple[str, int]:
+    from encircle.runtime.transport import TransportError, parse_group
+
+    try:
+        return parse_group(text)
+    except TransportError as exc:
+        raise click.BadParameter(str(exc)) from None
+
+
+@click.command("keygen")
+@click.option(
+    "-o",
+    "--output",
+    "output",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="key file to write (mode 0600, written atomically)",
+)
+@click.option("--force", is_flag=True, help="overwrite an existing key file")
+@click.option("--json", "as_json", is_flag=True, help="print a JSON document")
+def keygen_cmd(output: str, force: bool, as_json: bool) -> None:
+    """Generate a fleet key (32 random bytes) for the drones' datagram authentication.
+
+    Copy the same file to every drone (over a secure channel); anyone holding it can
+    speak for the fleet.
+    """
+    from encircle.runtime.security import write_key_file
+
+    if Path(output).exists() and not force:
+        raise click.UsageError(f"{output} exists; pass --force to overwrite it")
+    write_key_file(output)
+    if as_json:
+        print_json({"key_file": output, "bits": 256, "mode": "0600"})
+    else:
+        click.echo(f"wrote fleet key {output} (256 bits, mode 0600)")
+
+
+@click.command("agent")
+@click.option(
+    "--mission",
+    "mission",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="mission file (TOML)",
+)
+@click.option(
+    "--mavlink",
+    "mavlink_url",
+    required=True,
+    help="pymavlink connection string, e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, /dev/ttyACM0",
+)
+@click.option("--baud", default=57600, show_default=True, help="serial baud rate")
+@click.option(
+    "--group",
+    "group",
+    default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
+    show_default=True,
+    help=_GROUP_HELP,
+)
+@click.option(
+    "--interface",
+    default="0.0.0.0",
+    show_default=True,
+    help="IPv4 address of the interface for the multicast group",
+)
+@click.option(
+    "--ttl",
+    default=1,
+    show_default=True,
+    type=click.IntRange(0, 255),
+    help="multicast TTL (0: this host only)",
+)
+@click.option(
+    "--key-file",
+    "key_file",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="fleet key file (encircle keygen)",
+)
+@click.option(
+    "--mavlink-key-file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="MAVLink 2 signing key file (same format); unsigned link if omitted",
+)
+@click.option(
+    "--log",
+    "log_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="JSON-lines log file (appended) [default: stderr]",
+)
+@click.option(
+    "--status-file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="JSON status file, rewritten every second and at exit",
+)
+@click.option("--protocol", default=None, help="allocation protocol [default: the default one]")
+@click.option(
+    "--on-exit",
+    type=click.Choice(["land", "rtl"]),
+    default="land",
+    show_default=True,
+    help="what the drone does when stopped",
+)
+@click.option("--takeoff-m", default=5.0, show_default=True, help="take-off height (m)")
+@click.option("--control-hz", default=10.0, show_default=True, help="setpoint rate (Hz)")
+@click.option("--state-hz", default=10.0, show_default=True, help="state broadcast rate (Hz)")
+@click.option("--seed", type=int, default=None, help="seed of the protocol agent")
+def agent_cmd(
+    mission: str,
+    mavlink_url: str,
+    baud: int,
+    group: str,
+    interface: str,
+    ttl: int,
+    key_file: str,
+    mavlink_key_file: str | None,
+    log_path: str | None,
+    status_file: str | None,
+    protocol: str | None,
+    on_exit: str,
+    takeoff_m: float,
+    control_hz: float,
+    state_hz: float,
+    seed: int | None,
+) -> None:
+    """Fly one drone: join the fleet over signed multicast and drive the autopilot.
+
+    Runs until SIGINT/SIGTERM (then broadcasts LEAVE and lands, or RTL with
+    --on-exit rtl) or until a failsafe ends the flight.  Exit status 0 on a clean stop.
+    """
+    from encircle.mission import load_mission
+    from encircle.runtime.agent import AgentConfig, run_agent
+    from encircle.runtime.security import read_key_file
+    from encircle.runtime.transport import MulticastConfig
+    from encircle.vehicle.mavlink import MavlinkConfig
+
+    load_mission(mission)  # fail early, with the file and field named
+    addr, port = _group(group)
+    if control_hz < 10.0:
+        raise click.BadParameter("--control-hz must be >= 10 (the autopilots need >= 10 Hz)")
+    if state_hz < 5.0:
+        raise click.BadParameter("--state-hz must be >= 5")
+    key = read_key_file(key_file)
+    mkey = read_key_file(mavlink_key_file) if mavlink_key_file else None
+    cfg = AgentConfig(
+        mission_path=mission,
+        mavlink=MavlinkConfig(url=mavlink_url, baud=baud, signing_key=mkey),
+        group=MulticastConfig(group=addr, port=port, interface=interface, ttl=ttl),
+        key=key,
+        protocol=protocol,
+        on_exit=on_exit,
+        takeoff_m=takeoff_m,
+        control_hz=control_hz,
+        state_hz=state_hz,
+        status_path=status_file,
+        log_path=log_path,
+        seed=seed,
+    )
+    code = run_agent(cfg)
+    if code:
+        raise click.exceptions.Exit(code)
+
+
+@click.command("vehicle-sim")
+@click.option(
+    "--autopilot",
+    type=click.Choice(["ardupilot", "px4"]),
+    default="ardupilot",
+    show_default=True,
+    help="which flight stack to imitate",
+)
+@click.option(
+    "--home",
+    default="47.397742,8.545594,488.0",
+    show_default=True,
+    help="LAT,LON,ALT of the take-off point (deg, deg, m AMSL)",
+)
+@click.option(
+    "--target",
+    default="127.0.0.1:14550",
+    show_default=True,
+    help="HOST:PORT the telemetry is sent to (like SITL's --out)",
+)
+@click.option(
+    "--bind",
+    "bind",
+    default="127.0.0.1:0",
+    show_default=True,
+    help="local HOST:PORT to listen on (port 0: any)",
+)
+@click.option(
+    "--sysid", default=1, show_default=True, type=click.IntRange(1, 255), help="MAVLink system id"
+)
+@click.option(
+    "--mavlink-key-file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="MAVLink 2 signing key file; unsigned if omitted",
+)
+@click.option("--seed", default=0, show_default=True, help="GPS noise seed")
+@click.option("--duration-s", type=float, default=None, help="stop after this many seconds")
+@click.option(
+    "--status-file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="JSON file with the true state, written on SIGUSR1 and at exit",
+)
+def vehicle_sim_cmd(
+    autopilot: str,
+    home: str,
+    target: str,
+    bind: str,
+    sysid: int,
+    mavlink_key_file: str | None,
+    seed: int,
+    duration_s: float | None,
+    status_file: str | None,
+) -> None:
+    """Run a simulated MAVLink 2 copter (the flight simulator's quadrotor model).
+
+    It behaves like an ArduPilot SITL (or PX4 SITL) vehicle: sends to --target, answers
+    whoever talks to it, GUIDED/OFFBOARD velocity setpoints, arm, take-off, land, RTL.
+    Stops on SIGINT/SIGTERM.
+    """
+    from encircle._io import atomic_write_text
+    from encircle.runtime.security import read_key_file
+    from encircle.vehicle.mavlink import Autopilot
+    from encircle.vehicle.mavsim import SimCopter, SimCopterConfig
+
+    lat, lon, alt = parse_floats(home, 3, "--home")
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise click.BadParameter(f"--home latitude/longitude out of range: {home!r}")
+    key = read_key_file(mavlink_key_file) if mavlink_key_file else None
+    cfg = SimCopterConfig(
+        autopilot=Autopilot(autopilot),
+        home=(lat, lon, alt),
+        target=_parse_hostport(target, "--target"),
+        bind=_parse_hostport(bind, "--bind"),
+        system_id=sysid,
+        signing_key=key,
+        seed=seed,
+    )
+    copter = SimCopter(cfg)
+    stopping: list[int] = []
+    dump: list[int] = []
+
+    def write_status() -> None:
+        if status_file:
+            atomic_write_text(status_file, json.dumps(copter.status()))
+
+    signal.signal(signal.SIGTERM, lambda s, f: stopping.append(s))
+    signal.signal(signal.SIGINT, lambda s, f: stopping.append(s))
+    signal.signal(signal.SIGUSR1, lambda s, f: dump.append(s))
+
+    def stop() -> bool:
+        if dump:
+            dump.clear()
+            write_status()
+        return bool(stopping)
+
+    try:
+        copter.run(duration_s=duration_s, stop=stop)
+    finally:
+        write_status()
+        copter.close()
+
+
+@click.command("fleet")
+@click.option(
+    "--mission",
+    "mission",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="mission file (TOML)",
+)
+@click.option("--drones", type=click.IntRange(1, 64), required=True, help="fleet size")
+@click.option(
+    "--duration-s",
+    type=float,
+    default=60.0,
+    show_default=True,
+    help="how long to fly before measuring and stopping (s)",
+)
+@click.option(
+    "--until-formed",
+    is_flag=True,
+    help="stop as soon as the formation is reached (at most --duration-s)",
+)
+@click.option(
+    "--group",
+    "group",
+    default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
+    show_default=True,
+    help=_GROUP_HELP,
+)
+@click.option(
+    "--key-file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="fleet key file [default: a freshly generated key]",
+)
+@click.option(
+    "--autopilot",
+    type=click.Choice(["ardupilot", "px4"]),
+    default="ardupilot",
+    show_default=True,
+    help="flavour of the simulated copters",
+)
+@click.option(
+    "--flight-height-m",
+    default=10.0,
+    show_default=True,
+    help="height of the reference point C above the take-off ground (m)",
+)
+@click.option(
+    "--workdir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="keep logs and status files here [default: a temporary directory]",
+)
+@click.option("--json", "as_json", is_flag=True, help="print a JSON document")
+def fleet_cmd(
+    mission: str,
+    drones: int,
+    duration_s: float,
+    until_formed: bool,
+    group: str,
+    key_file: str | None,
+    autopilot: str,
+    flight_height_m: float,
+    workdir: str | None,
+    as_json: bool,
+) -> None:
+    """Fly N simulated copters and N agents, each its own process, on loopback.
+
+    The drones talk only over the signed multicast group (127.0.0.1, TTL 0).  At the end
+    every process is stopped (LEAVE + land, then SIGKILL for stragglers) and the
+    formation is measured on the copters' true positions.
+    """
+    from encircle.mission import load_mission
+    from encircle.runtime.fleet import Fleet, FleetConfig
+
+    load_mission(mission)
+    if not (math.isfinite(duration_s) and 0 < duration_s <= 3600):
+        raise click.BadParameter("--duration-s must be in (0, 3600]")
+    addr, port = _group(group)
+    cfg = FleetConfig(
+        mission_path=mission,
+        drones=drones,
+        group=addr,
+        port=port,
+        key_path=key_file,
+        workdir=workdir,
+        keep_workdir=workdir is not None,
+        autopilot=autopilot,
+        flight_height_m=flight_height_m,
+    )
+    with Fleet(cfg) as fleet:
+        fleet.observe(duration_s, until_formed=until_formed)
+        result = fleet.result()
+    if as_json:
+        print_json(result)
+        return
+    err = result["formation_error_m"]
+    click.echo(
+        f"{result['reached']}/{result['drones']} drones within 1 m of their target; "
+        f"formation error rms {_fmt(err['rms'])} m, max {_fmt(err['max'])} m; "
+        f"min separation {_fmt(result['min_separation_m'])} m"
+    )
+    d = result["datagrams"]
+    click.echo(f"datagrams: sent {d['sent']}, received {d['received']}, rejected {d['rejected']}")
+    if result["formation_time_s"] is not None:
+        click.echo(f"formation first reached after {result['formation_time_s']:.1f} s")
+
+
+def _fmt(value: Any) -> str:
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.2f}"
 
 
 def register(main: click.Group, reproduce: click.Group) -> None:
     """Add this module's commands to main and reproduce."""
+    for cmd in (keygen_cmd, agent_cmd, vehicle_sim_cmd, fleet_cmd):
+        main.add_command(cmd)
+
+
+__all__ = ["register"]
