@@ -1,9 +1,267 @@
-"""Commands of this area (registered on the top-level group by ``register``)."""
+"""Flight commands: ``simulate``, ``demo``, ``bench sim`` and ``reproduce flight``."""
 
 from __future__ import annotations
 
+import json
+import math
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
 import click
+
+from encircle._io import atomic_write_text, staged_output_dir
+from encircle.cli._common import print_json, progress
+
+#: Keys printed by ``simulate --json`` (the issue's contract), in order.
+SUMMARY_KEYS = (
+    "drones_final",
+    "time_to_formation_s",
+    "formation_error_m",
+    "spacing_error_deg",
+    "min_separation_m",
+    "collisions",
+    "messages",
+    "realtime_factor",
+    "slots_distinct",
+)
+
+
+def _fmt(v: Any, unit: str = "", digits: int = 2) -> str:
+    if v is None:
+        return "never"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "n/a"
+        return f"{v:.{digits}f}{unit}"
+    return f"{v}{unit}"
+
+
+def human_summary(summary: dict[str, Any]) -> list[str]:
+    """Readable lines of a run summary."""
+    s = summary
+    lines = [
+        f"drones at the end      {s['drones_final']}  (slots distinct: "
+        f"{'yes' if s['slots_distinct'] else 'NO'})",
+        f"time to formation      {_fmt(s['time_to_formation_s'], ' s', 1)}",
+        f"formation error        RMS {_fmt(s['formation_error_m']['rms'], ' m')}, "
+        f"max {_fmt(s['formation_error_m']['max'], ' m')}  (last 10 s)",
+        f"angular spacing error  max {_fmt(s['spacing_error_deg']['max'], '°')}  (last 10 s)",
+        f"min separation         {_fmt(s['min_separation_m'], ' m')}, collisions {s['collisions']}",
+        f"messages sent          {s['messages']}",
+        f"speed                  {_fmt(s['realtime_factor'], '× real time', 1)}",
+    ]
+    extra = s.get("extra", {})
+    for r in extra.get("reformation", []):
+        lines.append(
+            f"re-formed after event  at {r['event_t_s']:.1f} s in {r['reformed_after_s']:.1f} s"
+        )
+    return lines
+
+
+def _contract(summary: dict[str, Any]) -> dict[str, Any]:
+    return {k: summary[k] for k in SUMMARY_KEYS}
+
+
+def _steps(desc: str) -> Any:
+    def wrap(r: range) -> Iterable[int]:
+        return progress(r, total=len(r), desc=desc)
+
+    return wrap
+
+
+def run_and_write(
+    scenario: Any, out: Path | None, *, gif: bool, desc: str, paper_min_m: float | None = None
+) -> tuple[dict[str, Any], list[str]]:
+    """Run ``scenario`` and, when ``out`` is given, write its outputs (staged)."""
+    from encircle.sim.outputs import write_outputs
+    from encircle.sim.world import World
+
+    world = World(scenario)
+    result = world.run(steps=_steps(desc))
+    names: list[str] = []
+    if out is not None:
+        with staged_output_dir(out) as stage:
+            names = write_outputs(result, scenario, stage, gif=gif, paper_min_m=paper_min_m)
+    return result.summary, names
 
 
 def register(main: click.Group, reproduce: click.Group) -> None:
-    """Add this module's commands to main and reproduce."""
+    """Add ``simulate``, ``demo``, ``bench sim`` and ``reproduce flight``."""
+
+    @main.command("simulate")
+    @click.argument("scenario_file", type=click.Path(dir_okay=False, path_type=Path))
+    @click.option(
+        "--out",
+        "out_dir",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=None,
+        help="Output directory [default: <scenario name>-output].",
+    )
+    @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+    @click.option("--gif", is_flag=True, help="Also write an animated GIF (slower).")
+    def simulate(scenario_file: Path, out_dir: Path | None, as_json: bool, gif: bool) -> None:
+        """Fly a scenario (TOML) in the multi-drone simulator.
+
+        Writes trajectory.csv (one row per drone per 0.1 s: time, drone, slot, NED position
+        and velocity, yaw, lat/lon/alt), summary.json, paths.png, min_distance.png,
+        formation.png and, with --gif, flight.gif.
+        """
+        from encircle.sim.scenario import load_scenario
+
+        scenario = load_scenario(scenario_file)
+        out = out_dir if out_dir is not None else Path(f"{scenario_file.stem}-output")
+        summary, names = run_and_write(scenario, out, gif=gif, desc=scenario_file.name)
+        if as_json:
+            print_json(_contract(summary))
+            return
+        click.echo(f"{scenario_file.name}: {scenario.run.duration_s:g} s simulated")
+        for line in human_summary(summary):
+            click.echo("  " + line)
+        click.echo(f"  outputs in {out}: {', '.join(names)}")
+
+    @main.command("demo")
+    @click.option(
+        "--out",
+        "out_dir",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=Path("demo-output"),
+        show_default=True,
+        help="Output directory.",
+    )
+    @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+    @click.option("--no-gif", is_flag=True, help="Skip the animated GIF.")
+    def demo(out_dir: Path, as_json: bool, no_gif: bool) -> None:
+        """The paper's 20 drones on the pear: 8 leave (4 crash), 4 join, 10 % packet loss."""
+        from encircle.sim.library import demo_scenario
+
+        started = time.perf_counter()
+        scenario = demo_scenario()
+        summary, names = run_and_write(scenario, out_dir, gif=not no_gif, desc="demo")
+        if as_json:
+            print_json(_contract(summary))
+            return
+        click.echo("encircle demo: 20 drones surround a pear-shaped area (scale 20 m) around C")
+        click.echo(
+            "  t = 45 s: 4 drones leave (announced) and 4 crash silently; "
+            "t = 70 s: 4 new drones take off and join; 10 % packet loss, light wind"
+        )
+        for line in human_summary(summary):
+            click.echo("  " + line)
+        click.echo(
+            f"  outputs in {out_dir}: {', '.join(names)}  ({time.perf_counter() - started:.0f} s)"
+        )
+
+    @main.group("bench")
+    def bench() -> None:
+        """Speed benchmarks."""
+
+    @bench.command("sim")
+    @click.option("--drones", type=click.IntRange(1, 100_000), default=1000, show_default=True)
+    @click.option(
+        "--duration-s", type=click.FloatRange(0.1, 3600.0), default=10.0, show_default=True
+    )
+    @click.option(
+        "--allocation",
+        type=click.Choice(["auto", "protocol", "direct"]),
+        default="auto",
+        show_default=True,
+        help="auto: the protocol agents up to 100 drones, direct slots above.",
+    )
+    @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+    def bench_sim(drones: int, duration_s: float, allocation: str, as_json: bool) -> None:
+        """Time the whole simulation loop (dt = 0.02 s, avoidance included, one core).
+
+        Drones take off from a 3 m grid towards a circle. With --allocation direct the
+        slots are handed out without messages (the flight part alone); see docs/flight.md.
+        """
+        result = bench_run(drones, duration_s, allocation)
+        if as_json:
+            print_json(result)
+            return
+        click.echo(
+            f"{result['drones']} drones, {result['steps']} steps of 0.02 s "
+            f"({result['allocation']} allocation): "
+            f"{result['realtime_factor']:.2f}× real time, min separation "
+            f"{result['min_separation_m']:.2f} m"
+        )
+
+    @reproduce.command("flight")
+    @click.option(
+        "--out",
+        "out_dir",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=Path("reproduce-flight"),
+        show_default=True,
+        help="Output directory.",
+    )
+    @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+    def reproduce_flight(out_dir: Path, as_json: bool) -> None:
+        """Figs. 15–16 (20 drones, 8 removed), 17–19 (border following), 20 (avoidance)."""
+        from encircle.reproduce.flight import reproduce_all
+
+        with staged_output_dir(out_dir) as stage:
+            report = reproduce_all(stage, steps=_steps)
+            atomic_write_text(stage / "flight.json", json.dumps(report, indent=2) + "\n")
+        if as_json:
+            print_json(report)
+            return
+        for line in report_lines(report):
+            click.echo(line)
+        click.echo(f"figures in {out_dir}")
+
+
+def bench_run(drones: int, duration_s: float, allocation: str = "auto") -> dict[str, Any]:
+    """Run the speed benchmark; returns {"drones", "steps", "realtime_factor", ...}."""
+    from encircle.sim.library import bench_document
+    from encircle.sim.scenario import parse_scenario
+    from encircle.sim.world import World
+
+    mode = allocation if allocation != "auto" else ("protocol" if drones <= 100 else "direct")
+    scenario = parse_scenario(bench_document(drones, duration_s), origin="bench")
+    world = World(scenario, allocation=mode, record=False)
+    result = world.run(steps=_steps(f"bench {drones}"))
+    s = result.summary
+    return {
+        "drones": drones,
+        "steps": world.step_index,
+        "realtime_factor": s["realtime_factor"],
+        "allocation": mode,
+        "min_separation_m": s["min_separation_m"],
+        "collisions": s["collisions"],
+        "messages": s["messages"],
+        "wall_s": world.wall_s,
+    }
+
+
+def report_lines(report: dict[str, Any]) -> list[str]:
+    """Human-readable lines of ``reproduce flight``."""
+    lines = ["Figs. 15-16: 20 drones on the shape, then 8 removed and 12 re-space"]
+    for row in report["figures_15_16"]:
+        lines.append(
+            f"  {row['shape']:8s} 20 drones: formation RMS {_fmt(row['before']['rms_m'], ' m')}, "
+            f"spacing {_fmt(row['before']['spacing_deg'], '°')}; "
+            f"12 drones: RMS {_fmt(row['after']['rms_m'], ' m')}, "
+            f"spacing {_fmt(row['after']['spacing_deg'], '°')}, "
+            f"re-spaced in {_fmt(row['after']['reformed_after_s'], ' s', 1)}; "
+            f"collisions {row['collisions']}"
+        )
+    lines.append(
+        "Figs. 17-19: one drone follows the border at +0.5°/s "
+        "(paper: deviation < 10 %, retrieval < 2 %)"
+    )
+    for row in report["figures_17_19"]:
+        lines.append(
+            f"  {row['figure']:7s} {row['shape']:8s} deviation from the approximated shape: "
+            f"mean {_fmt(row['deviation_mean_pct'], ' %')}, max "
+            f"{_fmt(row['deviation_max_pct'], ' %')}; retrieval "
+            f"{_fmt(row['retrieval_max_pct'], ' %')}"
+        )
+    f20 = report["figure_20"]
+    lines.append(
+        f"Fig. 20: 5 drones, threshold {f20['threshold_m']:g} m: minimum distance "
+        f"{_fmt(f20['min_separation_m'], ' m')} (paper {f20['paper_min_m']:g} m), "
+        f"collisions {f20['collisions']}"
+    )
+    return lines

@@ -386,11 +386,9 @@ def _parse_fleet(r: _Reader) -> FleetSpec:
         raise r.fail("positions_m", 'only applies to takeoff = "explicit"')
     protocol = r.string("protocol", None)
     if protocol is not None:
-        try:
-            from encircle.protocol import PROTOCOLS
-        except ImportError:  # pragma: no cover - the protocol package ships with encircle
-            PROTOCOLS = ()
-        if PROTOCOLS and protocol not in PROTOCOLS:
+        from encircle.protocol import PROTOCOLS
+
+        if protocol not in PROTOCOLS:
             raise r.fail(
                 "protocol",
                 f"unknown protocol {protocol!r}; use one of {', '.join(sorted(PROTOCOLS))}",

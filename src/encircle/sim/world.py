@@ -28,13 +28,12 @@ import heapq
 import math
 import random
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from encircle.control import (
     ControllerConfig,
@@ -49,7 +48,7 @@ from encircle.control import (
 from encircle.control.smoothing import HoltState
 from encircle.geo import Reference, geodetic_to_ned, ned_to_geodetic
 from encircle.shapes import Pose, Shape
-from encircle.shapes.transforms import rotate_vectors
+from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_error
 from encircle.sim.scenario import Event, Scenario
 from encircle.vehicle.model import GpsState, QuadrotorModel, QuadrotorParams, QuadState
 
@@ -326,6 +325,7 @@ class World:
 
         rng = random.Random(self._py_rng.getrandbits(64))
         size = None if self._protocol_dynamic else self.scenario.fleet.drones
+        assert self._protocol_name is not None
         return create_agent(self._protocol_name, rng=rng, fleet_size=size, now=self.time)
 
     def _spawn(self, count: int) -> None:
@@ -347,7 +347,9 @@ class World:
         quad = QuadState.at_rest(pos, yaw, armed=True)
         gps = self.model.gps_start(quad, self.rng)
         f = self.fleet
-        climb_z = np.full(count, min(0.0, self.ground_z - 3.0))
+        # take off vertically to a transit height below the formation (at most 5 m up),
+        # then fly to the slot in a straight line
+        climb_z = np.full(count, self.ground_z - min(5.0, max(self.ground_z, 2.0)))
         self.fleet = _Fleet(
             ids=np.concatenate([f.ids, ids]),
             quad=f.quad.concat(quad),
@@ -598,7 +600,7 @@ class World:
                     epoch=epoch,
                     scale=ev.pose.scale,
                     rotation_rad=ev.pose.rotation_rad,
-                    tilt_axis=tuple(ev.pose.tilt_axis),
+                    tilt_axis=ev.pose.tilt_axis,
                     tilt_angle_rad=ev.pose.tilt_angle_rad,
                     lat_deg=ref.lat_deg,
                     lon_deg=ref.lon_deg,
@@ -701,15 +703,7 @@ class World:
     # ----------------------------------------------------------------- metrics
 
     def _nearest(self, p: FloatArray) -> FloatArray:
-        n = len(p)
-        if n < 2:
-            return np.full(n, np.inf)
-        if n <= 200:
-            d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
-            np.fill_diagonal(d, np.inf)
-            return np.asarray(d.min(axis=1))
-        dist, _ = cKDTree(p).query(p, k=2)
-        return np.asarray(dist[:, 1])
+        return nearest_distances(p)
 
     def _metrics(self) -> None:
         f = self.fleet
@@ -797,46 +791,37 @@ class World:
                 self._last_change = None
 
     def spacing_error(self, positions: FloatArray, slots: IntArray, sizes: IntArray) -> float:
-        """Max |gap - 2π/N| (rad) between drones consecutive in slot order, in the shape plane.
-
-        Positions are untilted by the (base) pose's tilt so that the planar bearing of each
-        drone compares with its slot bearing 2π·slot/N.  Border-following drones excluded.
-        """
-        n = len(slots)
-        if n < 2:
-            return 0.0
+        """Angular spacing error (rad) of the fleet, border-following drones excluded."""
         mask = np.array([d not in self._follow for d in self.fleet.ids.tolist()])
-        pose = self._epochs[-1][0]
-        offset = self._epochs[-1][1]
-        rel = positions - offset
-        if pose.tilt_angle_rad != 0.0:
-            q = pose.quaternion.copy()
-            q[1:] = -q[1:]
-            rel = rotate_vectors(q, rel)
-        theta = np.arctan2(rel[:, 1], rel[:, 0])
-        order = np.argsort(slots)
-        th = theta[order][mask[order]]
-        sl = slots[order][mask[order]]
-        if len(th) < 2:
+        if np.count_nonzero(mask) < 2:
             return 0.0
-        gaps = np.mod(np.diff(np.concatenate([th, th[:1]])), 2.0 * np.pi)
-        ideal = np.mod(np.diff(np.concatenate([sl, sl[:1] + sizes[0]])), sizes[0]) * (
-            2.0 * np.pi / sizes[0]
-        )
-        ideal = np.where(ideal == 0, 2.0 * np.pi, ideal)
-        return float(np.max(np.abs(gaps - ideal)))
+        pose, offset = self._epochs[-1]
+        theta = planar_bearings(positions[mask], pose, offset)
+        return spacing_error(theta, slots[mask], int(sizes[0]))
 
     # ----------------------------------------------------------------- running
 
-    def run(self, on_step: Callable[[int, int], None] | None = None) -> SimResult:
-        """Run the whole scenario; ``on_step(k, total)`` is called every 50 steps."""
-        total = round(self.scenario.run.duration_s / self.dt)
+    @property
+    def total_steps(self) -> int:
+        """Number of control steps of the whole scenario."""
+        return round(self.scenario.run.duration_s / self.dt)
+
+    def run(
+        self, steps: Callable[[range], Iterable[int]] | None = None, until_s: float | None = None
+    ) -> SimResult:
+        """Run the scenario (to ``until_s`` if given) and return the result.
+
+        ``steps`` may wrap the range of step numbers, e.g. in a progress bar.  Calling
+        ``run`` again continues from where the previous call stopped.
+        """
+        end = (
+            self.total_steps if until_s is None else min(self.total_steps, round(until_s / self.dt))
+        )
+        todo = range(self.step_index, end)
         start = time.perf_counter()
-        for k in range(total):
+        for _ in steps(todo) if steps is not None else todo:
             self.step()
-            if on_step is not None and k % 50 == 0:
-                on_step(k, total)
-        self.wall_s = time.perf_counter() - start
+        self.wall_s += time.perf_counter() - start
         return self.result()
 
     def summary(self) -> dict[str, Any]:
@@ -929,6 +914,8 @@ def _stat(medium: Any, name: str) -> float:
 
 
 def _is_dynamic(name: str, info: Any) -> bool:
+    if info is not None and hasattr(info, "needs_fleet_size"):
+        return not bool(info.needs_fleet_size)
     for attr in ("dynamic", "is_dynamic"):
         if info is not None and hasattr(info, attr):
             return bool(getattr(info, attr))
