@@ -242,6 +242,13 @@ def design_cmd(
         if poly.reference is not None and reference is None:
             reference = poly.reference
         signature = polygon_signature(poly.north_m, poly.east_m, samples_count, polygon_file)
+        vertices = int(poly.north_m.size)
+        if (
+            vertices > 1
+            and poly.north_m[0] == poly.north_m[-1]
+            and poly.east_m[0] == poly.east_m[-1]
+        ):
+            vertices -= 1  # closing vertex
         source = {
             "kind": "polygon",
             "file": polygon_file,
@@ -249,7 +256,7 @@ def design_cmd(
             "vertices": int(poly.north_m.size),
             "geodetic": poly.reference is not None,
         }
-        describe = f"polygon of {poly.north_m.size} vertices from {polygon_file}"
+        describe = f"polygon of {vertices} vertices from {polygon_file}"
     source.update({"samples": signature.sample_count, "method": method, "lanczos": lanczos})
     for key, val in (("harmonics", harmonics), ("threshold", threshold), ("max_error", max_error)):
         if val is not None:
