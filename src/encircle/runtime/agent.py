@@ -153,6 +153,7 @@ class DroneAgent:
         self.protocol_messages_out = 0
         self.decode_errors = 0
         self.home_alt_m: float | None = None
+        self._targets: dict[tuple[int, int, bool], FloatArray] = {}
         self._last_pos_time = -math.inf
         self._t0 = time.monotonic()
         self._cpu0 = time.process_time()
@@ -217,13 +218,18 @@ class DroneAgent:
         self.position_ned = np.asarray(ned, dtype=np.float64).reshape(3)
         v = t.velocity_ned
         self.velocity_ned = np.where(np.isfinite(v), v, 0.0)
-        if math.isfinite(t.relative_alt_m):
-            self.home_alt_m = t.alt_m - t.relative_alt_m
+        if math.isfinite(t.relative_alt_m) and self.home_alt_m is None:
+            self.home_alt_m = t.alt_m - t.relative_alt_m  # fixed once known (targets cached)
         return True
 
     def _target_for(self, slot: int | None, fleet_size: int | None) -> FloatArray | None:
+        """Target (3,) m NED of a slot (cached: the shape is fixed during a flight)."""
         if slot is None or not fleet_size or not 0 <= slot < fleet_size:
             return None
+        key = (slot, fleet_size, self.home_alt_m is not None)
+        cached = self._targets.get(key)
+        if cached is not None:
+            return cached
         beta = np.array([2.0 * math.pi * slot / fleet_size])
         target: FloatArray = np.asarray(self.mission.shape.points_ned(beta), dtype=np.float64)[
             0
@@ -233,6 +239,9 @@ class DroneAgent:
             ref_alt = self.mission.reference.alt_m
             lowest_z = -(self.home_alt_m + self.config.min_height_m - ref_alt)
             target[2] = min(target[2], lowest_z)
+        if len(self._targets) > 4096:
+            self._targets.clear()
+        self._targets[key] = target
         return target
 
     def _state_message(self) -> Any:
@@ -517,10 +526,12 @@ class DroneAgent:
                 self.write_status()
                 next_status = now + cfg.status_period_s
             wake = min(next_control, next_state)
-            if self.protocol is not None and self.protocol.next_deadline is not None:
-                wake = min(wake, self.protocol.next_deadline)
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self.stop_event.wait(), max(0.0, wake - self._now()))
+            now = self._now()
+            if self.protocol is not None:
+                deadline = self.protocol.next_deadline
+                if deadline is not None and deadline > now:  # a past one waits for a tick
+                    wake = min(wake, deadline)
+            await asyncio.sleep(min(max(wake - now, 0.002), 0.1))
 
     async def _shutdown(self) -> None:
         now = self._now()

@@ -22,6 +22,7 @@ left, so no process outlives the launcher even after Ctrl-C.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import math
@@ -174,6 +175,8 @@ class Fleet:
             self.key = read_key_file(self.key_path)
         self.drones: list[Drone] = []
         self.observations: dict[bytes, Observation] = {}
+        # the latest genuine datagrams seen (material for replay injection)
+        self.captured: collections.deque[bytes] = collections.deque(maxlen=200)
         self.timeline: list[tuple[float, int, float, float]] = []  # t, n_ok, max_err, min_sep
         self.formation_time_s: float | None = None
         self.min_separation_m = math.inf
@@ -182,7 +185,7 @@ class Fleet:
         self.auth = Authenticator(self.key)
         ground = self.mission.reference.alt_m - config.flight_height_m
         self.ground_alt_m = ground
-        self.spawn_ned = _spawn_grid(64, config.spacing_m)
+        self.spawn_ned = _spawn_grid(config.drones, config.spacing_m)
         self._next_spawn = 0
 
     # -- lifecycle -------------------------------------------------------------------
@@ -229,8 +232,13 @@ class Fleet:
         """Launch one more copter + agent (a late joiner when the fleet is running)."""
         cfg = self.config
         i = len(self.drones)
-        spawn = self.spawn_ned[self._next_spawn % len(self.spawn_ned)].copy()
+        k = self._next_spawn
         self._next_spawn += 1
+        if k < len(self.spawn_ned):
+            spawn = self.spawn_ned[k].copy()
+        else:  # late joiners: a row south of the initial grid
+            south = float(self.spawn_ned[:, 0].min()) - cfg.spacing_m
+            spawn = np.array([south, (k - len(self.spawn_ned)) * cfg.spacing_m, 0.0])
         spawn[2] = cfg.flight_height_m  # the ground is flight_height_m below C
         lat, lon, alt = ned_to_geodetic(spawn, self.mission.reference)
         home = (float(lat), float(lon), float(alt))
@@ -303,6 +311,18 @@ class Fleet:
             if drone.killed:
                 drone.agent.wait(timeout=5)
 
+    def inject(self, datagrams: list[bytes]) -> int:
+        """Send raw datagrams into the group (fault injection); returns how many were sent."""
+        assert self._sock is not None
+        sent = 0
+        for data in datagrams:
+            try:
+                self._sock.sendto(data, (self.config.group, self.config.port))
+                sent += 1
+            except OSError:
+                pass
+        return sent
+
     def alive(self) -> list[Drone]:
         """Drones whose agent is still running."""
         return [d for d in self.drones if d.agent is not None and d.agent.poll() is None]
@@ -343,6 +363,7 @@ class Fleet:
                 data = self._sock.recv(2048)
             except (BlockingIOError, InterruptedError):
                 return
+            self.captured.append(data)
             opened = self.auth.open(data)
             if opened is None:
                 continue
