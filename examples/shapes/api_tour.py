@@ -18,7 +18,7 @@ from encircle.shapes import Pose, design_shape, from_builtin, slot_bearings
 design = design_shape(from_builtin("pear"), threshold=1e-3, pose=Pose(scale=20.0))
 shape = design.shape
 print(
-    f"kept harmonics n = {list(shape.harmonics.index)}, "
+    f"kept harmonics n = {shape.harmonics.index.tolist()}, "
     f"mean relative error {design.error.percent:.2e} %"
 )
 

@@ -71,7 +71,7 @@ def _g(v: float, digits: int = 5) -> str:
 
 
 @click.command("design")
-@click.option("--shape", "shape_name", metavar="NAME", help="Built-in signature (see below).")
+@click.option("--shape", "shape_name", metavar="NAME", help="Built-in signature (listed above).")
 @click.option(
     "--param", "params", multiple=True, metavar="K=V", help="Shape parameter (repeatable)."
 )
@@ -180,9 +180,12 @@ def design_cmd(
 
     Built-in shapes: astroid (star; n), peanut (n), shell (offset), pear (offset,
     amplitude, divisor), square (square_signal; low, high), circle (radius), ellipse
-    (a, b), cardioid (a, k).  Example:
+    (a, b), cardioid (a, k).  --threshold and --max-error prune within the
+    --harmonics lowest harmonics.  Example:
 
-        encircle design --shape pear --scale 20 --reference 49.44,1.09,60 -o pear.toml
+    \b
+        encircle design --shape pear --scale 20 \\
+            --reference 49.44,1.09,60 -o pear.toml
     """
     sources = [s for s in (shape_name, samples_file, polygon_file) if s is not None]
     if len(sources) != 1:
@@ -456,25 +459,19 @@ def reproduce_shapes_cmd(as_json: bool, out_dir: str | None) -> None:
 
 
 def _format_reproduction(result: dict[str, Any]) -> str:
-    out: list[str] = []
-    out.append(
-        "Table A3 — mean relative error (%) by number of harmonics "
-        "(published | method=paper | exact | exact+Lanczos)"
-    )
+    out: list[str] = ["Table A3 — mean relative error (%) by number of harmonics"]
     shapes = list(dict.fromkeys(r["shape"] for r in result["table_A3"]))
     counts = list(dict.fromkeys(r["harmonics"] for r in result["table_A3"]))
     by = {(r["harmonics"], r["shape"]): r for r in result["table_A3"]}
-    rows = []
-    for h in counts:
-        row = [str(h)]
-        for s in shapes:
-            r = by[(h, s)]
-            row.append(
-                f"{r['paper_percent']:.2f} | {r['paper_method_percent']:.2f} | "
-                f"{r['exact_percent']:.3g} | {r['exact_lanczos_percent']:.3g}"
-            )
-        rows.append(row)
-    out.append(_table(rows, ["harm.", *shapes]))
+    for key, label, fmt in (
+        ("paper_percent", "published", "{:.2f}"),
+        ("paper_method_percent", "method=paper (eq. 3 literally)", "{:.2f}"),
+        ("exact_percent", "exact real series (default)", "{:.3g}"),
+        ("exact_lanczos_percent", "exact + Lanczos sigma", "{:.3g}"),
+    ):
+        rows = [[str(h), *(fmt.format(by[(h, s)][key]) for s in shapes)] for h in counts]
+        out.append("")
+        out.append(_table(rows, [f"harmonics: {label}", *shapes]))
     out.append("")
     out.append(
         "Table 1 — harmonics with cosine amplitude < 1e-3 dropped (unit scale), "
