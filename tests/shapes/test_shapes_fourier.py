@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -25,7 +26,9 @@ from encircle.shapes.design import design_shape
 from encircle.shapes.signatures import sample, uniform_grid
 
 
-def _finite_sum(rng: np.random.Generator, kmax: int) -> tuple[np.ndarray, np.ndarray, callable]:
+def _finite_sum(
+    rng: np.random.Generator, kmax: int
+) -> tuple[np.ndarray, np.ndarray, Callable[[np.ndarray], np.ndarray]]:
     """A random positive band-limited signature with harmonics up to kmax."""
     amp = rng.uniform(0.0, 1.0, kmax) / np.arange(1, kmax + 1)
     ph = rng.uniform(-math.pi, math.pi, kmax)

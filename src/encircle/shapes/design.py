@@ -25,6 +25,8 @@ class Design:
     error : retrieval errors at the sample angles, at unit scale (relative errors are
         scale-free; absolute ones are in signature units — multiply by the scale for m).
     retrieved : (M,) unit-scale retrieved distances at the sample angles.
+    signature : the sampled signature the design was made from.
+    smoothed : whether Lanczos σ factors were applied to the kept magnitudes.
     """
 
     shape: Shape
@@ -32,6 +34,7 @@ class Design:
     error: RetrievalError
     retrieved: NDArray[np.float64]
     signature: SampledSignature
+    smoothed: bool = False
 
 
 def design_shape(
@@ -79,4 +82,4 @@ def design_shape(
     retrieved = synthesize(kept, signature.sample_beta, method)
     error = retrieval_error(signature.sample_distance, retrieved)
     shape = Shape(kept, pose or Pose(), method)
-    return Design(shape, spectrum, error, retrieved, signature)
+    return Design(shape, spectrum, error, retrieved, signature, smooth)

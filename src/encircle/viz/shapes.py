@@ -11,6 +11,7 @@ import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
@@ -80,10 +81,8 @@ def plot_design(design: Design, title: str = "") -> Figure:
     return fig
 
 
-def _spectrum(ax: object, spectrum: Harmonics, kept: Harmonics, scale: float) -> None:
-    from matplotlib.axes import Axes
-
-    assert isinstance(ax, Axes)
+def _spectrum(ax: Axes, spectrum: Harmonics, kept: Harmonics, scale: float) -> None:
+    """Cosine amplitudes (m) of every analysed harmonic, the kept ones highlighted."""
     amp = spectrum.amplitude * scale
     floor = max(float(amp[amp > 0].min()) if np.any(amp > 0) else 1e-16, 1e-16)
     keep = np.isin(spectrum.index, kept.index)
