@@ -56,9 +56,8 @@ def plot_design(design: Design, title: str = "") -> Figure:
     ax1.set_xlabel("bearing β (deg, from north towards east)")
     ax1.set_ylabel("distance d(β) (m)")
     ax1.set_xlim(0, 360)
-    ax1.set_title(
-        f"signature and retrieval ({shape.method}), mean rel. error {design.error.percent:.3g} %"
-    )
+    how = shape.method + (" + Lanczos" if design.smoothed else "")
+    ax1.set_title(f"signature and retrieval ({how}), mean rel. error {design.error.percent:.3g} %")
     ax1.legend(loc="best")
     ax1.grid(alpha=0.3)
     e0, n0 = _closed(sig.sample_beta, scale * sig.sample_distance)
