@@ -124,7 +124,7 @@ def test_px4_refuses_offboard_without_setpoint_stream_and_link_loss() -> None:
         v.wait_position_fix(10)
         with pytest.raises(MavlinkError, match="refused mode OFFBOARD"):
             v.set_mode("OFFBOARD")
-        assert v.link_alive()
+        assert sim.mode == "POSCTL" and v.link_alive()
     # the copter is gone: the link times out
     time.sleep(0.6)
     v.poll()
