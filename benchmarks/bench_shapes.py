@@ -41,17 +41,20 @@ def retrieval_vs_paper() -> dict[str, Any]:
     for name in SHAPES:
         published = float(row250[cols.index(name)]) / 100.0
         sig = from_builtin(name, None, 1000)
-        exact = design_shape(sig, harmonics=250).error
-        paper = design_shape(sig, harmonics=250, method="paper").error
+        default = design_shape(sig, harmonics=250)  # exact series, smoothing "auto"
+        exact = design_shape(sig, harmonics=250, smooth=False).error
+        paper = design_shape(sig, harmonics=250, method="paper", smooth=False).error
         smooth = design_shape(sig, harmonics=250, smooth=True).error
         out[name] = {
             "published_rel_mean": published,
             "target_rel_mean": published / 10.0,
-            "default_exact_rel_mean": exact.rel_mean,
+            "default_rel_mean": default.error.rel_mean,
+            "default_applied_lanczos": default.smoothed,
+            "exact_no_smoothing_rel_mean": exact.rel_mean,
             "paper_method_rel_mean": paper.rel_mean,
             "paper_method_vs_published": paper.rel_mean / published,
             "exact_lanczos_rel_mean": smooth.rel_mean,
-            "pass": exact.rel_mean <= published / 10.0,
+            "pass": default.error.rel_mean <= published / 10.0,
             "lanczos_pass": smooth.rel_mean <= published / 10.0,
         }
     return out

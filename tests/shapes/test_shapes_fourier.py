@@ -113,12 +113,22 @@ def test_dense_and_sparse_evaluation_agree() -> None:
 
 def test_lanczos_reduces_the_square_error_and_keeps_dc() -> None:
     sig = from_builtin("square")
-    plain = design_shape(sig)
+    plain = design_shape(sig, smooth=False)
     smooth = design_shape(sig, smooth=True)
     assert smooth.error.rel_mean < plain.error.rel_mean
+    auto = design_shape(sig)  # default "auto" picks the smaller error: Lanczos here
+    assert auto.smoothed
+    assert auto.error.rel_mean == smooth.error.rel_mean
     h = lanczos(plain.shape.harmonics)
     assert h.magnitude[0] == plain.shape.harmonics.magnitude[0]
     assert np.all(h.magnitude[1:] <= plain.shape.harmonics.magnitude[1:])
+
+
+def test_auto_smoothing_keeps_band_limited_shapes_exact() -> None:
+    for name in ("pear", "cardioid"):
+        auto = design_shape(from_builtin(name))
+        assert not auto.smoothed
+        assert auto.error.rel_mean <= 1e-9
 
 
 def test_threshold_counts_of_table_1() -> None:

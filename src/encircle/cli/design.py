@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import click
 import numpy as np
@@ -119,7 +119,13 @@ def _g(v: float, digits: int = 5) -> str:
     show_default=True,
     help="exact real series, or eq. (3) literally (paper).",
 )
-@click.option("--lanczos", is_flag=True, help="Apply Lanczos σ smoothing (discontinuous shapes).")
+@click.option(
+    "--smoothing",
+    type=click.Choice(["auto", "none", "lanczos"]),
+    default="auto",
+    show_default=True,
+    help="Lanczos σ smoothing: auto = only when it lowers the retrieval error (shapes with jumps).",
+)
 @click.option("--scale", type=float, default=1.0, show_default=True, help="m per signature unit.")
 @click.option(
     "--rotation-deg",
@@ -166,7 +172,7 @@ def design_cmd(
     threshold: float | None,
     max_error: float | None,
     method: str,
-    lanczos: bool,
+    smoothing: str,
     scale: float,
     rotation_deg: float,
     tilt_axis: str,
@@ -260,7 +266,7 @@ def design_cmd(
             "geodetic": poly.reference is not None,
         }
         describe = f"polygon of {vertices} vertices from {polygon_file}"
-    source.update({"samples": signature.sample_count, "method": method, "lanczos": lanczos})
+    source.update({"samples": signature.sample_count, "method": method, "smoothing": smoothing})
     for key, val in (("harmonics", harmonics), ("threshold", threshold), ("max_error", max_error)):
         if val is not None:
             source[key] = val
@@ -271,9 +277,10 @@ def design_cmd(
         threshold=threshold,
         max_error=max_error,
         method=method,
-        smooth=lanczos,
+        smooth=_SMOOTHING[smoothing],
         pose=pose,
     )
+    source["lanczos"] = result.smoothed
     mission = Mission(reference or _DEFAULT_REFERENCE, result.shape, source)
     mission_text = dumps_mission(mission) if output else None
     png = None
@@ -294,6 +301,7 @@ def design_cmd(
                 "harmonics_kept": len(result.shape.harmonics),
                 "error": err,
                 "method": method,
+                "lanczos": result.smoothed,
                 "samples": signature.sample_count,
                 "harmonic_index": result.shape.harmonics.index,
                 "mission": output,
@@ -302,6 +310,9 @@ def design_cmd(
         )
         return
     _print_design(result, describe, mission, err, output, plot_file)
+
+
+_SMOOTHING: dict[str, bool | Literal["auto"]] = {"auto": "auto", "none": False, "lanczos": True}
 
 
 def _metres(result: Design) -> dict[str, float]:

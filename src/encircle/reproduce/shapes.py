@@ -28,6 +28,8 @@ _METRICS = ("abs_mean", "abs_max", "abs_var", "rel_mean", "rel_max", "rel_var")
 
 
 def _design(sig: SampledSignature, method: str, **kw: Any) -> Design:
+    """The paper's setup; no smoothing unless asked (columns compare the plain series)."""
+    kw.setdefault("smooth", False)
     return design_shape(sig, method=method, pose=Pose(scale=PAPER_SCALE), **kw)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,7 +45,7 @@ def design_shape(
     threshold: float | None = None,
     max_error: float | None = None,
     method: str = "exact",
-    smooth: bool = False,
+    smooth: bool | Literal["auto"] = "auto",
     pose: Pose | None = None,
 ) -> Design:
     """Analyse ``signature``, keep harmonics, and measure the retrieval error.
@@ -53,8 +54,14 @@ def design_shape(
     Nyquist limit of the signature's samples raises ShapeError (eq. 2).  ``threshold``
     and ``max_error`` then prune inside those H (amplitude threshold on the unit-scale
     signature; error budget on the mean relative error at the sample angles).  ``smooth``
-    applies Lanczos σ factors before pruning.  Errors are measured at the sample angles.
+    applies Lanczos σ factors before pruning: ``True`` always, ``False`` never, ``"auto"``
+    (the default) when they lower the mean relative error at the sample angles — which
+    happens for signatures with jumps (square, shell: Gibbs ringing) and never for
+    band-limited ones, whose truncated series is already exact.  Errors are measured at
+    the sample angles.
     """
+    if smooth not in (True, False, "auto"):
+        raise ShapeError(f"smoothing must be True, False or 'auto', got {smooth!r}")
     if method not in METHODS:
         raise ShapeError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
     if threshold is not None and max_error is not None:
@@ -71,6 +78,15 @@ def design_shape(
             )
     spectrum = signature.harmonics()
     kept = prune_count(spectrum, count)
+    if smooth == "auto":
+        plain = retrieval_error(
+            signature.sample_distance, synthesize(kept, signature.sample_beta, method)
+        ).rel_mean
+        damped = lanczos(kept)
+        smoothed = retrieval_error(
+            signature.sample_distance, synthesize(damped, signature.sample_beta, method)
+        ).rel_mean
+        smooth = bool(smoothed < plain)
     if smooth:
         kept = lanczos(kept)
     if threshold is not None:
@@ -82,4 +98,4 @@ def design_shape(
     retrieved = synthesize(kept, signature.sample_beta, method)
     error = retrieval_error(signature.sample_distance, retrieved)
     shape = Shape(kept, pose or Pose(), method)
-    return Design(shape, spectrum, error, retrieved, signature, smooth)
+    return Design(shape, spectrum, error, retrieved, signature, bool(smooth))
