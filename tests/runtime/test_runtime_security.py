@@ -120,7 +120,7 @@ def test_truncated_and_garbage() -> None:
     assert b.open(d) is not None  # the genuine one still passes
 
 
-@given(st.integers(min_value=0, max_value=OVERHEAD + 4), st.integers(min_value=0, max_value=7))
+@given(st.integers(min_value=0, max_value=OVERHEAD + 3), st.integers(min_value=0, max_value=7))
 def test_any_single_bit_flip_rejected(index: int, bit: int) -> None:
     a, b, _ = pair()
     d = bytearray(a.seal(b"abcd"))

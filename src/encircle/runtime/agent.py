@@ -116,8 +116,8 @@ class AgentConfig:
 class Neighbour:
     """What this drone knows of one peer (keyed by the peer's per-boot nonce)."""
 
-    position_ned: FloatArray
-    velocity_ned: FloatArray
+    position_ned: tuple[float, float, float]  # m, NED relative to C
+    velocity_ned: tuple[float, float, float]  # m/s
     slot: int | None
     fleet_size: int | None
     heard_s: float
@@ -184,9 +184,8 @@ class DroneAgent:
         self.heard_any = True
         nb = self.neighbours.get(opened.nonce)
         if isinstance(msg, proto.StateMessage):
-            pos = np.asarray(msg.position_ned, dtype=np.float64)
-            vel = np.asarray(msg.velocity_ned, dtype=np.float64)
-            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            pos, vel = msg.position_ned, msg.velocity_ned
+            if not all(math.isfinite(x) for x in (*pos, *vel)):
                 self.decode_errors += 1
                 return
             if nb is None:
@@ -201,8 +200,9 @@ class DroneAgent:
             if proto.is_leave(msg):
                 nb.departed = True
         elif proto.is_leave(msg):
+            nan = math.nan
             self.neighbours[opened.nonce] = Neighbour(
-                np.full(3, np.nan), np.zeros(3), None, None, now, departed=True
+                (nan, nan, nan), (0.0, 0.0, 0.0), None, None, now, departed=True
             )
         if isinstance(msg, proto.PoseMessage) or self.protocol is None:
             return
@@ -459,7 +459,7 @@ class DroneAgent:
         return [
             n
             for n in self.neighbours.values()
-            if not n.departed and n.heard_s >= horizon and np.all(np.isfinite(n.position_ned))
+            if not n.departed and n.heard_s >= horizon and math.isfinite(n.position_ned[0])
         ]
 
     def _check_failsafes(self, now: float) -> str | None:

@@ -195,7 +195,7 @@ class Authenticator:
         return sum(self.rejected.values())
 
     def _tag(self, data: bytes) -> bytes:
-        return hmac.new(self._mac_key, data, hashlib.sha256).digest()[:TAG_SIZE]
+        return hmac.digest(self._mac_key, data, "sha256")[:TAG_SIZE]  # one-shot, C fast path
 
     def seal(self, payload: bytes) -> bytes:
         """Wrap ``payload`` in an authenticated envelope (increments the counter)."""

@@ -89,8 +89,8 @@ PX4_MODES: dict[str, tuple[int, int]] = {
 #: Telemetry requested from the autopilot (message id -> rate in Hz, scaled by config).
 STREAMS: tuple[tuple[int, float], ...] = (
     (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1.0),
-    (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0),
-    (mavlink2.MAVLINK_MSG_ID_ATTITUDE, 1.0),
+    (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0.5),
+    (mavlink2.MAVLINK_MSG_ID_ATTITUDE, 0.5),
     (mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, 0.2),
     (mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 0.2),
     (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 0.2),
@@ -452,6 +452,15 @@ class MavlinkVehicle:
         firmware and MAVProxy setups still rely on.
         """
         sysid, compid = self.target
+        if self.telemetry.autopilot is not Autopilot.PX4:
+            # legacy group rates first; the per-message intervals below then override them
+            rate = max(1, round(self.config.stream_rate_hz))
+            for stream in (
+                mavlink2.MAV_DATA_STREAM_POSITION,
+                mavlink2.MAV_DATA_STREAM_EXTRA1,
+                mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS,
+            ):
+                self.mav.request_data_stream_send(sysid, compid, stream, rate, 1)
         for msg_id, scale in STREAMS:
             interval_us = 1e6 / (self.config.stream_rate_hz * scale)
             self.mav.command_long_send(
@@ -467,14 +476,6 @@ class MavlinkVehicle:
                 0,
                 0,
             )
-        if self.telemetry.autopilot is not Autopilot.PX4:
-            rate = max(1, round(self.config.stream_rate_hz))
-            for stream in (
-                mavlink2.MAV_DATA_STREAM_POSITION,
-                mavlink2.MAV_DATA_STREAM_EXTRA1,
-                mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS,
-            ):
-                self.mav.request_data_stream_send(sysid, compid, stream, rate, 1)
 
     # -- modes, arming, takeoff, landing ---------------------------------------------
     def _mode_params(self, name: str) -> tuple[float, float, float]:
