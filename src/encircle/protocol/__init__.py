@@ -1,0 +1,137 @@
+"""Sans-IO agents that let anonymous drones agree on distinct slots 0..N-1 by broadcast.
+
+    from encircle.protocol import create_agent, PROTOCOLS, DEFAULT_PROTOCOL, encode, decode
+    agent = create_agent("gossip-rank", rng=random.Random(seed), fleet_size=None, now=0.0)
+    out = agent.tick(now)                    # timers; call at agent.next_deadline
+    out = agent.receive(datagram, now)       # bytes or Message; never raises
+    out = agent.leave(now)                   # announced departure; inert afterwards
+    agent.slot, agent.fleet_size, agent.settled, agent.next_deadline, agent.rejected
+
+Slot ``k`` of a fleet of ``N`` flies at bearing ``β = 2πk/N`` (see
+``encircle.shapes.slot_bearings``).  Protocols:
+
+* ``paper-static``  - Algorithm A1 of the paper + the §3.1 timeout (needs ``fleet_size``).
+* ``paper-dynamic`` - Algorithms A2/A3 (JOIN / LEAVE / UPDATE), discovers the fleet.
+* ``gossip-rank``   - the default: rank of random claims in a gossiped, leased view;
+  handles loss, duplication, reordering, crashes, partitions, joins and leaves.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from encircle.errors import ProtocolError
+from encircle.protocol.base import Agent
+from encircle.protocol.gossip_rank import GossipRankAgent
+from encircle.protocol.messages import (
+    WIRE_VERSION,
+    BeatMessage,
+    ClaimMessage,
+    DynamicMessage,
+    DynamicType,
+    FullMessage,
+    Kind,
+    LeaveMessage,
+    Message,
+    PoseMessage,
+    StateMessage,
+    StaticMessage,
+    decode,
+    encode,
+)
+from encircle.protocol.paper_dynamic import PaperDynamicAgent
+from encircle.protocol.paper_static import PaperStaticAgent
+
+
+@dataclass(frozen=True)
+class ProtocolInfo:
+    """Registry entry: ``needs_fleet_size`` for static protocols; ``handles_faults`` when
+    the protocol is designed for loss, crashes and partitions."""
+
+    name: str
+    factory: Callable[..., Agent]
+    needs_fleet_size: bool
+    dynamic: bool
+    handles_faults: bool
+    summary: str
+
+
+PROTOCOLS: dict[str, ProtocolInfo] = {
+    "gossip-rank": ProtocolInfo(
+        "gossip-rank",
+        GossipRankAgent,
+        needs_fleet_size=False,
+        dynamic=True,
+        handles_faults=True,
+        summary="rank of random claims in a gossiped, leased view (default; all faults)",
+    ),
+    "paper-static": ProtocolInfo(
+        "paper-static",
+        PaperStaticAgent,
+        needs_fleet_size=True,
+        dynamic=False,
+        handles_faults=False,
+        summary="paper Algorithm A1 + §3.1 timeout (known N; survives loss)",
+    ),
+    "paper-dynamic": ProtocolInfo(
+        "paper-dynamic",
+        PaperDynamicAgent,
+        needs_fleet_size=False,
+        dynamic=True,
+        handles_faults=False,
+        summary="paper Algorithms A2/A3, JOIN/LEAVE/UPDATE (reliable links assumed)",
+    ),
+}
+
+DEFAULT_PROTOCOL = "gossip-rank"
+
+
+def create_agent(
+    name: str = DEFAULT_PROTOCOL,
+    *,
+    rng: random.Random,
+    fleet_size: int | None = None,
+    now: float = 0.0,
+) -> Agent:
+    """Create one drone's agent of protocol ``name`` booting at time ``now`` (s).
+
+    Static protocols need ``fleet_size``; dynamic ones take None and discover the fleet
+    (a hint is accepted and only speeds settling).  Raises ProtocolError for an unknown
+    name or a missing fleet size.
+    """
+    info = PROTOCOLS.get(name)
+    if info is None:
+        known = ", ".join(sorted(PROTOCOLS))
+        raise ProtocolError(f"unknown protocol {name!r} (known: {known})")
+    if info.needs_fleet_size and (fleet_size is None or fleet_size < 1):
+        raise ProtocolError(f"protocol {name!r} needs the fleet size (an integer >= 1)")
+    return info.factory(rng=rng, fleet_size=fleet_size, now=now)
+
+
+__all__ = [
+    "DEFAULT_PROTOCOL",
+    "PROTOCOLS",
+    "WIRE_VERSION",
+    "Agent",
+    "BeatMessage",
+    "ClaimMessage",
+    "DynamicMessage",
+    "DynamicType",
+    "FullMessage",
+    "GossipRankAgent",
+    "Kind",
+    "LeaveMessage",
+    "Message",
+    "PaperDynamicAgent",
+    "PaperStaticAgent",
+    "PoseMessage",
+    "ProtocolError",
+    "ProtocolInfo",
+    "StateMessage",
+    "StaticMessage",
+    "create_agent",
+    "decode",
+    "encode",
+]

@@ -1,0 +1,469 @@
+"""``gossip-rank``: the default protocol - rank of a random claim in a gossiped view.
+
+Idea
+----
+Every drone draws a random 64-bit *token* at boot (an ephemeral tie-breaker, never an
+identity known in advance) and broadcasts one small CLAIM ``(token, seq)``.  Every drone
+keeps a *view*: the set of live keys ``(seq, token)``.  The slot of a drone is the rank of
+its key in its sorted view and the fleet size is the size of the view, so two drones with
+the same view agree on the whole bijection.  ``seq`` is 0 for the initial cohort and
+``max seq + 1`` for a drone that joins a settled fleet, so a newcomer ranks after
+everybody (it takes the last slot) and removing a key shifts exactly the drones above it
+down by one: the paper's minimal-movement rules fall out of the ranking.
+
+Without loss each drone broadcasts its CLAIM once and everybody ends up with the same
+view: 1 broadcast per drone, the floor.  Repair is NACK-free and suppressed
+(Trickle/SRM-like): whenever a drone's view changes, or it hears a digest different from
+its own, it arms a repair timer at a uniform random point of a window that grows with the
+view size; when the timer fires it broadcasts its FULL view (entries and tombstones)
+unless it has meanwhile heard ``redundancy`` FULL views equal to its own.  Views merge as
+a CRDT (union of keys; a tombstone ``(token, beat)`` removes a key whose last known
+heartbeat counter is not newer), so duplication and reordering are harmless.
+
+After a drone has been quiet for ``settle_s`` it is *settled* and starts heartbeats
+(BEAT: digest, size, largest seq and a bitset of the members it heard directly within its
+last two periods).  A member not heard - directly or vouched for by a heartbeat with the
+same digest - for ``lease_periods`` heartbeat periods is expired (a silent crash); an
+expired member comes back only with a newer heartbeat counter (a healed partition or a
+false suspicion).  A LEAVE removes a member for good.
+"""
+
+from __future__ import annotations
+
+import bisect
+import random
+from collections import deque
+
+from encircle.protocol.base import Agent
+from encircle.protocol.messages import (
+    LEFT_BEAT,
+    BeatMessage,
+    ClaimMessage,
+    FullMessage,
+    LeaveMessage,
+    Message,
+    int_to_bitset,
+)
+
+_U64 = (1 << 64) - 1
+_MAX_BEAT = LEFT_BEAT - 1
+
+
+def key_hash(seq: int, token: int) -> int:
+    """64-bit mix (splitmix64 finaliser) of a member key; view digest = XOR over keys."""
+    z = (token ^ ((seq + 1) * 0x9E3779B97F4A7C15)) & _U64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _U64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _U64
+    return z ^ (z >> 31)
+
+
+class GossipRankAgent(Agent):
+    """Anonymous slot allocation by ranking random claims; see the module docstring.
+
+    Parameters (seconds): ``boot_window_s`` spread of the initial claims;
+    ``repair_base_s`` + ``repair_per_member_s`` * view size (capped at ``repair_max_s``)
+    the repair window; ``settle_s`` quiet time before settling; ``beat_s`` heartbeat
+    period; ``lease_periods`` heartbeat periods before a silent member is expired;
+    ``tombstone_ttl_s`` how long tombstones are relayed.  ``fleet_size``, if given, is only
+    a hint: a view of that size settles without waiting.
+    """
+
+    name = "gossip-rank"
+
+    def __init__(
+        self,
+        *,
+        rng: random.Random,
+        fleet_size: int | None = None,
+        now: float = 0.0,
+        boot_window_s: float = 0.5,
+        max_delay_s: float = 0.03,
+        repair_base_s: float = 0.1,
+        repair_per_member_s: float = 0.01,
+        repair_max_s: float = 5.0,
+        redundancy: int = 1,
+        settle_s: float = 1.0,
+        beat_s: float = 0.5,
+        lease_periods: int = 8,
+        tombstone_ttl_s: float = 30.0,
+    ) -> None:
+        super().__init__(rng=rng, fleet_size=fleet_size, now=now)
+        self._p_boot = boot_window_s
+        self._p_delay = max_delay_s
+        self._p_rbase = repair_base_s
+        self._p_rper = repair_per_member_s
+        self._p_rmax = repair_max_s
+        self._p_k = redundancy
+        self._p_settle = settle_s
+        self._p_beat = beat_s
+        self._p_lease = lease_periods
+        self._p_ttl = tombstone_ttl_s
+
+        self._token = rng.getrandbits(64)
+        self._seq: int | None = None
+        self._beat = 0
+        self._members: dict[int, list[int]] = {}  # token -> [seq, beat]
+        self._keys: list[tuple[int, int]] = []  # sorted (seq, token)
+        self._digest = 0
+        self._rank_of: dict[int, int] | None = None
+        self._dead: dict[int, int] = {}  # token -> beat at death (LEFT_BEAT: left)
+        self._dead_at: dict[int, float] = {}
+
+        self._claim_at = self._boot + rng.uniform(0.0, boot_window_s)
+        self._repair_floor = self._boot + boot_window_s + max_delay_s
+        self._group_max: int | None = None  # largest seq of a pre-existing settled fleet
+        self._claimed_blind = False
+
+        self._repair_from: float | None = None
+        self._repair_u = 0.0
+        self._heard_equal = 0
+
+        self._last_change = self._now
+        self._settled = False
+        self._first_settled: float | None = None
+        self._next_beat: float | None = None
+        self._next_rotate: float | None = None
+        self._alive_cur = 0
+        self._direct_cur = 0
+        self._direct_prev = 0
+        self._windows: deque[int] = deque()
+
+        #: Counters of broadcasts by kind (for reports).
+        self.sent: dict[str, int] = {"claim": 0, "full": 0, "beat": 0, "leave": 0}
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def token(self) -> int:
+        """This boot's random tie-breaker (u64)."""
+        return self._token
+
+    @property
+    def slot(self) -> int | None:
+        if self._seq is None or self._left:
+            return None
+        return bisect.bisect_left(self._keys, (self._seq, self._token))
+
+    @property
+    def fleet_size(self) -> int | None:
+        if self._seq is None or self._left:
+            return None
+        return len(self._keys)
+
+    @property
+    def settled(self) -> bool:
+        return self._settled and not self._left
+
+    @property
+    def digest(self) -> int:
+        """XOR of the key hashes of the view (64 bits)."""
+        return self._digest
+
+    @property
+    def view(self) -> tuple[tuple[int, int], ...]:
+        """The sorted view: ((seq, token), ...)."""
+        return tuple(self._keys)
+
+    def _repair_deadline(self) -> float | None:
+        if self._repair_from is None:
+            return None
+        window = min(self._p_rmax, self._p_rbase + self._p_rper * len(self._keys))
+        return max(self._repair_from, self._repair_floor) + self._repair_u * window
+
+    @property
+    def next_deadline(self) -> float | None:
+        if self._left:
+            return None
+        if self._seq is None:
+            return self._claim_at
+        times = [t for t in (self._repair_deadline(), self._next_beat, self._next_rotate) if t]
+        if not self._settled and self._repair_from is None:
+            times.append(self._last_change + self._p_settle)
+        return min(times) if times else None
+
+    # ------------------------------------------------------------------ view ops
+    def _changed(self, now: float) -> None:
+        self._last_change = now
+        self._settled = False
+        self._rank_of = None
+        self._windows.clear()  # ranks moved: give everybody a fresh lease
+        self._alive_cur = self._direct_cur = self._direct_prev = 0
+        self._heard_equal = 0
+        self._arm_repair(now)
+
+    def _add(self, token: int, seq: int, beat: int, now: float) -> None:
+        self._members[token] = [seq, beat]
+        bisect.insort(self._keys, (seq, token))
+        self._digest ^= key_hash(seq, token)
+        self._changed(now)
+
+    def _remove(self, token: int, beat: int, now: float) -> None:
+        seq, _ = self._members.pop(token)
+        i = bisect.bisect_left(self._keys, (seq, token))
+        del self._keys[i]
+        self._digest ^= key_hash(seq, token)
+        self._bury(token, beat, now)
+        self._changed(now)
+
+    def _bury(self, token: int, beat: int, now: float) -> None:
+        if beat > self._dead.get(token, -1):
+            self._dead[token] = beat
+            self._dead_at[token] = now
+
+    def _learn(self, token: int, seq: int, beat: int, now: float) -> None:
+        """Merge one (token, seq, beat) fact about another drone."""
+        if token == self._token:
+            return
+        m = self._members.get(token)
+        if m is not None:
+            if beat > m[1]:
+                m[1] = beat
+            return
+        if beat <= self._dead.get(token, -1):
+            return  # known dead as of a newer (or equal) heartbeat counter
+        self._dead.pop(token, None)
+        self._dead_at.pop(token, None)
+        self._add(token, seq, beat, now)
+
+    def _arm_repair(self, now: float) -> None:
+        if self._repair_from is None and self._seq is not None:
+            self._repair_from = now
+            self._repair_u = self._rng.random()
+            self._heard_equal = 0
+
+    def _mismatch(self, now: float) -> None:
+        self._last_change = now
+        self._settled = False
+        self._arm_repair(now)
+
+    def _ranks(self) -> dict[int, int]:
+        if self._rank_of is None:
+            self._rank_of = {t: r for r, (_, t) in enumerate(self._keys)}
+        return self._rank_of
+
+    # ------------------------------------------------------------------ sending
+    def _stamp(self) -> int:
+        self._beat = min(self._beat + 1, _MAX_BEAT)
+        m = self._members.get(self._token)
+        if m is not None:
+            m[1] = self._beat
+        return self._beat
+
+    def _age(self, now: float) -> float:
+        return 0.0 if self._first_settled is None else max(0.0, now - self._first_settled)
+
+    def _claim(self, now: float) -> list[Message]:
+        if self._group_max is not None:
+            self._seq = self._group_max + 1
+            self._claimed_blind = False
+        else:
+            self._seq = 0
+            self._claimed_blind = True
+        beat = self._stamp()
+        self._add(self._token, self._seq, beat, now)
+        self.sent["claim"] += 1
+        return [ClaimMessage(self._token, self._seq, beat, self._age(now))]
+
+    def _full(self, now: float) -> FullMessage:
+        assert self._seq is not None
+        beat = self._stamp()
+        members = self._members
+        entries = tuple((t, s, members[t][1]) for s, t in self._keys)
+        horizon = now - self._p_ttl
+        tombs = tuple((t, b) for t, b in self._dead.items() if self._dead_at.get(t, now) >= horizon)
+        self.sent["full"] += 1
+        return FullMessage(
+            self._token, self._seq, beat, self._age(now), self._digest, entries, tombs
+        )
+
+    def _beat_msg(self, now: float) -> BeatMessage:
+        assert self._seq is not None
+        beat = self._stamp()
+        n = len(self._keys)
+        me = self._ranks()[self._token]
+        alive = self._direct_cur | self._direct_prev | (1 << me)
+        max_seq = self._keys[-1][0]
+        self.sent["beat"] += 1
+        return BeatMessage(
+            self._token,
+            self._seq,
+            beat,
+            self._age(now),
+            self._digest,
+            n,
+            max_seq,
+            int_to_bitset(alive, n),
+        )
+
+    # ------------------------------------------------------------------ timers
+    def _on_tick(self, now: float) -> list[Message]:
+        out: list[Message] = []
+        if self._seq is None:
+            if now >= self._claim_at:
+                out.extend(self._claim(now))
+            return out
+        due = self._repair_deadline()
+        if due is not None and now >= due:
+            self._repair_from = None
+            if self._heard_equal < self._p_k:
+                out.append(self._full(now))
+            self._heard_equal = 0
+        if (
+            not self._settled
+            and self._repair_from is None
+            and now >= self._last_change + self._p_settle
+        ):
+            self._settle(now)
+        if self._next_rotate is not None and now >= self._next_rotate:
+            self._rotate(now)
+        if self._next_beat is not None and now >= self._next_beat:
+            out.append(self._beat_msg(now))
+            self._next_beat = now + self._p_beat * self._rng.uniform(0.9, 1.1)
+        return out
+
+    def _settle(self, now: float) -> None:
+        self._settled = True
+        if self._first_settled is None:
+            self._first_settled = now
+            self._next_beat = now + self._p_beat * self._rng.random()
+            self._next_rotate = now + self._p_beat
+
+    def _rotate(self, now: float) -> None:
+        self._next_rotate = now + self._p_beat
+        self._windows.append(self._alive_cur | self._direct_cur)
+        self._direct_prev = self._direct_cur
+        self._alive_cur = self._direct_cur = 0
+        while len(self._windows) > self._p_lease:
+            self._windows.popleft()
+        if len(self._windows) == self._p_lease:
+            union = 0
+            for w in self._windows:
+                union |= w
+            ranks = self._ranks()
+            full = (1 << len(self._keys)) - 1
+            dead = full & ~union & ~(1 << ranks[self._token])
+            if dead:
+                victims = [self._keys[r][1] for r in range(len(self._keys)) if (dead >> r) & 1]
+                for t in victims:
+                    self._remove(t, self._members[t][1], now)
+        # forget very old tombstones (a left drone never returns; 10 TTLs is plenty)
+        if len(self._dead) > 4 * len(self._keys) + 64:
+            horizon = now - 10 * self._p_ttl
+            for t in [t for t, at in self._dead_at.items() if at < horizon]:
+                self._dead.pop(t, None)
+                self._dead_at.pop(t, None)
+
+    # ------------------------------------------------------------------ reception
+    def _on_message(self, msg: Message, now: float) -> list[Message]:
+        if isinstance(msg, (ClaimMessage, FullMessage, BeatMessage)):
+            if msg.token == self._token:
+                return []  # our own datagram looped back (or a 2^-64 token collision)
+            self._note_group(msg, now)
+        if isinstance(msg, LeaveMessage):
+            if msg.token != self._token:
+                if msg.token in self._members:
+                    self._remove(msg.token, LEFT_BEAT, now)
+                else:
+                    self._bury(msg.token, LEFT_BEAT, now)
+            return []
+        if self._seq is None:
+            # Not claimed yet: remember what we hear so the claim starts from it.
+            if isinstance(msg, FullMessage):
+                for t, s, b in msg.entries:
+                    self._learn_quiet(t, s, b)
+            elif isinstance(msg, (ClaimMessage, BeatMessage)):
+                self._learn_quiet(msg.token, msg.seq, msg.beat)
+            if self._group_max is not None:
+                return self._claim(now)
+            return []
+        if isinstance(msg, (ClaimMessage, FullMessage, BeatMessage)):
+            self._learn(msg.token, msg.seq, msg.beat, now)
+            if self._first_settled is not None and msg.token in self._members:
+                r = self._ranks().get(msg.token)
+                if r is not None:
+                    self._direct_cur |= 1 << r
+        if isinstance(msg, FullMessage):
+            self._merge_full(msg, now)
+        elif isinstance(msg, BeatMessage):
+            if msg.digest == self._digest and msg.count == len(self._keys):
+                if self._first_settled is not None:
+                    alive = 0
+                    for i, b in enumerate(msg.alive):
+                        if b:
+                            alive |= 1 << i
+                    self._alive_cur |= alive
+            else:
+                self._mismatch(now)
+        return self._rekey_if_needed(now)
+
+    def _learn_quiet(self, token: int, seq: int, beat: int) -> None:
+        """Pre-claim learning: no timers, no settling (the view is not ours yet)."""
+        if token == self._token or token in self._members:
+            return
+        if beat <= self._dead.get(token, -1):
+            return
+        self._members[token] = [seq, beat]
+        bisect.insort(self._keys, (seq, token))
+        self._digest ^= key_hash(seq, token)
+
+    def _merge_full(self, msg: FullMessage, now: float) -> None:
+        before = self._last_change
+        if not (msg.digest == self._digest and len(msg.entries) == len(self._keys)):
+            for t, s, b in msg.entries:
+                self._learn(t, s, b, now)
+        for t, b in msg.tombstones:
+            if t == self._token:
+                if b >= self._beat:
+                    self._mismatch(now)  # we are believed dead: refute with a newer beat
+                continue
+            m = self._members.get(t)
+            if m is not None:
+                if m[1] <= b:
+                    self._remove(t, b, now)
+            else:
+                self._bury(t, b, now)
+        if msg.digest == self._digest:
+            if self._last_change != before:
+                self._heard_equal = 1
+            else:
+                self._heard_equal += 1
+        else:
+            self._mismatch(now)
+
+    def _note_group(self, msg: ClaimMessage | FullMessage | BeatMessage, now: float) -> None:
+        """Detect a fleet that was settled before we booted (we are then a joiner)."""
+        if msg.settled_age_s <= (now - self._boot) + self._p_delay:
+            return
+        if isinstance(msg, FullMessage):
+            seqs = [s for t, s, _ in msg.entries if t != self._token]
+            top = max(seqs) if seqs else msg.seq
+        elif isinstance(msg, BeatMessage):
+            top = msg.max_seq
+        else:
+            top = msg.seq
+        if self._group_max is None or top > self._group_max:
+            self._group_max = top
+
+    def _rekey_if_needed(self, now: float) -> list[Message]:
+        """A drone that claimed before hearing a pre-existing fleet re-claims as a joiner:
+        it announces the departure of its first token and claims last place anew."""
+        if not self._claimed_blind or self._group_max is None or self._seq is None:
+            return []
+        if self._seq > self._group_max:
+            self._claimed_blind = False
+            return []
+        old = LeaveMessage(self._token, self._seq, self._stamp())
+        self.sent["leave"] += 1
+        seq, token = self._seq, self._token
+        self._members.pop(token)
+        del self._keys[bisect.bisect_left(self._keys, (seq, token))]
+        self._digest ^= key_hash(seq, token)
+        self._bury(token, LEFT_BEAT, now)
+        self._token = self._rng.getrandbits(64)
+        self._seq = None
+        return [old, *self._claim(now)]
+
+    def _on_leave(self, now: float) -> list[Message]:
+        if self._seq is None:
+            return []
+        self.sent["leave"] += 1
+        return [LeaveMessage(self._token, self._seq, self._stamp())]

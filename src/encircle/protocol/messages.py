@@ -1,0 +1,457 @@
+"""Wire format of every encircle datagram: frozen dataclasses and a versioned binary codec.
+
+Every datagram starts with a 3-byte header::
+
+    offset  size  field
+    0       1     magic 0xEC
+    1       1     version (WIRE_VERSION = 1)
+    2       1     kind (see ``Kind``)
+
+followed by a kind-specific body.  All integers are big-endian (network order); floats
+are IEEE-754 binary64 big-endian.  Boolean position arrays travel as bitsets: bit ``i``
+is bit ``i % 8`` (least significant first) of byte ``i // 8``; the unused high bits of
+the last byte must be zero.  ``decode`` checks the exact length of every datagram and
+raises :class:`encircle.errors.ProtocolError` (and nothing else) on any malformed input.
+The byte layout of every kind is tabulated in ``docs/protocol.md``.
+
+Kinds
+-----
+* ``StaticMessage``   - paper Algorithm A1 (known fleet size): position, array, nonce.
+* ``DynamicMessage``  - paper Algorithms A2/A3: JOIN / LEAVE / UPDATE, position, array.
+* ``ClaimMessage``    - gossip-rank: a drone's first claim (token, join sequence, beat).
+* ``FullMessage``     - gossip-rank: the sender's whole membership view + tombstones.
+* ``BeatMessage``     - gossip-rank: heartbeat with view digest and liveness bitset.
+* ``LeaveMessage``    - gossip-rank: announced departure.
+* ``StateMessage``    - flight layer: position/velocity (NED) and slot, >= 5 Hz.
+* ``PoseMessage``     - flight layer: a new shape pose for the mission (highest epoch wins).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from enum import IntEnum
+from functools import lru_cache
+from typing import Final
+
+from encircle.errors import ProtocolError
+
+MAGIC: Final = 0xEC
+WIRE_VERSION: Final = 1
+#: Largest fleet / array size a datagram can describe (u16 counts).
+MAX_FLEET: Final = 65535
+#: Beat value that marks a permanent tombstone (an announced LEAVE).
+LEFT_BEAT: Final = 0xFFFFFFFF
+
+_HEADER = struct.Struct(">BBB")
+
+
+class Kind(IntEnum):
+    """Datagram kinds (third header byte)."""
+
+    STATIC = 1
+    DYNAMIC = 2
+    CLAIM = 3
+    FULL = 4
+    BEAT = 5
+    LEAVE = 6
+    STATE = 16
+    POSE = 17
+
+
+class DynamicType(IntEnum):
+    """Message type of the paper's dynamic protocol (Algorithm A2/A3)."""
+
+    JOIN = 1
+    LEAVE = 2
+    UPDATE = 3
+
+
+_TO_ASCII = bytes.maketrans(b"\x00\x01", b"01")
+
+
+@lru_cache(maxsize=4096)
+def bitset_to_int(bits: tuple[bool, ...]) -> int:
+    """Pack a tuple of booleans into an int (bit ``i`` = ``bits[i]``); memoised."""
+    if not bits:
+        return 0
+    return int(bytes(bits)[::-1].translate(_TO_ASCII), 2)
+
+
+def int_to_bitset(value: int, count: int) -> tuple[bool, ...]:
+    """Unpack the low ``count`` bits of ``value`` into a tuple of booleans."""
+    if count <= 0:
+        return ()
+    text = format(value & ((1 << count) - 1), "b").zfill(count)
+    return tuple(c == "1" for c in reversed(text))
+
+
+def _bits_to_bytes(bits: tuple[bool, ...]) -> bytes:
+    return bitset_to_int(bits).to_bytes((len(bits) + 7) // 8, "little")
+
+
+def _bytes_to_bits(data: bytes, count: int) -> tuple[bool, ...]:
+    value = int.from_bytes(data, "little")
+    if value >> count:
+        raise ProtocolError("bitset has bits set beyond its length")
+    return int_to_bitset(value, count)
+
+
+# --------------------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True, slots=True)
+class StaticMessage:
+    """Algorithm A1 broadcast: ``Positions[]`` and ``myPosition`` (plus a tie-break nonce).
+
+    ``positions[i]`` is True when position ``i`` is known to be chosen; ``len(positions)``
+    is the known fleet size N.  ``nonce`` (u64) is drawn at each new choice of position
+    and decides which of two conflicting drones keeps the position (see docs).
+    """
+
+    position: int
+    positions: tuple[bool, ...]
+    nonce: int
+
+
+@dataclass(frozen=True, slots=True)
+class DynamicMessage:
+    """Algorithm A2/A3 broadcast: ``(myPosition, Positions[], MSG_TYPE)``."""
+
+    type: DynamicType
+    position: int
+    positions: tuple[bool, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class ClaimMessage:
+    """gossip-rank: first claim of a drone.
+
+    ``token`` (u64): random per-boot tie-breaker; ``seq`` (u32): join sequence (0 for the
+    initial cohort, max known + 1 for a late joiner); ``beat`` (u32): the sender's
+    heartbeat counter; ``settled_age_s``: seconds since the sender settled (0 = not).
+    """
+
+    token: int
+    seq: int
+    beat: int
+    settled_age_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class FullMessage:
+    """gossip-rank: the sender's whole view.
+
+    ``entries``: ((token, seq, beat), ...) of every live member the sender knows, sorted
+    by (seq, token); ``tombstones``: ((token, beat), ...) members known dead as of that
+    beat (``LEFT_BEAT`` = announced leave); ``digest``: the sender's view digest.
+    """
+
+    token: int
+    seq: int
+    beat: int
+    settled_age_s: float
+    digest: int
+    entries: tuple[tuple[int, int, int], ...]
+    tombstones: tuple[tuple[int, int], ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class BeatMessage:
+    """gossip-rank heartbeat: digest and size of the sender's view, its largest join
+    sequence, and ``alive``: bit ``r`` set when the sender heard the member of rank ``r``
+    (in the sender's view order) directly within its last two heartbeat periods."""
+
+    token: int
+    seq: int
+    beat: int
+    settled_age_s: float
+    digest: int
+    count: int
+    max_seq: int
+    alive: tuple[bool, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class LeaveMessage:
+    """gossip-rank: announced departure of ``token``."""
+
+    token: int
+    seq: int
+    beat: int
+
+
+@dataclass(frozen=True, slots=True)
+class StateMessage:
+    """Flight layer state, broadcast >= 5 Hz for neighbours' collision avoidance.
+
+    ``position_ned`` in m relative to the mission reference point C; ``velocity_ned`` in
+    m/s; ``slot``/``fleet_size`` None when unknown (-1 on the wire).  Allocation agents
+    ignore this kind.
+    """
+
+    position_ned: tuple[float, float, float]
+    velocity_ned: tuple[float, float, float]
+    slot: int | None
+    fleet_size: int | None
+
+
+@dataclass(frozen=True, slots=True)
+class PoseMessage:
+    """Flight layer: a new pose of the mission shape (the highest ``epoch`` wins).
+
+    ``scale`` (dimensionless), ``rotation_rad`` (planar rotation), ``tilt_axis`` (unit
+    3-vector, NED), ``tilt_angle_rad``, and the reference point ``lat_deg``, ``lon_deg``,
+    ``alt_m`` (WGS84).  Allocation agents ignore this kind.
+    """
+
+    epoch: int
+    scale: float
+    rotation_rad: float
+    tilt_axis: tuple[float, float, float]
+    tilt_angle_rad: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+Message = (
+    StaticMessage
+    | DynamicMessage
+    | ClaimMessage
+    | FullMessage
+    | BeatMessage
+    | LeaveMessage
+    | StateMessage
+    | PoseMessage
+)
+
+#: Message classes that protocol agents act on (the other kinds belong to the host).
+ALLOCATION_KINDS = (
+    StaticMessage,
+    DynamicMessage,
+    ClaimMessage,
+    FullMessage,
+    BeatMessage,
+    LeaveMessage,
+)
+
+# --------------------------------------------------------------------------- bodies
+
+_STATIC = struct.Struct(">HHQ")  # position, N, nonce; then bitset
+_DYNAMIC = struct.Struct(">BHH")  # type, position, N; then bitset
+_CLAIM = struct.Struct(">QIIH")  # token, seq, beat, settled age (centiseconds, saturated)
+_FULL_HEAD = struct.Struct(">QIIHQHH")  # token, seq, beat, age, digest, n_entries, n_tomb
+_ENTRY = struct.Struct(">QII")
+_TOMB = struct.Struct(">QI")
+_BEAT = struct.Struct(">QIIHQHI")  # token, seq, beat, age, digest, count, max_seq; bitset
+_LEAVE = struct.Struct(">QII")
+_STATE = struct.Struct(">6dii")
+_POSE = struct.Struct(">I9d")
+
+_U64 = (1 << 64) - 1
+_U32 = (1 << 32) - 1
+
+
+def _age_cs(age_s: float) -> int:
+    if not math.isfinite(age_s) or age_s < 0:
+        raise ProtocolError(f"settled age must be finite and >= 0, got {age_s!r}")
+    return min(round(age_s * 100.0), 0xFFFF)
+
+
+def _check_uint(value: int, top: int, what: str) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= top:
+        raise ProtocolError(f"{what} must be an integer in [0, {top}], got {value!r}")
+
+
+def _check_array(positions: tuple[bool, ...], position: int) -> None:
+    if not 1 <= len(positions) <= MAX_FLEET:
+        raise ProtocolError(f"positions array length must be in [1, {MAX_FLEET}]")
+    _check_uint(position, MAX_FLEET - 1, "position")
+
+
+def encode(msg: Message) -> bytes:
+    """Encode ``msg`` into its datagram (pure; raises ProtocolError on unencodable values)."""
+    try:
+        return _encode(msg)
+    except struct.error as exc:
+        raise ProtocolError(f"cannot encode {type(msg).__name__}: {exc}") from None
+    except OverflowError as exc:
+        raise ProtocolError(f"cannot encode {type(msg).__name__}: {exc}") from None
+
+
+def _encode(msg: Message) -> bytes:
+    if isinstance(msg, StaticMessage):
+        _check_array(msg.positions, msg.position)
+        _check_uint(msg.nonce, _U64, "nonce")
+        body = _STATIC.pack(msg.position, len(msg.positions), msg.nonce)
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.STATIC) + body + _bits_to_bytes(msg.positions)
+    if isinstance(msg, DynamicMessage):
+        _check_array(msg.positions, msg.position)
+        body = _DYNAMIC.pack(int(DynamicType(msg.type)), msg.position, len(msg.positions))
+        return (
+            _HEADER.pack(MAGIC, WIRE_VERSION, Kind.DYNAMIC) + body + _bits_to_bytes(msg.positions)
+        )
+    if isinstance(msg, ClaimMessage):
+        body = _CLAIM.pack(msg.token, msg.seq, msg.beat, _age_cs(msg.settled_age_s))
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.CLAIM) + body
+    if isinstance(msg, FullMessage):
+        if len(msg.entries) > MAX_FLEET or len(msg.tombstones) > MAX_FLEET:
+            raise ProtocolError("too many entries for one datagram")
+        parts = [
+            _HEADER.pack(MAGIC, WIRE_VERSION, Kind.FULL),
+            _FULL_HEAD.pack(
+                msg.token,
+                msg.seq,
+                msg.beat,
+                _age_cs(msg.settled_age_s),
+                msg.digest,
+                len(msg.entries),
+                len(msg.tombstones),
+            ),
+        ]
+        parts.extend(_ENTRY.pack(*e) for e in msg.entries)
+        parts.extend(_TOMB.pack(*t) for t in msg.tombstones)
+        return b"".join(parts)
+    if isinstance(msg, BeatMessage):
+        if len(msg.alive) != msg.count:
+            raise ProtocolError("alive bitset length must equal count")
+        _check_uint(msg.count, MAX_FLEET, "count")
+        body = _BEAT.pack(
+            msg.token,
+            msg.seq,
+            msg.beat,
+            _age_cs(msg.settled_age_s),
+            msg.digest,
+            msg.count,
+            msg.max_seq,
+        )
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.BEAT) + body + _bits_to_bytes(msg.alive)
+    if isinstance(msg, LeaveMessage):
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.LEAVE) + _LEAVE.pack(
+            msg.token, msg.seq, msg.beat
+        )
+    if isinstance(msg, StateMessage):
+        values = (*msg.position_ned, *msg.velocity_ned)
+        if len(values) != 6 or not all(math.isfinite(v) for v in values):
+            raise ProtocolError("state position/velocity must be 3 finite floats each")
+        slot = -1 if msg.slot is None else msg.slot
+        size = -1 if msg.fleet_size is None else msg.fleet_size
+        if slot < -1 or size < -1:
+            raise ProtocolError("slot and fleet_size must be >= 0 or None")
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.STATE) + _STATE.pack(*values, slot, size)
+    if isinstance(msg, PoseMessage):
+        pose = (
+            msg.scale,
+            msg.rotation_rad,
+            *msg.tilt_axis,
+            msg.tilt_angle_rad,
+            msg.lat_deg,
+            msg.lon_deg,
+            msg.alt_m,
+        )
+        if len(pose) != 9 or not all(math.isfinite(v) for v in pose):
+            raise ProtocolError("pose fields must be finite floats (tilt_axis: 3 of them)")
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.POSE) + _POSE.pack(msg.epoch, *pose)
+    raise ProtocolError(f"cannot encode object of type {type(msg).__name__}")
+
+
+def _expect(data: bytes, size: int, what: str) -> None:
+    if len(data) != size:
+        raise ProtocolError(f"{what} datagram must be {size} bytes, got {len(data)}")
+
+
+def decode(data: bytes) -> Message:
+    """Decode one datagram.  Raises :class:`ProtocolError` (only) when it is malformed."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ProtocolError(f"datagram must be bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if len(data) < _HEADER.size:
+        raise ProtocolError(f"datagram too short ({len(data)} bytes)")
+    magic, version, kind = _HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise ProtocolError(f"bad magic byte 0x{magic:02x}")
+    if version != WIRE_VERSION:
+        raise ProtocolError(f"unsupported wire version {version} (this is {WIRE_VERSION})")
+    body = data[_HEADER.size :]
+    try:
+        return _decode_body(kind, body)
+    except ProtocolError:
+        raise
+    except (struct.error, ValueError, IndexError, OverflowError) as exc:
+        raise ProtocolError(f"malformed datagram of kind {kind}: {exc}") from None
+
+
+def _decode_body(kind: int, body: bytes) -> Message:
+    if kind == Kind.STATIC:
+        if len(body) < _STATIC.size:
+            raise ProtocolError("static datagram too short")
+        position, n, nonce = _STATIC.unpack_from(body)
+        _expect(body, _STATIC.size + (n + 7) // 8, "static")
+        if n < 1 or position >= n:
+            raise ProtocolError(f"position {position} outside fleet of {n}")
+        return StaticMessage(position, _bytes_to_bits(body[_STATIC.size :], n), nonce)
+    if kind == Kind.DYNAMIC:
+        if len(body) < _DYNAMIC.size:
+            raise ProtocolError("dynamic datagram too short")
+        mtype, position, n = _DYNAMIC.unpack_from(body)
+        _expect(body, _DYNAMIC.size + (n + 7) // 8, "dynamic")
+        if mtype not in DynamicType.__members__.values():
+            raise ProtocolError(f"unknown dynamic message type {mtype}")
+        if n < 1 or position >= n:
+            raise ProtocolError(f"position {position} outside array of {n}")
+        return DynamicMessage(
+            DynamicType(mtype), position, _bytes_to_bits(body[_DYNAMIC.size :], n)
+        )
+    if kind == Kind.CLAIM:
+        _expect(body, _CLAIM.size, "claim")
+        token, seq, beat, age = _CLAIM.unpack(body)
+        return ClaimMessage(token, seq, beat, age / 100.0)
+    if kind == Kind.FULL:
+        if len(body) < _FULL_HEAD.size:
+            raise ProtocolError("full datagram too short")
+        token, seq, beat, age, digest, n_e, n_t = _FULL_HEAD.unpack_from(body)
+        _expect(body, _FULL_HEAD.size + n_e * _ENTRY.size + n_t * _TOMB.size, "full")
+        off = _FULL_HEAD.size
+        entries = tuple(_ENTRY.iter_unpack(body[off : off + n_e * _ENTRY.size]))
+        off += n_e * _ENTRY.size
+        tombs = tuple(_TOMB.iter_unpack(body[off:]))
+        return FullMessage(token, seq, beat, age / 100.0, digest, entries, tombs)
+    if kind == Kind.BEAT:
+        if len(body) < _BEAT.size:
+            raise ProtocolError("beat datagram too short")
+        token, seq, beat, age, digest, count, max_seq = _BEAT.unpack_from(body)
+        _expect(body, _BEAT.size + (count + 7) // 8, "beat")
+        alive = _bytes_to_bits(body[_BEAT.size :], count)
+        return BeatMessage(token, seq, beat, age / 100.0, digest, count, max_seq, alive)
+    if kind == Kind.LEAVE:
+        _expect(body, _LEAVE.size, "leave")
+        return LeaveMessage(*_LEAVE.unpack(body))
+    if kind == Kind.STATE:
+        _expect(body, _STATE.size, "state")
+        v = _STATE.unpack(body)
+        if not all(math.isfinite(x) for x in v[:6]):
+            raise ProtocolError("state datagram carries non-finite numbers")
+        if v[6] < -1 or v[7] < -1:
+            raise ProtocolError("state slot/fleet_size below -1")
+        return StateMessage(
+            (v[0], v[1], v[2]),
+            (v[3], v[4], v[5]),
+            None if v[6] == -1 else v[6],
+            None if v[7] == -1 else v[7],
+        )
+    if kind == Kind.POSE:
+        _expect(body, _POSE.size, "pose")
+        p = _POSE.unpack(body)
+        if not all(math.isfinite(x) for x in p[1:]):
+            raise ProtocolError("pose datagram carries non-finite numbers")
+        return PoseMessage(p[0], p[1], p[2], (p[3], p[4], p[5]), p[6], p[7], p[8], p[9])
+    raise ProtocolError(f"unknown datagram kind {kind}")
+
+
+@lru_cache(maxsize=8192)
+def decode_cached(data: bytes) -> Message:
+    """:func:`decode` memoised on the datagram bytes (messages are immutable, so a host
+    that hands the same payload to many agents decodes it once).  Raises ProtocolError."""
+    return decode(data)
