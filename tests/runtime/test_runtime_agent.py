@@ -1,0 +1,132 @@
+"""One drone agent in-process against a simulated copter: the two failsafes.
+
+The agent runs on this test's asyncio loop, the copter in a thread; timeouts are
+shortened so that each scenario takes a few seconds and every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+from pathlib import Path
+
+import pytest
+
+from encircle.geo import Reference
+from encircle.mission import Mission, save_mission
+from encircle.protocol import StateMessage, encode
+from encircle.runtime.agent import AgentConfig, DroneAgent
+from encircle.runtime.fleet import free_udp_port
+from encircle.runtime.security import Authenticator
+from encircle.runtime.transport import MulticastConfig, MulticastTransport
+from encircle.shapes import Pose, builtin
+from encircle.vehicle.mavlink import MavlinkConfig
+from encircle.vehicle.mavsim import SimCopter, SimCopterConfig
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+KEY = bytes(range(32))
+REF = Reference(47.3977, 8.5456, 500.0)
+
+
+def _setup(tmp_path: Path, **overrides: float) -> tuple[DroneAgent, SimCopter, MulticastConfig]:
+    mission = tmp_path / "m.toml"
+    save_mission(Mission(REF, builtin("circle", pose=Pose(scale=6.0)), {}), mission)
+    port = free_udp_port()
+    sim = SimCopter(
+        SimCopterConfig(
+            target=("127.0.0.1", port), home=(47.3977, 8.5456, 497.0), gps_fix_delay_s=0.2
+        )
+    )
+    group = MulticastConfig.loopback(port=free_udp_port())
+    cfg = AgentConfig(
+        mission_path=str(mission),
+        mavlink=MavlinkConfig(f"udpin:127.0.0.1:{port}", link_timeout_s=0.8),
+        group=group,
+        key=KEY,
+        takeoff_m=2.0,
+        neighbour_timeout_s=0.6,
+        isolation_hold_s=1.0,
+        link_hold_s=0.8,
+        exit_timeout_s=2.0,
+        status_path=str(tmp_path / "status.json"),
+        log_path=str(tmp_path / "log.jsonl"),
+        seed=3,
+        **overrides,  # type: ignore[arg-type]
+    )
+    return DroneAgent(cfg), sim, group
+
+
+def _events(tmp_path: Path) -> list[str]:
+    lines = (tmp_path / "log.jsonl").read_text().splitlines()
+    return [json.loads(line)["event"] for line in lines]
+
+
+def test_all_neighbours_lost_hold_then_land(tmp_path: Path) -> None:
+    agent, sim, group = _setup(tmp_path)
+    stop = threading.Event()
+    thread = threading.Thread(target=sim.run, kwargs={"duration_s": 60.0, "stop": stop.is_set})
+    thread.start()
+
+    async def scenario() -> int:
+        peer = MulticastTransport(group, Authenticator(KEY), None)
+        await peer.start()
+
+        async def talk() -> None:  # a neighbour that speaks for 3 s, then goes silent
+            for _ in range(30):
+                peer.send(encode(StateMessage((0.0, 20.0, -3.0), (0.0, 0.0, 0.0), None, None)))
+                await asyncio.sleep(0.1)
+
+        talker = asyncio.create_task(talk())
+        code = await asyncio.wait_for(agent.run(), timeout=40.0)
+        await talker
+        peer.close()
+        return code
+
+    try:
+        code = asyncio.run(scenario())
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        sim.close()
+    assert code == 0
+    assert agent.stop_reason == "all_neighbours_lost"
+    events = _events(tmp_path)
+    assert events.index("airborne") < events.index("isolated_hold") < events.index("leave")
+    assert "exit_mode" in events and sim.mode == "LAND"
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["phase"] == "stopped" and status["state_broadcasts"] > 10
+
+
+def test_autopilot_link_lost_leaves_fleet(tmp_path: Path) -> None:
+    agent, sim, _ = _setup(tmp_path)
+    stop = threading.Event()
+    thread = threading.Thread(target=sim.run, kwargs={"duration_s": 60.0, "stop": stop.is_set})
+    thread.start()
+
+    async def scenario() -> int:
+        async def cut_link() -> None:
+            for _ in range(400):  # until airborne (bounded: 20 s)
+                if agent.phase == "flying":
+                    break
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(0.5)
+            stop.set()  # the autopilot goes silent
+
+        cutter = asyncio.create_task(cut_link())
+        code = await asyncio.wait_for(agent.run(), timeout=40.0)
+        await cutter
+        return code
+
+    try:
+        code = asyncio.run(scenario())
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        sim.close()
+    assert agent.stop_reason == "autopilot_link_lost"
+    assert code == 1  # LAND could not be confirmed: the link is gone
+    events = _events(tmp_path)
+    assert events.index("autopilot_link_lost") < events.index("leave")
+    assert "exit_mode_failed" in events
