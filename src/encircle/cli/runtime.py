@@ -282,9 +282,14 @@ def vehicle_sim_cmd(
         if status_file:
             atomic_write_text(status_file, json.dumps(copter.status()))
 
-    signal.signal(signal.SIGTERM, lambda s, f: stopping.append(s))
-    signal.signal(signal.SIGINT, lambda s, f: stopping.append(s))
-    signal.signal(signal.SIGUSR1, lambda s, f: dump.append(s))
+    previous = {
+        sig: signal.signal(sig, handler)
+        for sig, handler in (
+            (signal.SIGTERM, lambda s, f: stopping.append(s)),
+            (signal.SIGINT, lambda s, f: stopping.append(s)),
+            (signal.SIGUSR1, lambda s, f: dump.append(s)),
+        )
+    }
 
     def stop() -> bool:
         if dump:
@@ -297,6 +302,8 @@ def vehicle_sim_cmd(
     finally:
         write_status()
         copter.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 @click.command("fleet")
