@@ -70,7 +70,7 @@ def test_position_step_does_not_mutate_and_is_bounded(p: np.ndarray) -> None:
     np.testing.assert_array_equal(rep, r0)
     h = np.hypot(cmd.velocity_ned[:, 0], cmd.velocity_ned[:, 1])
     assert np.all(h <= cfg.position.max_speed_ms + 1e-9)
-    assert np.all(np.abs(cmd.velocity_ned[:, 2]) <= cfg.position.max_vz_ms + 1e-9)
+    assert np.all(np.abs(cmd.velocity_ned[:, 2]) <= cfg.position.max_avoid_vz_ms + 1e-9)
     assert np.all(np.isfinite(cmd.yaw_rad))
     assert new is not state
     np.testing.assert_array_equal(state.distance.level, np.hypot(p[:, 0], p[:, 1]))

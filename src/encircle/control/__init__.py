@@ -22,6 +22,8 @@ from encircle.control.avoidance import (
     repulsion_from_neighbours,
     repulsion_speed,
     repulsion_velocity,
+    search_radius,
+    shrunk_thresholds,
 )
 from encircle.control.cascade import (
     AttitudeCommand,
@@ -70,6 +72,8 @@ __all__ = [
     "repulsion_speed",
     "repulsion_velocity",
     "saturate",
+    "search_radius",
+    "shrunk_thresholds",
     "velocity_step",
     "wrap_angle",
     "yaw_toward_center",

@@ -15,11 +15,15 @@ Deviations (see docs/flight.md):
 
 * ``swirl``: a sideways term ``swirl · |V_ij| · (u_ij turned 90° right, horizontal)``; it is
   antisymmetric too and breaks the head-on deadlock of two drones on one line.
-* ``target_aware``: the threshold of a pair is ``clip(target_fraction · |M_i - M_j|,
+* ``target_aware``: when both drones of a pair are within ``settled_radius_m`` of their
+  targets, the threshold of the pair is ``clip(target_fraction · |M_i - M_j|,
   min_threshold, D̄)``.  Two drones whose slots on the shape are 3 m apart then do not push
   each other off their slots forever (the paper's Fig. 20 only shows transit), while
   drones crossing each other still see the full D̄.  Each drone knows its neighbours'
   slots from their state broadcasts, so this stays decentralized.
+* ``lookahead_s``: with the neighbours' velocities (their state broadcasts carry them), a
+  pair closing at speed c is repelled as if it were ``lookahead_s · c`` closer; the
+  term is still symmetric.  Without velocities eq. (18) applies as printed.
 * Static obstacles (position + radius): the distance is to the obstacle's surface.
 
 Neighbour search is the dense distance matrix up to ``kdtree_above`` drones and
@@ -49,6 +53,17 @@ def repulsion_speed(
     return np.where(inside, max_speed_ms * np.cos(0.5 * np.pi * ratio), 0.0)
 
 
+#: Largest closing speed (m/s) the default neighbour search radius allows for.
+MAX_CLOSING_MS = 10.0
+
+
+def search_radius(config: AvoidanceConfig, with_velocities: bool = True) -> float:
+    """Neighbour search radius (m): D̄, plus ``lookahead_s · MAX_CLOSING_MS`` with
+    velocities."""
+    extra = config.lookahead_s * MAX_CLOSING_MS if with_velocities else 0.0
+    return config.threshold_m + extra
+
+
 def candidate_pairs(
     positions_ned: NDArray[np.float64], radius_m: float, config: AvoidanceConfig | None = None
 ) -> IntArray:
@@ -70,25 +85,54 @@ def candidate_pairs(
     return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
 
 
-def pair_thresholds(
-    pairs: IntArray, targets_ned: NDArray[np.float64] | None, config: AvoidanceConfig
+def shrunk_thresholds(
+    gap_m: FloatArray, settled_both: NDArray[np.bool_], config: AvoidanceConfig
 ) -> FloatArray:
-    """The threshold D̄ of each pair (P,), m: shrunk for pairs whose targets are close."""
+    """Thresholds (P,) m: ``clip(target_fraction·gap, min_threshold, D̄)`` for pairs whose
+    two drones are both within ``settled_radius_m`` of their targets, D̄ otherwise."""
+    lower = min(config.min_threshold_m, config.threshold_m)
+    shrunk = np.clip(
+        config.target_fraction * np.nan_to_num(gap_m, nan=np.inf), lower, config.threshold_m
+    )
+    return np.asarray(np.where(settled_both, shrunk, config.threshold_m))
+
+
+def pair_thresholds(
+    pairs: IntArray,
+    targets_ned: NDArray[np.float64] | None,
+    config: AvoidanceConfig,
+    positions_ned: NDArray[np.float64] | None = None,
+) -> FloatArray:
+    """The threshold D̄ of each pair (P,), m (see :func:`shrunk_thresholds`).
+
+    Without ``positions_ned`` both drones of every pair count as settled.
+    """
     full = np.full(len(pairs), config.threshold_m)
     if targets_ned is None or not config.target_aware or len(pairs) == 0:
         return full
     t = np.asarray(targets_ned, dtype=np.float64)
     diff = t[pairs[:, 0]] - t[pairs[:, 1]]
     gap = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    lower = min(config.min_threshold_m, config.threshold_m)
-    return np.asarray(np.clip(config.target_fraction * gap, lower, config.threshold_m))
+    if positions_ned is None:
+        settled = np.ones(len(pairs), dtype=bool)
+    else:
+        near = np.linalg.norm(np.asarray(positions_ned) - t, axis=1) < config.settled_radius_m
+        settled = near[pairs[:, 0]] & near[pairs[:, 1]]
+    return shrunk_thresholds(gap, settled, config)
 
 
 def _pair_vectors(
-    offset_ij: FloatArray, distance: FloatArray, threshold: FloatArray, cfg: AvoidanceConfig
+    offset_ij: FloatArray,
+    distance: FloatArray,
+    threshold: FloatArray,
+    cfg: AvoidanceConfig,
+    effective: FloatArray | None = None,
 ) -> FloatArray:
-    """Repulsive velocity (P, 3) on i from j, given ``p_j - p_i`` (P, 3) and D_ij (P,)."""
-    speed = repulsion_speed(distance, threshold, cfg.max_repulsion_ms)
+    """Repulsive velocity (P, 3) on i from j, given ``p_j - p_i`` (P, 3) and D_ij (P,);
+    ``effective`` is the look-ahead distance used in eq. (18) (default D_ij)."""
+    speed = repulsion_speed(
+        distance if effective is None else effective, threshold, cfg.max_repulsion_ms
+    )
     safe = np.maximum(distance, 1e-9)
     u = offset_ij / safe[:, None]
     # coincident drones: push along a fixed horizontal direction (antisymmetric by index)
@@ -112,6 +156,7 @@ def repulsion_velocity(
     obstacles_ned: NDArray[np.float64] | None = None,
     obstacle_radii_m: NDArray[np.float64] | None = None,
     pairs: IntArray | None = None,
+    velocities_ned: NDArray[np.float64] | None = None,
 ) -> FloatArray:
     """The repulsive velocities (N, 3) m/s NED of a whole fleet (eq. 16–18).
 
@@ -130,6 +175,9 @@ def repulsion_velocity(
     pairs : (P, 2) int array, optional
         Precomputed candidate pairs (i < j), e.g. a Verlet list from
         :func:`candidate_pairs` with a larger radius; exact distances are recomputed.
+    velocities_ned : (N, 3) array, optional
+        Velocities (m/s NED, from the state broadcasts); with ``lookahead_s > 0`` a pair
+        closing at speed c is treated as if ``lookahead_s · c`` metres closer.
 
     Returns
     -------
@@ -142,9 +190,9 @@ def repulsion_velocity(
     n = len(p)
     out = np.zeros((n, 3))
     if pairs is None:
-        pairs = candidate_pairs(p, cfg.threshold_m, cfg)
+        pairs = candidate_pairs(p, search_radius(cfg, velocities_ned is not None), cfg)
     if len(pairs):
-        out += _fleet_pairs(p, np.asarray(pairs, dtype=np.int64), targets_ned, cfg)
+        out += _fleet_pairs(p, np.asarray(pairs, dtype=np.int64), targets_ned, cfg, velocities_ned)
     if obstacles_ned is not None and len(obstacles_ned):
         out += obstacle_repulsion(p, obstacles_ned, obstacle_radii_m, cfg)
     return out
@@ -165,7 +213,11 @@ def pair_offsets(
 
 
 def _fleet_pairs(
-    p: FloatArray, pairs: IntArray, targets_ned: NDArray[np.float64] | None, cfg: AvoidanceConfig
+    p: FloatArray,
+    pairs: IntArray,
+    targets_ned: NDArray[np.float64] | None,
+    cfg: AvoidanceConfig,
+    velocities_ned: NDArray[np.float64] | None = None,
 ) -> FloatArray:
     """Sum of the pair terms (N, 3) for candidate pairs (P, 2)."""
     n = len(p)
@@ -178,27 +230,40 @@ def _fleet_pairs(
     i = np.ascontiguousarray(pairs[:, 0])
     j = np.ascontiguousarray(pairs[:, 1])
     dx, dy, dz, dist = pair_offsets(cols, i, j)
-    near = dist < cfg.threshold_m
+    if velocities_ned is not None and cfg.lookahead_s > 0.0:
+        v = np.asarray(velocities_ned, dtype=np.float64)
+        vcols = tuple(np.ascontiguousarray(v[:, k]) for k in range(3))
+        dvx, dvy, dvz, _ = pair_offsets((vcols[0], vcols[1], vcols[2]), i, j)
+        closing = -(dx * dvx + dy * dvy + dz * dvz) / np.maximum(dist, 1e-9)
+        dist_eff = np.maximum(dist - cfg.lookahead_s * np.maximum(closing, 0.0), 0.0)
+    else:
+        dist_eff = dist
+    near = dist_eff < cfg.threshold_m
     if not np.all(near):
         idx = np.flatnonzero(near)
-        i, j, dx, dy, dz, dist = (np.take(a, idx) for a in (i, j, dx, dy, dz, dist))
+        i, j = np.take(i, idx), np.take(j, idx)
+        dx, dy, dz, dist, dist_eff = (np.take(a, idx) for a in (dx, dy, dz, dist, dist_eff))
     if len(i) == 0:
         return out
     if targets_ned is not None and cfg.target_aware:
         t = np.asarray(targets_ned, dtype=np.float64)
         tcols = tuple(np.ascontiguousarray(t[:, k]) for k in range(3))
         _, _, _, gap = pair_offsets((tcols[0], tcols[1], tcols[2]), i, j)
-        lower = min(cfg.min_threshold_m, cfg.threshold_m)
-        thr = np.clip(cfg.target_fraction * gap, lower, cfg.threshold_m)
-        inside = dist < thr
+        near_target = np.linalg.norm(p - t, axis=1) < cfg.settled_radius_m
+        settled = np.take(near_target, i) & np.take(near_target, j)
+        thr = shrunk_thresholds(gap, settled, cfg)
+        inside = dist_eff < thr
         if not np.all(inside):
             idx = np.flatnonzero(inside)
-            i, j, dx, dy, dz, dist, thr = (np.take(a, idx) for a in (i, j, dx, dy, dz, dist, thr))
+            i, j = np.take(i, idx), np.take(j, idx)
+            dx, dy, dz, dist, dist_eff, thr = (
+                np.take(a, idx) for a in (dx, dy, dz, dist, dist_eff, thr)
+            )
         if len(i) == 0:
             return out
     else:
         thr = np.full(len(i), cfg.threshold_m)
-    speed = repulsion_speed(dist, thr, cfg.max_repulsion_ms)
+    speed = repulsion_speed(dist_eff, thr, cfg.max_repulsion_ms)
     coincident = dist < 1e-9
     inv = np.where(coincident, 0.0, speed / np.maximum(dist, 1e-9))
     vx = -inv * dx
@@ -250,6 +315,8 @@ def repulsion_from_neighbours(
     *,
     target_ned: NDArray[np.float64] | None = None,
     neighbour_targets_ned: NDArray[np.float64] | None = None,
+    velocity_ned: NDArray[np.float64] | None = None,
+    neighbour_velocities_ned: NDArray[np.float64] | None = None,
 ) -> FloatArray:
     """Repulsion (3,) m/s NED on one drone at ``position_ned`` (3,) from M neighbours (M, 3).
 
@@ -265,15 +332,21 @@ def repulsion_from_neighbours(
     dist = np.linalg.norm(offset, axis=1)
     thr = np.full(len(others), cfg.threshold_m)
     if cfg.target_aware and target_ned is not None and neighbour_targets_ned is not None:
-        gap = np.linalg.norm(
-            np.asarray(neighbour_targets_ned, dtype=np.float64).reshape(-1, 3)
-            - np.asarray(target_ned, dtype=np.float64).reshape(1, 3),
-            axis=1,
-        )
-        lower = min(cfg.min_threshold_m, cfg.threshold_m)
-        thr = np.clip(cfg.target_fraction * gap, lower, cfg.threshold_m)
-    near = dist < thr
+        own_t = np.asarray(target_ned, dtype=np.float64).reshape(1, 3)
+        nt = np.asarray(neighbour_targets_ned, dtype=np.float64).reshape(-1, 3)
+        gap = np.linalg.norm(nt - own_t, axis=1)
+        own_settled = bool(np.linalg.norm(own - own_t) < cfg.settled_radius_m)
+        settled = own_settled & (np.linalg.norm(others - nt, axis=1) < cfg.settled_radius_m)
+        thr = shrunk_thresholds(gap, settled, cfg)
+    dist_eff = dist
+    if velocity_ned is not None and neighbour_velocities_ned is not None and cfg.lookahead_s > 0:
+        dv = np.asarray(neighbour_velocities_ned, dtype=np.float64).reshape(-1, 3) - np.asarray(
+            velocity_ned, dtype=np.float64
+        ).reshape(1, 3)
+        closing = -np.einsum("ij,ij->i", offset, dv) / np.maximum(dist, 1e-9)
+        dist_eff = np.maximum(dist - cfg.lookahead_s * np.maximum(closing, 0.0), 0.0)
+    near = dist_eff < thr
     if not np.any(near):
         return np.zeros(3)
-    v = _pair_vectors(offset[near], dist[near], thr[near], cfg)
+    v = _pair_vectors(offset[near], dist[near], thr[near], cfg, dist_eff[near])
     return np.asarray(v.sum(axis=0))

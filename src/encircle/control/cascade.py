@@ -190,8 +190,10 @@ def position_step(
     Returns
     -------
     (VelocityCommand, PositionLoopState)
-        Velocity setpoints (N, 3) m/s NED — horizontal norm bounded by
-        ``max_speed_ms``, vertical by ``max_vz_ms`` — and yaw toward C (N,) rad.
+        Velocity setpoints (N, 3) m/s NED and yaw toward C (N,) rad.  The attraction's
+        horizontal norm is at most ``min(V̄x, V̄y)`` (the cruise speed), its vertical part
+        ``V̄z``; the repulsion has priority: the attraction is scaled down so that the
+        horizontal sum stays within ``max_speed_ms``; vertical within ``max_avoid_vz_ms``.
     """
     cfg = config if config is not None else ControllerConfig()
     pcfg: PositionLoopConfig = cfg.position
@@ -218,16 +220,27 @@ def position_step(
     v[:, 0] = v_polar[:, 0] * c - v_polar[:, 1] * s
     v[:, 1] = v_polar[:, 0] * s + v_polar[:, 1] * c
     v[:, 2] = v_polar[:, 2]
+    cruise = min(pcfg.max_vx_ms, pcfg.max_vy_ms)
+    v = _limit_speed(v, cruise, pcfg.max_vz_ms)
     if repulsion_ned is not None:
-        v = v + np.asarray(repulsion_ned, dtype=np.float64)
-    v = _limit_speed(v, pcfg.max_speed_ms, pcfg.max_vz_ms)
+        rep = _limit_speed(
+            np.asarray(repulsion_ned, dtype=np.float64), pcfg.max_speed_ms, pcfg.max_avoid_vz_ms
+        )
+        # avoidance first: the attraction only gets the horizontal speed left over
+        rep_h = np.hypot(rep[:, 0], rep[:, 1])
+        budget = np.maximum(pcfg.max_speed_ms - rep_h, 0.0)
+        v = _limit_speed(v, budget, pcfg.max_vz_ms) + rep
+        v[:, 2] = np.clip(v[:, 2], -pcfg.max_avoid_vz_ms, pcfg.max_avoid_vz_ms)
     fallback = wrap_angle(beta_m + np.pi)
     yaw = yaw_toward_center(p, fallback)
     return VelocityCommand(v, yaw), PositionLoopState(d_state, b_state, pid)
 
 
-def _limit_speed(v: FloatArray, max_horizontal: float, max_vertical: float) -> FloatArray:
-    """Scale the horizontal part of (N, 3) velocities to norm <= max, clip the vertical."""
+def _limit_speed(
+    v: FloatArray, max_horizontal: float | FloatArray, max_vertical: float
+) -> FloatArray:
+    """Scale the horizontal part of (N, 3) velocities to norm <= max (scalar or (N,)),
+    clip the vertical part to ±max_vertical."""
     out = np.array(v, dtype=np.float64)
     h = np.hypot(out[:, 0], out[:, 1])
     scale = np.minimum(1.0, max_horizontal / np.maximum(h, 1e-12))

@@ -81,18 +81,21 @@ class PositionLoopConfig:
 
     ``max_v*_ms`` are V̄x, V̄y, V̄z (radial, tangential, vertical), reached when the weighted
     position error is at least ``lim_d*_m`` (D̄x, D̄y, D̄z).  ``max_speed_ms`` bounds the
-    norm of the final horizontal velocity setpoint (attraction + repulsion, eq. 16).
+    norm of the final horizontal velocity setpoint (attraction + repulsion, eq. 16) and
+    ``max_avoid_vz_ms`` its vertical part; the attraction alone is bounded by the cruise
+    speed ``min(V̄x, V̄y)`` horizontally (the polar axes would otherwise add up to √2·V̄).
     """
 
-    max_vx_ms: float = 4.0
-    max_vy_ms: float = 4.0
+    max_vx_ms: float = 5.0
+    max_vy_ms: float = 5.0
     max_vz_ms: float = 2.0
-    lim_dx_m: float = 8.0
-    lim_dy_m: float = 8.0
+    lim_dx_m: float = 10.0
+    lim_dy_m: float = 10.0
     lim_dz_m: float = 4.0
     weights_xy: PIDWeights = field(default_factory=PIDWeights)
     weights_z: PIDWeights = field(default_factory=PIDWeights)
     max_speed_ms: float = 8.0
+    max_avoid_vz_ms: float = 3.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -103,6 +106,7 @@ class PositionLoopConfig:
             "lim_dy_m",
             "lim_dz_m",
             "max_speed_ms",
+            "max_avoid_vz_ms",
         ):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
@@ -118,8 +122,8 @@ class SmoothingConfig:
     is predicted (to compensate the GPS latency); 0 gives the filtered value itself.
     """
 
-    alpha: float = 0.6
-    beta: float = 0.2
+    alpha: float = 0.5
+    beta: float = 0.1
     lead_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -140,11 +144,14 @@ class AvoidanceConfig:
     below which two drones count as a collision in the metrics.  ``swirl`` adds a sideways
     component (fraction of the repulsion, turned 90° to the right in the horizontal plane);
     it keeps the pair antisymmetric (``v_ij = -v_ji``) and breaks head-on deadlocks.
-    ``target_aware`` shrinks the threshold of a pair whose targets are close, see
-    :func:`encircle.control.avoidance.pair_thresholds`: ``min_threshold_m`` is the
+    ``target_aware`` shrinks the threshold of a pair whose targets are close once both
+    drones are within ``settled_radius_m`` of their targets, see
+    :func:`encircle.control.avoidance.shrunk_thresholds`: ``min_threshold_m`` is the
     smallest threshold so used, ``target_fraction`` the fraction of the distance between
-    the two targets.  ``kdtree_above`` is the fleet size from which neighbour search uses
-    ``scipy.spatial.cKDTree`` instead of the dense O(N²) distance matrix.
+    the two targets.  ``lookahead_s`` (s) treats a pair closing at speed c as
+    ``lookahead_s · c`` closer (needs the velocities).  ``kdtree_above`` is the fleet
+    size from which neighbour search uses ``scipy.spatial.cKDTree`` instead of the dense
+    O(N²) distance matrix.
     """
 
     threshold_m: float = 6.0
@@ -152,17 +159,25 @@ class AvoidanceConfig:
     max_repulsion_ms: float = 6.0
     swirl: float = 0.3
     target_aware: bool = True
-    min_threshold_m: float = 3.0
-    target_fraction: float = 0.8
+    min_threshold_m: float = 2.0
+    target_fraction: float = 0.75
+    settled_radius_m: float = 3.0
     vertical_weight: float = 1.0
+    lookahead_s: float = 0.5
     kdtree_above: int = 64
 
     def __post_init__(self) -> None:
-        for name in ("threshold_m", "max_repulsion_ms", "min_threshold_m", "target_fraction"):
+        for name in (
+            "threshold_m",
+            "max_repulsion_ms",
+            "min_threshold_m",
+            "target_fraction",
+            "settled_radius_m",
+        ):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
                 raise ValueError(f"AvoidanceConfig.{name} must be finite and > 0, got {value!r}")
-        for name in ("safety_radius_m", "swirl", "vertical_weight"):
+        for name in ("safety_radius_m", "swirl", "vertical_weight", "lookahead_s"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0.0:
                 raise ValueError(f"AvoidanceConfig.{name} must be finite and >= 0, got {value!r}")

@@ -43,16 +43,24 @@ def _wrap(steps: StepsWrapper, desc: str) -> Callable[[range], Iterable[int]] | 
     return steps(desc) if steps is not None else None
 
 
+#: When the 8 drones are removed: the shell reaches out to 8.3 × 20 m, its drones need longer.
+LEAVE_AT_S = {"astroid": 45.0, "pear": 45.0, "shell": 80.0}
+
+
 def figures_15_16(
-    out: Path, steps: StepsWrapper = None, *, leave_at_s: float = 45.0, duration_s: float = 90.0
+    out: Path, steps: StepsWrapper = None, *, after_s: float = 45.0
 ) -> list[dict[str, Any]]:
-    """Run the three formations; write ``fig15_16.png``; return one row per shape."""
+    """Run the three formations; write ``fig15_16.png``; return one row per shape.
+
+    8 of the 20 drones leave at :data:`LEAVE_AT_S` and the run goes on for ``after_s``.
+    """
     from encircle.viz.flight import plot_formation_panels
 
     rows = []
     runs: list[tuple[str, SimResult, float]] = []
     for kind in FIG15_SHAPES:
-        doc = formation_document(kind, leave_at_s=leave_at_s, duration_s=duration_s)
+        leave_at_s = LEAVE_AT_S[kind]
+        doc = formation_document(kind, leave_at_s=leave_at_s, duration_s=leave_at_s + after_s)
         world = World(parse_scenario(doc, origin=f"fig15-{kind}"))
         world.run(steps=_wrap(steps, f"fig 15 {kind}"), until_s=leave_at_s - 0.02)
         before = world.summary()

@@ -68,18 +68,23 @@ def takeoff_positions(
     spacing_m: float,
     *,
     start: int = 0,
+    first_batch: int | None = None,
     origin_m: tuple[float, float] = (0.0, 0.0),
     explicit: tuple[tuple[float, float], ...] = (),
     seed: int = 0,
 ) -> FloatArray:
     """Ground positions (count, 2) north/east (m, relative to C) of drones ``start..``.
 
-    ``line``: along east, centred on the origin for the first batch; ``grid``: rows of
-    ``ceil(sqrt(n))``; ``random``: a grid jittered by up to 0.3·spacing per axis (drones
-    stay at least 0.4·spacing apart); ``explicit``: the given positions, then a line
-    3·spacing north of them for drones beyond the list (joiners).
+    The pattern is laid out for the ``first_batch`` drones (default ``start + count``)
+    and continued for later ones (joiners), so a joiner never spawns on a drone still on
+    the ground.  ``line``: along east, centred on the origin; ``grid``: rows of
+    ``ceil(sqrt(first_batch))``, further rows to the south; ``random``: that grid
+    jittered by up to 0.2·spacing per axis (drones stay at least 0.6·spacing apart);
+    ``explicit``: the given positions, then a line 3·spacing north of them for drones
+    beyond the list.
     """
     idx = np.arange(start, start + count)
+    width = max(first_batch if first_batch is not None else start + count, 1)
     o = np.asarray(origin_m, dtype=np.float64)
     if pattern == "explicit":
         pts = np.zeros((count, 2))
@@ -90,18 +95,17 @@ def takeoff_positions(
         if len(extra):
             top = base[:, 0].max() if len(base) else 0.0
             pts[~inside, 0] = top + 3.0 * spacing_m
-            pts[~inside, 1] = (extra - 0.0) * spacing_m
+            pts[~inside, 1] = extra * spacing_m
         return pts
     if pattern == "line":
-        width = max(start + count, 1)
         return np.stack([np.zeros(count), (idx - (width - 1) / 2.0) * spacing_m], axis=1) + o
-    cols = max(1, math.ceil(math.sqrt(max(start + count, 1))))
+    cols = max(1, math.ceil(math.sqrt(width)))
     rows_, cols_ = idx // cols, idx % cols
-    pts = np.stack([rows_ * spacing_m, (cols_ - (cols - 1) / 2.0) * spacing_m], axis=1)
-    pts[:, 0] -= (math.ceil((start + count) / cols) - 1) * spacing_m / 2.0
+    pts = np.stack([-rows_ * spacing_m, (cols_ - (cols - 1) / 2.0) * spacing_m], axis=1)
+    pts[:, 0] += (math.ceil(width / cols) - 1) * spacing_m / 2.0
     if pattern == "random":
         rng = np.random.default_rng(seed + 7919 * (start + 1))
-        pts += rng.uniform(-0.3 * spacing_m, 0.3 * spacing_m, pts.shape)
+        pts += rng.uniform(-0.2 * spacing_m, 0.2 * spacing_m, pts.shape)
     return np.asarray(pts + o)
 
 
@@ -230,6 +234,7 @@ class World:
         self.base_shape = scenario.shape
         self._epochs: list[tuple[Pose, FloatArray]] = [(scenario.shape.pose, np.zeros(3))]
         self._drone_epoch: dict[int, int] = {}
+        self._shape_cache: dict[int, Shape] = {}
         self._follow: dict[int, tuple[float, float]] = {}  # id -> (t0, rate rad/s)
         self.obstacles: list[tuple[tuple[float, float, float], float]] = []
         self._obstacle_arr: FloatArray = np.zeros((0, 3))
@@ -526,7 +531,10 @@ class World:
     # ----------------------------------------------------------------- shape/targets
 
     def _shape_for_epoch(self, epoch: int) -> Shape:
-        return self.base_shape.with_pose(self._epochs[epoch][0])
+        cache = self._shape_cache
+        if epoch not in cache:
+            cache[epoch] = self.base_shape.with_pose(self._epochs[epoch][0])
+        return cache[epoch]
 
     def _refresh_targets(self) -> None:
         slots, sizes = self._beliefs()
@@ -633,7 +641,8 @@ class World:
             self._broadcast(OPERATOR, msg)
         if self.allocation == "protocol" and self._run_protocol_until(self.time):
             self._targets_dirty = True
-        if self._targets_dirty or self._follow:
+        follow_due = bool(self._follow) and self.step_index % self._metric_every == 0
+        if self._targets_dirty or follow_due:
             self._refresh_targets()
             self._targets_dirty = False
 
@@ -653,7 +662,7 @@ class World:
                 tgt[climbing, 0] = f.home[climbing, 0]
                 tgt[climbing, 1] = f.home[climbing, 1]
                 tgt[climbing, 2] = f.climb_z[climbing]
-            rep = self._repulsion(known, np.where(climbing[:, None], np.nan, tgt))
+            rep = self._repulsion(known, np.where(climbing[:, None], np.nan, tgt), gps.velocity_ned)
             vcmd, pos_loop = position_step(
                 f.pos_loop, known, tgt, dt, self.config, repulsion_ned=rep, fresh=fresh
             )
@@ -676,7 +685,9 @@ class World:
             self._targets_dirty = True
         self._metrics()
 
-    def _repulsion(self, known: FloatArray, targets: FloatArray) -> FloatArray:
+    def _repulsion(
+        self, known: FloatArray, targets: FloatArray, velocities: FloatArray
+    ) -> FloatArray:
         cfg = self.config.avoidance
         n = len(known)
         if n > cfg.kdtree_above:
@@ -698,6 +709,7 @@ class World:
             obstacles_ned=self._obstacle_arr if self.obstacles else None,
             obstacle_radii_m=self._obstacle_r,
             pairs=pairs,
+            velocities_ned=velocities,
         )
 
     # ----------------------------------------------------------------- metrics

@@ -1,0 +1,177 @@
+"""Flight benchmarks: safety over 100 seeded scenarios, steady-state accuracy, speed.
+
+Run: ``python benchmarks/bench_sim.py [--quick]``; prints one JSON document with the
+measured figures and a ``pass`` boolean per target:
+
+* safety: 0 collisions and minimum separation >= the safety radius (1 m) over 100 seeded
+  scenarios: 20-50 drones, packet loss 0-30 %, announced and silent leaves and joins
+  (each 30 s long, so that the sweep completes in a few minutes; the leaves and joins
+  happen while the fleet is still converging, the hardest moment for avoidance);
+* accuracy: calm air (no wind, default GPS noise), formation error RMS < 0.5 m and
+  angular spacing error < 1° over the last 10 s of a 60 s run, on the pear, astroid and
+  circle with 20 drones;
+* speed at dt = 0.02 s on one core: 1000 drones >= 10× real time and 10 000 drones >= 1×,
+  the whole loop (GPS, both control loops, avoidance with a cKDTree Verlet list, the
+  model, metrics) with slots handed out directly; and 50 drones with the protocol agents
+  over the medium, for reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import random
+import sys
+import time
+from typing import Any
+
+from encircle.sim.scenario import parse_scenario
+from encircle.sim.world import World
+
+SHAPES = ("pear", "astroid", "peanut", "circle", "ellipse", "cardioid")
+
+
+def safety_document(seed: int) -> dict[str, Any]:
+    """A random scenario of the safety sweep (seeded)."""
+    r = random.Random(seed)
+    drones = r.randint(20, 50)
+    leave = r.randint(1, drones // 3)
+    events = [
+        {"t_s": round(r.uniform(8.0, 16.0), 2), "leave": leave, "silent": r.random() < 0.5},
+        {"t_s": round(r.uniform(12.0, 20.0), 2), "join": r.randint(1, 8)},
+    ]
+    if r.random() < 0.5:
+        events.append(
+            {"t_s": round(r.uniform(5.0, 20.0), 2), "leave": 1, "silent": not events[0]["silent"]}
+        )
+    return {
+        "shape": {
+            "kind": r.choice(SHAPES),
+            "harmonics": 64,
+            "scale_m": round(r.uniform(20.0, 40.0) * math.sqrt(drones / 20.0), 1),
+            "rotation_deg": round(r.uniform(0.0, 360.0), 1),
+        },
+        "fleet": {
+            "drones": drones,
+            "takeoff": r.choice(["line", "grid", "random"]),
+            "spacing_m": round(r.uniform(2.5, 4.0), 2),
+        },
+        "network": {"loss": round(r.uniform(0.0, 0.30), 3), "delay_ms": [1.0, 30.0]},
+        "avoidance": {"threshold_m": 6.0, "safety_radius_m": 1.0},
+        "wind": {
+            "mean_ms": [round(r.uniform(-2, 2), 2), round(r.uniform(-2, 2), 2)],
+            "gust_std_ms": round(r.uniform(0.0, 1.0), 2),
+        },
+        "events": events,
+        "run": {"duration_s": 30.0, "dt_s": 0.02, "seed": seed, "log_rate_hz": 0.0},
+    }
+
+
+def safety(count: int) -> dict[str, Any]:
+    worst = math.inf
+    worst_seed = None
+    collisions = 0
+    rows = []
+    start = time.perf_counter()
+    for seed in range(count):
+        doc = safety_document(seed)
+        w = World(parse_scenario(doc, origin=f"safety-{seed}"), record=False)
+        s = w.run().summary
+        collisions += s["collisions"]
+        if s["min_separation_m"] < worst:
+            worst, worst_seed = s["min_separation_m"], seed
+        rows.append(
+            {
+                "seed": seed,
+                "drones": doc["fleet"]["drones"],
+                "loss": doc["network"]["loss"],
+                "min_separation_m": s["min_separation_m"],
+                "collisions": s["collisions"],
+            }
+        )
+        print(f"safety {seed + 1}/{count}: {rows[-1]}", file=sys.stderr)
+    return {
+        "scenarios": count,
+        "collisions": collisions,
+        "min_separation_m": worst,
+        "worst_seed": worst_seed,
+        "safety_radius_m": 1.0,
+        "wall_s": time.perf_counter() - start,
+        "pass": collisions == 0 and worst >= 1.0,
+    }
+
+
+def accuracy() -> dict[str, Any]:
+    out: dict[str, Any] = {"runs": []}
+    ok = True
+    for kind in ("pear", "astroid", "circle"):
+        doc = {
+            "shape": {"kind": kind, "harmonics": 250, "scale_m": 20.0},
+            "fleet": {"drones": 20, "takeoff": "line", "spacing_m": 3.0},
+            "run": {"duration_s": 60.0, "dt_s": 0.02, "seed": 3, "log_rate_hz": 0.0},
+        }
+        s = World(parse_scenario(doc, origin=kind), record=False).run().summary
+        rms = s["formation_error_m"]["rms"]
+        spacing = s["spacing_error_deg"]["max"]
+        out["runs"].append(
+            {
+                "shape": kind,
+                "formation_error_rms_m": rms,
+                "formation_error_max_m": s["formation_error_m"]["max"],
+                "spacing_error_max_deg": spacing,
+                "time_to_formation_s": s["time_to_formation_s"],
+            }
+        )
+        ok = ok and rms < 0.5 and spacing < 1.0
+    out["formation_error_rms_max_m"] = max(r["formation_error_rms_m"] for r in out["runs"])
+    out["spacing_error_max_deg"] = max(r["spacing_error_max_deg"] for r in out["runs"])
+    out["pass"] = ok
+    return out
+
+
+def speed(drones: int, duration_s: float, allocation: str) -> dict[str, Any]:
+    from encircle.sim.library import bench_document
+
+    w = World(
+        parse_scenario(bench_document(drones, duration_s), origin="bench"),
+        allocation=allocation,
+        record=False,
+    )
+    s = w.run().summary
+    return {
+        "drones": drones,
+        "steps": w.step_index,
+        "simulated_s": w.time,
+        "wall_s": w.wall_s,
+        "realtime_factor": s["realtime_factor"],
+        "allocation": allocation,
+        "min_separation_m": s["min_separation_m"],
+        "messages": s["messages"],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="10 safety scenarios, short speed runs")
+    ap.add_argument("--safety", type=int, default=None, help="number of safety scenarios")
+    args = ap.parse_args()
+    n_safety = args.safety if args.safety is not None else (10 if args.quick else 100)
+    result: dict[str, Any] = {}
+    s1000 = speed(1000, 5.0 if args.quick else 20.0, "direct")
+    s1000["pass"] = s1000["realtime_factor"] >= 10.0
+    s10k = speed(10_000, 2.0 if args.quick else 10.0, "direct")
+    s10k["pass"] = s10k["realtime_factor"] >= 1.0
+    s50 = speed(50, 20.0, "protocol")
+    result["speed"] = {"1000": s1000, "10000": s10k, "50_with_protocol": s50}
+    result["accuracy"] = accuracy()
+    result["safety"] = safety(n_safety)
+    result["pass"] = bool(
+        result["safety"]["pass"] and result["accuracy"]["pass"] and s1000["pass"] and s10k["pass"]
+    )
+    print(json.dumps(result, indent=2, allow_nan=False, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
