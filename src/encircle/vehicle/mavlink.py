@@ -89,8 +89,8 @@ PX4_MODES: dict[str, tuple[int, int]] = {
 #: Telemetry requested from the autopilot (message id -> rate in Hz, scaled by config).
 STREAMS: tuple[tuple[int, float], ...] = (
     (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1.0),
-    (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0.5),
-    (mavlink2.MAVLINK_MSG_ID_ATTITUDE, 0.5),
+    (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0.2),
+    (mavlink2.MAVLINK_MSG_ID_ATTITUDE, 0.2),
     (mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, 0.2),
     (mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 0.2),
     (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 0.2),
@@ -281,20 +281,15 @@ class MavlinkVehicle:
         if now - self._last_hb_sent >= self.config.heartbeat_period_s:
             self._send_heartbeat(now)
         count = 0
-        fd = self.fileno()
         for _ in range(max_messages):
             try:
                 msg = self._conn.recv_msg()
             except (OSError, ValueError):
                 break
             if msg is None:
-                try:
-                    ready, _, _ = select.select([fd], [], [], 0)
-                except (OSError, ValueError):
-                    break
-                if not ready:
-                    break
-                continue
+                # nothing complete pending; more datagrams (if any) wake the reader / the
+                # select of wait_for again (level-triggered), so there is no need to spin
+                break
             count += 1
             self._handle(msg, now)
         return count
