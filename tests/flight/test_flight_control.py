@@ -81,8 +81,9 @@ def test_position_step_does_not_mutate_and_is_bounded(p: np.ndarray) -> None:
     arrays(np.float64, (7, 3), elements=st.floats(-50, 50)),
     arrays(np.float64, (7,), elements=st.floats(-10, 10)),
 )
-def test_velocity_step_bounds_and_no_mutation(vsp: np.ndarray, v: np.ndarray, yaw: np.ndarray
-                                              ) -> None:
+def test_velocity_step_bounds_and_no_mutation(
+    vsp: np.ndarray, v: np.ndarray, yaw: np.ndarray
+) -> None:
     cfg = ControllerConfig()
     copies = (vsp.copy(), v.copy(), yaw.copy())
     state = PIDState.zeros(7)
@@ -106,8 +107,9 @@ def test_velocity_loop_signs() -> None:
     assert cmd.roll_rad[1] > 0 and cmd.pitch_rad[1] == 0
     assert cmd.az_ms2[2] > GRAVITY
     # yawed by 90°: a north error is to the drone's left -> roll left
-    cmd, _ = velocity_step(st0, vsp[:1], np.zeros((1, 3)), np.array([math.pi / 2]),
-                           np.zeros(1), 0.02, cfg)
+    cmd, _ = velocity_step(
+        st0, vsp[:1], np.zeros((1, 3)), np.array([math.pi / 2]), np.zeros(1), 0.02, cfg
+    )
     assert cmd.roll_rad[0] < 0 and abs(cmd.pitch_rad[0]) < 1e-12
 
 
@@ -125,8 +127,9 @@ def test_polar_errors_match_cartesian_offset() -> None:
 def test_yaw_points_at_center() -> None:
     p = np.array([[10.0, 0, -5], [0, 10.0, -5], [-3, -3, 0]])
     cmd, _ = position_step(PositionLoopState.start(p), p, p, 0.02)
-    np.testing.assert_allclose(wrap_angle(cmd.yaw_rad - np.array([math.pi, -math.pi / 2,
-                                                                   math.pi / 4])), 0, atol=1e-9)
+    np.testing.assert_allclose(
+        wrap_angle(cmd.yaw_rad - np.array([math.pi, -math.pi / 2, math.pi / 4])), 0, atol=1e-9
+    )
 
 
 def test_lyapunov_decrease_position_loop_linear_region() -> None:
@@ -143,9 +146,13 @@ def test_lyapunov_decrease_position_loop_linear_region() -> None:
     state = PositionLoopState.start(p)
     dt = 0.02
     previous = None
-    gammas = np.array([cfg.position.max_vx_ms / cfg.position.lim_dx_m,
-                       cfg.position.max_vy_ms / cfg.position.lim_dy_m,
-                       cfg.position.max_vz_ms / cfg.position.lim_dz_m])
+    gammas = np.array(
+        [
+            cfg.position.max_vx_ms / cfg.position.lim_dx_m,
+            cfg.position.max_vy_ms / cfg.position.lim_dy_m,
+            cfg.position.max_vz_ms / cfg.position.lim_dz_m,
+        ]
+    )
     for _ in range(200):
         cmd, state = position_step(state, p, target, dt, cfg)
         err = p - target
@@ -161,8 +168,11 @@ def test_lyapunov_decrease_position_loop_linear_region() -> None:
 
 def test_lyapunov_decrease_velocity_loop_linear_region() -> None:
     """§4.1.3 inner loop: with an ideal attitude response, Vs = |εv|²/2 decreases."""
-    cfg = ControllerConfig(velocity=VelocityLoopConfig(
-        weights_xy=PIDWeights(1.0, 0.0, 0.0), weights_z=PIDWeights(1.0, 0.0, 0.0)))
+    cfg = ControllerConfig(
+        velocity=VelocityLoopConfig(
+            weights_xy=PIDWeights(1.0, 0.0, 0.0), weights_z=PIDWeights(1.0, 0.0, 0.0)
+        )
+    )
     rng = np.random.default_rng(1)
     vsp = rng.normal(0, 2, (30, 3))
     v = vsp + rng.uniform(-1, 1, (30, 3)) * 0.9
@@ -179,9 +189,14 @@ def test_lyapunov_decrease_velocity_loop_linear_region() -> None:
         # ideal closed loop: small-angle accelerations from the commanded attitude
         fwd = -GRAVITY * np.tan(cmd.pitch_rad)
         right = GRAVITY * np.tan(cmd.roll_rad)
-        a = np.stack([fwd * np.cos(yaw) - right * np.sin(yaw),
-                      fwd * np.sin(yaw) + right * np.cos(yaw),
-                      GRAVITY - cmd.az_ms2], axis=1)
+        a = np.stack(
+            [
+                fwd * np.cos(yaw) - right * np.sin(yaw),
+                fwd * np.sin(yaw) + right * np.cos(yaw),
+                GRAVITY - cmd.az_ms2,
+            ],
+            axis=1,
+        )
         v = v + a * dt
     assert np.max(np.abs(vsp - v)) < 0.1
 
@@ -230,8 +245,9 @@ def test_avoidance_symmetric_and_zero_beyond_threshold(p: np.ndarray, swirl: flo
     for k in range(len(p)):
         if np.all(d[k][np.isfinite(d[k])] > 1e-6):
             others = np.delete(p, k, axis=0)
-            np.testing.assert_allclose(repulsion_from_neighbours(p[k], others, cfg), v[k],
-                                       atol=1e-9)
+            np.testing.assert_allclose(
+                repulsion_from_neighbours(p[k], others, cfg), v[k], atol=1e-9
+            )
 
 
 def test_avoidance_two_drones_push_apart() -> None:

@@ -327,7 +327,10 @@ def build_shape(spec: ShapeSpec, base_dir: Path, origin: str) -> Shape:
             path = Path(spec.samples)
             if not path.is_absolute():
                 path = base_dir / path
-            d = read_samples_file(path)
+            try:
+                d = read_samples_file(path)
+            except ScenarioError as exc:
+                raise ScenarioError(f"{origin}: [shape] samples: {exc}") from None
             count = spec.harmonics
             if spec.threshold is not None:
                 count = None

@@ -1,0 +1,192 @@
+"""Short seeded end-to-end simulations of the world (formation, spacing, separation, events)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from encircle.shapes import Pose
+from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_error
+from encircle.sim.scenario import parse_scenario
+from encircle.sim.world import World, takeoff_positions
+
+
+def doc(**sections: Any) -> dict[str, Any]:
+    base: dict[str, Any] = {
+        "shape": {"kind": "circle", "harmonics": 8, "scale_m": 12.0},
+        "fleet": {"drones": 8, "takeoff": "line", "spacing_m": 3.0, "ground_below_m": 10.0},
+        "run": {"duration_s": 30.0, "dt_s": 0.02, "seed": 2},
+    }
+    for k, v in sections.items():
+        base[k] = {**base.get(k, {}), **v} if isinstance(v, dict) else v
+    return base
+
+
+def run(d: dict[str, Any]) -> tuple[World, dict[str, Any]]:
+    w = World(parse_scenario(d, origin="test"))
+    r = w.run()
+    return w, r.summary
+
+
+def test_formation_spacing_and_separation() -> None:
+    w, s = run(doc())
+    assert s["slots_distinct"] and s["drones_final"] == 8
+    assert s["time_to_formation_s"] is not None and s["time_to_formation_s"] < 25.0
+    assert s["formation_error_m"]["rms"] < 0.5
+    assert s["spacing_error_deg"]["max"] < 1.0
+    assert s["min_separation_m"] >= 1.0 and s["collisions"] == 0
+    assert s["messages"] > 0
+    # drones point their camera at C
+    p = w.fleet.quad.position_ned
+    yaw = w.fleet.quad.attitude_rad[:, 2]
+    to_c = np.arctan2(-p[:, 1], -p[:, 0])
+    assert np.max(np.abs(np.angle(np.exp(1j * (yaw - to_c))))) < math.radians(3.0)
+
+
+def test_same_seed_same_run() -> None:
+    d = doc(run={"duration_s": 8.0})
+    a = World(parse_scenario(d)).run().trajectory
+    b = World(parse_scenario(d)).run().trajectory
+    np.testing.assert_array_equal(a.position_ned, b.position_ned)
+
+
+def test_protocol_is_event_driven() -> None:
+    w = World(parse_scenario(doc(run={"duration_s": 10.0})))
+    ticks = 0
+    for agent in w.agents.values():
+        original = agent.tick
+
+        def counted(now: float, _f: Any = original) -> Any:
+            nonlocal ticks
+            ticks += 1
+            return _f(now)
+
+        agent.tick = counted
+    w.run()
+    steps_times_drones = w.step_index * 8
+    assert 0 < ticks < steps_times_drones / 5
+
+
+def test_leave_announced_silent_and_join_over_lossy_network() -> None:
+    d = doc(
+        fleet={"drones": 10},
+        network={"loss": 0.2},
+        events=[
+            {"t_s": 18.0, "leave": 2},
+            {"t_s": 18.0, "leave": 1, "silent": True},
+            {"t_s": 22.0, "join": 2},
+        ],
+        run={"duration_s": 70.0},
+    )
+    w, s = run(d)
+    assert s["drones_final"] == 9
+    assert s["slots_distinct"]
+    assert s["collisions"] == 0 and s["min_separation_m"] >= 1.0
+    assert s["formation_error_m"]["rms"] < 0.5
+    assert s["spacing_error_deg"]["max"] < 1.5
+    assert len(w.event_log) == 3
+
+
+def test_static_obstacle_is_avoided() -> None:
+    # one drone from the origin to its slot straight north, an obstacle half way
+    d = doc(
+        shape={"kind": "circle", "scale_m": 30.0},
+        fleet={"drones": 1, "takeoff": "explicit", "positions_m": [[0.0, 0.0]]},
+        events=[{"t_s": 0.0, "obstacle": {"position_m": [15.0, 0.3, 0.0], "radius_m": 2.0}}],
+        run={"duration_s": 40.0},
+    )
+    w = World(parse_scenario(d))
+    r = w.run()
+    p = r.trajectory.position_ned
+    surface = np.linalg.norm(p - np.array([15.0, 0.3, 0.0]), axis=1) - 2.0
+    assert surface.min() > 0.5
+    assert np.linalg.norm(p[-1] - np.array([30.0, 0.0, 0.0])) < 0.5
+
+
+def test_new_pose_broadcast_mid_mission() -> None:
+    d = doc(
+        network={"loss": 0.1},
+        events=[{"t_s": 20.0, "pose": {"scale_m": 16.0, "rotation_deg": 0.0}}],
+        run={"duration_s": 40.0},
+    )
+    w, s = run(d)
+    radius = np.hypot(w.fleet.quad.position_ned[:, 0], w.fleet.quad.position_ned[:, 1])
+    np.testing.assert_allclose(radius, 16.0, atol=0.5)
+    assert s["formation_error_m"]["rms"] < 0.5
+
+
+def test_moved_reference_translates_the_formation() -> None:
+    from encircle.geo import Reference, geodetic_to_ned
+
+    ref = {"lat": 49.443, "lon": 1.099, "alt_m": 60.0}
+    new = Reference(49.443 + 10.0 / 111_195.0, 1.099, 60.0)  # ~10 m north
+    d = doc(
+        reference=ref,
+        events=[
+            {
+                "t_s": 15.0,
+                "pose": {
+                    "scale_m": 12.0,
+                    "reference": {"lat": new.lat_deg, "lon": new.lon_deg, "alt_m": 60.0},
+                },
+            }
+        ],
+        run={"duration_s": 40.0},
+    )
+    w, s = run(d)
+    offset = geodetic_to_ned(
+        new.lat_deg,
+        new.lon_deg,
+        60.0,
+        Reference(**{"lat_deg": ref["lat"], "lon_deg": ref["lon"], "alt_m": ref["alt_m"]}),
+    )
+    centre = w.fleet.quad.position_ned.mean(axis=0)
+    assert centre[0] == pytest.approx(float(offset[0]), abs=0.5)
+    assert s["formation_error_m"]["rms"] < 0.5
+
+
+def test_border_following() -> None:
+    d = doc(
+        fleet={"drones": 1},
+        events=[{"t_s": 12.0, "follow": {"drone": 0, "rate_deg_s": 5.0}}],
+        run={"duration_s": 32.0},
+    )
+    w, _ = run(d)
+    p = w.fleet.quad.position_ned[0]
+    bearing = math.degrees(math.atan2(p[1], p[0])) % 360.0
+    # 20 s at 5°/s = 100°, minus the ramp-tracking lag of a P position loop: rate/γ
+    # with γ = V̄/D̄ = 0.5 1/s, i.e. 10°
+    assert bearing == pytest.approx(100.0 - 5.0 / 0.5, abs=3.0)
+    assert math.hypot(p[0], p[1]) == pytest.approx(12.0, abs=0.5)
+
+
+def test_takeoff_patterns_are_separated() -> None:
+    for pattern in ("line", "grid", "random"):
+        first = takeoff_positions(pattern, 30, 3.0, seed=4)
+        later = takeoff_positions(pattern, 10, 3.0, start=30, first_batch=30, seed=4)
+        allp = np.concatenate([first, later])
+        d = np.linalg.norm(allp[:, None] - allp[None], axis=2)
+        np.fill_diagonal(d, np.inf)
+        assert d.min() >= 0.6 * 3.0 - 1e-9, pattern
+
+
+def test_metrics_helpers() -> None:
+    beta = 2 * np.pi * np.arange(6) / 6
+    pts = np.stack([np.cos(beta), np.sin(beta), np.zeros(6)], axis=1) * 10
+    th = planar_bearings(pts, Pose())
+    assert spacing_error(th, np.arange(6), 6) == pytest.approx(0.0, abs=1e-12)
+    th2 = th.copy()
+    th2[2] += math.radians(2.0)
+    assert math.degrees(spacing_error(th2, np.arange(6), 6)) == pytest.approx(2.0)
+    near = nearest_distances(pts)
+    np.testing.assert_allclose(near, 10.0)
+    tilted = Pose(tilt_axis=(1.0, 0.0, 0.0), tilt_angle_rad=0.3)
+    from encircle.shapes import builtin
+
+    m = builtin("circle", pose=Pose(scale=10.0, tilt_angle_rad=0.3)).points_ned(beta)
+    np.testing.assert_allclose(
+        np.angle(np.exp(1j * (planar_bearings(m, tilted) - beta))), 0, atol=1e-9
+    )
