@@ -370,10 +370,10 @@ class DroneAgent:
         self.protocol = proto.create_agent(name, rng=self.rng, now=self._now())
         self.phase = "takeoff"
         px4 = v.telemetry.autopilot is Autopilot.PX4
-        if not px4:
-            await self._set_mode("GUIDED")
-        await self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
-        await self._until(lambda: v.telemetry.armed, 10.0, "armed")
+        # ArduPilot arms and takes off in GUIDED; PX4 arms in Hold (AUTO.LOITER), which
+        # needs no manual control input, then NAV_TAKEOFF switches it to AUTO.TAKEOFF
+        await self._set_mode("AUTO.LOITER" if px4 else "GUIDED")
+        await self._arm(deadline=self._now() + 30.0)
         t = v.telemetry
         if px4:
             home_alt = t.alt_m - (t.relative_alt_m if math.isfinite(t.relative_alt_m) else 0.0)
@@ -398,6 +398,22 @@ class DroneAgent:
             await self._set_mode("OFFBOARD")
         self.phase = "flying"
         self.log.event("airborne", height_m=v.telemetry.relative_alt_m)
+
+    async def _arm(self, deadline: float) -> None:
+        """Arm, retrying while pre-arm checks refuse (EKF still converging, ...)."""
+        from pymavlink.dialects.v20 import ardupilotmega as m2
+
+        v = self.vehicle
+        while True:
+            try:
+                await self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
+                await self._until(lambda: v.telemetry.armed, 5.0, "armed")
+                return
+            except MavlinkError as exc:
+                if self._now() > deadline:
+                    raise MavlinkError(f"{exc}; autopilot says: {v.statustexts[-3:]}") from None
+                self.log.event("arm_retry", error=str(exc))
+                await asyncio.sleep(2.0)
 
     # -- periodic work ---------------------------------------------------------------
     def _control_step(self, now: float, dt: float) -> None:

@@ -95,6 +95,7 @@ STREAMS: tuple[tuple[int, float], ...] = (
     (mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 0.2),
     (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 0.2),
     (mavlink2.MAVLINK_MSG_ID_HOME_POSITION, 0.1),
+    (mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 0.2),  # ArduPilot only (PX4 ignores it)
 )
 
 
@@ -540,11 +541,12 @@ class MavlinkVehicle:
     ) -> None:
         """Take off to ``height_m`` and hand over to velocity setpoints (blocking, bounded).
 
-        ArduPilot: GUIDED, arm, NAV_TAKEOFF, wait for the height.  PX4: arm, NAV_TAKEOFF
+        ArduPilot: GUIDED, arm, NAV_TAKEOFF, wait for the height.  PX4: Hold, arm, NAV_TAKEOFF
         (AUTO.TAKEOFF), wait for the height, stream zero-velocity setpoints for 1 s at 20
         Hz (PX4 accepts OFFBOARD only after a setpoint stream), then OFFBOARD.
         """
         if self.telemetry.autopilot is Autopilot.PX4:
+            self.set_mode("AUTO.LOITER")  # arming in Hold needs no manual control input
             self.arm()
             self.takeoff(height_m)
         else:

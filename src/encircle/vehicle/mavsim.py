@@ -397,6 +397,11 @@ class SimCopter:
                 return DENIED
         if name in ("BRAKE", "AUTO.LOITER"):
             self.hold_ned = self.position_ned
+        if self.phase == "takeoff" and name != self.mode and name != "AUTO.TAKEOFF":
+            # a mode change ends an autopilot take-off (as in ArduPilot and PX4)
+            self.phase = "air"
+            self.hold_ned = self.position_ned
+            self.v_sp = np.zeros(3)
         self.mode = name
         if name in ("LAND", "AUTO.LAND", "RTL", "AUTO.RTL") and not self.in_air:
             self._disarm()
