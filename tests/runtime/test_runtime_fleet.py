@@ -99,6 +99,8 @@ def test_fleet_cli_json(mission_path: str, capsys: pytest.CaptureFixture[str]) -
             "--group",
             f"239.255.42.99:{free_udp_port()}",
             "--json",
+            "--autopilot",
+            "px4",  # the agent's PX4 path (the fault test flies ArduPilot copters)
         ]
     )
     out = capsys.readouterr().out
