@@ -130,3 +130,29 @@ def test_autopilot_link_lost_leaves_fleet(tmp_path: Path) -> None:
     events = _events(tmp_path)
     assert events.index("autopilot_link_lost") < events.index("leave")
     assert "exit_mode_failed" in events
+
+
+def test_pose_message_highest_epoch_wins(tmp_path: Path) -> None:
+    from encircle.protocol import PoseMessage
+    from encircle.runtime.security import Opened
+
+    agent, sim, _ = _setup(tmp_path)
+    sim.close()
+    before = agent._target_for(0, 4)
+    assert before is not None and abs(before[0] - 6.0) < 1e-9
+
+    def pose(epoch: int, scale: float, lat: float = 47.3977) -> bytes:
+        msg = PoseMessage(epoch, scale, 0.0, (1.0, 0.0, 0.0), 0.0, lat, 8.5456, 500.0)
+        return encode(msg)
+
+    def deliver(payload: bytes) -> None:
+        agent._on_datagram(Opened(b"N" * 8, payload, 0.0, 1), 0.0)
+
+    deliver(pose(2, 12.0))  # the absolute pose: 12 m per signature unit
+    after = agent._target_for(0, 4)
+    assert agent.pose_epoch == 2 and after is not None and abs(after[0] - 12.0) < 1e-9
+    deliver(pose(1, 5.0))  # older epoch: ignored
+    assert agent.pose_epoch == 2 and agent.mission.shape.pose.scale == 12.0
+    deliver(pose(3, 1.0, lat=95.0))  # invalid reference: ignored and counted
+    assert agent.pose_epoch == 2 and agent.decode_errors == 1
+    agent.log.close()

@@ -58,12 +58,13 @@ from encircle.control import (
     repulsion_from_neighbours,
 )
 from encircle.errors import EncircleError
-from encircle.geo import geodetic_to_ned
+from encircle.geo import Reference, geodetic_to_ned
 from encircle.mission import Mission, load_mission
 from encircle.runtime import proto
 from encircle.runtime.logs import JsonLinesLog
 from encircle.runtime.security import Authenticator, Opened
 from encircle.runtime.transport import MulticastConfig, MulticastTransport
+from encircle.shapes import Pose
 from encircle.vehicle.mavlink import Autopilot, MavlinkConfig, MavlinkError, MavlinkVehicle
 
 FloatArray = NDArray[np.float64]
@@ -101,6 +102,7 @@ class AgentConfig:
     startup_timeout_s: float = 90.0
     status_path: str | None = None
     status_period_s: float = 1.0
+    pose_rebroadcast_s: float = 2.0
     log_path: str | None = None
     seed: int | None = None
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -159,6 +161,8 @@ class DroneAgent:
         self._cpu0 = time.process_time()
         self.exit_code = 0
         self.isolated_since: float | None = None
+        self.pose_epoch = 0
+        self.pose_message: Any = None
         self.link_lost_since: float | None = None
 
     # -- helpers ---------------------------------------------------------------------
@@ -204,10 +208,46 @@ class DroneAgent:
             self.neighbours[opened.nonce] = Neighbour(
                 (nan, nan, nan), (0.0, 0.0, 0.0), None, None, now, departed=True
             )
-        if isinstance(msg, proto.PoseMessage) or self.protocol is None:
+        if isinstance(msg, proto.PoseMessage):
+            self.apply_pose(msg)
+            return
+        if self.protocol is None:
             return
         self.protocol_messages_in += 1
         self._broadcast(self.protocol.receive(msg, now))
+
+    def apply_pose(self, msg: Any) -> bool:
+        """Adopt a new mission pose/reference if its epoch is higher; returns True if so.
+
+        The latest pose is re-broadcast every ``pose_rebroadcast_s`` so that drones that
+        missed it (or joined later) learn it: the highest epoch wins fleet-wide.
+        """
+        if msg.epoch <= self.pose_epoch:
+            return False
+        try:
+            pose = Pose(msg.scale, msg.rotation_rad, tuple(msg.tilt_axis), msg.tilt_angle_rad)
+            ref = Reference(float(msg.lat_deg), float(msg.lon_deg), float(msg.alt_m))
+            if not (abs(ref.lat_deg) <= 90 and abs(ref.lon_deg) <= 180):
+                raise ValueError("reference out of range")
+            if not math.isfinite(ref.alt_m):
+                raise ValueError("reference altitude not finite")
+        except (EncircleError, ValueError, TypeError):
+            self.decode_errors += 1
+            return False
+        self.mission = Mission(ref, self.mission.shape.with_pose(pose), self.mission.source)
+        self.pose_epoch = int(msg.epoch)
+        self.pose_message = msg
+        self._targets.clear()
+        self.pos_state = None  # the reference may have moved: restart the smoothers
+        self._last_pos_time = -math.inf  # recompute our position in the new frame
+        self.log.event(
+            "pose",
+            epoch=self.pose_epoch,
+            scale=pose.scale,
+            rotation_rad=pose.rotation_rad,
+            reference=[ref.lat_deg, ref.lon_deg, ref.alt_m],
+        )
+        return True
 
     def _read_position(self) -> bool:
         t = self.vehicle.telemetry
@@ -513,6 +553,7 @@ class DroneAgent:
         next_control = self._now()
         next_state = next_control
         next_status = next_control
+        next_pose = next_control
         last_control = next_control
         assert self.stop_event is not None
         while not self.stop_event.is_set():
@@ -541,6 +582,9 @@ class DroneAgent:
             if now >= next_status:
                 self.write_status()
                 next_status = now + cfg.status_period_s
+                if self.pose_message is not None and now >= next_pose:
+                    self._broadcast([self.pose_message])
+                    next_pose = now + cfg.pose_rebroadcast_s
             wake = min(next_control, next_state)
             now = self._now()
             if self.protocol is not None:

@@ -323,6 +323,10 @@ class Fleet:
                 pass
         return sent
 
+    def broadcast_pose(self, message: proto.PoseMessage) -> None:
+        """Send a new mission pose (a signed PoseMessage) into the group, as an operator."""
+        self.inject([self.auth.seal(proto.encode(message))])
+
     def alive(self) -> list[Drone]:
         """Drones whose agent is still running."""
         return [d for d in self.drones if d.agent is not None and d.agent.poll() is None]
