@@ -286,17 +286,24 @@ def obstacle_repulsion(
     obstacles_ned: NDArray[np.float64],
     radii_m: NDArray[np.float64] | None,
     config: AvoidanceConfig | None = None,
+    *,
+    vertical: bool = True,
 ) -> FloatArray:
     """Repulsion (N, 3) from K static obstacles (centres (K, 3), radii (K,), m).
 
-    The distance of eq. (18) is from the drone to the obstacle's surface, the threshold is
-    the full D̄ (obstacles have no slot).  Vectorised over N × K (K is small).
+    With ``vertical`` (default) an obstacle is a vertical cylinder of infinite height
+    through its centre (a pole, a tree, a mast: the paper's examples) and the repulsion
+    is horizontal; otherwise a sphere.  The distance of eq. (18) is from the drone to the
+    obstacle's surface, the threshold is the full D̄ (obstacles have no slot).  Vectorised
+    over N × K (K is small).
     """
     cfg = config if config is not None else AvoidanceConfig()
     p = np.asarray(positions_ned, dtype=np.float64)
     o = np.asarray(obstacles_ned, dtype=np.float64).reshape(-1, 3)
     r = np.zeros(len(o)) if radii_m is None else np.asarray(radii_m, dtype=np.float64)
     offset = o[None, :, :] - p[:, None, :]  # (N, K, 3) from drone to obstacle centre
+    if vertical:
+        offset[:, :, 2] = 0.0
     centre_d = np.linalg.norm(offset, axis=2)
     surface_d = np.maximum(centre_d - r[None, :], 0.0)
     speed = repulsion_speed(surface_d, cfg.threshold_m, cfg.max_repulsion_ms)

@@ -97,7 +97,8 @@ class Event:
 
     ``kind`` is one of ``leave`` (``count`` drones, ``silent`` for a crash without LEAVE,
     optional explicit ``drones`` ids), ``join`` (``count`` new drones from the ground),
-    ``obstacle`` (``position_m`` (3,) NED, ``radius_m``), ``pose`` (a new ``pose`` and/or
+    ``obstacle`` (a vertical pole: ``position_m`` (3,) NED, the down component unused,
+    and ``radius_m``), ``pose`` (a new ``pose`` and/or
     ``reference`` broadcast to the fleet) or ``follow`` (drone ``drone`` advances its
     bearing at ``rate_deg_s``, Figs. 17–19).
     """

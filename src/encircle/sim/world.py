@@ -155,6 +155,8 @@ class SimResult:
     min_separation_series: tuple[FloatArray, FloatArray] = field(
         default_factory=lambda: (np.zeros(0), np.zeros(0))
     )
+    #: Where the last pose's reference point is, NED m relative to the original C.
+    final_offset_ned: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
 # ------------------------------------------------------------------------- the world
@@ -910,6 +912,7 @@ class World:
             list(self.event_log),
             list(self.obstacles),
             (np.asarray(self._sep_t), np.asarray(self._sep_v)),
+            np.asarray(self._epochs[-1][1], dtype=np.float64).copy(),
         )
 
 

@@ -92,8 +92,25 @@ def plot_paths(
     if show_signature is not None:
         draw_shape(ax, show_signature, label="signature", color="tab:blue", style="--")
     draw_shape(ax, result.shape, label="approximated shape (start)")
-    if result.final_shape.pose != result.shape.pose:
-        draw_shape(ax, result.final_shape, label="approximated shape (new pose)", color="tab:pink")
+    moved = bool(np.any(result.final_offset_ned != 0.0))
+    if result.final_shape.pose != result.shape.pose or moved:
+        draw_shape(
+            ax,
+            result.final_shape,
+            label="approximated shape (new pose)",
+            color="tab:pink",
+            offset=result.final_offset_ned,
+        )
+        if moved:
+            ax.plot(
+                [result.final_offset_ned[1]],
+                [result.final_offset_ned[0]],
+                "+",
+                color="tab:pink",
+                ms=12,
+                mew=2,
+                label="new reference point",
+            )
     cmap = matplotlib.colormaps["viridis"]
     tracks = _drone_tracks(result)
     for k, (_drone, idx) in enumerate(sorted(tracks.items())):
@@ -256,8 +273,14 @@ def save_gif(
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     draw_shape(ax, result.shape, label="shape")
-    if result.final_shape.pose != result.shape.pose:
-        draw_shape(ax, result.final_shape, label="new pose", color="tab:pink")
+    if result.final_shape.pose != result.shape.pose or np.any(result.final_offset_ned != 0.0):
+        draw_shape(
+            ax,
+            result.final_shape,
+            label="new pose",
+            color="tab:pink",
+            offset=result.final_offset_ned,
+        )
     for pos, radius in result.obstacles:
         ax.add_patch(Circle((pos[1], pos[0]), radius, color="tab:gray", alpha=0.5))
     ax.plot([0], [0], "k+", ms=10, mew=2)
