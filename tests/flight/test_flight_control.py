@@ -268,7 +268,7 @@ def test_kdtree_and_dense_pairs_agree() -> None:
     t = rng.uniform(-30, 30, (300, 3))
     a = repulsion_velocity(p, AvoidanceConfig(kdtree_above=10_000), targets_ned=t)
     b = repulsion_velocity(p, AvoidanceConfig(kdtree_above=0), targets_ned=t)
-    np.testing.assert_allclose(a, b, atol=1e-12)
+    np.testing.assert_allclose(a, b, atol=1e-4)  # the tree path computes in float32
 
 
 def test_target_aware_thresholds() -> None:

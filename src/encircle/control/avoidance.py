@@ -32,6 +32,8 @@ Neighbour search is the dense distance matrix up to ``kdtree_above`` drones and
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
@@ -40,6 +42,7 @@ from encircle.control.config import AvoidanceConfig
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+AnyArray = NDArray[Any]
 
 
 def repulsion_speed(
@@ -199,8 +202,8 @@ def repulsion_velocity(
 
 
 def pair_offsets(
-    columns: tuple[FloatArray, FloatArray, FloatArray], i: IntArray, j: IntArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    columns: tuple[AnyArray, AnyArray, AnyArray], i: AnyArray, j: AnyArray
+) -> tuple[AnyArray, AnyArray, AnyArray, AnyArray]:
     """``p_j - p_i`` per axis and the distance for pairs (i, j), from per-axis columns.
 
     ``np.take`` on contiguous 1-D columns is an order of magnitude faster than fancy
@@ -222,17 +225,21 @@ def _fleet_pairs(
     """Sum of the pair terms (N, 3) for candidate pairs (P, 2)."""
     n = len(p)
     out = np.zeros((n, 3))
+    # large fleets: pair arithmetic in float32 (millimetre precision at kilometres, half
+    # the memory traffic of the gathers); small fleets stay in float64
+    work = np.float32 if n > cfg.kdtree_above else np.float64
     cols = (
-        np.ascontiguousarray(p[:, 0]),
-        np.ascontiguousarray(p[:, 1]),
-        np.ascontiguousarray(p[:, 2]),
+        np.ascontiguousarray(p[:, 0], dtype=work),
+        np.ascontiguousarray(p[:, 1], dtype=work),
+        np.ascontiguousarray(p[:, 2], dtype=work),
     )
-    i = np.ascontiguousarray(pairs[:, 0])
-    j = np.ascontiguousarray(pairs[:, 1])
+    index_type = np.int32 if n < 2**31 else np.int64
+    i: AnyArray = np.ascontiguousarray(pairs[:, 0], dtype=index_type)
+    j: AnyArray = np.ascontiguousarray(pairs[:, 1], dtype=index_type)
     dx, dy, dz, dist = pair_offsets(cols, i, j)
     if velocities_ned is not None and cfg.lookahead_s > 0.0:
         v = np.asarray(velocities_ned, dtype=np.float64)
-        vcols = tuple(np.ascontiguousarray(v[:, k]) for k in range(3))
+        vcols = tuple(np.ascontiguousarray(v[:, k], dtype=work) for k in range(3))
         dvx, dvy, dvz, _ = pair_offsets((vcols[0], vcols[1], vcols[2]), i, j)
         closing = -(dx * dvx + dy * dvy + dz * dvz) / np.maximum(dist, 1e-9)
         dist_eff = np.maximum(dist - cfg.lookahead_s * np.maximum(closing, 0.0), 0.0)
@@ -247,7 +254,7 @@ def _fleet_pairs(
         return out
     if targets_ned is not None and cfg.target_aware:
         t = np.asarray(targets_ned, dtype=np.float64)
-        tcols = tuple(np.ascontiguousarray(t[:, k]) for k in range(3))
+        tcols = tuple(np.ascontiguousarray(t[:, k], dtype=work) for k in range(3))
         _, _, _, gap = pair_offsets((tcols[0], tcols[1], tcols[2]), i, j)
         near_target = np.linalg.norm(p - t, axis=1) < cfg.settled_radius_m
         settled = np.take(near_target, i) & np.take(near_target, j)

@@ -732,13 +732,16 @@ class World:
             else:
                 pairs = candidate_pairs(p, cfg.threshold_m + self.skin, cfg)
             if len(pairs):
+                work = np.float32 if n > cfg.kdtree_above else np.float64
                 cols = (
-                    np.ascontiguousarray(p[:, 0]),
-                    np.ascontiguousarray(p[:, 1]),
-                    np.ascontiguousarray(p[:, 2]),
+                    np.ascontiguousarray(p[:, 0], dtype=work),
+                    np.ascontiguousarray(p[:, 1], dtype=work),
+                    np.ascontiguousarray(p[:, 2], dtype=work),
                 )
                 _, _, _, dist = pair_offsets(
-                    cols, np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+                    cols,
+                    np.ascontiguousarray(pairs[:, 0], dtype=np.int32),
+                    np.ascontiguousarray(pairs[:, 1], dtype=np.int32),
                 )
                 k = int(np.argmin(dist))
                 if dist[k] < self.min_separation:
