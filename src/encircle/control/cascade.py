@@ -112,20 +112,24 @@ def _weighted(
     weights: tuple[PIDWeights, PIDWeights, PIDWeights],
     limits: FloatArray,
 ) -> tuple[FloatArray, PIDState]:
-    """Σ k_j ε_j per axis for errors (N, 3) and the new PID state (conditional integration)."""
+    """Σ k_j ε_j per axis for errors (N, 3) and the new PID state (conditional integration).
+
+    Terms whose weights are all zero are skipped (their state is carried unchanged).
+    """
     kp = np.array([w.proportional for w in weights])
     ki = np.array([w.integral for w in weights])
     kd = np.array([w.derivative for w in weights])
-    ilim = np.array([w.integral_limit for w in weights])
-    if state.started and dt > 0.0:
-        derivative = (error - state.previous_error) / dt
-    else:
-        derivative = np.zeros_like(error)
-    unclamped = kp * error + ki * state.integral + kd * derivative
-    linear = in_linear_region(unclamped, limits)
-    integral = np.where(linear, state.integral + error * dt, state.integral)
-    integral = np.clip(integral, -ilim, ilim)
-    total = kp * error + ki * integral + kd * derivative
+    total = kp * error
+    if np.any(kd != 0.0) and state.started and dt > 0.0:
+        total = total + kd * ((error - state.previous_error) / dt)
+    integral = state.integral
+    if np.any(ki != 0.0):
+        ilim = np.array([w.integral_limit for w in weights])
+        linear = in_linear_region(total + ki * state.integral, limits)
+        integral = np.clip(
+            np.where(linear, state.integral + error * dt, state.integral), -ilim, ilim
+        )
+        total = total + ki * integral
     return total, PIDState(integral, np.array(error, dtype=np.float64), True)
 
 

@@ -179,7 +179,15 @@ def plot_min_distance(
         ax.plot(tr.time_s[idx], np.where(np.isfinite(d), d, np.nan), lw=0.9, label=f"drone {drone}")
     t, v = result.min_separation_series
     if len(t):
-        ax.plot(t, np.where(np.isfinite(v), v, np.nan), "k-", lw=1.8, label="fleet minimum")
+        ax.plot(
+            t,
+            np.where(np.isfinite(v), v, np.nan),
+            color="0.35",
+            lw=4.0,
+            alpha=0.35,
+            zorder=1,
+            label="fleet minimum",
+        )
     ax.axhline(
         threshold_m, color="tab:orange", ls="--", label=f"avoidance threshold {threshold_m:g} m"
     )
