@@ -31,7 +31,7 @@ KEYS = {"drones", "reached", "formation_error_m", "min_separation_m", "datagrams
 @pytest.fixture()
 def mission_path(tmp_path: Path) -> str:
     path = tmp_path / "mission.toml"
-    shape = builtin("circle", pose=Pose(scale=9.0))
+    shape = builtin("circle", pose=Pose(scale=7.0))
     save_mission(Mission(Reference(47.3977, 8.5456, 500.0), shape, {"kind": "builtin"}), path)
     return str(path)
 
@@ -44,12 +44,17 @@ def _no_children_left(fleet: Fleet) -> None:
 
 def test_fleet_faults_kill9_and_late_join(mission_path: str, tmp_path: Path) -> None:
     cfg = FleetConfig(
-        mission_path=mission_path, drones=4, port=free_udp_port(), workdir=str(tmp_path / "w")
+        mission_path=mission_path,
+        drones=4,
+        port=free_udp_port(),
+        workdir=str(tmp_path / "w"),
+        flight_height_m=6.0,
     )
     fleet = Fleet(cfg)
     try:
         fleet.start()
         fleet.observe(60.0, until_formed=True)
+        fleet.observe(3.0)  # formed per the broadcasts; settle before measuring truth
         assert fleet.formation_time_s is not None, "the 4 drones never formed"
         before = fleet.result()
         assert before["drones"] == 4 and before["allocation_ok"] and before["reached"] == 4
@@ -68,6 +73,7 @@ def test_fleet_faults_kill9_and_late_join(mission_path: str, tmp_path: Path) -> 
         fleet.kill_agent(0)
         fleet.formation_time_s = None
         fleet.observe(45.0, until_formed=True)
+        fleet.observe(3.0)
         three = fleet.result()
         assert three["drones"] == 3 and three["allocation_ok"], three
         assert three["reached"] == 3 and three["formation_error_m"]["rms"] < 1.0
@@ -76,6 +82,7 @@ def test_fleet_faults_kill9_and_late_join(mission_path: str, tmp_path: Path) -> 
         fleet.add_drone()
         fleet.formation_time_s = None
         fleet.observe(60.0, until_formed=True)
+        fleet.observe(3.0)  # formed per the broadcasts; settle before measuring truth
         four = fleet.result()
         assert four["drones"] == 4 and four["allocation_ok"], four
         assert four["reached"] == 4 and four["formation_error_m"]["rms"] < 1.0
@@ -99,6 +106,8 @@ def test_fleet_cli_json(mission_path: str, capsys: pytest.CaptureFixture[str]) -
             "--group",
             f"239.255.42.99:{free_udp_port()}",
             "--json",
+            "--flight-height-m",
+            "6",
             "--autopilot",
             "px4",  # the agent's PX4 path (the fault test flies ArduPilot copters)
         ]
@@ -128,7 +137,7 @@ def test_fleet_in_own_network_namespace(mission_path: str) -> None:
     script = (
         "ip link set lo up && "
         f"{sys.executable} -m encircle fleet --mission {mission_path} --drones 3 "
-        "--duration-s 60 --until-formed --json"
+        "--duration-s 60 --until-formed --flight-height-m 6 --json"
     )
     proc = subprocess.run(
         ["unshare", "--net", "sh", "-c", script],

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import time
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,7 @@ import click
 from encircle.cli._common import parse_floats, print_json
 from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
 
+_SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is reached
 _GROUP_HELP = f"multicast group ADDR:PORT [default {DEFAULT_GROUP}:{DEFAULT_PORT}]"
 
 
@@ -105,8 +107,10 @@ def keygen_cmd(output: str, force: bool, as_json: bool) -> None:
     "--key-file",
     "key_file",
     required=True,
+    envvar="ENCIRCLE_KEY_FILE",
+    show_envvar=True,
     type=click.Path(dir_okay=False),
-    help="fleet key file (encircle keygen)",
+    help="fleet key file (encircle keygen); there is no unauthenticated mode",
 )
 @click.option(
     "--mavlink-key-file",
@@ -325,7 +329,7 @@ def vehicle_sim_cmd(
 @click.option(
     "--until-formed",
     is_flag=True,
-    help="stop as soon as the formation is reached (at most --duration-s)",
+    help="stop 5 s after the formation is first reached (at most --duration-s)",
 )
 @click.option(
     "--group",
@@ -397,7 +401,12 @@ def fleet_cmd(
         flight_height_m=flight_height_m,
     )
     with Fleet(cfg) as fleet:
+        start = time.monotonic()
         fleet.observe(duration_s, until_formed=until_formed)
+        if until_formed and fleet.formation_time_s is not None:
+            # formed per the (noisy) broadcasts: let it settle before measuring truth
+            left = duration_s - (time.monotonic() - start)
+            fleet.observe(max(0.0, min(_SETTLE_S, left)))
         result = fleet.result()
     if as_json:
         print_json(result)
