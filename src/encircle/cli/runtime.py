@@ -84,6 +84,13 @@ def keygen_cmd(output: str, force: bool, as_json: bool) -> None:
 )
 @click.option("--baud", default=57600, show_default=True, help="serial baud rate")
 @click.option(
+    "--mavlink-sysid",
+    default=245,
+    show_default=True,
+    type=click.IntRange(1, 255),
+    help="our MAVLink system id (component 191, onboard computer)",
+)
+@click.option(
     "--group",
     "group",
     default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
@@ -147,6 +154,7 @@ def agent_cmd(
     mission: str,
     mavlink_url: str,
     baud: int,
+    mavlink_sysid: int,
     group: str,
     interface: str,
     ttl: int,
@@ -182,7 +190,9 @@ def agent_cmd(
     mkey = read_key_file(mavlink_key_file) if mavlink_key_file else None
     cfg = AgentConfig(
         mission_path=mission,
-        mavlink=MavlinkConfig(url=mavlink_url, baud=baud, signing_key=mkey),
+        mavlink=MavlinkConfig(
+            url=mavlink_url, baud=baud, source_system=mavlink_sysid, signing_key=mkey
+        ),
         group=MulticastConfig(group=addr, port=port, interface=interface, ttl=ttl),
         key=key,
         protocol=protocol,

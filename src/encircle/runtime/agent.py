@@ -434,7 +434,7 @@ class DroneAgent:
         )
         if px4:
             self.phase = "offboard_priming"  # the control loop streams hold setpoints
-            await asyncio.sleep(1.0)
+            await asyncio.sleep(1.5)  # PX4 wants > 1 s of "proof of life" at > 2 Hz
             await self._set_mode("OFFBOARD")
         self.phase = "flying"
         self.log.event("airborne", height_m=v.telemetry.relative_alt_m)

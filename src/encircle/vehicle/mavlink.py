@@ -136,14 +136,15 @@ class MavlinkConfig:
     url: a pymavlink connection string (``udpin:0.0.0.0:14550`` to listen for a SITL or a
     telemetry router that sends to us, ``udpout:HOST:PORT``, ``tcp:HOST:5760``,
     ``/dev/ttyACM0`` with ``baud``).  source_system/source_component: our own MAVLink ids
-    (191 = MAV_COMP_ID_ONBOARD_COMPUTER).  signing_key: 32-byte MAVLink 2 signing key, or
+    (245, as MAVSDK, so as not to collide with a ground station's 255;
+    191 = MAV_COMP_ID_ONBOARD_COMPUTER).  signing_key: 32-byte MAVLink 2 signing key, or
     None for unsigned.  stream_rate_hz: rate of position and attitude telemetry.
     link_timeout_s: the autopilot counts as lost after this long without a message.
     """
 
     url: str
     baud: int = 57600
-    source_system: int = 255
+    source_system: int = 245
     source_component: int = 191
     target_system: int | None = None
     signing_key: bytes | None = None
