@@ -3,8 +3,9 @@
 Run: ``python benchmarks/bench_sim.py [--quick]``; prints one JSON document with the
 measured figures and a ``pass`` boolean per target:
 
-* safety: 0 collisions and minimum separation >= the safety radius (1 m) over 100 seeded
-  scenarios: 20-50 drones, packet loss 0-30 %, announced and silent leaves and joins
+* safety (in 2 processes by default, ``--workers``): 0 collisions and minimum separation
+  >= the safety radius (1 m) over 100 seeded scenarios: 20-50 drones, packet loss
+  0-30 %, announced and silent leaves and joins
   (each 30 s long, so that the sweep completes in a few minutes; the leaves and joins
   happen while the fleet is still converging, the hardest moment for avoidance);
 * accuracy: calm air (no wind, default GPS noise), formation error RMS < 0.5 m and
@@ -68,35 +69,47 @@ def safety_document(seed: int) -> dict[str, Any]:
     }
 
 
-def safety(count: int) -> dict[str, Any]:
+def safety_run(seed: int) -> dict[str, Any]:
+    """One scenario of the sweep -> its seed, size, loss, minimum separation, collisions."""
+    doc = safety_document(seed)
+    w = World(parse_scenario(doc, origin=f"safety-{seed}"), record=False)
+    s = w.run().summary
+    return {
+        "seed": seed,
+        "drones": doc["fleet"]["drones"],
+        "loss": doc["network"]["loss"],
+        "min_separation_m": s["min_separation_m"],
+        "collisions": s["collisions"],
+        "drones_final": s["drones_final"],
+        "slots_distinct": s["slots_distinct"],
+    }
+
+
+def safety(count: int, workers: int) -> dict[str, Any]:
+    """The sweep in ``workers`` processes (each scenario is seeded and single-threaded,
+    so the figures do not depend on the number of workers)."""
+    from concurrent.futures import ProcessPoolExecutor
+
     worst = math.inf
     worst_seed = None
     collisions = 0
-    rows = []
+    rows: list[dict[str, Any]] = []
     start = time.perf_counter()
-    for seed in range(count):
-        doc = safety_document(seed)
-        w = World(parse_scenario(doc, origin=f"safety-{seed}"), record=False)
-        s = w.run().summary
-        collisions += s["collisions"]
-        if s["min_separation_m"] < worst:
-            worst, worst_seed = s["min_separation_m"], seed
-        rows.append(
-            {
-                "seed": seed,
-                "drones": doc["fleet"]["drones"],
-                "loss": doc["network"]["loss"],
-                "min_separation_m": s["min_separation_m"],
-                "collisions": s["collisions"],
-            }
-        )
-        print(f"safety {seed + 1}/{count}: {rows[-1]}", file=sys.stderr)
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for row in pool.map(safety_run, range(count)):
+            rows.append(row)
+            collisions += row["collisions"]
+            if row["min_separation_m"] < worst:
+                worst, worst_seed = row["min_separation_m"], row["seed"]
+            print(f"safety {len(rows)}/{count}: {row}", file=sys.stderr)
     return {
         "scenarios": count,
         "collisions": collisions,
         "min_separation_m": worst,
         "worst_seed": worst_seed,
         "safety_radius_m": 1.0,
+        "slots_distinct_all": all(r["slots_distinct"] for r in rows),
+        "workers": workers,
         "wall_s": time.perf_counter() - start,
         "pass": collisions == 0 and worst >= 1.0,
     }
@@ -155,6 +168,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10 safety scenarios, short speed runs")
     ap.add_argument("--safety", type=int, default=None, help="number of safety scenarios")
+    ap.add_argument("--workers", type=int, default=2, help="processes for the safety sweep")
     args = ap.parse_args()
     n_safety = args.safety if args.safety is not None else (10 if args.quick else 100)
     result: dict[str, Any] = {}
@@ -165,7 +179,7 @@ def main() -> int:
     s50 = speed(50, 20.0, "protocol")
     result["speed"] = {"1000": s1000, "10000": s10k, "50_with_protocol": s50}
     result["accuracy"] = accuracy()
-    result["safety"] = safety(n_safety)
+    result["safety"] = safety(n_safety, max(1, args.workers))
     result["pass"] = bool(
         result["safety"]["pass"] and result["accuracy"]["pass"] and s1000["pass"] and s10k["pass"]
     )

@@ -134,6 +134,11 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
         ('[shape]\nsamples = "missing.csv"\n', "missing.csv"),
         ("[weather]\nrain = 1\n", "weather"),
         ("[run]\nseed = 1.5\n", "seed"),
+        (
+            "[shape]\nscale_m = 40.0\ntilt = {axis = [1, 0, 0], angle_deg = 80.0}\n",
+            "ground_below_m",
+        ),
+        ("[[events]]\nt_s = 1.0\npose = {scale_m = 40.0, tilt = {angle_deg = 80.0}}\n", "pose"),
     ],
 )
 def test_errors_name_the_key_and_file(tmp_path: Path, text: str, key: str) -> None:

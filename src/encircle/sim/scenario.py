@@ -586,6 +586,12 @@ def parse_scenario(
         ):
             raise ScenarioError(f"{origin}: [events] follow.drone: no drone {ev.drone}")
     shape = build_shape(shape_spec, base, origin)
+    _check_above_ground(shape, fleet.ground_below_m, origin, "[shape] tilt")
+    for k, ev in enumerate(events):
+        if ev.kind == "pose" and ev.pose is not None:
+            _check_above_ground(
+                shape.with_pose(ev.pose), fleet.ground_below_m, origin, f"[events #{k + 1}] pose"
+            )
     name = Path(origin).stem if origin != "scenario" else "scenario"
     return Scenario(
         shape_spec,
@@ -601,6 +607,17 @@ def parse_scenario(
         base,
         name,
     )
+
+
+def _check_above_ground(shape: Shape, ground_below_m: float, origin: str, where: str) -> None:
+    """Every target must be at least 1 m above the ground (targets are NED from C)."""
+    beta = np.linspace(0.0, 2.0 * math.pi, 720, endpoint=False)
+    lowest = float(np.max(shape.points_ned(beta)[:, 2]))
+    if lowest > ground_below_m - 1.0:
+        raise ScenarioError(
+            f"{origin}: {where}: the shape reaches {lowest:.1f} m below C, within 1 m of the "
+            f"ground ([fleet] ground_below_m = {ground_below_m:g})"
+        )
 
 
 def load_scenario(path: str | Path) -> Scenario:
