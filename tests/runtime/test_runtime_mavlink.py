@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from encircle.runtime.fleet import free_udp_port
+from encircle.vehicle.base import AttitudeSetpoint, Vehicle, VelocitySetpoint
 from encircle.vehicle.mavlink import (
     TYPE_MASK_VELOCITY_YAW,
     Autopilot,
@@ -92,6 +93,31 @@ def test_ardupilot_guided_flight_unsigned() -> None:
     with copter_and_backend(Autopilot.ARDUPILOT) as (sim, v):
         _full_flight(sim, v, Autopilot.ARDUPILOT)
         assert sim.rejected_messages == 0
+
+
+def test_vehicle_interface_over_mavlink() -> None:
+    """The same Vehicle interface as the simulated model: arm, takeoff, send, state, land."""
+    with copter_and_backend(Autopilot.ARDUPILOT) as (sim, v):
+        assert isinstance(v, Vehicle)
+        v.wait_heartbeat(5)
+        v.request_streams()
+        v.wait_position_fix(10)
+        v.arm()
+        v.takeoff(1.5)
+        v.wait_for(lambda: v.telemetry.relative_alt_m > 1.2, 15, "climb")
+        for _ in range(10):
+            v.send(VelocitySetpoint(np.array([0.0, 1.0, 0.0]), 0.0))
+            time.sleep(0.1)
+            v.poll()
+        st = v.state()
+        assert st.armed and st.in_air and st.fresh_fix
+        # relative to home (no reference given): east of it, above it, like the true state
+        assert np.allclose(st.position_ned, sim.position_ned, atol=1.0)
+        assert st.position_ned[1] > 0.3 and st.position_ned[2] < -1.0
+        with pytest.raises(NotImplementedError):
+            v.send(AttitudeSetpoint(0.0, 0.0, 0.0, 9.8))
+        v.land()
+        v.wait_for(lambda: not v.telemetry.armed, 15, "landed")
 
 
 def test_px4_offboard_flight_signed() -> None:

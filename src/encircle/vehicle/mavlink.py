@@ -37,6 +37,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from encircle.errors import EncircleError
+from encircle.geo import Reference, geodetic_to_ned
+from encircle.vehicle.base import Command, Vehicle, VehicleState, VelocitySetpoint
 
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing (needed for signing)
 
@@ -147,6 +149,7 @@ class MavlinkConfig:
     source_system: int = 245
     source_component: int = 191
     target_system: int | None = None
+    reference: Reference | None = None
     signing_key: bytes | None = None
     signing_link_id: int = 1
     stream_rate_hz: float = 10.0
@@ -187,6 +190,7 @@ class Telemetry:
     satellites: int = 0
     ekf_flags: int | None = None
     home_received: bool = False
+    home: tuple[float, float, float] | None = None  # lat_deg, lon_deg, alt_m (AMSL)
     landed_state: int = 0
     battery_remaining_pct: int = -1
     last_heartbeat_s: float = -math.inf
@@ -199,8 +203,13 @@ class Telemetry:
 _EKF_POS_OK = mavlink2.EKF_ATTITUDE | mavlink2.EKF_VELOCITY_HORIZ | mavlink2.EKF_POS_HORIZ_ABS
 
 
-class MavlinkVehicle:
-    """One autopilot over one MAVLink connection (non-blocking; see module docstring)."""
+class MavlinkVehicle(Vehicle):
+    """One autopilot over one MAVLink connection (non-blocking; see module docstring).
+
+    Also implements :class:`encircle.vehicle.base.Vehicle` (``state``, ``send``, ``arm``,
+    ``takeoff``, ``land``): positions relative to ``MavlinkConfig.reference`` (the
+    mission's C), or to the autopilot's home when no reference is given.
+    """
 
     def __init__(self, config: MavlinkConfig, clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
@@ -212,6 +221,7 @@ class MavlinkVehicle:
         self._last_hb_sent = -math.inf
         self._boot = clock()
         self.setpoints_sent = 0
+        self._last_state_fix = -math.inf
 
     # -- connection ------------------------------------------------------------------
     def connect(self) -> None:
@@ -359,6 +369,7 @@ class MavlinkVehicle:
             t.ekf_flags = int(msg.flags)
         elif mtype == "HOME_POSITION":
             t.home_received = True
+            t.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         elif mtype == "EXTENDED_SYS_STATE":
             t.landed_state = int(msg.landed_state)
         elif mtype == "SYS_STATUS":
@@ -509,7 +520,14 @@ class MavlinkVehicle:
         self.command_nowait(mavlink2.MAV_CMD_DO_SET_MODE, *self._mode_params(name))
 
     def arm(self, timeout_s: float = 10.0) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM(1); wait until the HEARTBEAT shows armed."""
+        """MAV_CMD_COMPONENT_ARM_DISARM(1); wait until the HEARTBEAT shows armed.
+
+        Switches first to the mode the flight stack arms and takes off in (ArduPilot
+        GUIDED, PX4 Hold) unless it is already there.
+        """
+        wanted = "AUTO.LOITER" if self.telemetry.autopilot is Autopilot.PX4 else "GUIDED"
+        if self.telemetry.mode != wanted:
+            self.set_mode(wanted)
         result = self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         if result != mavlink2.MAV_RESULT_ACCEPTED:
             raise MavlinkError(
@@ -521,8 +539,8 @@ class MavlinkVehicle:
         """Disarm (only accepted by the autopilot on the ground)."""
         self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0)
 
-    def takeoff(self, height_m: float) -> None:
-        """MAV_CMD_NAV_TAKEOFF to ``height_m`` above home.
+    def takeoff(self, altitude_m: float) -> None:
+        """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` above home (armed, GUIDED / Hold).
 
         ArduPilot takes param7 as altitude relative to home; PX4 takes it AMSL (NaN
         lat/lon = here), so home altitude is added for PX4.
@@ -530,9 +548,9 @@ class MavlinkVehicle:
         t = self.telemetry
         if t.autopilot is Autopilot.PX4:
             home_alt = t.alt_m - (t.relative_alt_m if math.isfinite(t.relative_alt_m) else 0.0)
-            params = (-1, 0, 0, math.nan, math.nan, math.nan, home_alt + height_m)
+            params = (-1, 0, 0, math.nan, math.nan, math.nan, home_alt + altitude_m)
         else:
-            params = (0, 0, 0, 0, 0, 0, height_m)
+            params = (0, 0, 0, 0, 0, 0, altitude_m)
         result = self.command(mavlink2.MAV_CMD_NAV_TAKEOFF, *params)
         if result != mavlink2.MAV_RESULT_ACCEPTED:
             raise MavlinkError(f"takeoff refused (MAV_RESULT {result})")
@@ -546,14 +564,8 @@ class MavlinkVehicle:
         (AUTO.TAKEOFF), wait for the height, stream zero-velocity setpoints for 1 s at 20
         Hz (PX4 accepts OFFBOARD only after a setpoint stream), then OFFBOARD.
         """
-        if self.telemetry.autopilot is Autopilot.PX4:
-            self.set_mode("AUTO.LOITER")  # arming in Hold needs no manual control input
-            self.arm()
-            self.takeoff(height_m)
-        else:
-            self.set_mode("GUIDED")
-            self.arm()
-            self.takeoff(height_m)
+        self.arm()  # after GUIDED (ArduPilot) / Hold (PX4: no manual control input needed)
+        self.takeoff(height_m)
         self.wait_for(
             lambda: self.telemetry.relative_alt_m >= height_m - tolerance_m,
             timeout_s,
@@ -622,3 +634,46 @@ class MavlinkVehicle:
             self.set_mode(name, timeout_s)
         else:
             self.set_mode_nowait(name)
+
+    # -- the Vehicle interface ---------------------------------------------------------
+    def state(self) -> VehicleState:
+        """Latest telemetry as a :class:`VehicleState` (never blocks; polls first).
+
+        ``position_ned`` (3,) m relative to ``config.reference`` (else home; NaN before a
+        fix); ``fresh_fix`` is True when GLOBAL_POSITION_INT arrived since the last call.
+        """
+        self.poll()
+        t = self.telemetry
+        ref = self.config.reference
+        if ref is None and t.home is not None:
+            ref = Reference(*t.home)
+        if ref is not None and math.isfinite(t.lat_deg):
+            ned = geodetic_to_ned(t.lat_deg, t.lon_deg, t.alt_m, ref)
+            pos = np.asarray(ned, dtype=np.float64).reshape(3)
+        else:
+            pos = np.full(3, np.nan)
+        fresh = t.last_position_s > self._last_state_fix
+        self._last_state_fix = t.last_position_s
+        if t.landed_state:
+            in_air = t.landed_state in (
+                mavlink2.MAV_LANDED_STATE_IN_AIR,
+                mavlink2.MAV_LANDED_STATE_TAKEOFF,
+                mavlink2.MAV_LANDED_STATE_LANDING,
+            )
+        else:
+            in_air = t.armed and t.relative_alt_m > 0.5
+        return VehicleState(
+            time_s=self.clock(),
+            position_ned=pos,
+            velocity_ned=t.velocity_ned.copy(),
+            attitude_rad=t.attitude_rad.copy(),
+            armed=t.armed,
+            in_air=bool(in_air),
+            fresh_fix=fresh,
+        )
+
+    def send(self, command: Command) -> None:
+        """A velocity setpoint (attitude setpoints are not supported over this backend)."""
+        if not isinstance(command, VelocitySetpoint):
+            raise NotImplementedError("the MAVLink backend takes velocity setpoints only")
+        self.send_velocity(np.asarray(command.velocity_ned, dtype=np.float64), command.yaw_rad)
