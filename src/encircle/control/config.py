@@ -156,7 +156,7 @@ class AvoidanceConfig:
 
     threshold_m: float = 6.0
     safety_radius_m: float = 1.0
-    max_repulsion_ms: float = 6.0
+    max_repulsion_ms: float = 8.0
     swirl: float = 0.3
     target_aware: bool = True
     min_threshold_m: float = 2.0
