@@ -15,7 +15,8 @@ path of ``encircle fleet``), then measures:
   the group during the run must all be rejected (exact count) and the formation must
   stay (all drones within 1 m, RMS < 1 m afterwards).
 
-Prints one JSON document with the figures and a ``pass`` flag per target.
+Prints one JSON document with the figures; ``targets`` holds, per target figure, its
+value, the target and a ``pass`` boolean.
 """
 
 from __future__ import annotations
@@ -108,13 +109,24 @@ def main() -> int:
             }
         )
         err = after["formation_error_m"]
-        out["pass"] = {
-            "formation_within_60s": formed_s is not None and formed_s <= 60.0,
-            "formation_rms_below_1m": err["rms"] is not None and err["rms"] < 1.0,
-            "state_rate_at_least_5hz": (after["state_rate_hz_min"] or 0) >= 5.0,
-            "agent_cpu_below_5pct": max(cpu) < 0.05,
-            "injected_all_rejected": rejected_delta == expected,
-            "formation_unaffected": after["reached"] == n_agents and after["allocation_ok"],
+        rate = after["state_rate_hz_min"] or 0.0
+
+        def target(value: Any, goal: str, ok: bool) -> dict[str, Any]:
+            return {"value": value, "target": goal, "pass": bool(ok)}
+
+        out["targets"] = {
+            "formation_time_s": target(formed_s, "<= 60", formed_s is not None and formed_s <= 60),
+            "formation_rms_m": target(err["rms"], "< 1", err["rms"] is not None and err["rms"] < 1),
+            "state_rate_hz": target(rate, ">= 5", rate >= 5.0),
+            "agent_cpu_fraction": target(max(cpu), "< 0.05", max(cpu) < 0.05),
+            "injected_rejected": target(
+                rejected_delta, f"== {expected} (all)", rejected_delta == expected
+            ),
+            "formation_after_injection": target(
+                after["reached"],
+                f"== {n_agents} reached, allocation consistent",
+                after["reached"] == n_agents and after["allocation_ok"],
+            ),
         }
     json.dump(out, sys.stdout, indent=2)
     sys.stdout.write("\n")
