@@ -88,3 +88,15 @@ def test_agent_argument_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str
     os.chmod(key, 0o644)
     assert main([*base, "--key-file", str(key)]) == 2
     assert "chmod 600" in capsys.readouterr().err
+
+
+def test_keygen_from_passphrase(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import hashlib
+    import io
+
+    key = tmp_path / "mavlink.key"
+    monkeypatch.setattr("sys.stdin", io.StringIO("correct horse\n"))
+    assert main(["keygen", "-o", str(key), "--passphrase-stdin"]) == 0
+    assert read_key_file(key) == hashlib.sha256(b"correct horse").digest()
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    assert main(["keygen", "-o", str(key), "--force", "--passphrase-stdin"]) == 2

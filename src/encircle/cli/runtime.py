@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -50,18 +51,34 @@ def _group(text: str) -> tuple[str, int]:
     help="key file to write (mode 0600, written atomically)",
 )
 @click.option("--force", is_flag=True, help="overwrite an existing key file")
+@click.option(
+    "--passphrase-stdin",
+    is_flag=True,
+    help="derive the key as SHA-256 of a passphrase read from stdin (MAVProxy's "
+    "'signing setup' derivation, for a MAVLink 2 signing key file)",
+)
 @click.option("--json", "as_json", is_flag=True, help="print a JSON document")
-def keygen_cmd(output: str, force: bool, as_json: bool) -> None:
+def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) -> None:
     """Generate a fleet key (32 random bytes) for the drones' datagram authentication.
 
     Copy the same file to every drone (over a secure channel); anyone holding it can
-    speak for the fleet.
+    speak for the fleet.  The same file format holds a MAVLink 2 signing key
+    (--mavlink-key-file); --passphrase-stdin makes the key MAVProxy derives from its
+    passphrase.
     """
+    import hashlib
+
     from encircle.runtime.security import write_key_file
 
     if Path(output).exists() and not force:
         raise click.UsageError(f"{output} exists; pass --force to overwrite it")
-    write_key_file(output)
+    key = None
+    if passphrase_stdin:
+        phrase = sys.stdin.readline().rstrip("\r\n")
+        if not phrase:
+            raise click.UsageError("--passphrase-stdin: no passphrase on stdin")
+        key = hashlib.sha256(phrase.encode("utf-8")).digest()
+    write_key_file(output, key)
     if as_json:
         print_json({"key_file": output, "bits": 256, "mode": "0600"})
     else:
