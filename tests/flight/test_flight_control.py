@@ -297,3 +297,20 @@ def test_config_validation() -> None:
         SmoothingConfig(alpha=0.0)
     with pytest.raises(ValueError, match="threshold_m"):
         AvoidanceConfig(threshold_m=float("nan"))
+
+
+def test_nearest_guard_never_closes_in() -> None:
+    from encircle.control import nearest_guard
+
+    cfg = AvoidanceConfig()
+    p = np.array([[0.0, 0, 0], [1.5, 0, 0], [20.0, 0, 0]])
+    v = np.array([[3.0, 0, 0], [-3.0, 0, 0], [5.0, 1.0, 0]])
+    v0 = v.copy()
+    g = nearest_guard(v, p, cfg)
+    np.testing.assert_array_equal(v, v0)
+    need = cfg.max_repulsion_ms * (1 - 1.5 / cfg.guard_radius_m)
+    assert g[0, 0] == pytest.approx(-need) and g[1, 0] == pytest.approx(need)
+    np.testing.assert_array_equal(g[2], v[2])  # alone: untouched
+    away = np.array([[-5.0, 0, 0], [5.0, 0, 0], [0, 0, 0]])
+    np.testing.assert_array_equal(nearest_guard(away, p, cfg), away)  # already leaving
+    assert np.array_equal(nearest_guard(v, p, AvoidanceConfig(guard_radius_m=0.0)), v)

@@ -16,6 +16,7 @@ no randomness.  Typical use for N drones::
 
 from encircle.control.avoidance import (
     candidate_pairs,
+    nearest_guard,
     obstacle_repulsion,
     pair_offsets,
     pair_thresholds,
@@ -63,6 +64,7 @@ __all__ = [
     "VelocityLoopConfig",
     "candidate_pairs",
     "in_linear_region",
+    "nearest_guard",
     "obstacle_repulsion",
     "pair_offsets",
     "pair_thresholds",

@@ -322,6 +322,68 @@ def obstacle_repulsion(
     return np.asarray(v.sum(axis=1))
 
 
+def nearest_guard(
+    velocity_ned: NDArray[np.float64],
+    positions_ned: NDArray[np.float64],
+    config: AvoidanceConfig | None = None,
+    *,
+    pairs: IntArray | None = None,
+) -> FloatArray:
+    """A last safety filter on velocity setpoints (N, 3): never close in on the nearest drone.
+
+    For a drone whose nearest neighbour (3D, from ``positions_ned`` (N, 3) m) is closer
+    than ``guard_radius_m``, the component of its setpoint away from that neighbour is
+    raised to at least ``max_repulsion_ms · (1 - D / guard_radius_m)``.  In a dense crowd
+    the repulsions of eq. (16) from all sides cancel and a pair can be squeezed together;
+    this term cannot be cancelled.  It does not change a setpoint that already moves away
+    fast enough, and is symmetric for a pair that are each other's nearest neighbour.
+    ``pairs`` are optional candidate pairs (i < j) covering the guard radius.  Returns a
+    new array.
+    """
+    cfg = config if config is not None else AvoidanceConfig()
+    v = np.array(velocity_ned, dtype=np.float64)
+    p = np.asarray(positions_ned, dtype=np.float64)
+    radius = cfg.guard_radius_m
+    if radius <= 0.0 or len(p) < 2:
+        return v
+    if pairs is None:
+        pairs = candidate_pairs(p, radius, cfg)
+    if len(pairs) == 0:
+        return v
+    work = np.float32 if len(p) > cfg.kdtree_above else np.float64
+    i: AnyArray = np.ascontiguousarray(pairs[:, 0], dtype=np.int32)
+    j: AnyArray = np.ascontiguousarray(pairs[:, 1], dtype=np.int32)
+    cols = (
+        np.ascontiguousarray(p[:, 0], dtype=work),
+        np.ascontiguousarray(p[:, 1], dtype=work),
+        np.ascontiguousarray(p[:, 2], dtype=work),
+    )
+    _, _, _, dist32 = pair_offsets(cols, i, j)
+    dist = np.asarray(dist32, dtype=np.float64)
+    close = np.flatnonzero(dist < radius)
+    if len(close) == 0:
+        return v
+    me = np.concatenate([i[close], j[close]])
+    other = np.concatenate([j[close], i[close]])
+    d = np.concatenate([dist[close], dist[close]])
+    order = np.lexsort((d, me))  # by drone, nearest first
+    me, other, d = me[order], other[order], d[order]
+    first = np.ones(len(me), dtype=bool)
+    first[1:] = me[1:] != me[:-1]
+    me, other, d = me[first], other[first], d[first]
+    away = p[me] - p[other]
+    coincident = d < 1e-9
+    away = np.where(
+        coincident[:, None],
+        np.array([1.0, 0.0, 0.0]) * np.where(me > other, 1.0, -1.0)[:, None],
+        away / np.maximum(d, 1e-9)[:, None],
+    )
+    need = cfg.max_repulsion_ms * (1.0 - d / radius)
+    have = np.einsum("ij,ij->i", v[me], away)
+    v[me] += np.maximum(need - have, 0.0)[:, None] * away
+    return v
+
+
 def repulsion_from_neighbours(
     position_ned: NDArray[np.float64],
     neighbours_ned: NDArray[np.float64],

@@ -149,7 +149,9 @@ class AvoidanceConfig:
     :func:`encircle.control.avoidance.shrunk_thresholds`: ``min_threshold_m`` is the
     smallest threshold so used, ``target_fraction`` the fraction of the distance between
     the two targets.  ``lookahead_s`` (s) treats a pair closing at speed c as
-    ``lookahead_s · c`` closer (needs the velocities).  ``kdtree_above`` is the fleet
+    ``lookahead_s · c`` closer (needs the velocities).  ``guard_radius_m`` is the radius
+    of :func:`encircle.control.avoidance.nearest_guard` (0 disables it).  ``kdtree_above``
+    is the fleet
     size from which neighbour search uses ``scipy.spatial.cKDTree`` instead of the dense
     O(N²) distance matrix.
     """
@@ -164,6 +166,7 @@ class AvoidanceConfig:
     settled_radius_m: float = 3.0
     vertical_weight: float = 1.0
     lookahead_s: float = 0.5
+    guard_radius_m: float = 2.5
     kdtree_above: int = 64
 
     def __post_init__(self) -> None:
@@ -177,7 +180,13 @@ class AvoidanceConfig:
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
                 raise ValueError(f"AvoidanceConfig.{name} must be finite and > 0, got {value!r}")
-        for name in ("safety_radius_m", "swirl", "vertical_weight", "lookahead_s"):
+        for name in (
+            "safety_radius_m",
+            "swirl",
+            "vertical_weight",
+            "lookahead_s",
+            "guard_radius_m",
+        ):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0.0:
                 raise ValueError(f"AvoidanceConfig.{name} must be finite and >= 0, got {value!r}")

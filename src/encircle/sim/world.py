@@ -40,6 +40,7 @@ from encircle.control import (
     PIDState,
     PositionLoopState,
     candidate_pairs,
+    nearest_guard,
     pair_offsets,
     position_step,
     repulsion_velocity,
@@ -668,9 +669,15 @@ class World:
             vcmd, pos_loop = position_step(
                 f.pos_loop, known, tgt, dt, self.config, repulsion_ned=rep, fresh=fresh
             )
+            guarded = nearest_guard(
+                vcmd.velocity_ned,
+                known,
+                self.config.avoidance,
+                pairs=self._pairs if n > self.config.avoidance.kdtree_above else None,
+            )
             att, vel_loop = velocity_step(
                 f.vel_loop,
-                vcmd.velocity_ned,
+                guarded,
                 gps.velocity_ned,
                 f.quad.attitude_rad[:, 2],
                 vcmd.yaw_rad,
