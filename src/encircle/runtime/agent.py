@@ -160,6 +160,7 @@ class DroneAgent:
         self._t0 = time.monotonic()
         self._cpu0 = time.process_time()
         self.exit_code = 0
+        self._fresh = True  # a new GPS fix since the last control step
         self.isolated_since: float | None = None
         self.pose_epoch = 0
         self.pose_message: Any = None
@@ -324,8 +325,8 @@ class DroneAgent:
             "datagrams": {
                 "sent": counters["sent"],
                 # datagrams of others (our own multicast echoes are not counted)
-                "received": int(counters["received"]) - int(counters["echoes"]),  # type: ignore[call-overload]
-                "rejected": int(counters["rejected"])  # type: ignore[call-overload]
+                "received": counters["received"] - counters["echoes"],
+                "rejected": counters["rejected"]
                 + self.decode_errors
                 + (int(p.rejected) if p is not None else 0),
                 "rejected_by_reason": counters["rejected_by_reason"],
@@ -379,7 +380,7 @@ class DroneAgent:
     async def _set_mode(self, name: str) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as m2
 
-        params = self.vehicle._mode_params(name)
+        params = self.vehicle.mode_params(name)
         await self._command(m2.MAV_CMD_DO_SET_MODE, *params, what=f"mode {name}")
         await self._until(lambda: self.vehicle.telemetry.mode == name, 5.0, f"mode {name}")
 
@@ -507,8 +508,6 @@ class DroneAgent:
         )
         self._fresh = False
         v.send_velocity(cmd.velocity_ned[0], float(cmd.yaw_rad[0]))
-
-    _fresh = True
 
     def _live_neighbours(self, now: float) -> list[Neighbour]:
         horizon = now - self.config.neighbour_timeout_s
@@ -699,7 +698,6 @@ def _jsonable(obj: Any) -> Any:
 
 def run_agent(config: AgentConfig) -> int:
     """Run one drone until a signal or a failsafe ends it; returns the exit status."""
-    Path(config.status_path).parent.mkdir(
-        parents=True, exist_ok=True
-    ) if config.status_path else None
+    if config.status_path:
+        Path(config.status_path).parent.mkdir(parents=True, exist_ok=True)
     return asyncio.run(DroneAgent(config).run())

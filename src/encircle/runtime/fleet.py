@@ -458,9 +458,9 @@ class Fleet:
         n = len(agents)
         errors: list[float] = []
         allocation_ok = n > 0
-        slots = [a.get("slot") for a in agents]
+        slots = [int(a["slot"]) for a in agents if a.get("slot") is not None]
         sizes = [a.get("fleet_size") for a in agents]
-        if None in slots or any(s != n for s in sizes) or sorted(slots) != list(range(n)):  # type: ignore[type-var]
+        if any(s != n for s in sizes) or sorted(slots) != list(range(n)):
             allocation_ok = False
         true_pos = []
         for a, s in zip(agents, sims, strict=True):

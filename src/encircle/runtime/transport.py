@@ -21,6 +21,7 @@ import socket
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from encircle.errors import EncircleError
 from encircle.runtime.security import Authenticator, Opened
@@ -172,7 +173,7 @@ class MulticastTransport:
         """Datagrams dropped by authentication (forged, stale, replayed, truncated...)."""
         return self.auth.rejected_total
 
-    def counters(self) -> dict[str, object]:
+    def counters(self) -> dict[str, Any]:
         """All counters as a JSON-ready dict (sent, received, rejected, by reason, echoes)."""
         return {
             "sent": self.stats.sent,

@@ -486,7 +486,8 @@ class MavlinkVehicle(Vehicle):
             )
 
     # -- modes, arming, takeoff, landing ---------------------------------------------
-    def _mode_params(self, name: str) -> tuple[float, float, float]:
+    def mode_params(self, name: str) -> tuple[float, float, float]:
+        """MAV_CMD_DO_SET_MODE params 1-3 for a mode name of this flight stack."""
         if self.telemetry.autopilot is Autopilot.PX4:
             if name not in PX4_MODES:
                 raise MavlinkError(f"unknown PX4 mode {name!r}")
@@ -510,14 +511,14 @@ class MavlinkVehicle(Vehicle):
 
     def set_mode(self, name: str, timeout_s: float = 5.0) -> None:
         """MAV_CMD_DO_SET_MODE with the custom mode; wait until the HEARTBEAT shows it."""
-        result = self.command(mavlink2.MAV_CMD_DO_SET_MODE, *self._mode_params(name))
+        result = self.command(mavlink2.MAV_CMD_DO_SET_MODE, *self.mode_params(name))
         if result != mavlink2.MAV_RESULT_ACCEPTED:
             raise MavlinkError(f"autopilot refused mode {name} (MAV_RESULT {result})")
         self.wait_for(lambda: self.telemetry.mode == name, timeout_s, f"mode {name}")
 
     def set_mode_nowait(self, name: str) -> None:
         """Request a mode without waiting (for an event loop or a failsafe)."""
-        self.command_nowait(mavlink2.MAV_CMD_DO_SET_MODE, *self._mode_params(name))
+        self.command_nowait(mavlink2.MAV_CMD_DO_SET_MODE, *self.mode_params(name))
 
     def arm(self, timeout_s: float = 10.0) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1); wait until the HEARTBEAT shows armed.
