@@ -166,7 +166,7 @@ class DroneAgent:
         self.pose_message: Any = None
         self.link_lost_since: float | None = None
 
-    # -- helpers ---------------------------------------------------------------------
+    # -- internals -------------------------------------------------------------------
     def _now(self) -> float:
         return asyncio.get_running_loop().time()
 

@@ -380,7 +380,7 @@ class MavlinkVehicle(Vehicle):
             self.statustexts.append(str(msg.text))
             del self.statustexts[:-50]
 
-    # -- blocking helpers (bounded) --------------------------------------------------
+    # -- blocking waits (bounded) ----------------------------------------------------
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         """Poll until ``predicate()`` holds; raise MavlinkError after ``timeout_s``."""
         deadline = self.clock() + timeout_s

@@ -223,7 +223,7 @@ class SimCopter:
         self.next_heartbeat = self.boot
         self.next_physics = self.boot
 
-    # -- helpers ---------------------------------------------------------------------
+    # -- internals -------------------------------------------------------------------
     @property
     def px4(self) -> bool:
         return self.config.autopilot is Autopilot.PX4
