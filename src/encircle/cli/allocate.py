@@ -1,9 +1,182 @@
-"""Commands of this area (registered on the top-level group by ``register``)."""
+"""``encircle allocate`` and ``encircle reproduce allocation``."""
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
 import click
+
+from encircle.cli._common import print_json, progress
+from encircle.errors import ScenarioError
+
+
+def _workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _probability(name: str, value: float) -> float:
+    if not 0.0 <= value <= 1.0:
+        raise click.BadParameter(f"must be in [0, 1], got {value}", param_hint=f"--{name}")
+    return value
+
+
+@click.command("allocate")
+@click.option("--protocol", default=None, help="Protocol name (default: the best one).")
+@click.option("--drones", type=int, default=None, help="Initial fleet size N (>= 1).")
+@click.option("--runs", type=int, default=1, show_default=True, help="Seeded runs.")
+@click.option("--loss", type=float, default=0.0, show_default=True, help="Loss probability.")
+@click.option("--dup", type=float, default=0.0, show_default=True, help="Duplication prob.")
+@click.option("--reorder", is_flag=True, help="Reorder deliveries.")
+@click.option("--joins", type=int, default=0, show_default=True, help="Drones joining later.")
+@click.option("--leaves", type=int, default=0, show_default=True, help="Announced leaves.")
+@click.option("--crashes", type=int, default=0, show_default=True, help="Silent crashes.")
+@click.option("--partition-s", type=float, default=0.0, show_default=True, help="Split (s).")
+@click.option("--seed", type=int, default=0, show_default=True, help="First seed.")
+@click.option("--list", "list_", is_flag=True, help="List the protocols and exit.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def allocate_cmd(
+    protocol: str | None,
+    drones: int | None,
+    runs: int,
+    loss: float,
+    dup: float,
+    reorder: bool,
+    joins: int,
+    leaves: int,
+    crashes: int,
+    partition_s: float,
+    seed: int,
+    list_: bool,
+    as_json: bool,
+) -> None:
+    """Simulate the decentralized slot allocation over a seeded lossy network.
+
+    Each run boots N anonymous drones, lets them agree on slots 0..N-1, then applies the
+    joins, leaves, silent crashes and a partition at random times after the first
+    consensus.  A run succeeds when it ends in a bijection all live drones agree on.
+    """
+    from encircle.protocol import DEFAULT_PROTOCOL, PROTOCOLS
+
+    if list_:
+        rows = [
+            {
+                "name": info.name,
+                "default": info.name == DEFAULT_PROTOCOL,
+                "needs_fleet_size": info.needs_fleet_size,
+                "dynamic": info.dynamic,
+                "handles_faults": info.handles_faults,
+                "summary": info.summary,
+            }
+            for info in PROTOCOLS.values()
+        ]
+        if as_json:
+            print_json({"default": DEFAULT_PROTOCOL, "protocols": rows})
+        else:
+            for r in rows:
+                mark = "*" if r["default"] else " "
+                click.echo(f"{mark} {r['name']:<14} {r['summary']}")
+            click.echo("(* = default)")
+        return
+    from encircle.sim.allocation import Scenario, run_many, summarize
+
+    name = protocol or DEFAULT_PROTOCOL
+    if name not in PROTOCOLS:
+        known = ", ".join(sorted(PROTOCOLS))
+        raise click.BadParameter(
+            f"unknown protocol {name!r} (known: {known})", param_hint="--protocol"
+        )
+    if drones is None:
+        raise click.UsageError("--drones is required")
+    if drones < 1:
+        raise click.BadParameter(f"must be >= 1, got {drones}", param_hint="--drones")
+    if runs < 1:
+        raise click.BadParameter(f"must be >= 1, got {runs}", param_hint="--runs")
+    _probability("loss", loss)
+    _probability("dup", dup)
+    if loss >= 1.0:
+        raise click.BadParameter("must be < 1 (nothing would arrive)", param_hint="--loss")
+    for opt, v in (("joins", joins), ("leaves", leaves), ("crashes", crashes)):
+        if v < 0:
+            raise click.BadParameter(f"must be >= 0, got {v}", param_hint=f"--{opt}")
+    if partition_s < 0:
+        raise click.BadParameter(f"must be >= 0, got {partition_s}", param_hint="--partition-s")
+    scenario = Scenario(
+        protocol=name,
+        drones=drones,
+        loss=loss,
+        dup=dup,
+        reorder=reorder,
+        joins=joins,
+        leaves=leaves,
+        crashes=crashes,
+        partition_s=partition_s,
+    )
+    try:
+        scenario.validate()
+    except ScenarioError as exc:
+        raise click.UsageError(str(exc)) from None
+
+    def bar(it: Iterable[object], total: int) -> Iterable[object]:
+        return progress(it, total=total, desc=f"{name} N={drones}")
+
+    seeds = range(seed, seed + runs)
+    results = run_many(scenario, seeds, workers=min(_workers(), runs), progress=bar)  # type: ignore[arg-type]
+    doc = summarize(scenario, results)
+    if as_json:
+        print_json(doc)
+        return
+    b = doc["broadcasts_per_drone"]
+    t = doc["time_to_consensus_s"]
+    click.echo(
+        f"{name}: N={drones}, {runs} run(s), success {doc['success_rate'] * 100:.1f} % "
+        f"({doc['failures']} failed)"
+    )
+    if b["mean"] is not None:
+        click.echo(
+            f"  broadcasts per drone to first consensus: mean {b['mean']:.3f}, "
+            f"p50 {b['p50']:.3f}, p95 {b['p95']:.3f}, max {b['max']:.3f}"
+        )
+        click.echo(
+            f"  bytes per drone to first consensus: mean {doc['bytes_per_drone']['mean']:.1f}"
+        )
+        click.echo(f"  time to first consensus: mean {t['mean']:.3f} s, p95 {t['p95']:.3f} s")
+
+
+@click.command("allocation")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("reproduce-allocation"),
+    show_default=True,
+    help="Output folder.",
+)
+@click.option("--runs", type=int, default=100, show_default=True, help="Runs per point.")
+@click.option("--quick", is_flag=True, help="Fewer points and runs (a smoke test).")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+def reproduce_allocation_cmd(out_dir: Path, runs: int, quick: bool, as_json: bool) -> None:
+    """Regenerate the paper's Figures 3-6 (allocation messages) beside its values."""
+    from encircle.reproduce.allocation import reproduce_allocation
+
+    if runs < 1:
+        raise click.BadParameter(f"must be >= 1, got {runs}", param_hint="--runs")
+    doc = reproduce_allocation(
+        out_dir, runs=runs, quick=quick, workers=_workers(), progress=progress
+    )
+    if as_json:
+        print_json(doc)
+        return
+    click.echo(f"wrote {len(doc['files'])} files to {out_dir} in {doc['elapsed_s']:.1f} s")
+    for line in doc["summary"]:
+        click.echo(f"  {line}")
 
 
 def register(main: click.Group, reproduce: click.Group) -> None:
-    """Add this module's commands to main and reproduce."""
+    """Add ``allocate`` to main and ``allocation`` to reproduce."""
+    main.add_command(allocate_cmd)
+    reproduce.add_command(reproduce_allocation_cmd)

@@ -42,6 +42,7 @@ from encircle.protocol.messages import (
     FullMessage,
     LeaveMessage,
     Message,
+    bitset_to_int,
     int_to_bitset,
 )
 
@@ -64,8 +65,10 @@ class GossipRankAgent(Agent):
     ``repair_base_s`` + ``repair_per_member_s`` * view size (capped at ``repair_max_s``)
     the repair window; ``settle_s`` quiet time before settling; ``beat_s`` heartbeat
     period; ``lease_periods`` heartbeat periods before a silent member is expired;
-    ``tombstone_ttl_s`` how long tombstones are relayed.  ``fleet_size``, if given, is only
-    a hint: a view of that size settles without waiting.
+    ``tombstone_ttl_s`` how long tombstones are relayed; ``beat_start_s`` after a claim,
+    heartbeats start even if the drone has not settled yet (so it cannot be expired).
+    ``fleet_size`` is accepted for interface compatibility and ignored (the fleet is
+    discovered).
     """
 
     name = "gossip-rank"
@@ -86,6 +89,7 @@ class GossipRankAgent(Agent):
         beat_s: float = 0.5,
         lease_periods: int = 8,
         tombstone_ttl_s: float = 30.0,
+        beat_start_s: float = 2.0,
     ) -> None:
         super().__init__(rng=rng, fleet_size=fleet_size, now=now)
         self._p_boot = boot_window_s
@@ -98,6 +102,8 @@ class GossipRankAgent(Agent):
         self._p_beat = beat_s
         self._p_lease = lease_periods
         self._p_ttl = tombstone_ttl_s
+        self._p_beat_start = beat_start_s
+        self._claimed_at = 0.0
 
         self._token = rng.getrandbits(64)
         self._seq: int | None = None
@@ -176,6 +182,8 @@ class GossipRankAgent(Agent):
         if self._seq is None:
             return self._claim_at
         times = [t for t in (self._repair_deadline(), self._next_beat, self._next_rotate) if t]
+        if self._first_settled is None:
+            times.append(self._claimed_at + self._p_beat_start)
         if not self._settled and self._repair_from is None:
             times.append(self._last_change + self._p_settle)
         return min(times) if times else None
@@ -259,6 +267,7 @@ class GossipRankAgent(Agent):
             self._seq = 0
             self._claimed_blind = True
         beat = self._stamp()
+        self._claimed_at = now
         self._add(self._token, self._seq, beat, now)
         self.sent["claim"] += 1
         return [ClaimMessage(self._token, self._seq, beat, self._age(now))]
@@ -313,6 +322,8 @@ class GossipRankAgent(Agent):
             and now >= self._last_change + self._p_settle
         ):
             self._settle(now)
+        if self._first_settled is None and now >= self._claimed_at + self._p_beat_start:
+            self._start_beating(now)
         if self._next_rotate is not None and now >= self._next_rotate:
             self._rotate(now)
         if self._next_beat is not None and now >= self._next_beat:
@@ -323,9 +334,12 @@ class GossipRankAgent(Agent):
     def _settle(self, now: float) -> None:
         self._settled = True
         if self._first_settled is None:
-            self._first_settled = now
-            self._next_beat = now + self._p_beat * self._rng.random()
-            self._next_rotate = now + self._p_beat
+            self._start_beating(now)
+
+    def _start_beating(self, now: float) -> None:
+        self._first_settled = now
+        self._next_beat = now + self._p_beat * self._rng.random()
+        self._next_rotate = now + self._p_beat
 
     def _rotate(self, now: float) -> None:
         self._next_rotate = now + self._p_beat
@@ -386,11 +400,7 @@ class GossipRankAgent(Agent):
         elif isinstance(msg, BeatMessage):
             if msg.digest == self._digest and msg.count == len(self._keys):
                 if self._first_settled is not None:
-                    alive = 0
-                    for i, b in enumerate(msg.alive):
-                        if b:
-                            alive |= 1 << i
-                    self._alive_cur |= alive
+                    self._alive_cur |= bitset_to_int(msg.alive)
             else:
                 self._mismatch(now)
         return self._rekey_if_needed(now)
@@ -426,6 +436,8 @@ class GossipRankAgent(Agent):
                 self._heard_equal = 1
             else:
                 self._heard_equal += 1
+            if self._heard_equal >= self._p_k:
+                self._repair_from = None  # suppressed: somebody already said it
         else:
             self._mismatch(now)
 

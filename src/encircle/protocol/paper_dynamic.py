@@ -74,7 +74,7 @@ class PaperDynamicAgent(Agent):
     def next_deadline(self) -> float | None:
         if self._left:
             return None
-        if not self._started or self._mailbox or not all(self._positions):
+        if not self._started or self._mailbox or not self._complete:
             return self._next_loop
         return None
 
@@ -116,23 +116,34 @@ class PaperDynamicAgent(Agent):
             return [self._update(DynamicType.UPDATE)]  # A2 l. 23
         return []
 
-    def _free_position(self) -> int:
+    def _free_position(self, msg: DynamicMessage) -> int:
         free = [i for i, taken in enumerate(self._positions) if not taken]
         if free:
             return self._rng.choice(free)
-        others = [i for i in range(self._n) if i != self._my]
-        return self._rng.choice(others) if others else 0
+        # Every cell is marked although two drones share one: a cell vacated by an earlier
+        # conflict is still marked (OR-merge never clears).  Forget the hearsay: keep only
+        # what this message says and pick any other cell.
+        self._positions = [False] * self._n
+        for i, taken in enumerate(msg.positions[: self._n]):
+            self._positions[i] = taken
+        self._positions[msg.position] = True
+        others = [i for i in range(self._n) if not self._positions[i]]
+        if not others:
+            others = [i for i in range(self._n) if i != msg.position] or [0]
+        return self._rng.choice(others)
 
     def _adopt(self, msg: DynamicMessage) -> None:
-        received = list(msg.positions)
+        """ "update Positions[]": OR-merge the received array (resized to the larger
+        fleet) and mark the sender's position."""
+        received = msg.positions
         if len(received) > self._n:
+            self._positions.extend([False] * (len(received) - self._n))
             self._n = len(received)
-        received.extend([False] * (self._n - len(received)))
-        self._positions = received[: self._n]
+        for i, taken in enumerate(received):
+            if taken:
+                self._positions[i] = True
         if msg.position < self._n:
             self._positions[msg.position] = True
-        if self._my < self._n:
-            self._positions[self._my] = True
 
     def _process(self, msg: DynamicMessage) -> bool:
         """Algorithm A3 for one message; returns ``change``."""
@@ -162,7 +173,7 @@ class PaperDynamicAgent(Agent):
                 old = self._my
                 self._adopt(msg)
                 self._positions[old] = False  # §3.2: false in the cell of the former position
-                self._my = self._free_position()
+                self._my = self._free_position(msg)
                 self._positions[self._my] = True
                 change = True
             else:

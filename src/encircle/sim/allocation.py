@@ -230,15 +230,51 @@ class AllocationHost:
         self.now = max(self.now, until)
 
     def run_until(self, predicate: Callable[[], bool], t_max: float) -> bool:
-        """Step until ``predicate()`` holds (checked after each event) or ``t_max`` (s)."""
+        """Step until ``predicate()`` holds (checked after each event) or the next event
+        is later than ``t_max`` (s); returns ``predicate()``."""
         if predicate():
             return True
+        heap = self._heap
+        sched = self._scheduled
+        live = self.live
+        medium = self.medium
+        mheap = medium._heap  # the medium's delivery heap (same package; read-only here)
+        mlive = medium._live
+        agents = self.agents
+        send = self._send
+        resched = self._reschedule
+        observe = self._observe
         while True:
-            t = self.next_event_time()
-            if t is None or t > t_max:
-                self.now = max(self.now, t_max) if t is None else self.now
+            while heap and (heap[0][1] not in live or sched[heap[0][1]] != heap[0][0]):
+                heapq.heappop(heap)
+            while mheap and not mlive[mheap[0][2]]:
+                heapq.heappop(mheap)
+                medium.stats.dropped += 1
+            ta = heap[0][0] if heap else math.inf
+            tn = mheap[0][0] if mheap else math.inf
+            t = tn if tn <= ta else ta
+            if t > t_max or t == math.inf:
                 return predicate()
-            self.step()
+            if tn <= ta:
+                item = medium.pop_next()
+                assert item is not None
+                _, node, payload = item
+                if t > self.now:
+                    self.now = t
+                assert isinstance(node, int)
+                agent = agents[node]
+                out = agent.receive(payload, self.now)
+            else:
+                _, node = heapq.heappop(heap)
+                sched[node] = None
+                if t > self.now:
+                    self.now = t
+                agent = agents[node]
+                out = agent.tick(self.now)
+            if out:
+                send(node, out, self.now)
+            resched(node)
+            observe(node)
             if predicate():
                 return True
 
@@ -290,6 +326,7 @@ class RunResult:
     """Outcome of one run (times in s)."""
 
     seed: int
+    initial_drones: int
     success: bool
     first_consensus_s: float | None
     broadcasts_to_consensus: int
@@ -322,6 +359,7 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
         delay_s=scenario.delay_s,
         duplicate=scenario.dup,
         reorder=scenario.reorder,
+        total_order=info.dynamic and not info.handles_faults,
     )
     medium = BroadcastMedium(cfg, seed=seed)
     n0 = scenario.drones
@@ -331,12 +369,26 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
         seed=seed,
         fleet_size=n0 if info.needs_fleet_size else None,
     )
-    for _ in range(n0):
+    if info.dynamic and not info.handles_faults:
+        # The paper's dynamic protocol assumes "enough time between two events": its
+        # initial fleet forms as a sequence of joins, each after the previous consensus.
         host.add_drone(0.0)
+        for _ in range(n0 - 1):
+            host.run_until(
+                lambda: host.in_consensus and host.all_settled, host.now + scenario.horizon_s
+            )
+            host.add_drone(host.now + rng.uniform(0.05, 0.2))
+        host.first_consensus = None
+        host.consensus_log.clear()
+        host._check()
+    else:
+        for _ in range(n0):
+            host.add_drone(0.0)
 
     def result(success: bool, reason: str, snap: tuple[int, int, Counter[str]]) -> RunResult:
         return RunResult(
             seed=seed,
+            initial_drones=n0,
             success=success,
             first_consensus_s=host.first_consensus,
             broadcasts_to_consensus=snap[0],

@@ -33,13 +33,16 @@ class NetworkConfig:
 
     ``loss``: per-receiver drop probability in [0, 1]; ``delay_s``: (min, max) one-way
     delay in s (uniform); ``duplicate``: probability in [0, 1] that a delivered copy is
-    delivered twice; ``reorder``: allow (and provoke) out-of-order delivery.
+    delivered twice; ``reorder``: allow (and provoke) out-of-order delivery;
+    ``total_order``: every receiver gets broadcasts in the order they were sent, whoever
+    sent them (the paper's §3.2 assumption; ignored when ``reorder``).
     """
 
     loss: float = 0.0
     delay_s: tuple[float, float] = (0.001, 0.020)
     duplicate: float = 0.0
     reorder: bool = False
+    total_order: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.loss) and 0.0 <= self.loss <= 1.0):
@@ -83,6 +86,7 @@ class BroadcastMedium:
         self._index: dict[Hashable, int] = {}
         self._nodes: list[Hashable] = []
         self._live = np.zeros(0, dtype=bool)
+        self._last_rx = np.zeros(0, dtype=np.float64)
         self._group = np.zeros(0, dtype=np.int64)
         self._partition_until = -math.inf
         self._fifo = np.zeros((0, 0), dtype=np.float64)  # last delivery time per pair
@@ -102,6 +106,7 @@ class BroadcastMedium:
         self._index[node] = i
         self._nodes.append(node)
         self._live = np.append(self._live, True)
+        self._last_rx = np.append(self._last_rx, -math.inf)
         self._group = np.append(self._group, 0)
         if not self.config.reorder and len(self._nodes) > self._fifo.shape[0]:
             old = self._fifo.shape[0]
@@ -185,6 +190,9 @@ class BroadcastMedium:
             row = self._fifo[s]
             times = np.maximum(times, row[receivers])
             np.maximum.at(row, receivers, times)
+            if cfg.total_order:
+                times = np.maximum(times, self._last_rx[receivers])
+                np.maximum.at(self._last_rx, receivers, times)
         heap = self._heap
         c = self._counter
         for t, r in zip(times.tolist(), receivers.tolist(), strict=True):
