@@ -56,6 +56,10 @@ from encircle.vehicle.model import GpsState, QuadrotorModel, QuadrotorParams, Qu
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+#: Pairs closer than this (m) are checked every step for the exact minimum separation
+#: (and the nearest guard); farther ones at the 10 Hz metric samples / once a second.
+NEAR_RADIUS_M = 3.0
+
 #: Node id of the operator (ground station) on the medium.
 OPERATOR = "operator"
 
@@ -231,6 +235,7 @@ class World:
         self.skin = neighbour_skin_m
         self.neighbour_every = max(1, int(neighbour_every))
         self._pairs: IntArray | None = None
+        self._near_pairs: IntArray = np.zeros((0, 2), dtype=np.int64)
         self._pairs_age = 0
 
         # shapes: pose epochs and per-drone pose knowledge
@@ -673,7 +678,7 @@ class World:
                 vcmd.velocity_ned,
                 known,
                 self.config.avoidance,
-                pairs=self._pairs if n > self.config.avoidance.kdtree_above else None,
+                pairs=self._near_pairs if n > self.config.avoidance.kdtree_above else None,
             )
             att, vel_loop = velocity_step(
                 f.vel_loop,
@@ -703,6 +708,13 @@ class World:
             if self._pairs is None or self._pairs_age >= self.neighbour_every:
                 self._pairs = candidate_pairs(known, cfg.threshold_m + self.skin, cfg)
                 self._pairs_age = 0
+                # the close subset (guard and exact minimum separation): pairs within
+                # NEAR_RADIUS_M + skin now are all the pairs that can come within
+                # NEAR_RADIUS_M before the next rebuild (closing speed <= skin / 0.2 s)
+                cols = (known[:, 0].copy(), known[:, 1].copy(), known[:, 2].copy())
+                _, _, _, d = pair_offsets(cols, self._pairs[:, 0].copy(), self._pairs[:, 1].copy())
+                near = max(NEAR_RADIUS_M, cfg.guard_radius_m) + self.skin
+                self._near_pairs = self._pairs[d < near]
             self._pairs_age += 1
             pairs: IntArray | None = self._pairs
         else:
@@ -735,7 +747,7 @@ class World:
         # exact minimum separation: every pair closer than the threshold is a candidate
         if n >= 2:
             if self._pairs is not None and n > cfg.kdtree_above:
-                pairs = self._pairs
+                pairs = self._near_pairs
             else:
                 pairs = candidate_pairs(p, cfg.threshold_m + self.skin, cfg)
             if len(pairs):
@@ -763,8 +775,10 @@ class World:
         due_metric = self.step_index % self._metric_every == 0
         if not (due_log or due_metric):
             return
-        nearest = self._nearest(p) if (due_log and self.record) or n <= 200 else None
-        if n >= 2 and nearest is not None and len(pairs) == 0:
+        sparse_check = n > cfg.kdtree_above and self.step_index % 50 == 0
+        wanted = (due_log and self.record) or n <= 200 or sparse_check
+        nearest = self._nearest(p) if wanted else None
+        if n >= 2 and nearest is not None:
             m = float(nearest.min())
             if m < self.min_separation:
                 self.min_separation, self.min_separation_time = m, self.time
