@@ -268,7 +268,7 @@ def _check_uint(value: int, top: int, what: str) -> None:
 def _check_array(positions: tuple[bool, ...], position: int) -> None:
     if not 1 <= len(positions) <= MAX_FLEET:
         raise ProtocolError(f"positions array length must be in [1, {MAX_FLEET}]")
-    _check_uint(position, MAX_FLEET - 1, "position")
+    _check_uint(position, len(positions) - 1, "position")
 
 
 def encode(msg: Message) -> bytes:
