@@ -213,9 +213,10 @@ def test_round_trip(msg: object) -> None:
 @given(st.binary(max_size=200))
 def test_random_bytes_only_raise_protocol_error(data: bytes) -> None:
     try:
-        decode(data)
+        out = decode(data)
     except ProtocolError:
-        pass
+        return
+    assert encode(out) == data  # anything that decodes is a canonical datagram
 
 
 @given(messages(), st.data())
