@@ -21,6 +21,7 @@ from __future__ import annotations
 import random
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from encircle.errors import ProtocolError
 from encircle.protocol.base import Agent
@@ -94,12 +95,14 @@ def create_agent(
     rng: random.Random,
     fleet_size: int | None = None,
     now: float = 0.0,
+    **options: Any,
 ) -> Agent:
     """Create one drone's agent of protocol ``name`` booting at time ``now`` (s).
 
     Static protocols need ``fleet_size``; dynamic ones take None and discover the fleet
-    (a hint is accepted and only speeds settling).  Raises ProtocolError for an unknown
-    name or a missing fleet size.
+    (a value is accepted and ignored).  ``options`` are protocol parameters (keyword
+    arguments of the agent class, e.g. ``loop_s`` of ``paper-static``).  Raises
+    ProtocolError for an unknown name or a missing fleet size.
     """
     info = PROTOCOLS.get(name)
     if info is None:
@@ -107,7 +110,7 @@ def create_agent(
         raise ProtocolError(f"unknown protocol {name!r} (known: {known})")
     if info.needs_fleet_size and (fleet_size is None or fleet_size < 1):
         raise ProtocolError(f"protocol {name!r} needs the fleet size (an integer >= 1)")
-    return info.factory(rng=rng, fleet_size=fleet_size, now=now)
+    return info.factory(rng=rng, fleet_size=fleet_size, now=now, **options)
 
 
 __all__ = [

@@ -48,12 +48,14 @@ class AllocationHost:
         *,
         seed: int = 0,
         fleet_size: int | None = None,
+        agent_options: dict[str, Any] | None = None,
     ) -> None:
         if protocol not in PROTOCOLS:
             raise ScenarioError(f"unknown protocol {protocol!r}")
         self.protocol = protocol
         self.medium = medium
         self.fleet_size_hint = fleet_size
+        self.agent_options = dict(agent_options or {})
         self._seed = seed
         self.agents: list[Agent] = []
         self.live: set[int] = set()
@@ -76,7 +78,9 @@ class AllocationHost:
         """Boot a new drone at ``now`` (s); returns its node id."""
         node = len(self.agents)
         rng = random.Random(f"agent:{self._seed}:{node}")
-        agent = create_agent(self.protocol, rng=rng, fleet_size=self.fleet_size_hint, now=now)
+        agent = create_agent(
+            self.protocol, rng=rng, fleet_size=self.fleet_size_hint, now=now, **self.agent_options
+        )
         self.agents.append(agent)
         self._scheduled.append(None)
         self._state.append((None, None))
@@ -298,6 +302,7 @@ class Scenario:
     delay_s: tuple[float, float] = (0.001, 0.020)
     horizon_s: float = 120.0
     event_window_s: float = 10.0
+    agent_options: tuple[tuple[str, float], ...] = ()
 
     def validate(self) -> None:
         """Raise ScenarioError on an impossible scenario."""
@@ -368,6 +373,7 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
         medium,
         seed=seed,
         fleet_size=n0 if info.needs_fleet_size else None,
+        agent_options=dict(scenario.agent_options),
     )
     if info.dynamic and not info.handles_faults:
         # The paper's dynamic protocol assumes "enough time between two events": its
