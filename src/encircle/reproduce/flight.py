@@ -70,6 +70,7 @@ def figures_15_16(
         rows.append(
             {
                 "shape": kind,
+                "removed_at_s": leave_at_s,
                 "before": {
                     "drones": before["drones_final"],
                     "rms_m": _finite(before["formation_error_m"]["rms"]),
