@@ -300,7 +300,7 @@ def save_gif(
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.grid(True, alpha=0.3)
-    trails = ax.scatter([], [], s=1.5, c="tab:blue", alpha=0.35)
+    trails = ax.scatter([], [], s=4.0, c="tab:blue", alpha=0.25, linewidths=0)
     dots = ax.scatter([], [], s=22, c="black", zorder=5)
     label = ax.set_title("")
 
