@@ -91,6 +91,7 @@ def test_simulate_human_with_gif(tmp_path: Path, capsys: pytest.CaptureFixture[s
         (SMALL + "\n[[events]]\nt_s = 1.0\nleave = 9\n", "leave"),
         (SMALL.replace('kind = "circle"', 'samples = "nothere.csv"'), "nothere.csv"),
         (SMALL + "\n[reference]\nlat = nan\n", "lat"),
+        (SMALL.replace("seed = 3", "seed = 3\nlog_rate_hz = 0.0"), "log_rate_hz"),
     ],
 )
 def test_bad_scenarios_exit_2_without_outputs(

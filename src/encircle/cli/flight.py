@@ -111,6 +111,11 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         from encircle.sim.scenario import load_scenario
 
         scenario = load_scenario(scenario_file)
+        if scenario.run.log_rate_hz <= 0.0:
+            raise click.UsageError(
+                f"{scenario_file}: [run] log_rate_hz = 0 logs nothing to write or plot; "
+                "use a positive rate"
+            )
         out = out_dir if out_dir is not None else Path(f"{scenario_file.stem}-output")
         summary, names = run_and_write(scenario, out, gif=gif, desc=scenario_file.name)
         if as_json:
