@@ -203,7 +203,11 @@ def register(main: click.Group, reproduce: click.Group) -> None:
     )
     @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
     def reproduce_flight(out_dir: Path, as_json: bool) -> None:
-        """Figs. 15–16 (20 drones, 8 removed), 17–19 (border following), 20 (avoidance)."""
+        """The paper's flight figures 15-20 (formations, border following, avoidance).
+
+        Figs. 15-16: 20 drones on the astroid, pear and shell, 8 removed; Figs. 17-19: one
+        drone following the border at +0.5°/s; Fig. 20: 5 drones with a 6 m threshold.
+        """
         from encircle.reproduce.flight import reproduce_all
 
         with staged_output_dir(out_dir) as stage:
