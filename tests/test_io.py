@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,18 @@ def test_atomic_write_text_replaces(tmp_path: Path) -> None:
     assert p.read_text() == "two"
     assert (p.stat().st_mode & 0o777) == 0o600
     assert sorted(x.name for x in p.parent.iterdir()) == ["b.txt"]
+
+
+def test_outputs_get_ordinary_permissions(tmp_path: Path) -> None:
+    umask = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x")
+        with atomic_output_path(tmp_path / "b.png") as tmp:
+            tmp.write_bytes(b"png")
+    finally:
+        os.umask(umask)
+    for name in ("a.txt", "b.png"):
+        assert ((tmp_path / name).stat().st_mode & 0o777) == 0o644
 
 
 def test_atomic_output_path_failure_leaves_nothing(tmp_path: Path) -> None:
