@@ -103,12 +103,12 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
     beta = np.linspace(0, 2 * np.pi, 360, endpoint=False)
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "blob.csv").write_text(
-        "beta,distance\n" + "\n".join(f"{b},{2 + np.cos(3 * b) / 4}" for b in beta)
+        "beta_rad,distance_m\n" + "\n".join(f"{b},{2 + np.cos(3 * b) / 4}" for b in beta)
     )
     sub = tmp_path / "scen"
     sub.mkdir()
     s = load_scenario(write(sub, '[shape]\nsamples = "../data/blob.csv"\nthreshold = 1e-3\n'))
-    assert len(s.shape.harmonics) == 2  # the DC term and n = 3
+    assert list(s.shape.harmonics.index) == [0, 3]  # the DC term and n = 3
     d = s.shape.distance(np.array([0.0]))
     assert d[0] == pytest.approx(20.0 * 2.25, rel=1e-6)
 

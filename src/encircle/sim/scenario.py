@@ -25,7 +25,10 @@ import tomli_w
 from encircle.control.config import AvoidanceConfig
 from encircle.errors import EncircleError, ScenarioError
 from encircle.geo import Reference
-from encircle.shapes import Pose, Shape, builtin, from_samples
+from encircle.shapes import Pose, Shape
+from encircle.shapes.design import design_shape
+from encircle.shapes.samples import from_builtin, parse_samples_csv
+from encircle.shapes.shape import PAPER_SAMPLES
 from encircle.vehicle.model import GpsConfig, WindConfig
 
 TAKEOFF_PATTERNS = ("line", "grid", "random", "explicit")
@@ -285,78 +288,38 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
     return ShapeSpec(kind, params, samples, harmonics, threshold, scale, rotation, axis, angle)
 
 
-def read_samples_file(path: Path) -> np.ndarray:
-    """Read a samples file: one distance per line, or ``beta,distance`` CSV rows.
-
-    Blank lines and lines starting with ``#`` are skipped, as is a header row.  With two
-    columns the rows are sorted by β and must be uniform; the distances are returned.
-    """
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read samples file ({exc.strerror})") from None
-    rows: list[list[float]] = []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = [p.strip() for p in s.replace(";", ",").split(",") if p.strip()]
-        try:
-            rows.append([float(p) for p in parts])
-        except ValueError:
-            if not rows:
-                continue  # a header row
-            raise ScenarioError(f"{path}: line {lineno}: not a number: {s!r}") from None
-    if len(rows) < 8:
-        raise ScenarioError(f"{path}: needs at least 8 samples, found {len(rows)}")
-    widths = {len(r) for r in rows}
-    if len(widths) != 1 or widths.pop() not in (1, 2):
-        raise ScenarioError(f"{path}: every row must be 'distance' or 'beta,distance'")
-    data = np.array(rows, dtype=np.float64)
-    d = data[:, -1]
-    if data.shape[1] == 2:
-        d = d[np.argsort(data[:, 0])]
-    if not np.all(np.isfinite(d)) or np.any(d <= 0.0):
-        raise ScenarioError(f"{path}: distances must be finite and > 0")
-    return d
-
-
 def build_shape(spec: ShapeSpec, base_dir: Path, origin: str) -> Shape:
-    """Build the :class:`Shape` of a spec (samples resolved relative to ``base_dir``)."""
+    """Build the :class:`Shape` of a spec with the shapes design pipeline.
+
+    The same path as ``encircle design``: the signature (built-in, or a samples CSV with a
+    ``beta_deg``/``beta_rad`` and a ``distance_m`` column, resolved relative to
+    ``base_dir``) is sampled on 1000 bearings, analysed, pruned (``harmonics`` lowest, then
+    ``threshold`` on the unit-scale cosine amplitudes) and smoothed where that lowers the
+    retrieval error (``smooth="auto"``).
+    """
     try:
         if spec.samples is not None:
             path = Path(spec.samples)
             if not path.is_absolute():
                 path = base_dir / path
             try:
-                d = read_samples_file(path)
-            except ScenarioError as exc:
-                raise ScenarioError(f"{origin}: [shape] samples: {exc}") from None
-            count = spec.harmonics
-            if spec.threshold is not None:
-                count = None
-            shape = from_samples(d, harmonics=count, pose=spec.pose)
+                text = path.read_text(encoding="utf-8")
+            except OSError as exc:
+                raise ScenarioError(
+                    f"{origin}: [shape] samples: {path}: cannot read ({exc.strerror})"
+                ) from None
+            signature = parse_samples_csv(text, str(path), PAPER_SAMPLES)
         else:
             assert spec.kind is not None
-            shape = builtin(
-                spec.kind,
-                dict(spec.params) or None,
-                harmonics=None if spec.threshold is not None else spec.harmonics,
-                pose=spec.pose,
-            )
-        if spec.threshold is not None:
-            h = shape.harmonics
-            keep = np.asarray(h.magnitude) >= spec.threshold
-            if not np.any(keep):
-                raise ScenarioError(
-                    f"{origin}: [shape] threshold: removes every harmonic ({spec.threshold:g})"
-                )
-            shape = Shape(h.select(keep), shape.pose, shape.method)
+            signature = from_builtin(spec.kind, dict(spec.params) or None, PAPER_SAMPLES)
+        design = design_shape(
+            signature, harmonics=spec.harmonics, threshold=spec.threshold, pose=spec.pose
+        )
     except ScenarioError:
         raise
     except EncircleError as exc:
         raise ScenarioError(f"{origin}: [shape]: {exc}") from None
-    return shape
+    return design.shape
 
 
 def _parse_fleet(r: _Reader) -> FleetSpec:
