@@ -36,7 +36,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from encircle.control.config import AvoidanceConfig
 
@@ -84,6 +83,8 @@ def candidate_pairs(
         d = np.linalg.norm(p[i] - p[j], axis=1)
         keep = d < radius_m
         return np.stack([i[keep], j[keep]], axis=1).astype(np.int64)
+    from scipy.spatial import cKDTree  # lazy: scipy costs ~0.3 s at every process start
+
     pairs = cKDTree(p).query_pairs(radius_m, output_type="ndarray")
     return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
 

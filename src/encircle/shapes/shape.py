@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,9 +47,13 @@ class Shape:
         if self.method not in METHODS:
             raise ShapeError(f"unknown method {self.method!r}; use one of {', '.join(METHODS)}")
 
-    @property
+    @cached_property
     def posed_harmonics(self) -> Harmonics:
-        """Harmonics with scale and planar rotation applied (|a_n|·s, φ_n − n·θ)."""
+        """Harmonics with scale and planar rotation applied (|a_n|·s, φ_n − n·θ).
+
+        Computed once per Shape (Shape is immutable), so repeated ``points_ned`` calls in a
+        control loop cost only the synthesis.
+        """
         return self.harmonics.scaled(self.pose.scale).rotated(self.pose.rotation_rad)
 
     def distance(self, beta: ArrayLike) -> NDArray[np.float64]:
