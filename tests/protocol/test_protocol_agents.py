@@ -5,7 +5,7 @@ from __future__ import annotations
 import random
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from encircle.errors import ProtocolError, ScenarioError
@@ -105,10 +105,10 @@ def test_every_protocol_reaches_a_bijection_without_loss(name: str, n: int) -> N
         assert r.first_consensus_s is not None
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
-    n=st.integers(2, 30),
+    n=st.integers(2, 40),
     loss=st.sampled_from([0.0, 0.1, 0.3, 0.5]),
 )
 def test_paper_static_with_timeout_survives_loss(seed: int, n: int, loss: float) -> None:
@@ -116,10 +116,10 @@ def test_paper_static_with_timeout_survives_loss(seed: int, n: int, loss: float)
     assert r.success, r.reason
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
-    n=st.integers(2, 14),
+    n=st.integers(2, 20),
     loss=st.sampled_from([0.0, 0.2, 0.5]),
     dup=st.sampled_from([0.0, 0.1]),
     reorder=st.booleans(),
@@ -139,6 +139,7 @@ def test_gossip_rank_always_ends_in_an_agreed_bijection(
     crashes: int,
     partition: float,
 ) -> None:
+    assume(leaves + crashes < n + joins)
     sc = Scenario(
         "gossip-rank",
         n,
@@ -202,7 +203,7 @@ def _apply(host: AllocationHost, kind: str, rng: random.Random) -> None:
     assert movement_ok(before, host.slots(), kind, subject), (kind, before, host.slots())
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     n=st.integers(2, 12),
@@ -220,8 +221,8 @@ def test_join_takes_last_slot_and_leave_shifts_only_drones_above(
         _apply(host, kind, rng)
 
 
-@settings(max_examples=8, deadline=None)
-@given(seed=st.integers(0, 10_000), n=st.integers(3, 10))
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(3, 12))
 def test_gossip_rank_movement_rules_hold_under_loss_and_crash(seed: int, n: int) -> None:
     host = _settled_host("gossip-rank", n, seed, loss=0.3)
     rng = random.Random(seed)

@@ -321,7 +321,10 @@ class Scenario:
             if getattr(self, name) < 0:
                 raise ScenarioError(f"--{name} must be >= 0")
         if self.leaves + self.crashes >= self.drones + self.joins:
-            raise ScenarioError("leaves + crashes must leave at least one drone")
+            raise ScenarioError(
+                f"--leaves + --crashes ({self.leaves + self.crashes}) must be below --drones "
+                f"+ --joins ({self.drones + self.joins}): at least one drone must stay"
+            )
         if not (math.isfinite(self.partition_s) and self.partition_s >= 0):
             raise ScenarioError("--partition-s must be >= 0")
 
@@ -351,6 +354,14 @@ class RunResult:
 def _change_plan(scenario: Scenario, rng: random.Random) -> list[str]:
     kinds = ["join"] * scenario.joins + ["leave"] * scenario.leaves + ["crash"] * scenario.crashes
     rng.shuffle(kinds)
+    # Never let the fleet run empty: move a join forward when the next removal would.
+    live = scenario.drones
+    for i, kind in enumerate(kinds):
+        if kind != "join" and live == 1:
+            j = kinds.index("join", i)
+            kinds[i], kinds[j] = kinds[j], kinds[i]
+            kind = "join"
+        live += 1 if kind == "join" else -1
     return kinds
 
 
