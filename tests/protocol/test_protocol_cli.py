@@ -99,7 +99,7 @@ def test_reproduce_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     saved = json.loads((out / "allocation.json").read_text())
     assert set(saved["figures"]) == {"figure_3", "figure_4", "figure_5", "figure_6"}
     f3 = saved["figures"]["figure_3"]
-    assert set(f3) == {"paper-static", "gossip-rank"}
+    assert set(f3) == {"paper-static", "gossip-rank", "paper-dynamic"}
     assert f3["gossip-rank"]["10"]["mean"] == pytest.approx(1.0)
     assert saved["figures"]["figure_4"]["paper-static"]["0.5"]["10"]["success_rate"] == 1.0
 

@@ -1,6 +1,7 @@
 """Regenerate the paper's allocation Figures 3-6 with every protocol as its own curve.
 
-* Figure 3 - broadcasts per drone to consensus without loss vs N (paper: ≈ 2.5).
+* Figure 3 - broadcasts per drone to consensus without loss vs N (paper: ≈ 2.5);
+  ``paper-dynamic`` (formed one join at a time, O(N³) deliveries) up to N = 30.
 * Figure 4 - the same at 10-50 % loss (paper: always reaches consensus; extra messages
   grow linearly, "factor close to 4.5" at 50 %, read here as ≈ 2.5 + 4.5 per drone).
 * Figure 5 - total (non-heartbeat) broadcasts of a run with 0 / 5 / 10 changes (half
@@ -37,6 +38,7 @@ def _points(quick: bool) -> dict[str, Any]:
     if quick:
         return {
             "fig3_n": [2, 5, 10],
+            "fig3_dynamic_max_n": 10,
             "fig4_n": [2, 10],
             "fig4_loss": [0.1, 0.5],
             "fig5_n": [5, 10],
@@ -77,6 +79,9 @@ def _tasks(runs: int, quick: bool) -> list[tuple[str, Scenario, int]]:
         for loss in p["fig4_loss"]:
             for n in p["fig4_n"]:
                 add(f"fig4|{proto}|{n}|{loss}", Scenario(proto, n, loss=loss))
+    for n in p["fig3_n"]:
+        if n <= p["fig3_dynamic_max_n"]:
+            add(f"fig3|paper-dynamic|{n}|0.0", Scenario("paper-dynamic", n))
     for proto in DYNAMIC_PROTOCOLS:
         for c in p["fig5_changes"]:
             for n in p["fig5_n"]:
@@ -158,6 +163,11 @@ def reproduce_allocation(
             }
             for loss in p["fig4_loss"]
         }
+    figs["figure_3"]["paper-dynamic"] = {
+        str(n): _point(grouped[f"fig3|paper-dynamic|{n}|0.0"], "per_drone")
+        for n in p["fig3_n"]
+        if n <= p["fig3_dynamic_max_n"]
+    }
     for proto in DYNAMIC_PROTOCOLS:
         figs["figure_5"][proto] = {
             str(c): {str(n): _point(grouped[f"fig5|{proto}|{n}|{c}"], "total") for n in p["fig5_n"]}
