@@ -113,3 +113,18 @@ def test_subprocess_bad_protocol() -> None:
     )
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "zzz" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_full_reproduction_plan() -> None:
+    from encircle.reproduce.allocation import _tasks
+
+    tasks = _tasks(100, quick=False)
+    keys = {k for k, _, _ in tasks}
+    assert all(sum(1 for k, _, _ in tasks if k == key) == 100 for key in keys)
+    fig3 = {sc.drones for k, sc, _ in tasks if k.startswith("fig3|")}
+    assert min(fig3) == 2 and max(fig3) >= 100
+    losses = {sc.loss for k, sc, _ in tasks if k.startswith("fig4|")}
+    assert losses == {0.1, 0.2, 0.3, 0.4, 0.5}
+    changes = {sc.joins + sc.leaves for k, sc, _ in tasks if k.startswith("fig5|")}
+    assert changes == {0, 5, 10}
+    assert len({seed for _, _, seed in tasks}) == len(tasks)  # one seed per run

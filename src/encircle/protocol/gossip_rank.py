@@ -125,6 +125,7 @@ class GossipRankAgent(Agent):
         self._heard_equal = 0
 
         self._last_change = self._now
+        self._version = 0  # incremented at every change of the view
         self._settled = False
         self._first_settled: float | None = None
         self._next_beat: float | None = None
@@ -190,6 +191,7 @@ class GossipRankAgent(Agent):
 
     # ------------------------------------------------------------------ view ops
     def _changed(self, now: float) -> None:
+        self._version += 1
         self._last_change = now
         self._settled = False
         self._rank_of = None
@@ -416,7 +418,7 @@ class GossipRankAgent(Agent):
         self._digest ^= key_hash(seq, token)
 
     def _merge_full(self, msg: FullMessage, now: float) -> None:
-        before = self._last_change
+        before = self._version
         if not (msg.digest == self._digest and len(msg.entries) == len(self._keys)):
             for t, s, b in msg.entries:
                 self._learn(t, s, b, now)
@@ -432,7 +434,7 @@ class GossipRankAgent(Agent):
             else:
                 self._bury(t, b, now)
         if msg.digest == self._digest:
-            if self._last_change != before:
+            if self._version != before:
                 self._heard_equal = 1
             else:
                 self._heard_equal += 1

@@ -48,6 +48,7 @@ def _points(quick: bool) -> dict[str, Any]:
         }
     return {
         "fig3_n": [2, 5, 10, 20, 30, 50, 75, 100],
+        "fig3_dynamic_max_n": 30,
         "fig4_n": [2, 5, 10, 25, 50, 100],
         "fig4_loss": [0.1, 0.2, 0.3, 0.4, 0.5],
         "fig5_n": [5, 10, 20, 30],
