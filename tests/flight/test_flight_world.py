@@ -46,6 +46,14 @@ def test_formation_spacing_and_separation() -> None:
     assert np.max(np.abs(np.angle(np.exp(1j * (yaw - to_c))))) < math.radians(3.0)
 
 
+@pytest.mark.parametrize("protocol", ["gossip-rank", "paper-static", "paper-dynamic"])
+def test_every_protocol_flies_a_formation(protocol: str) -> None:
+    # paper-dynamic assumes time between joins (§3.2): the world boots its agents one by one
+    _, s = run(doc(fleet={"drones": 5, "protocol": protocol}, run={"duration_s": 30.0}))
+    assert s["slots_distinct"] and s["drones_final"] == 5
+    assert s["formation_error_m"]["rms"] < 0.5
+
+
 def test_same_seed_same_run() -> None:
     d = doc(run={"duration_s": 8.0})
     a = World(parse_scenario(d)).run().trajectory

@@ -58,6 +58,12 @@ class ProtocolInfo:
     handles_faults: bool
     summary: str
 
+    @property
+    def assumes_total_order(self) -> bool:
+        """True for the paper's dynamic protocol, which assumes (§3.2) that every drone
+        receives all broadcasts in one global order; hosts simulate it on such a medium."""
+        return self.dynamic and not self.handles_faults
+
 
 PROTOCOLS: dict[str, ProtocolInfo] = {
     "gossip-rank": ProtocolInfo(

@@ -375,7 +375,7 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
         delay_s=scenario.delay_s,
         duplicate=scenario.dup,
         reorder=scenario.reorder,
-        total_order=info.dynamic and not info.handles_faults,
+        total_order=info.assumes_total_order,
     )
     medium = BroadcastMedium(cfg, seed=seed)
     n0 = scenario.drones

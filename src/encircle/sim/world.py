@@ -47,9 +47,21 @@ from encircle.control import (
     velocity_step,
 )
 from encircle.control.smoothing import HoltState
+from encircle.errors import ProtocolError
 from encircle.geo import Reference, geodetic_to_ned, ned_to_geodetic
+from encircle.protocol import (
+    DEFAULT_PROTOCOL,
+    PROTOCOLS,
+    Agent,
+    Message,
+    PoseMessage,
+    create_agent,
+    decode,
+    encode,
+)
 from encircle.shapes import Pose, Shape
 from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_error
+from encircle.sim.network import BroadcastMedium, NetworkConfig
 from encircle.sim.scenario import Event, Scenario
 from encircle.vehicle.model import GpsState, QuadrotorModel, QuadrotorParams, QuadState
 
@@ -251,10 +263,12 @@ class World:
         # network and agents
         self._next_id = 0
         self._launched = 0
-        self.agents: dict[int, Any] = {}
+        self.agents: dict[int, Agent] = {}
+        self._boot_queue: list[int] = []  # drones waiting for their turn to join
+        self._sequential_boot = False
         self._deadlines: list[tuple[float, int]] = []
         self._scheduled: dict[int, float] = {}
-        self.medium: Any = None
+        self.medium: BroadcastMedium | None = None
         self._protocol_name: str | None = None
         self._protocol_dynamic = True
         if allocation == "protocol":
@@ -300,23 +314,29 @@ class World:
 
     # ----------------------------------------------------------------- setup helpers
 
-    def _setup_network(self) -> None:
-        from encircle.protocol import DEFAULT_PROTOCOL, PROTOCOLS
-        from encircle.sim.network import BroadcastMedium, NetworkConfig
+    @property
+    def _net(self) -> BroadcastMedium:
+        """The medium (only used when the protocol allocates the slots)."""
+        assert self.medium is not None, "no network: slots are allocated directly"
+        return self.medium
 
+    def _setup_network(self) -> None:
         net = self.scenario.network
+        name = self.scenario.fleet.protocol or DEFAULT_PROTOCOL
+        info = PROTOCOLS[name]
         cfg = NetworkConfig(
             loss=net.loss,
             delay_s=(net.delay_ms[0] / 1000.0, net.delay_ms[1] / 1000.0),
             duplicate=net.duplicate,
             reorder=net.reorder,
+            total_order=info.assumes_total_order,
         )
         self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
-        self.medium.add_node(OPERATOR)
-        name = self.scenario.fleet.protocol or DEFAULT_PROTOCOL
+        self._net.add_node(OPERATOR)
         self._protocol_name = name
-        info = PROTOCOLS[name] if isinstance(PROTOCOLS, dict) else None
-        self._protocol_dynamic = _is_dynamic(name, info)
+        self._protocol_dynamic = not info.needs_fleet_size
+        # paper-dynamic assumes enough time between two joins for a consensus (§3.2)
+        self._sequential_boot = info.assumes_total_order
 
     def _empty_fleet(self) -> _Fleet:
         z3 = np.zeros((0, 3))
@@ -333,9 +353,7 @@ class World:
             home=np.zeros((0, 2)),
         )
 
-    def _new_agent(self, drone: int) -> Any:
-        from encircle.protocol import create_agent
-
+    def _new_agent(self, drone: int) -> Agent:
         rng = random.Random(self._py_rng.getrandbits(64))
         size = None if self._protocol_dynamic else self.scenario.fleet.drones
         assert self._protocol_name is not None
@@ -381,27 +399,55 @@ class World:
         for d in ids.tolist():
             self._drone_epoch[d] = 0
             if self.allocation == "protocol":
-                self.medium.add_node(d)
-                agent = self._new_agent(d)
-                self.agents[d] = agent
-                self._schedule(d, agent)
+                self._net.add_node(d)
+                if self._sequential_boot:
+                    self._boot_queue.append(d)
+                else:
+                    self._boot(d)
         self._pairs = None
         if self.allocation == "direct":
             self._direct_allocation()
         self._refresh_targets()
 
+    def _boot(self, drone: int) -> None:
+        """Start the protocol agent of ``drone`` now."""
+        agent = self._new_agent(drone)
+        self.agents[drone] = agent
+        self._schedule(drone, agent)
+
+    def _boot_when_quiet(self) -> None:
+        """Start the next queued agent once every running agent is settled and agrees.
+
+        Only for protocols that assume time between joins (the paper's A2/A3); the
+        others boot every drone at once.
+        """
+        if not self._boot_queue:
+            return
+        agents = list(self.agents.values())
+        if agents:
+            slots = {a.slot for a in agents}
+            sizes = {a.fleet_size for a in agents}
+            agreed = sizes == {len(agents)} and slots == set(range(len(agents)))
+            if not (agreed and all(a.settled for a in agents)):
+                return
+        self._boot(self._boot_queue.pop(0))
+
     def _remove(self, drones: list[int], silent: bool) -> None:
         keep = ~np.isin(self.fleet.ids, np.asarray(drones, dtype=np.int64))
         if self.allocation == "protocol":
             for d in drones:
+                if d in self._boot_queue:  # never joined: nothing to announce
+                    self._boot_queue.remove(d)
+                    self._net.remove_node(d)
+                    continue
                 agent = self.agents.pop(d)
                 self._scheduled.pop(d, None)
                 if silent:
-                    self.medium.crash(d)
+                    self._net.crash(d)
                 else:
                     for msg in agent.leave(self.time):
                         self._broadcast(d, msg)
-                    self.medium.remove_node(d)
+                    self._net.remove_node(d)
         f = self.fleet
         self.fleet = _Fleet(
             ids=f.ids[keep],
@@ -430,7 +476,7 @@ class World:
 
     # ----------------------------------------------------------------- protocol
 
-    def _schedule(self, drone: int, agent: Any) -> None:
+    def _schedule(self, drone: int, agent: Agent) -> None:
         deadline = agent.next_deadline
         if deadline is None:
             self._scheduled.pop(drone, None)
@@ -441,19 +487,14 @@ class World:
         self._scheduled[drone] = deadline
         heapq.heappush(self._deadlines, (deadline, drone))
 
-    def _broadcast(self, sender: Any, msg: Any) -> None:
-        from encircle.protocol import encode
-
-        self.medium.broadcast(sender, encode(msg), self.time)
+    def _broadcast(self, sender: int | str, msg: Message) -> None:
+        self._net.broadcast(sender, encode(msg), self.time)
 
     def _run_protocol_until(self, t_end: float) -> bool:
         """Deliver datagrams and tick agents, in time order, up to ``t_end``.
 
         Returns True when any agent's slot or fleet size may have changed.
         """
-        from encircle.errors import ProtocolError
-        from encircle.protocol import PoseMessage, decode
-
         changed = False
         saved_time = self.time
         guard = 0
@@ -461,7 +502,7 @@ class World:
             guard += 1
             if guard > 10_000_000:  # pragma: no cover - a protocol bug, not a user error
                 raise RuntimeError("protocol does not settle within one control step")
-            t_net = self.medium.next_time
+            t_net = self._net.next_time
             while self._deadlines:
                 dl, d = self._deadlines[0]
                 if self._scheduled.get(d) != dl or d not in self.agents:
@@ -475,10 +516,11 @@ class World:
             now = min(candidates)
             self.time = max(now, saved_time)
             if t_net is not None and t_net <= now:
-                for delivery in self.medium.pop_due(now):
-                    d = delivery.receiver
-                    if d == OPERATOR:
-                        continue
+                for delivery in self._net.pop_due(now):
+                    receiver = delivery.receiver
+                    if not isinstance(receiver, int):
+                        continue  # the operator's node (pose broadcasts only)
+                    d = receiver
                     agent = self.agents.get(d)
                     if agent is None:
                         continue
@@ -530,8 +572,8 @@ class World:
                 sizes[k] = self._direct_size
             return slots, sizes
         for k, d in enumerate(self.fleet.ids.tolist()):
-            a = self.agents[d]
-            if a.slot is not None and a.fleet_size is not None and a.fleet_size > 0:
+            a = self.agents.get(d)  # None: still waiting for its turn to join
+            if a is not None and a.slot is not None and a.fleet_size is not None and a.fleet_size > 0:
                 slots[k] = int(a.slot)
                 sizes[k] = int(a.fleet_size)
         return slots, sizes
@@ -567,7 +609,7 @@ class World:
             targets[sel] = shape.points_ned(beta[sel]) + self._epochs[int(e)][1]
         self.fleet.targets = targets
 
-    def _apply_pose(self, drone: int, msg: Any) -> None:
+    def _apply_pose(self, drone: int, msg: PoseMessage) -> None:
         epoch = int(msg.epoch)
         if epoch <= self._drone_epoch.get(drone, 0) or epoch >= len(self._epochs):
             return
@@ -647,8 +689,10 @@ class World:
         while repeats and repeats[0][0] <= self.time + 1e-9:
             _, msg = repeats.pop(0)
             self._broadcast(OPERATOR, msg)
-        if self.allocation == "protocol" and self._run_protocol_until(self.time):
-            self._targets_dirty = True
+        if self.allocation == "protocol":
+            self._boot_when_quiet()
+            if self._run_protocol_until(self.time):
+                self._targets_dirty = True
         follow_due = bool(self._follow) and self.step_index % self._metric_every == 0
         if self._targets_dirty or follow_due:
             self._refresh_targets()
@@ -883,7 +927,7 @@ class World:
             n == 0 or (np.all(slots >= 0) and len(np.unique(slots)) == n and np.all(sizes == n))
         )
         sim_s = self.time
-        messages = int(_stat(self.medium, "sent")) if self.medium is not None else 0
+        messages = self.medium.stats.sent if self.medium is not None else 0
         return {
             "drones_final": n,
             "time_to_formation_s": self.formation_time,
@@ -941,26 +985,6 @@ class World:
 
 
 # ------------------------------------------------------------------------- helpers
-
-
-def _stat(medium: Any, name: str) -> float:
-    stats = getattr(medium, "stats", None)
-    if stats is None:
-        return 0.0
-    if isinstance(stats, dict):
-        return float(stats.get(name, 0))
-    return float(getattr(stats, name, 0))
-
-
-def _is_dynamic(name: str, info: Any) -> bool:
-    if info is not None and hasattr(info, "needs_fleet_size"):
-        return not bool(info.needs_fleet_size)
-    for attr in ("dynamic", "is_dynamic"):
-        if info is not None and hasattr(info, attr):
-            return bool(getattr(info, attr))
-        if isinstance(info, dict) and attr in info:
-            return bool(info[attr])
-    return True
 
 
 def _describe(ev: Event) -> str:
