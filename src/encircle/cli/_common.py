@@ -11,25 +11,14 @@ from typing import Any, TypeVar
 import click
 from tqdm import tqdm
 
+from encircle._io import jsonable
+
 T = TypeVar("T")
-
-
-def _jsonable(obj: Any) -> Any:
-    """Turn numpy scalars/arrays and non-finite floats into plain JSON values."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def print_json(obj: Any) -> None:
     """Print ``obj`` as indented JSON on stdout (numpy values converted)."""
-    click.echo(json.dumps(_jsonable(obj), indent=2, allow_nan=False))
+    click.echo(json.dumps(jsonable(obj), indent=2, allow_nan=False))
 
 
 def progress(iterable: Iterable[T], *, total: int | None = None, desc: str = "") -> Iterator[T]:

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from encircle._io import atomic_write_text
+from encircle._io import atomic_write_text, jsonable
 from encircle.control import (
     ControllerConfig,
     PositionLoopState,
@@ -350,7 +350,7 @@ class DroneAgent:
         if self.config.status_path is None:
             return
         try:
-            atomic_write_text(self.config.status_path, json.dumps(_jsonable(self.status())))
+            atomic_write_text(self.config.status_path, json.dumps(jsonable(self.status())))
         except OSError as exc:
             self.log.event("status_write_error", error=str(exc))
 
@@ -682,18 +682,6 @@ class DroneAgent:
 
 class _Stopped(Exception):
     """Raised inside startup waits when a stop signal arrived."""
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def run_agent(config: AgentConfig) -> int:
