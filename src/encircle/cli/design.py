@@ -477,8 +477,9 @@ def _format_reproduction(result: dict[str, Any]) -> str:
     for key, label, fmt in (
         ("paper_percent", "published", "{:.2f}"),
         ("paper_method_percent", "method=paper (eq. 3 literally)", "{:.2f}"),
-        ("exact_percent", "exact real series (default)", "{:.3g}"),
+        ("exact_percent", "exact real series, no smoothing", "{:.3g}"),
         ("exact_lanczos_percent", "exact + Lanczos sigma", "{:.3g}"),
+        ("default_percent", "default (exact, smoothing auto)", "{:.3g}"),
     ):
         rows = [[str(h), *(fmt.format(by[(h, s)][key]) for s in shapes)] for h in counts]
         out.append("")

@@ -56,6 +56,7 @@ def table_a3() -> list[dict[str, Any]]:
             paper_m = _design(sigs[name], "paper", harmonics=h)
             exact = _design(sigs[name], "exact", harmonics=h)
             smooth = _design(sigs[name], "exact", harmonics=h, smooth=True)
+            default = _design(sigs[name], "exact", harmonics=h, smooth="auto")
             rows.append(
                 {
                     "harmonics": h,
@@ -64,6 +65,8 @@ def table_a3() -> list[dict[str, Any]]:
                     "paper_method_percent": paper_m.error.percent,
                     "exact_percent": exact.error.percent,
                     "exact_lanczos_percent": smooth.error.percent,
+                    "default_percent": default.error.percent,
+                    "default_lanczos": default.smoothed,
                 }
             )
     return rows

@@ -130,9 +130,7 @@ def plot_error_vs_parameter(
             ms=4,
             label="eq. (3) literally (method=paper)",
         )
-        ax.plot(
-            x, [r["exact_percent"] for r in data], "C0^-", ms=4, label="exact real series (default)"
-        )
+        ax.plot(x, [r["exact_percent"] for r in data], "C0^-", ms=4, label="exact real series")
         ax.set_yscale("log")
         ax.set_xlabel("curve factor n")
         ax.set_ylabel("mean relative error (%)")
@@ -155,7 +153,8 @@ def plot_error_vs_harmonics(
         for key, style, label in (
             ("paper_percent", "ko", "published"),
             ("paper_method_percent", "C1s-", "method=paper"),
-            ("exact_percent", "C0^-", "exact (default)"),
+            ("exact_percent", "C0^-", "exact, no smoothing"),
+            ("default_percent", "C2v--", "default (exact, smoothing auto)"),
         ):
             y = [max(float(str(r[key])), 1e-12) for r in data]
             if key == "paper_percent":
