@@ -41,6 +41,8 @@ from encircle.control.config import AvoidanceConfig
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+#: Candidate pairs (P, 2), i < j, of any integer dtype (contiguous intp columns avoid copies)
+PairArray = NDArray[np.integer[Any]]
 AnyArray = NDArray[Any]
 
 
@@ -51,7 +53,7 @@ def repulsion_speed(
     d = np.asarray(distance_m, dtype=np.float64)
     t = np.asarray(threshold_m, dtype=np.float64)
     inside = d < t
-    ratio = np.clip(d / t, 0.0, 1.0)
+    ratio = np.minimum(np.maximum(d / t, 0.0), 1.0)  # np.clip's values, less overhead
     return np.where(inside, max_speed_ms * np.cos(0.5 * np.pi * ratio), 0.0)
 
 
@@ -95,9 +97,9 @@ def shrunk_thresholds(
     """Thresholds (P,) m: ``clip(target_fraction·gap, min_threshold, D̄)`` for pairs whose
     two drones are both within ``settled_radius_m`` of their targets, D̄ otherwise."""
     lower = min(config.min_threshold_m, config.threshold_m)
-    shrunk = np.clip(
-        config.target_fraction * np.nan_to_num(gap_m, nan=np.inf), lower, config.threshold_m
-    )
+    # clip(fraction·gap, lower, D̄) with an unknown (NaN) gap counting as infinite: np.fmin
+    # returns D̄ where np.maximum propagated the NaN
+    shrunk = np.fmin(np.maximum(config.target_fraction * gap_m, lower), config.threshold_m)
     return np.asarray(np.where(settled_both, shrunk, config.threshold_m))
 
 
@@ -159,7 +161,7 @@ def repulsion_velocity(
     targets_ned: NDArray[np.float64] | None = None,
     obstacles_ned: NDArray[np.float64] | None = None,
     obstacle_radii_m: NDArray[np.float64] | None = None,
-    pairs: IntArray | None = None,
+    pairs: PairArray | None = None,
     velocities_ned: NDArray[np.float64] | None = None,
 ) -> FloatArray:
     """The repulsive velocities (N, 3) m/s NED of a whole fleet (eq. 16–18).
@@ -179,6 +181,8 @@ def repulsion_velocity(
     pairs : (P, 2) int array, optional
         Precomputed candidate pairs (i < j), e.g. a Verlet list from
         :func:`candidate_pairs` with a larger radius; exact distances are recomputed.
+        Any integer dtype; contiguous intp columns (e.g. the transpose of a C-contiguous
+        (2, P) intp array) are used without a copy.
     velocities_ned : (N, 3) array, optional
         Velocities (m/s NED, from the state broadcasts); with ``lookahead_s > 0`` a pair
         closing at speed c is treated as if ``lookahead_s · c`` metres closer.
@@ -192,11 +196,15 @@ def repulsion_velocity(
     cfg = config if config is not None else AvoidanceConfig()
     p = np.asarray(positions_ned, dtype=np.float64)
     n = len(p)
-    out = np.zeros((n, 3))
     if pairs is None:
         pairs = candidate_pairs(p, search_radius(cfg, velocities_ned is not None), cfg)
-    if len(pairs):
-        out += _fleet_pairs(p, np.asarray(pairs, dtype=np.int64), targets_ned, cfg, velocities_ned)
+    pairs = np.asarray(pairs)
+    if pairs.dtype.kind not in "iu":
+        pairs = np.asarray(pairs, dtype=np.int64)
+    # _fleet_pairs returns a new array (zero + terms, exactly as summing into zeros)
+    out = _fleet_pairs(p, pairs, targets_ned, cfg, velocities_ned) if len(pairs) else None
+    if out is None:
+        out = np.zeros((n, 3))
     if obstacles_ned is not None and len(obstacles_ned):
         out += obstacle_repulsion(p, obstacles_ned, obstacle_radii_m, cfg)
     return out
@@ -216,34 +224,47 @@ def pair_offsets(
     return dx, dy, dz, np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
+def _columns(a: NDArray[np.float64], work: type[np.floating[Any]]) -> AnyArray:
+    """The columns of an (N, 3) array as the rows of one C-contiguous (3, N) ``work`` array."""
+    return np.ascontiguousarray(np.asarray(a, dtype=np.float64).T, dtype=work)
+
+
 def _fleet_pairs(
     p: FloatArray,
-    pairs: IntArray,
+    pairs: PairArray,
     targets_ned: NDArray[np.float64] | None,
     cfg: AvoidanceConfig,
     velocities_ned: NDArray[np.float64] | None = None,
 ) -> FloatArray:
-    """Sum of the pair terms (N, 3) for candidate pairs (P, 2)."""
+    """Sum of the pair terms (N, 3) for candidate pairs (P, 2); a new array."""
     n = len(p)
     out = np.zeros((n, 3))
     # large fleets: pair arithmetic in float32 (millimetre precision at kilometres, half
     # the memory traffic of the gathers); small fleets stay in float64
     work = np.float32 if n > cfg.kdtree_above else np.float64
-    cols = (
-        np.ascontiguousarray(p[:, 0], dtype=work),
-        np.ascontiguousarray(p[:, 1], dtype=work),
-        np.ascontiguousarray(p[:, 2], dtype=work),
-    )
-    index_type = np.int32 if n < 2**31 else np.int64
-    i: AnyArray = np.ascontiguousarray(pairs[:, 0], dtype=index_type)
-    j: AnyArray = np.ascontiguousarray(pairs[:, 1], dtype=index_type)
+    pc = _columns(p, work)
+    cols = (pc[0], pc[1], pc[2])
+    # np.take works on intp indices (others are converted at every call); no copy when the
+    # pairs already have contiguous intp columns
+    i: AnyArray = np.ascontiguousarray(pairs[:, 0], dtype=np.intp)
+    j: AnyArray = np.ascontiguousarray(pairs[:, 1], dtype=np.intp)
     dx, dy, dz, dist = pair_offsets(cols, i, j)
     if velocities_ned is not None and cfg.lookahead_s > 0.0:
-        v = np.asarray(velocities_ned, dtype=np.float64)
-        vcols = tuple(np.ascontiguousarray(v[:, k], dtype=work) for k in range(3))
-        dvx, dvy, dvz, _ = pair_offsets((vcols[0], vcols[1], vcols[2]), i, j)
-        closing = -(dx * dvx + dy * dvy + dz * dvz) / np.maximum(dist, 1e-9)
-        dist_eff = np.maximum(dist - cfg.lookahead_s * np.maximum(closing, 0.0), 0.0)
+        vc = _columns(velocities_ned, work)
+        # v_j - v_i per axis (pair_offsets without the norm, which is not needed here)
+        closing = np.take(vc[0], j) - np.take(vc[0], i)
+        closing *= dx
+        dv = np.take(vc[1], j) - np.take(vc[1], i)
+        dv *= dy
+        closing += dv
+        dv = np.take(vc[2], j) - np.take(vc[2], i)
+        dv *= dz
+        closing += dv
+        np.negative(closing, out=closing)
+        closing /= np.maximum(dist, 1e-9)
+        np.maximum(closing, 0.0, out=closing)
+        closing *= cfg.lookahead_s
+        dist_eff = np.maximum(np.subtract(dist, closing, out=closing), 0.0)
     else:
         dist_eff = dist
     near = dist_eff < cfg.threshold_m
@@ -255,9 +276,12 @@ def _fleet_pairs(
         return out
     if targets_ned is not None and cfg.target_aware:
         t = np.asarray(targets_ned, dtype=np.float64)
-        tcols = tuple(np.ascontiguousarray(t[:, k], dtype=work) for k in range(3))
-        _, _, _, gap = pair_offsets((tcols[0], tcols[1], tcols[2]), i, j)
-        near_target = np.linalg.norm(p - t, axis=1) < cfg.settled_radius_m
+        tc = _columns(t, work)
+        _, _, _, gap = pair_offsets((tc[0], tc[1], tc[2]), i, j)
+        off = p - t
+        near_target = np.sqrt(
+            off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1] + off[:, 2] * off[:, 2]
+        ) < (cfg.settled_radius_m)
         settled = np.take(near_target, i) & np.take(near_target, j)
         thr = shrunk_thresholds(gap, settled, cfg)
         inside = dist_eff < thr
@@ -269,23 +293,35 @@ def _fleet_pairs(
             )
         if len(i) == 0:
             return out
+        ratio = np.asarray(dist_eff, dtype=np.float64) / np.asarray(thr, dtype=np.float64)
     else:
-        thr = np.full(len(i), cfg.threshold_m)
-    speed = repulsion_speed(dist_eff, thr, cfg.max_repulsion_ms)
+        ratio = np.asarray(dist_eff, dtype=np.float64) / cfg.threshold_m
+    # eq. (18) as in repulsion_speed: every pair left has 0 <= D_eff < D̄, so the ratio is
+    # in [0, 1) and needs neither the clip nor the mask
+    ratio *= 0.5 * np.pi
+    speed = np.cos(ratio, out=ratio)
+    speed *= cfg.max_repulsion_ms
     coincident = dist < 1e-9
-    inv = np.where(coincident, 0.0, speed / np.maximum(dist, 1e-9))
+    any_coincident = bool(np.any(coincident))
+    inv = speed / np.maximum(dist, 1e-9)
+    if any_coincident:
+        inv = np.where(coincident, 0.0, inv)
     vx = -inv * dx
     vy = -inv * dy
-    vz = -inv * dz * cfg.vertical_weight
-    if np.any(coincident):
+    vz = -inv * dz
+    if cfg.vertical_weight != 1.0:
+        vz = vz * cfg.vertical_weight
+    if any_coincident:
         vx = np.where(coincident, -speed, vx)
     if cfg.swirl > 0.0:
         # right of the unit vector u = (ux, uy): (-uy, ux); the term is -swirl·|V|·right
-        vx = vx + cfg.swirl * inv * dy
-        vy = vy - cfg.swirl * inv * dx
+        sw = cfg.swirl * inv
+        vx = vx + sw * dy
+        vy = vy - sw * dx
     for axis, v in enumerate((vx, vy, vz)):
-        out[:, axis] += np.bincount(i, weights=v, minlength=n)
-        out[:, axis] -= np.bincount(j, weights=v, minlength=n)
+        out[:, axis] = np.bincount(i, weights=v, minlength=n) - np.bincount(
+            j, weights=v, minlength=n
+        )
     return out
 
 
@@ -328,7 +364,7 @@ def nearest_guard(
     positions_ned: NDArray[np.float64],
     config: AvoidanceConfig | None = None,
     *,
-    pairs: IntArray | None = None,
+    pairs: PairArray | None = None,
 ) -> FloatArray:
     """A last safety filter on velocity setpoints (N, 3): never close in on the nearest drone.
 
@@ -352,14 +388,10 @@ def nearest_guard(
     if len(pairs) == 0:
         return v
     work = np.float32 if len(p) > cfg.kdtree_above else np.float64
-    i: AnyArray = np.ascontiguousarray(pairs[:, 0], dtype=np.int32)
-    j: AnyArray = np.ascontiguousarray(pairs[:, 1], dtype=np.int32)
-    cols = (
-        np.ascontiguousarray(p[:, 0], dtype=work),
-        np.ascontiguousarray(p[:, 1], dtype=work),
-        np.ascontiguousarray(p[:, 2], dtype=work),
-    )
-    _, _, _, dist32 = pair_offsets(cols, i, j)
+    i: AnyArray = np.ascontiguousarray(pairs[:, 0], dtype=np.intp)
+    j: AnyArray = np.ascontiguousarray(pairs[:, 1], dtype=np.intp)
+    pc = _columns(p, work)
+    _, _, _, dist32 = pair_offsets((pc[0], pc[1], pc[2]), i, j)
     dist = np.asarray(dist32, dtype=np.float64)
     close = np.flatnonzero(dist < radius)
     if len(close) == 0:

@@ -34,6 +34,7 @@ the drone to C: the camera keeps pointing at the reference point.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,6 +106,32 @@ class PositionLoopState:
         return PositionLoopState(HoltState.start(d), HoltState.start(b), PIDState.zeros(len(p)))
 
 
+@functools.lru_cache(maxsize=64)
+def _weight_arrays(
+    weights: tuple[PIDWeights, PIDWeights, PIDWeights],
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, bool, bool, bool]:
+    """kp, ki, kd, integral limits (3,) of three axes and whether any kp != 1, ki, kd != 0.
+
+    The weights are frozen, so the arrays are built once per configuration; they are
+    read-only so that no caller can change the cached values.
+    """
+    kp = np.array([w.proportional for w in weights])
+    ki = np.array([w.integral for w in weights])
+    kd = np.array([w.derivative for w in weights])
+    ilim = np.array([w.integral_limit for w in weights])
+    for a in (kp, ki, kd, ilim):
+        a.flags.writeable = False
+    return (
+        kp,
+        ki,
+        kd,
+        ilim,
+        bool(np.any(kp != 1.0)),
+        bool(np.any(ki != 0.0)),
+        bool(np.any(kd != 0.0)),
+    )
+
+
 def _weighted(
     error: FloatArray,
     state: PIDState,
@@ -115,22 +142,20 @@ def _weighted(
     """Σ k_j ε_j per axis for errors (N, 3) and the new PID state (conditional integration).
 
     Terms whose weights are all zero are skipped (their state is carried unchanged).
+    ``error`` must be an array the caller owns and does not modify afterwards: it becomes
+    the state's ``previous_error`` (and, with unit proportional weights, the sum itself).
     """
-    kp = np.array([w.proportional for w in weights])
-    ki = np.array([w.integral for w in weights])
-    kd = np.array([w.derivative for w in weights])
-    total = kp * error
-    if np.any(kd != 0.0) and state.started and dt > 0.0:
+    kp, ki, kd, ilim, any_kp, any_ki, any_kd = _weight_arrays(weights)
+    total = kp * error if any_kp else error
+    if any_kd and state.started and dt > 0.0:
         total = total + kd * ((error - state.previous_error) / dt)
     integral = state.integral
-    if np.any(ki != 0.0):
-        ilim = np.array([w.integral_limit for w in weights])
+    if any_ki:
         linear = in_linear_region(total + ki * state.integral, limits)
-        integral = np.clip(
-            np.where(linear, state.integral + error * dt, state.integral), -ilim, ilim
-        )
+        integral = np.where(linear, state.integral + error * dt, state.integral)
+        np.minimum(np.maximum(integral, -ilim, out=integral), ilim, out=integral)
         total = total + ki * integral
-    return total, PIDState(integral, np.array(error, dtype=np.float64), True)
+    return total, PIDState(integral, error, True)
 
 
 def yaw_toward_center(position_ned: NDArray[np.float64], fallback_rad: FloatArray) -> FloatArray:
@@ -211,21 +236,22 @@ def position_step(
     d_hat = np.maximum(dist_f.estimate(d_state), 0.0)
     psi_hat = bear_f.estimate(b_state)
 
-    err, beta_m = polar_errors(d_hat, psi_hat, target_ned)
-    err[:, 2] = p[:, 2] - np.asarray(target_ned, dtype=np.float64)[:, 2]
-    limits = np.array([pcfg.lim_dx_m, pcfg.lim_dy_m, pcfg.lim_dz_m])
-    maxima = np.array([pcfg.max_vx_ms, pcfg.max_vy_ms, pcfg.max_vz_ms])
+    target = np.asarray(target_ned, dtype=np.float64)
+    err, beta_m = polar_errors(d_hat, psi_hat, target)
+    err[:, 2] = p[:, 2] - target[:, 2]
+    limits, maxima = _position_arrays(pcfg)
     weighted, pid = _weighted(
         err, state.pid, dt, (pcfg.weights_xy, pcfg.weights_xy, pcfg.weights_z), limits
     )
-    v_polar = -saturate(weighted, maxima, limits)
+    v_polar = saturate(weighted, maxima, limits)
+    np.negative(v_polar, out=v_polar)
     c, s = np.cos(beta_m), np.sin(beta_m)
     v = np.empty_like(v_polar)
     v[:, 0] = v_polar[:, 0] * c - v_polar[:, 1] * s
     v[:, 1] = v_polar[:, 0] * s + v_polar[:, 1] * c
     v[:, 2] = v_polar[:, 2]
     cruise = min(pcfg.max_vx_ms, pcfg.max_vy_ms)
-    v = _limit_speed(v, cruise, pcfg.max_vz_ms)
+    _limit_speed_inplace(v, cruise, pcfg.max_vz_ms)
     if repulsion_ned is not None:
         rep = _limit_speed(
             np.asarray(repulsion_ned, dtype=np.float64), pcfg.max_speed_ms, pcfg.max_avoid_vz_ms
@@ -233,11 +259,45 @@ def position_step(
         # avoidance first: the attraction only gets the horizontal speed left over
         rep_h = np.hypot(rep[:, 0], rep[:, 1])
         budget = np.maximum(pcfg.max_speed_ms - rep_h, 0.0)
-        v = _limit_speed(v, budget, pcfg.max_vz_ms) + rep
-        v[:, 2] = np.clip(v[:, 2], -pcfg.max_avoid_vz_ms, pcfg.max_avoid_vz_ms)
-    fallback = wrap_angle(beta_m + np.pi)
-    yaw = yaw_toward_center(p, fallback)
+        _limit_speed_inplace(v, budget, pcfg.max_vz_ms)
+        v += rep
+        vmax = pcfg.max_avoid_vz_ms
+        np.minimum(np.maximum(v[:, 2], -vmax), vmax, out=v[:, 2])
+    # yaw toward C (yaw_toward_center), the fallback only computed where it is needed
+    yaw = np.arctan2(-p[:, 1], -p[:, 0])
+    near = np.hypot(p[:, 0], p[:, 1]) < 0.5
+    if np.any(near):
+        yaw = np.where(near, wrap_angle(beta_m + np.pi), yaw)
     return VelocityCommand(v, yaw), PositionLoopState(d_state, b_state, pid)
+
+
+@functools.lru_cache(maxsize=16)
+def _position_arrays(pcfg: PositionLoopConfig) -> tuple[FloatArray, FloatArray]:
+    """The (read-only) limits D̄ and maxima V̄ (3,) of the position loop's three axes."""
+    limits = np.array([pcfg.lim_dx_m, pcfg.lim_dy_m, pcfg.lim_dz_m])
+    maxima = np.array([pcfg.max_vx_ms, pcfg.max_vy_ms, pcfg.max_vz_ms])
+    limits.flags.writeable = False
+    maxima.flags.writeable = False
+    return limits, maxima
+
+
+@functools.lru_cache(maxsize=16)
+def _velocity_limits(vcfg: VelocityLoopConfig) -> FloatArray:
+    """The (read-only) limits V̄x, V̄y, V̄z (3,) of the velocity loop."""
+    limits = np.array([vcfg.lim_vx_ms, vcfg.lim_vy_ms, vcfg.lim_vz_ms])
+    limits.flags.writeable = False
+    return limits
+
+
+def _limit_speed_inplace(
+    out: FloatArray, max_horizontal: float | FloatArray, max_vertical: float
+) -> None:
+    """:func:`_limit_speed` on an array (N, 3) the caller owns, in place."""
+    h = np.hypot(out[:, 0], out[:, 1])
+    scale = np.minimum(1.0, max_horizontal / np.maximum(h, 1e-12))
+    out[:, 0] *= scale
+    out[:, 1] *= scale
+    np.minimum(np.maximum(out[:, 2], -max_vertical), max_vertical, out=out[:, 2])
 
 
 def _limit_speed(
@@ -246,11 +306,7 @@ def _limit_speed(
     """Scale the horizontal part of (N, 3) velocities to norm <= max (scalar or (N,)),
     clip the vertical part to ±max_vertical."""
     out = np.array(v, dtype=np.float64)
-    h = np.hypot(out[:, 0], out[:, 1])
-    scale = np.minimum(1.0, max_horizontal / np.maximum(h, 1e-12))
-    out[:, 0] *= scale
-    out[:, 1] *= scale
-    out[:, 2] = np.clip(out[:, 2], -max_vertical, max_vertical)
+    _limit_speed_inplace(out, max_horizontal, max_vertical)
     return out
 
 
@@ -294,7 +350,7 @@ def velocity_step(
     body[:, 0] = c * e[:, 0] + s * e[:, 1]
     body[:, 1] = -s * e[:, 0] + c * e[:, 1]
     body[:, 2] = e[:, 2]
-    limits = np.array([vcfg.lim_vx_ms, vcfg.lim_vy_ms, vcfg.lim_vz_ms])
+    limits = _velocity_limits(vcfg)
     weighted, new_state = _weighted(
         body, state, dt, (vcfg.weights_xy, vcfg.weights_xy, vcfg.weights_z), limits
     )

@@ -39,7 +39,8 @@ def saturate(
     eps = np.asarray(error, dtype=np.float64)
     top = np.asarray(maximum, dtype=np.float64)
     lim = np.asarray(limit, dtype=np.float64)
-    ramp = np.clip(eps * (top / lim), -top, top)
+    # np.minimum/np.maximum: same values as np.clip, without its dispatch overhead
+    ramp = np.minimum(np.maximum(eps * (top / lim), -top), top)
     return np.asarray(ramp + np.asarray(offset, dtype=np.float64), dtype=np.float64)
 
 

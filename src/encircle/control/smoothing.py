@@ -24,10 +24,18 @@ from encircle.control.config import SmoothingConfig
 
 FloatArray = NDArray[np.float64]
 
+_TWO_PI = 2.0 * np.pi
+
 
 def wrap_angle(angle: NDArray[np.float64] | float) -> FloatArray:
     """Wrap angles (rad) to [-π, π); returns a new float64 array."""
-    return np.asarray((np.asarray(angle, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi)
+    a = np.asarray(angle, dtype=np.float64)
+    if a.ndim == 0:
+        return np.asarray((a + np.pi) % _TWO_PI - np.pi)
+    out = a + np.pi  # a new array: the remaining steps work in place
+    np.remainder(out, _TWO_PI, out=out)
+    np.subtract(out, np.pi, out=out)
+    return np.asarray(out)
 
 
 @dataclass(frozen=True)

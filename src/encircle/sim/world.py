@@ -67,6 +67,9 @@ from encircle.vehicle.model import GpsState, QuadrotorModel, QuadrotorParams, Qu
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+#: Candidate pairs (P, 2) stored as the transpose of a C-contiguous (2, P) intp array, so
+#: that each column is a contiguous index array the pair kernels use without a copy
+PairArray = NDArray[np.intp]
 
 #: Pairs closer than this (m) are checked every step for the exact minimum separation
 #: (and the nearest guard); farther ones at the 10 Hz metric samples / once a second.
@@ -246,9 +249,11 @@ class World:
         self._py_rng = random.Random(scenario.run.seed)
         self.skin = neighbour_skin_m
         self.neighbour_every = max(1, int(neighbour_every))
-        self._pairs: IntArray | None = None
-        self._near_pairs: IntArray = np.zeros((0, 2), dtype=np.int64)
+        self._pairs: PairArray | None = None
+        self._near_pairs: PairArray = np.zeros((2, 0), dtype=np.intp).T
         self._pairs_age = 0
+        # stand-in targets (N, 1) m for drones without one: 1e9 m apart, never settled
+        self._far_targets: FloatArray = np.zeros((0, 1))
 
         # shapes: pose epochs and per-drone pose knowledge
         self.base_shape = scenario.shape
@@ -573,7 +578,12 @@ class World:
             return slots, sizes
         for k, d in enumerate(self.fleet.ids.tolist()):
             a = self.agents.get(d)  # None: still waiting for its turn to join
-            if a is not None and a.slot is not None and a.fleet_size is not None and a.fleet_size > 0:
+            if (
+                a is not None
+                and a.slot is not None
+                and a.fleet_size is not None
+                and a.fleet_size > 0
+            ):
                 slots[k] = int(a.slot)
                 sizes[k] = int(a.fleet_size)
         return slots, sizes
@@ -750,23 +760,30 @@ class World:
         n = len(known)
         if n > cfg.kdtree_above:
             if self._pairs is None or self._pairs_age >= self.neighbour_every:
-                self._pairs = candidate_pairs(known, cfg.threshold_m + self.skin, cfg)
+                found = candidate_pairs(known, cfg.threshold_m + self.skin, cfg)
+                ij = np.ascontiguousarray(found.T, dtype=np.intp)  # (2, P)
+                self._pairs = ij.T
                 self._pairs_age = 0
                 # the close subset (guard and exact minimum separation): pairs within
                 # NEAR_RADIUS_M + skin now are all the pairs that can come within
                 # NEAR_RADIUS_M before the next rebuild (closing speed <= skin / 0.2 s)
                 cols = (known[:, 0].copy(), known[:, 1].copy(), known[:, 2].copy())
-                _, _, _, d = pair_offsets(cols, self._pairs[:, 0].copy(), self._pairs[:, 1].copy())
+                _, _, _, d = pair_offsets(cols, ij[0], ij[1])
                 near = max(NEAR_RADIUS_M, cfg.guard_radius_m) + self.skin
-                self._near_pairs = self._pairs[d < near]
+                self._near_pairs = np.ascontiguousarray(ij[:, d < near]).T
             self._pairs_age += 1
-            pairs: IntArray | None = self._pairs
+            pairs: PairArray | None = self._pairs
         else:
             pairs = None
         # pairs with an unknown target (climbing) use the full threshold
         safe_targets = None
         if cfg.target_aware:
-            safe_targets = np.where(np.isnan(targets), 1e9 * (1 + np.arange(n))[:, None], targets)
+            far = self._far_targets
+            if len(far) != n:
+                far = self._far_targets = np.asarray(
+                    1e9 * (1 + np.arange(n))[:, None], dtype=np.float64
+                )
+            safe_targets = np.where(np.isnan(targets), far, targets)
         return repulsion_velocity(
             known,
             cfg,
@@ -790,21 +807,18 @@ class World:
         cfg = self.config.avoidance
         # exact minimum separation: every pair closer than the threshold is a candidate
         if n >= 2:
+            pairs: NDArray[np.integer[Any]]
             if self._pairs is not None and n > cfg.kdtree_above:
                 pairs = self._near_pairs
             else:
                 pairs = candidate_pairs(p, cfg.threshold_m + self.skin, cfg)
             if len(pairs):
                 work = np.float32 if n > cfg.kdtree_above else np.float64
-                cols = (
-                    np.ascontiguousarray(p[:, 0], dtype=work),
-                    np.ascontiguousarray(p[:, 1], dtype=work),
-                    np.ascontiguousarray(p[:, 2], dtype=work),
-                )
+                pc = np.ascontiguousarray(p.T, dtype=work)  # (3, N): one copy for 3 columns
                 _, _, _, dist = pair_offsets(
-                    cols,
-                    np.ascontiguousarray(pairs[:, 0], dtype=np.int32),
-                    np.ascontiguousarray(pairs[:, 1], dtype=np.int32),
+                    (pc[0], pc[1], pc[2]),
+                    np.ascontiguousarray(pairs[:, 0], dtype=np.intp),
+                    np.ascontiguousarray(pairs[:, 1], dtype=np.intp),
                 )
                 k = int(np.argmin(dist))
                 if dist[k] < self.min_separation:
@@ -874,7 +888,10 @@ class World:
 
     def spacing_error(self, positions: FloatArray, slots: IntArray, sizes: IntArray) -> float:
         """Angular spacing error (rad) of the fleet, border-following drones excluded."""
-        mask = np.array([d not in self._follow for d in self.fleet.ids.tolist()])
+        if self._follow:
+            mask = np.array([d not in self._follow for d in self.fleet.ids.tolist()])
+        else:
+            mask = np.ones(len(self.fleet.ids), dtype=bool)
         if np.count_nonzero(mask) < 2:
             return 0.0
         pose, offset = self._epochs[-1]

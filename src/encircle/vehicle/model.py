@@ -222,6 +222,16 @@ class QuadrotorModel:
 
     def __init__(self, params: QuadrotorParams | None = None) -> None:
         self.params = params if params is not None else QuadrotorParams()
+        self._wind_cache: tuple[WindConfig, FloatArray] | None = None
+
+    def _mean_wind(self, wind: WindConfig) -> FloatArray:
+        """The mean wind (3,) m/s NED of ``wind`` as an array, built once per config."""
+        cached = self._wind_cache
+        if cached is None or cached[0] is not wind:
+            mean = np.asarray(wind.mean_ned, dtype=np.float64)
+            mean.flags.writeable = False
+            cached = self._wind_cache = (wind, mean)
+        return cached[1]
 
     def step(
         self,
@@ -238,19 +248,28 @@ class QuadrotorModel:
         prm = self.params
         att = state.attitude_rad
         k_att = 1.0 - math.exp(-dt / prm.tau_attitude_s)
-        roll_cmd = np.clip(command.roll_rad, -prm.max_tilt_rad, prm.max_tilt_rad)
-        pitch_cmd = np.clip(command.pitch_rad, -prm.max_tilt_rad, prm.max_tilt_rad)
-        roll = att[:, 0] + (roll_cmd - att[:, 0]) * k_att
-        pitch = att[:, 1] + (pitch_cmd - att[:, 1]) * k_att
+        # np.minimum/np.maximum instead of np.clip: same values, less overhead
+        tilt = prm.max_tilt_rad
+        roll_cmd = np.minimum(np.maximum(command.roll_rad, -tilt), tilt)
+        pitch_cmd = np.minimum(np.maximum(command.pitch_rad, -tilt), tilt)
+        attitude = np.empty((state.n, 3))
+        roll = attitude[:, 0]
+        pitch = attitude[:, 1]
+        np.add(att[:, 0], (roll_cmd - att[:, 0]) * k_att, out=roll)
+        np.add(att[:, 1], (pitch_cmd - att[:, 1]) * k_att, out=pitch)
         yaw_err = wrap_angle(np.asarray(command.yaw_rad) - att[:, 2])
-        yaw_rate = np.clip(yaw_err / prm.tau_yaw_s, -prm.max_yaw_rate_rads, prm.max_yaw_rate_rads)
+        rate = prm.max_yaw_rate_rads
+        yaw_rate = np.minimum(np.maximum(yaw_err / prm.tau_yaw_s, -rate), rate)
         yaw = wrap_angle(att[:, 2] + yaw_rate * dt)
+        attitude[:, 2] = yaw
 
         cr, sr = np.cos(roll), np.sin(roll)
         cp, sp = np.cos(pitch), np.sin(pitch)
         cy, sy = np.cos(yaw), np.sin(yaw)
-        t_cmd = np.clip(
-            np.asarray(command.az_ms2) / np.maximum(cr * cp, 0.3), 0.0, prm.max_thrust_ms2
+        crcp = cr * cp
+        t_cmd = np.minimum(
+            np.maximum(np.asarray(command.az_ms2) / np.maximum(crcp, 0.3), 0.0),
+            prm.max_thrust_ms2,
         )
         k_t = 1.0 - math.exp(-dt / prm.tau_thrust_s)
         thrust = state.thrust_ms2 + (t_cmd - state.thrust_ms2) * k_t
@@ -264,26 +283,27 @@ class QuadrotorModel:
             noise = rng.standard_normal(gust.shape) * sigma
             noise[:, 2] *= wind.vertical_fraction
             gust = gust * a + noise
-        air = state.velocity_ned - (np.asarray(wind.mean_ned) + gust)
+        air = state.velocity_ned - (self._mean_wind(wind) + gust)
 
         # body z axis in NED (third column of R = Rz(yaw) Ry(pitch) Rx(roll))
         zb = np.empty((state.n, 3))
         zb[:, 0] = cr * sp * cy + sr * sy
         zb[:, 1] = cr * sp * sy - sr * cy
-        zb[:, 2] = cr * cp
-        acc = -thrust[:, None] * zb
+        zb[:, 2] = crcp
+        acc = np.negative(thrust[:, None]) * zb
         acc[:, 2] += prm.gravity_ms2
         acc -= prm.drag_linear_s * air
         if prm.drag_quadratic_m > 0.0:
-            acc -= prm.drag_quadratic_m * np.linalg.norm(air, axis=1)[:, None] * air
-        vel = state.velocity_ned + acc * dt
+            speed = np.sqrt(air[:, 0] * air[:, 0] + air[:, 1] * air[:, 1] + air[:, 2] * air[:, 2])
+            acc -= (prm.drag_quadratic_m * speed)[:, None] * air
+        acc *= dt
+        vel = np.add(state.velocity_ned, acc, out=acc)
         pos = state.position_ned + vel * dt
         if math.isfinite(prm.ground_z_ned):
             grounded = pos[:, 2] >= prm.ground_z_ned
             if np.any(grounded):
                 pos[:, 2] = np.minimum(pos[:, 2], prm.ground_z_ned)
                 vel = np.where(grounded[:, None], np.minimum(vel, 0.0) * [0.0, 0.0, 1.0], vel)
-        attitude = np.stack([roll, pitch, yaw], axis=1)
         return QuadState(pos, vel, attitude, thrust, gust, state.armed.copy())
 
     def gps_start(self, state: QuadState, rng: np.random.Generator) -> GpsState:
@@ -305,7 +325,7 @@ class QuadrotorModel:
         period = 1.0 / cfg.rate_hz
         phase = gps.phase_s - dt
         fresh = phase <= 0.0
-        phase = np.where(fresh, phase + period, phase)
+        phase[fresh] += period
         bias = gps.bias_ned
         if cfg.bias_std_m > 0.0:
             a = math.exp(-dt / cfg.bias_tau_s)
@@ -320,11 +340,12 @@ class QuadrotorModel:
             noise[:, :2] *= cfg.noise_horizontal_m
             noise[:, 2] *= cfg.noise_vertical_m
             position = position.copy()
-            position[fresh] = state.position_ned[fresh] + bias[fresh] + noise
+            idx = np.flatnonzero(fresh)
+            position[idx] = state.position_ned[idx] + bias[idx] + noise
         if cfg.velocity_noise_ms > 0.0:
-            velocity = state.velocity_ned + rng.standard_normal(state.velocity_ned.shape) * (
-                cfg.velocity_noise_ms
-            )
+            velocity = rng.standard_normal(state.velocity_ned.shape)
+            velocity *= cfg.velocity_noise_ms
+            velocity += state.velocity_ned
         else:
             velocity = state.velocity_ned.copy()
         return GpsState(position, velocity, bias, phase), fresh
