@@ -16,7 +16,7 @@ from encircle.cli._common import parse_floats, print_json
 from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
 
 _SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is reached
-_GROUP_HELP = f"multicast group ADDR:PORT [default {DEFAULT_GROUP}:{DEFAULT_PORT}]"
+_GROUP_HELP = "multicast group ADDR:PORT"
 
 
 def _parse_hostport(text: str, what: str) -> tuple[str, int]:
