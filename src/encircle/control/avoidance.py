@@ -215,12 +215,13 @@ def pair_offsets(
 ) -> tuple[AnyArray, AnyArray, AnyArray, AnyArray]:
     """``p_j - p_i`` per axis and the distance for pairs (i, j), from per-axis columns.
 
-    ``np.take`` on contiguous 1-D columns is an order of magnitude faster than fancy
-    indexing of (N, 3) rows for 10⁵ pairs, hence this layout.
+    ``take`` on contiguous 1-D columns is an order of magnitude faster than fancy
+    indexing of (N, 3) rows for 10⁵ pairs, hence this layout (the method, not
+    ``np.take``: the wrapper costs more than the gather of a few thousand pairs).
     """
-    dx = np.take(columns[0], j) - np.take(columns[0], i)
-    dy = np.take(columns[1], j) - np.take(columns[1], i)
-    dz = np.take(columns[2], j) - np.take(columns[2], i)
+    dx = columns[0].take(j) - columns[0].take(i)
+    dy = columns[1].take(j) - columns[1].take(i)
+    dz = columns[2].take(j) - columns[2].take(i)
     return dx, dy, dz, np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
@@ -252,12 +253,12 @@ def _fleet_pairs(
     if velocities_ned is not None and cfg.lookahead_s > 0.0:
         vc = _columns(velocities_ned, work)
         # v_j - v_i per axis (pair_offsets without the norm, which is not needed here)
-        closing = np.take(vc[0], j) - np.take(vc[0], i)
+        closing = vc[0].take(j) - vc[0].take(i)
         closing *= dx
-        dv = np.take(vc[1], j) - np.take(vc[1], i)
+        dv = vc[1].take(j) - vc[1].take(i)
         dv *= dy
         closing += dv
-        dv = np.take(vc[2], j) - np.take(vc[2], i)
+        dv = vc[2].take(j) - vc[2].take(i)
         dv *= dz
         closing += dv
         np.negative(closing, out=closing)
@@ -268,31 +269,36 @@ def _fleet_pairs(
     else:
         dist_eff = dist
     near = dist_eff < cfg.threshold_m
-    if not np.all(near):
+    if not near.all():
         idx = np.flatnonzero(near)
-        i, j = np.take(i, idx), np.take(j, idx)
-        dx, dy, dz, dist, dist_eff = (np.take(a, idx) for a in (dx, dy, dz, dist, dist_eff))
+        i, j = i.take(idx), j.take(idx)
+        dx, dy, dz, dist, dist_eff = (a.take(idx) for a in (dx, dy, dz, dist, dist_eff))
     if len(i) == 0:
         return out
     if targets_ned is not None and cfg.target_aware:
         t = np.asarray(targets_ned, dtype=np.float64)
-        tc = _columns(t, work)
-        _, _, _, gap = pair_offsets((tc[0], tc[1], tc[2]), i, j)
         off = p - t
         near_target = np.sqrt(
             off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1] + off[:, 2] * off[:, 2]
         ) < (cfg.settled_radius_m)
-        settled = np.take(near_target, i) & np.take(near_target, j)
-        thr = shrunk_thresholds(gap, settled, cfg)
-        inside = dist_eff < thr
-        if not np.all(inside):
-            idx = np.flatnonzero(inside)
-            i, j = np.take(i, idx), np.take(j, idx)
-            dx, dy, dz, dist, dist_eff, thr = (
-                np.take(a, idx) for a in (dx, dy, dz, dist, dist_eff, thr)
-            )
-        if len(i) == 0:
-            return out
+        # D̄ in the pair arithmetic's precision, as shrunk_thresholds returns it
+        thr = np.full(len(i), cfg.threshold_m, dtype=work)
+        if near_target.any():
+            sidx = np.flatnonzero(near_target.take(i) & near_target.take(j))
+            if len(sidx):
+                # the target gap is only needed for the pairs of two settled drones
+                tc = _columns(t, work)
+                _, _, _, gap = pair_offsets((tc[0], tc[1], tc[2]), i.take(sidx), j.take(sidx))
+                thr[sidx] = shrunk_thresholds(gap, np.ones(len(sidx), dtype=bool), cfg)
+                inside = dist_eff < thr
+                if not inside.all():
+                    idx = np.flatnonzero(inside)
+                    i, j = i.take(idx), j.take(idx)
+                    dx, dy, dz, dist, dist_eff, thr = (
+                        a.take(idx) for a in (dx, dy, dz, dist, dist_eff, thr)
+                    )
+                if len(i) == 0:
+                    return out
         ratio = np.asarray(dist_eff, dtype=np.float64) / np.asarray(thr, dtype=np.float64)
     else:
         ratio = np.asarray(dist_eff, dtype=np.float64) / cfg.threshold_m
@@ -302,7 +308,7 @@ def _fleet_pairs(
     speed = np.cos(ratio, out=ratio)
     speed *= cfg.max_repulsion_ms
     coincident = dist < 1e-9
-    any_coincident = bool(np.any(coincident))
+    any_coincident = bool(coincident.any())
     inv = speed / np.maximum(dist, 1e-9)
     if any_coincident:
         inv = np.where(coincident, 0.0, inv)

@@ -251,15 +251,13 @@ def position_step(
     v[:, 1] = v_polar[:, 0] * s + v_polar[:, 1] * c
     v[:, 2] = v_polar[:, 2]
     cruise = min(pcfg.max_vx_ms, pcfg.max_vy_ms)
-    _limit_speed_inplace(v, cruise, pcfg.max_vz_ms)
+    v_h = _limit_speed_inplace(v, cruise, pcfg.max_vz_ms)
     if repulsion_ned is not None:
-        rep = _limit_speed(
-            np.asarray(repulsion_ned, dtype=np.float64), pcfg.max_speed_ms, pcfg.max_avoid_vz_ms
-        )
+        rep = np.array(repulsion_ned, dtype=np.float64)
+        rep_h = _limit_speed_inplace(rep, pcfg.max_speed_ms, pcfg.max_avoid_vz_ms)
         # avoidance first: the attraction only gets the horizontal speed left over
-        rep_h = np.hypot(rep[:, 0], rep[:, 1])
         budget = np.maximum(pcfg.max_speed_ms - rep_h, 0.0)
-        _limit_speed_inplace(v, budget, pcfg.max_vz_ms)
+        _limit_speed_inplace(v, budget, pcfg.max_vz_ms, v_h)
         v += rep
         vmax = pcfg.max_avoid_vz_ms
         np.minimum(np.maximum(v[:, 2], -vmax), vmax, out=v[:, 2])
@@ -290,14 +288,26 @@ def _velocity_limits(vcfg: VelocityLoopConfig) -> FloatArray:
 
 
 def _limit_speed_inplace(
-    out: FloatArray, max_horizontal: float | FloatArray, max_vertical: float
-) -> None:
-    """:func:`_limit_speed` on an array (N, 3) the caller owns, in place."""
-    h = np.hypot(out[:, 0], out[:, 1])
+    out: FloatArray,
+    max_horizontal: float | FloatArray,
+    max_vertical: float,
+    horizontal: FloatArray | None = None,
+) -> FloatArray:
+    """:func:`_limit_speed` on an array (N, 3) the caller owns, in place.
+
+    ``horizontal`` (N,) is ``hypot(out[:, 0], out[:, 1])`` if the caller has it.  Returns
+    that norm after the scaling (recomputed only for the rows that were scaled).
+    """
+    h = np.hypot(out[:, 0], out[:, 1]) if horizontal is None else horizontal
     scale = np.minimum(1.0, max_horizontal / np.maximum(h, 1e-12))
     out[:, 0] *= scale
     out[:, 1] *= scale
     np.minimum(np.maximum(out[:, 2], -max_vertical), max_vertical, out=out[:, 2])
+    scaled = np.flatnonzero(scale < 1.0)
+    if len(scaled):
+        h = h.copy()
+        h[scaled] = np.hypot(out[scaled, 0], out[scaled, 1])
+    return h
 
 
 def _limit_speed(

@@ -33,7 +33,10 @@ def wrap_angle(angle: NDArray[np.float64] | float) -> FloatArray:
     if a.ndim == 0:
         return np.asarray((a + np.pi) % _TWO_PI - np.pi)
     out = a + np.pi  # a new array: the remaining steps work in place
-    np.remainder(out, _TWO_PI, out=out)
+    # the floored modulo x mod 2π as np.remainder computes it (fmod, plus 2π where fmod
+    # is negative), at a third of its cost
+    np.fmod(out, _TWO_PI, out=out)
+    np.add(out, _TWO_PI, out=out, where=out < 0.0)
     np.subtract(out, np.pi, out=out)
     return np.asarray(out)
 
@@ -81,27 +84,49 @@ class DoubleExponentialSmoother:
         Where ``fresh`` is False (no new GPS fix) only the elapsed time grows (the estimate
         is then extrapolated by the trend).  Returns a new state; inputs are not modified.
         """
-        cfg = self.config
         elapsed = state.elapsed + dt
-        predicted = state.level + state.trend * elapsed
+        if fresh is None:
+            level, trend = self._update(state.level, state.trend, elapsed, measurement)
+            return HoltState(level, trend, np.zeros_like(elapsed))
+        mask = np.asarray(fresh, dtype=bool)
+        idx = np.flatnonzero(mask)
+        # only the drones with a fix are updated (the others keep level and trend and
+        # their elapsed time grows); element-wise the same arithmetic as for all drones
+        level = state.level.copy()
+        trend = state.trend.copy()
+        if len(idx):
+            meas = np.asarray(measurement, dtype=np.float64)
+            if meas.shape != mask.shape:
+                meas = np.broadcast_to(meas, mask.shape)
+            level[idx], trend[idx] = self._update(
+                state.level[idx], state.trend[idx], elapsed[idx], meas[idx]
+            )
+            elapsed[idx] = 0.0
+        return HoltState(level, trend, elapsed)
+
+    def _update(
+        self,
+        level0: FloatArray,
+        trend0: FloatArray,
+        elapsed: FloatArray,
+        measurement: NDArray[np.float64],
+    ) -> tuple[FloatArray, FloatArray]:
+        """Holt update of level (M,) and trend (M,) with a fix ``elapsed`` (M,) s after the
+        previous one."""
+        cfg = self.config
+        predicted = level0 + trend0 * elapsed
         innovation = np.asarray(measurement, dtype=np.float64) - predicted
         if self.angular:
             innovation = wrap_angle(innovation)
         level = predicted + cfg.alpha * innovation
-        change = level - state.level
+        change = level - level0
         if self.angular:
             change = wrap_angle(change)
         slope = change / np.maximum(elapsed, 1e-9)
-        trend = np.where(elapsed > 0.0, state.trend + cfg.beta * (slope - state.trend), state.trend)
+        trend = np.where(elapsed > 0.0, trend0 + cfg.beta * (slope - trend0), trend0)
         if self.angular:
             level = wrap_angle(level)
-        new_elapsed = np.zeros_like(elapsed)
-        if fresh is not None:
-            mask = np.asarray(fresh, dtype=bool)
-            level = np.where(mask, level, state.level)
-            trend = np.where(mask, trend, state.trend)
-            new_elapsed = np.where(mask, 0.0, elapsed)
-        return HoltState(np.asarray(level), np.asarray(trend), np.asarray(new_elapsed))
+        return np.asarray(level), np.asarray(trend)
 
     def estimate(self, state: HoltState, lead_s: float | None = None) -> FloatArray:
         """The filtered value now, predicted ``lead_s`` further ahead (default: config)."""
