@@ -237,7 +237,12 @@ def position_step(
     psi_hat = bear_f.estimate(b_state)
 
     target = np.asarray(target_ned, dtype=np.float64)
-    err, beta_m = polar_errors(d_hat, psi_hat, target)
+    # polar_errors, with the targets' own polar form reused while the targets are unchanged
+    d_m, beta_m, c, s = _target_polar(target)
+    delta = psi_hat - beta_m
+    err = np.empty((len(target), 3))
+    err[:, 0] = d_hat * np.cos(delta) - d_m
+    err[:, 1] = d_hat * np.sin(delta)
     err[:, 2] = p[:, 2] - target[:, 2]
     limits, maxima = _position_arrays(pcfg)
     weighted, pid = _weighted(
@@ -245,7 +250,6 @@ def position_step(
     )
     v_polar = saturate(weighted, maxima, limits)
     np.negative(v_polar, out=v_polar)
-    c, s = np.cos(beta_m), np.sin(beta_m)
     v = np.empty_like(v_polar)
     v[:, 0] = v_polar[:, 0] * c - v_polar[:, 1] * s
     v[:, 1] = v_polar[:, 0] * s + v_polar[:, 1] * c
@@ -267,6 +271,36 @@ def position_step(
     if np.any(near):
         yaw = np.where(near, wrap_angle(beta_m + np.pi), yaw)
     return VelocityCommand(v, yaw), PositionLoopState(d_state, b_state, pid)
+
+
+#: The last targets (N, 3) seen by position_step and their polar form (see _target_polar)
+_TARGET_POLAR: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None = None
+
+
+def _target_polar(target: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Horizontal distance d_M, bearing β_M and cos/sin β_M (N,) of targets (N, 3) NED.
+
+    The targets rarely change between two control steps, so the last result is kept
+    with a private copy of its targets, compared bit for bit (so -0.0 differs from 0.0,
+    as it does for arctan2).  The returned arrays are read-only.
+    """
+    global _TARGET_POLAR
+    cached = _TARGET_POLAR
+    bits = np.ascontiguousarray(target).view(np.uint64)
+    if (
+        cached is not None
+        and cached[0].shape == target.shape
+        and np.array_equal(cached[0].view(np.uint64), bits)
+    ):
+        return cached[1], cached[2], cached[3], cached[4]
+    d_m = np.hypot(target[:, 0], target[:, 1])
+    beta_m = np.arctan2(target[:, 1], target[:, 0])
+    c, s = np.cos(beta_m), np.sin(beta_m)
+    kept = target.copy()
+    for a in (kept, d_m, beta_m, c, s):
+        a.flags.writeable = False
+    _TARGET_POLAR = (kept, d_m, beta_m, c, s)
+    return d_m, beta_m, c, s
 
 
 @functools.lru_cache(maxsize=16)
