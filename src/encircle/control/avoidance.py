@@ -402,21 +402,25 @@ def nearest_guard(
     close = np.flatnonzero(dist < radius)
     if len(close) == 0:
         return v
-    me = np.concatenate([i[close], j[close]])
-    other = np.concatenate([j[close], i[close]])
-    d = np.concatenate([dist[close], dist[close]])
+    ic, jc, dc = i.take(close), j.take(close), dist.take(close)
+    me = np.concatenate([ic, jc])
+    other = np.concatenate([jc, ic])
+    d = np.concatenate([dc, dc])
     order = np.lexsort((d, me))  # by drone, nearest first
-    me, other, d = me[order], other[order], d[order]
+    me, other, d = me.take(order), other.take(order), d.take(order)
     first = np.ones(len(me), dtype=bool)
     first[1:] = me[1:] != me[:-1]
     me, other, d = me[first], other[first], d[first]
     away = p[me] - p[other]
     coincident = d < 1e-9
-    away = np.where(
-        coincident[:, None],
-        np.array([1.0, 0.0, 0.0]) * np.where(me > other, 1.0, -1.0)[:, None],
-        away / np.maximum(d, 1e-9)[:, None],
-    )
+    if coincident.any():
+        away = np.where(
+            coincident[:, None],
+            np.array([1.0, 0.0, 0.0]) * np.where(me > other, 1.0, -1.0)[:, None],
+            away / np.maximum(d, 1e-9)[:, None],
+        )
+    else:
+        away /= np.maximum(d, 1e-9)[:, None]
     need = cfg.max_repulsion_ms * (1.0 - d / radius)
     have = np.einsum("ij,ij->i", v[me], away)
     v[me] += np.maximum(need - have, 0.0)[:, None] * away
