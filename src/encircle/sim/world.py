@@ -217,8 +217,10 @@ class World:
     record : bool
         Keep the sampled log (off for benchmarks).
     neighbour_skin_m, neighbour_every : float, int
-        Verlet list for large fleets: candidate pairs within threshold + skin are searched
-        every ``neighbour_every`` steps; exact distances are recomputed every step.
+        Verlet list for large fleets: candidate pairs within threshold + skin (m) are
+        searched again as soon as any drone has moved more than skin/2 since the last
+        search (so no pair can come within the threshold unseen, whatever the speeds), and
+        at the latest every ``neighbour_every`` steps; exact distances every step.
     """
 
     def __init__(
@@ -228,7 +230,7 @@ class World:
         controller: ControllerConfig | None = None,
         allocation: str = "protocol",
         record: bool = True,
-        neighbour_skin_m: float = 2.0,
+        neighbour_skin_m: float = 3.0,
         neighbour_every: int = 10,
     ) -> None:
         if allocation not in ("protocol", "direct"):
@@ -252,6 +254,7 @@ class World:
         self._pairs: PairArray | None = None
         self._near_pairs: PairArray = np.zeros((2, 0), dtype=np.intp).T
         self._pairs_age = 0
+        self._pairs_at: FloatArray = np.zeros((0, 3))  # positions when the list was built
         # stand-in targets (N, 1) m for drones without one: 1e9 m apart, never settled
         self._far_targets: FloatArray = np.zeros((0, 1))
 
@@ -759,7 +762,15 @@ class World:
         cfg = self.config.avoidance
         n = len(known)
         if n > cfg.kdtree_above:
-            if self._pairs is None or self._pairs_age >= self.neighbour_every:
+            # Verlet list: a pair outside radius + skin at the build can only come inside
+            # the radius once some drone has moved more than skin/2 since; rebuild then
+            # (whatever the speeds), and at the latest every ``neighbour_every`` steps.
+            stale = self._pairs is None or self._pairs_age >= self.neighbour_every
+            if not stale:
+                moved = known - self._pairs_at
+                stale = float(np.max(np.einsum("ij,ij->i", moved, moved))) > (0.5 * self.skin) ** 2
+            if stale:
+                self._pairs_at = known.copy()
                 found = candidate_pairs(known, cfg.threshold_m + self.skin, cfg)
                 ij = np.ascontiguousarray(found.T, dtype=np.intp)  # (2, P)
                 self._pairs = ij.T
