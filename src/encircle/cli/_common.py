@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import Any, TypeVar
 
 import click
@@ -14,6 +15,7 @@ from tqdm import tqdm
 from encircle._io import jsonable
 
 T = TypeVar("T")
+F = TypeVar("F", bound=Callable[..., Any])
 
 
 def print_json(obj: Any) -> None:
@@ -31,6 +33,19 @@ def progress(iterable: Iterable[T], *, total: int | None = None, desc: str = "")
         disable=not sys.stderr.isatty(),
         leave=False,
         dynamic_ncols=True,
+    )
+
+
+def out_dir_option(default: str) -> Callable[[F], F]:
+    """The ``--out DIR`` option of commands that write a directory of outputs (as a
+    ``Path`` named ``out_dir``, default ``default``)."""
+    return click.option(
+        "--out",
+        "out_dir",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=Path(default),
+        show_default=True,
+        help="Output directory.",
     )
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from encircle.cli._common import print_json, progress
+from encircle.cli._common import out_dir_option, print_json, progress
 from encircle.errors import ScenarioError
 
 
@@ -148,14 +148,7 @@ def allocate_cmd(
 
 
 @click.command("allocation")
-@click.option(
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("reproduce-allocation"),
-    show_default=True,
-    help="Output folder.",
-)
+@out_dir_option("reproduce-allocation")
 @click.option("--runs", type=int, default=100, show_default=True, help="Runs per point.")
 @click.option("--quick", is_flag=True, help="Fewer points and runs (a smoke test).")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")

@@ -12,7 +12,7 @@ from typing import Any
 import click
 
 from encircle._io import atomic_write_text, staged_output_dir
-from encircle.cli._common import print_json, progress
+from encircle.cli._common import out_dir_option, print_json, progress
 
 #: Keys printed by ``simulate --json`` (the issue's contract), in order.
 SUMMARY_KEYS = (
@@ -127,14 +127,7 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         click.echo(f"  outputs in {out}: {', '.join(names)}")
 
     @main.command("demo")
-    @click.option(
-        "--out",
-        "out_dir",
-        type=click.Path(file_okay=False, path_type=Path),
-        default=Path("demo-output"),
-        show_default=True,
-        help="Output directory.",
-    )
+    @out_dir_option("demo-output")
     @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
     @click.option("--no-gif", is_flag=True, help="Skip the animated GIF.")
     def demo(out_dir: Path, as_json: bool, no_gif: bool) -> None:
@@ -193,14 +186,7 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         )
 
     @reproduce.command("flight")
-    @click.option(
-        "--out",
-        "out_dir",
-        type=click.Path(file_okay=False, path_type=Path),
-        default=Path("reproduce-flight"),
-        show_default=True,
-        help="Output directory.",
-    )
+    @out_dir_option("reproduce-flight")
     @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
     def reproduce_flight(out_dir: Path, as_json: bool) -> None:
         """The paper's flight figures 15-20 (formations, border following, avoidance).
