@@ -255,6 +255,8 @@ class World:
         self._near_pairs: PairArray = np.zeros((2, 0), dtype=np.intp).T
         self._pairs_age = 0
         self._pairs_at: FloatArray = np.zeros((0, 3))  # positions when the list was built
+        self._targets_dirty = False  # targets must be recomputed before the next control
+        self._pose_repeats: list[tuple[float, PoseMessage]] = []  # (time, pose) to resend
         # stand-in targets (N, 1) m for drones without one: 1e9 m apart, never settled
         self._far_targets: FloatArray = np.zeros((0, 1))
 
@@ -697,8 +699,7 @@ class World:
         dt = self.dt
         while self._pending_events and self._pending_events[0].t_s <= self.time + 1e-9:
             self._fire(self._pending_events.pop(0))
-        self._targets_dirty = getattr(self, "_targets_dirty", False)
-        repeats = getattr(self, "_pose_repeats", [])
+        repeats = self._pose_repeats
         while repeats and repeats[0][0] <= self.time + 1e-9:
             _, msg = repeats.pop(0)
             self._broadcast(OPERATOR, msg)
