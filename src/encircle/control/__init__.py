@@ -45,6 +45,7 @@ from encircle.control.config import (
     SmoothingConfig,
     VelocityLoopConfig,
 )
+from encircle.control.formation import Obstacles, formation_step
 from encircle.control.saturation import in_linear_region, saturate
 from encircle.control.smoothing import DoubleExponentialSmoother, HoltState, wrap_angle
 
@@ -55,6 +56,7 @@ __all__ = [
     "ControllerConfig",
     "DoubleExponentialSmoother",
     "HoltState",
+    "Obstacles",
     "PIDState",
     "PIDWeights",
     "PositionLoopConfig",
@@ -63,6 +65,7 @@ __all__ = [
     "VelocityCommand",
     "VelocityLoopConfig",
     "candidate_pairs",
+    "formation_step",
     "in_linear_region",
     "nearest_guard",
     "obstacle_repulsion",

@@ -1,35 +1,35 @@
-"""The vectorised multi-drone world: takeoff, allocation, flight, events, metrics, log.
+"""The vectorised multi-drone world: one drone core per drone, physics and control vectorised.
 
-One :class:`World` runs one :class:`~encircle.sim.scenario.Scenario`.  The drones are
-rows of (N, 3) arrays (true state, GPS output, controller state); the fleet changes size
-only at events (leave, join), so every control step is a handful of numpy operations over
-all drones plus a neighbour search.  Allocation is done by the very protocol agents that
-``encircle allocate`` runs (one sans-IO agent per drone) over the seeded broadcast medium
-of :mod:`encircle.sim.network`; the world drives them event-driven: between two control
-steps it delivers every datagram due (``medium.next_time``) and ticks every agent whose
-``next_deadline`` has come, in time order, at their exact times.  Agents are never
-ticked just because 20 ms have passed.
+One :class:`World` runs one :class:`~encircle.sim.scenario.Scenario`.  Every drone is a
+:class:`~encircle.drone.DroneCore`, the same object a real drone's process hosts: it
+runs the allocation protocol, adopts pose epochs, decides its flight phase and its
+failsafes, follows the border and maps its slot to a target.  The world is its host:
 
-Each drone flies the cascade controller of :mod:`encircle.control` to the target
-``Shape.points_ned(slot_bearings(N)[slot])`` computed from the slot and the fleet size
-*its own agent believes*, yaws toward C, and is repelled by the neighbours it knows of
-(their GPS fixes, as their state broadcasts would carry them) and by static obstacles.
+* it carries the cores' datagrams over the seeded medium of :mod:`encircle.sim.network`
+  and calls a core only when something is due for it (a delivery, its ``next_deadline``,
+  or a vehicle event that matters to it, e.g. its climb is done): one protocol event loop
+  (:class:`encircle.sim.loop.ProtocolLoop`);
+* the continuous work is vectorised over all drones: each control step calls
+  :func:`encircle.control.formation_step` once for the whole fleet, with the references
+  the cores decided (:func:`encircle.drone.core.references_for`) and the targets of
+  :func:`encircle.shapes.targets.slot_targets`, then the velocity loop and the quadrotor
+  model.
 
-Simplifications, all listed in docs/flight.md: state broadcasts (position, velocity,
-slot) used for avoidance are not pushed through the medium (that would be O(N²)
-deliveries at 5 Hz); each drone sees its neighbours' latest GPS fix.  A pose broadcast
-*is* sent through the medium (an operator node, repeated five times 0.5 s apart), so a
-drone that misses every copy keeps the old pose.
+Rows of (N, 3) arrays hold the drones (true state, GPS output, loop state); the fleet
+changes size only at events (leave, join).  Simplification, listed in docs/flight.md:
+state broadcasts (position, velocity, slot) used for avoidance are not pushed through the
+medium; each drone sees its neighbours' latest GPS fix.  A pose broadcast *is* sent through
+the medium (an operator node, repeated five times 0.5 s apart), so a drone that misses
+every copy keeps the old pose.
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 import random
 import time
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Hashable, Iterable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -37,149 +37,55 @@ from numpy.typing import NDArray
 
 from encircle.control import (
     ControllerConfig,
+    Obstacles,
     PIDState,
     PositionLoopState,
-    candidate_pairs,
-    nearest_guard,
+    formation_step,
     pair_offsets,
-    position_step,
-    repulsion_velocity,
     velocity_step,
 )
 from encircle.control.smoothing import HoltState
+from encircle.drone import (
+    Broadcast,
+    CommandKind,
+    CoreConfig,
+    DirectAgent,
+    DroneCore,
+    OperatorCommand,
+    Phase,
+)
+from encircle.drone.core import PHASE_CODES, references_for
 from encircle.errors import ProtocolError
-from encircle.geo import Reference, geodetic_to_ned, ned_to_geodetic
+from encircle.geo import geodetic_to_ned
+from encircle.mission import Mission
 from encircle.protocol import (
     DEFAULT_PROTOCOL,
     PROTOCOLS,
     Agent,
     Message,
     PoseMessage,
-    create_agent,
-    decode,
     encode,
 )
+from encircle.protocol.messages import decode_cached
 from encircle.shapes import Pose, Shape
+from encircle.shapes.targets import slot_targets
+from encircle.sim.loop import ProtocolLoop
 from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_error
-from encircle.sim.network import BroadcastMedium, NetworkConfig
+from encircle.sim.neighbours import VerletList
+from encircle.sim.network import BroadcastMedium, Delivery, NetworkConfig
+from encircle.sim.recorder import SimResult, Trajectory
 from encircle.sim.scenario import Event, Scenario
+from encircle.sim.takeoff import takeoff_positions
+from encircle.vehicle.base import VehicleState
 from encircle.vehicle.model import GpsState, QuadrotorModel, QuadrotorParams, QuadState
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-#: Candidate pairs (P, 2) stored as the transpose of a C-contiguous (2, P) intp array, so
-#: that each column is a contiguous index array the pair kernels use without a copy
-PairArray = NDArray[np.intp]
 
-#: Pairs closer than this (m) are checked every step for the exact minimum separation
-#: (and the nearest guard); farther ones at the 10 Hz metric samples / once a second.
-NEAR_RADIUS_M = 3.0
+__all__ = ["OPERATOR", "SimResult", "Trajectory", "World", "takeoff_positions"]
 
 #: Node id of the operator (ground station) on the medium.
 OPERATOR = "operator"
-
-
-# ------------------------------------------------------------------------- takeoff
-
-
-def takeoff_positions(
-    pattern: str,
-    count: int,
-    spacing_m: float,
-    *,
-    start: int = 0,
-    first_batch: int | None = None,
-    origin_m: tuple[float, float] = (0.0, 0.0),
-    explicit: tuple[tuple[float, float], ...] = (),
-    seed: int = 0,
-) -> FloatArray:
-    """Ground positions (count, 2) north/east (m, relative to C) of drones ``start..``.
-
-    The pattern is laid out for the ``first_batch`` drones (default ``start + count``)
-    and continued for later ones (joiners), so a joiner never spawns on a drone still on
-    the ground.  ``line``: along east, centred on the origin; ``grid``: rows of
-    ``ceil(sqrt(first_batch))``, further rows to the south; ``random``: that grid
-    jittered by up to 0.2·spacing per axis (drones stay at least 0.6·spacing apart);
-    ``explicit``: the given positions, then a line 3·spacing north of them for drones
-    beyond the list.
-    """
-    idx = np.arange(start, start + count)
-    width = max(first_batch if first_batch is not None else start + count, 1)
-    o = np.asarray(origin_m, dtype=np.float64)
-    if pattern == "explicit":
-        pts = np.zeros((count, 2))
-        base = np.asarray(explicit, dtype=np.float64).reshape(-1, 2)
-        inside = idx < len(base)
-        pts[inside] = base[idx[inside]]
-        extra = idx[~inside] - len(base)
-        if len(extra):
-            top = base[:, 0].max() if len(base) else 0.0
-            pts[~inside, 0] = top + 3.0 * spacing_m
-            pts[~inside, 1] = extra * spacing_m
-        return pts
-    if pattern == "line":
-        return np.stack([np.zeros(count), (idx - (width - 1) / 2.0) * spacing_m], axis=1) + o
-    cols = max(1, math.ceil(math.sqrt(width)))
-    rows_, cols_ = idx // cols, idx % cols
-    pts = np.stack([-rows_ * spacing_m, (cols_ - (cols - 1) / 2.0) * spacing_m], axis=1)
-    pts[:, 0] += (math.ceil(width / cols) - 1) * spacing_m / 2.0
-    if pattern == "random":
-        rng = np.random.default_rng(seed + 7919 * (start + 1))
-        pts += rng.uniform(-0.2 * spacing_m, 0.2 * spacing_m, pts.shape)
-    return np.asarray(pts + o)
-
-
-# ------------------------------------------------------------------------- results
-
-
-@dataclass
-class Trajectory:
-    """The sampled log: one row per drone per sample (arrays of equal length R).
-
-    ``time_s`` (R,), ``drone`` (R,) int ids, ``slot`` (R,) int (-1 when unallocated),
-    ``fleet_size`` (R,) int (-1 unknown), ``position_ned`` (R, 3) m true, ``velocity_ned``
-    (R, 3) m/s true, ``yaw_rad`` (R,), ``target_ned`` (R, 3) m (NaN when unallocated),
-    ``nearest_m`` (R,) distance to the nearest other drone (inf alone).
-    """
-
-    time_s: FloatArray
-    drone: IntArray
-    slot: IntArray
-    fleet_size: IntArray
-    position_ned: FloatArray
-    velocity_ned: FloatArray
-    yaw_rad: FloatArray
-    target_ned: FloatArray
-    nearest_m: FloatArray
-
-    def geodetic(self, reference: Reference) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """lat_deg, lon_deg, alt_m (R,) of the logged positions."""
-        if len(self.time_s) == 0:
-            empty = np.zeros(0)
-            return empty, empty, empty
-        lat, lon, alt = ned_to_geodetic(self.position_ned, reference)
-        return np.asarray(lat), np.asarray(lon), np.asarray(alt)
-
-
-@dataclass
-class SimResult:
-    """What a run produced: the summary, the log, the shape(s) and the event times."""
-
-    summary: dict[str, Any]
-    trajectory: Trajectory
-    shape: Shape
-    final_shape: Shape
-    reference: Reference
-    events: list[tuple[float, str]]
-    obstacles: list[tuple[tuple[float, float, float], float]]
-    min_separation_series: tuple[FloatArray, FloatArray] = field(
-        default_factory=lambda: (np.zeros(0), np.zeros(0))
-    )
-    #: Where the last pose's reference point is, NED m relative to the original C.
-    final_offset_ned: FloatArray = field(default_factory=lambda: np.zeros(3))
-
-
-# ------------------------------------------------------------------------- the world
 
 
 @dataclass
@@ -191,14 +97,19 @@ class _Fleet:
     gps: GpsState
     pos_loop: PositionLoopState
     vel_loop: PIDState
-    phase: NDArray[np.int8]  # 0 ground/climb, 1 formation
-    targets: FloatArray  # (N, 3), NaN where unknown
-    climb_z: FloatArray  # (N,)
-    home: FloatArray  # (N, 2)
 
-
-PHASE_CLIMB = 0
-PHASE_FORMATION = 1
+    def select(self, keep: NDArray[np.bool_]) -> _Fleet:
+        return _Fleet(
+            self.ids[keep],
+            self.quad.select(keep),
+            self.gps.select(keep),
+            _select_pos_loop(self.pos_loop, keep),
+            PIDState(
+                self.vel_loop.integral[keep],
+                self.vel_loop.previous_error[keep],
+                self.vel_loop.started,
+            ),
+        )
 
 
 class World:
@@ -211,16 +122,12 @@ class World:
         Gains; avoidance comes from the scenario.
     allocation : {"protocol", "direct"}
         "protocol" (default): the protocol agents over the medium.  "direct": each drone
-        is handed slot = rank, fleet size = N (no messages) — only for speed benchmarks of
-        the flight part at fleet sizes where O(N²) broadcast deliveries cannot be
-        simulated in real time; never used by ``simulate``/``demo``/``reproduce``.
+        core is handed slot = rank, fleet size = N (no messages) — only for speed
+        benchmarks of the flight part; never used by ``simulate``/``demo``/``reproduce``.
     record : bool
         Keep the sampled log (off for benchmarks).
     neighbour_skin_m, neighbour_every : float, int
-        Verlet list for large fleets: candidate pairs within threshold + skin (m) are
-        searched again as soon as any drone has moved more than skin/2 since the last
-        search (so no pair can come within the threshold unseen, whatever the speeds), and
-        at the latest every ``neighbour_every`` steps; exact distances every step.
+        Verlet list for large fleets (see :class:`encircle.sim.neighbours.VerletList`).
     """
 
     def __init__(
@@ -249,40 +156,61 @@ class World:
         self.model = QuadrotorModel(params)
         self.rng = np.random.default_rng(scenario.run.seed)
         self._py_rng = random.Random(scenario.run.seed)
-        self.skin = neighbour_skin_m
-        self.neighbour_every = max(1, int(neighbour_every))
-        self._pairs: PairArray | None = None
-        self._near_pairs: PairArray = np.zeros((2, 0), dtype=np.intp).T
-        self._pairs_age = 0
-        self._pairs_at: FloatArray = np.zeros((0, 3))  # positions when the list was built
-        self._targets_dirty = False  # targets must be recomputed before the next control
-        self._pose_repeats: list[tuple[float, PoseMessage]] = []  # (time, pose) to resend
-        # stand-in targets (N, 1) m for drones without one: 1e9 m apart, never settled
-        self._far_targets: FloatArray = np.zeros((0, 1))
+        self.neighbours = VerletList(self.config.avoidance, neighbour_skin_m, neighbour_every)
+        self._targets_dirty = False
+        self._pose_repeats: list[tuple[float, PoseMessage]] = []
 
-        # shapes: pose epochs and per-drone pose knowledge
+        # shapes: pose epochs (pose, centre of the shape in the world frame)
         self.base_shape = scenario.shape
+        self.mission = Mission(scenario.reference, scenario.shape)
         self._epochs: list[tuple[Pose, FloatArray]] = [(scenario.shape.pose, np.zeros(3))]
-        self._drone_epoch: dict[int, int] = {}
         self._shape_cache: dict[int, Shape] = {}
-        self._follow: dict[int, tuple[float, float]] = {}  # id -> (t0, rate rad/s)
         self.obstacles: list[tuple[tuple[float, float, float], float]] = []
-        self._obstacle_arr: FloatArray = np.zeros((0, 3))
-        self._obstacle_r: FloatArray = np.zeros(0)
+        self._obstacles = Obstacles.none()
 
-        # network and agents
+        # drone cores, network
         self._next_id = 0
         self._launched = 0
-        self.agents: dict[int, Agent] = {}
+        self.cores: dict[int, DroneCore] = {}
         self._boot_queue: list[int] = []  # drones waiting for their turn to join
         self._sequential_boot = False
-        self._deadlines: list[tuple[float, int]] = []
-        self._scheduled: dict[int, float] = {}
         self.medium: BroadcastMedium | None = None
+        self._loop: ProtocolLoop | None = None
         self._protocol_name: str | None = None
-        self._protocol_dynamic = True
+        name = scenario.fleet.protocol or DEFAULT_PROTOCOL
+        info = PROTOCOLS[name]
+        climb = min(5.0, max(ground_z, 2.0))
+        self.core_config = CoreConfig(
+            protocol=name,
+            fleet_size=scenario.fleet.drones if info.needs_fleet_size else None,
+            takeoff_m=climb,
+            reached_m=0.5,
+            min_height_m=None,
+            state_period_s=None,  # state is shared directly (see the module docstring)
+            pose_rebroadcast_s=None,  # the operator node repeats poses instead
+            neighbour_timeout_s=None,
+            position_timeout_s=None,
+            controller=self.config,
+        )
         if allocation == "protocol":
-            self._setup_network()
+            self._setup_network(name)
+        self._changed = False  # some core's decisions changed since the last refresh
+
+        # per-row views of the cores' decisions (refreshed when a core's revision moves)
+        self._revisions: dict[int, int] = {}
+        self._slots = np.zeros(0, dtype=np.int64)
+        self._sizes = np.zeros(0, dtype=np.int64)
+        self._phase = np.zeros(0, dtype=np.int8)
+        self._climbing = np.zeros(0, dtype=bool)  # in TAKEOFF, climb not yet reported
+        self._epoch_rows = np.zeros(0, dtype=np.int64)
+        self._following = np.zeros(0, dtype=bool)
+        self.targets: FloatArray = np.zeros((0, 3))
+        self._references: FloatArray = np.zeros((0, 3))
+        self._commanded = np.zeros(0, dtype=bool)
+        self._priority: FloatArray = np.zeros((0, 3))
+        self._top_z = np.zeros(0)
+        self._homes: FloatArray = np.zeros((0, 3))
+        self._holds: FloatArray = np.zeros((0, 3))
 
         # metrics
         self.min_separation = math.inf
@@ -325,14 +253,17 @@ class World:
     # ----------------------------------------------------------------- setup helpers
 
     @property
+    def agents(self) -> dict[int, Agent]:
+        """The protocol agent of every drone core that has joined (id -> agent)."""
+        return {d: c.agent for d, c in self.cores.items() if c.agent is not None}
+
+    @property
     def _net(self) -> BroadcastMedium:
-        """The medium (only used when the protocol allocates the slots)."""
         assert self.medium is not None, "no network: slots are allocated directly"
         return self.medium
 
-    def _setup_network(self) -> None:
+    def _setup_network(self, name: str) -> None:
         net = self.scenario.network
-        name = self.scenario.fleet.protocol or DEFAULT_PROTOCOL
         info = PROTOCOLS[name]
         cfg = NetworkConfig(
             loss=net.loss,
@@ -342,32 +273,21 @@ class World:
             total_order=info.assumes_total_order,
         )
         self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
-        self._net.add_node(OPERATOR)
+        self.medium.add_node(OPERATOR)
+        self._loop = ProtocolLoop(self.medium, respin_s=self.dt)
         self._protocol_name = name
-        self._protocol_dynamic = not info.needs_fleet_size
         # paper-dynamic assumes enough time between two joins for a consensus (§3.2)
         self._sequential_boot = info.assumes_total_order
 
     def _empty_fleet(self) -> _Fleet:
         z3 = np.zeros((0, 3))
-        z = np.zeros(0)
         return _Fleet(
             ids=np.zeros(0, dtype=np.int64),
             quad=QuadState.at_rest(z3),
-            gps=GpsState(z3, z3, z3, z),
+            gps=GpsState(z3, z3, z3, np.zeros(0)),
             pos_loop=PositionLoopState.start(z3),
             vel_loop=PIDState.zeros(0),
-            phase=np.zeros(0, dtype=np.int8),
-            targets=z3.copy(),
-            climb_z=z.copy(),
-            home=np.zeros((0, 2)),
         )
-
-    def _new_agent(self, drone: int) -> Agent:
-        rng = random.Random(self._py_rng.getrandbits(64))
-        size = None if self._protocol_dynamic else self.scenario.fleet.drones
-        assert self._protocol_name is not None
-        return create_agent(self._protocol_name, rng=rng, fleet_size=size, now=self.time)
 
     def _spawn(self, count: int) -> None:
         fl = self.scenario.fleet
@@ -388,9 +308,6 @@ class World:
         quad = QuadState.at_rest(pos, yaw, armed=True)
         gps = self.model.gps_start(quad, self.rng)
         f = self.fleet
-        # take off vertically to a transit height below the formation (at most 5 m up),
-        # then fly to the slot in a straight line
-        climb_z = np.full(count, self.ground_z - min(5.0, max(self.ground_z, 2.0)))
         self.fleet = _Fleet(
             ids=np.concatenate([f.ids, ids]),
             quad=f.quad.concat(quad),
@@ -401,32 +318,53 @@ class World:
                 np.concatenate([f.vel_loop.previous_error, np.zeros((count, 3))]),
                 f.vel_loop.started,
             ),
-            phase=np.concatenate([f.phase, np.zeros(count, dtype=np.int8)]),
-            targets=np.concatenate([f.targets, np.full((count, 3), np.nan)]),
-            climb_z=np.concatenate([f.climb_z, climb_z]),
-            home=np.concatenate([f.home, home]),
         )
-        for d in ids.tolist():
-            self._drone_epoch[d] = 0
+        for k, d in enumerate(ids.tolist()):
+            agent: Agent | None = None
+            if self.allocation == "direct":
+                agent = DirectAgent(0, 1, now=self.time)
+            core = DroneCore(
+                self.mission,
+                self.core_config,
+                rng=random.Random(self._py_rng.getrandbits(64)),
+                now=self.time,
+                agent=agent,
+            )
+            self.cores[d] = core
+            core.on_vehicle(self._vehicle_state(len(f.ids) + k, quad_row=k, quad=quad), self.time)
             if self.allocation == "protocol":
                 self._net.add_node(d)
                 if self._sequential_boot:
                     self._boot_queue.append(d)
-                else:
-                    self._boot(d)
-        self._pairs = None
+                    continue
+            self._boot(d)
+        self.neighbours.invalidate()
         if self.allocation == "direct":
             self._direct_allocation()
-        self._refresh_targets()
+        self._changed = True
+        self._refresh()
+
+    def _vehicle_state(
+        self, row: int, *, quad_row: int | None = None, quad: QuadState | None = None
+    ) -> VehicleState:
+        """The VehicleState a core sees for fleet row ``row`` (measured position)."""
+        if quad is not None and quad_row is not None:
+            p = quad.position_ned[quad_row]
+            v = quad.velocity_ned[quad_row]
+            att = quad.attitude_rad[quad_row]
+        else:
+            p = self.fleet.gps.position_ned[row]
+            v = self.fleet.gps.velocity_ned[row]
+            att = self.fleet.quad.attitude_rad[row]
+        return VehicleState(self.time, p.copy(), v.copy(), att.copy(), True, True, True)
 
     def _boot(self, drone: int) -> None:
-        """Start the protocol agent of ``drone`` now."""
-        agent = self._new_agent(drone)
-        self.agents[drone] = agent
-        self._schedule(drone, agent)
+        """Start drone ``drone``'s core now: it joins the fleet and takes off."""
+        self._execute(drone, self.cores[drone].start(self.time))
+        self._reschedule(drone)
 
     def _boot_when_quiet(self) -> None:
-        """Start the next queued agent once every running agent is settled and agrees.
+        """Start the next queued core once every running agent is settled and agrees.
 
         Only for protocols that assume time between joins (the paper's A2/A3); the
         others boot every drone at once.
@@ -444,156 +382,95 @@ class World:
 
     def _remove(self, drones: list[int], silent: bool) -> None:
         keep = ~np.isin(self.fleet.ids, np.asarray(drones, dtype=np.int64))
-        if self.allocation == "protocol":
-            for d in drones:
-                if d in self._boot_queue:  # never joined: nothing to announce
-                    self._boot_queue.remove(d)
-                    self._net.remove_node(d)
-                    continue
-                agent = self.agents.pop(d)
-                self._scheduled.pop(d, None)
-                if silent:
-                    self._net.crash(d)
-                else:
-                    for msg in agent.leave(self.time):
-                        self._broadcast(d, msg)
-                    self._net.remove_node(d)
-        f = self.fleet
-        self.fleet = _Fleet(
-            ids=f.ids[keep],
-            quad=f.quad.select(keep),
-            gps=f.gps.select(keep),
-            pos_loop=_select_pos_loop(f.pos_loop, keep),
-            vel_loop=PIDState(
-                f.vel_loop.integral[keep], f.vel_loop.previous_error[keep], f.vel_loop.started
-            ),
-            phase=f.phase[keep],
-            targets=f.targets[keep],
-            climb_z=f.climb_z[keep],
-            home=f.home[keep],
-        )
         for d in drones:
-            self._follow.pop(d, None)
-        self._pairs = None
+            core = self.cores.pop(d)
+            if self.allocation != "protocol":
+                continue
+            self._revisions.pop(d, None)
+            assert self._loop is not None
+            self._loop.forget(d)
+            if d in self._boot_queue:  # never joined: nothing to announce
+                self._boot_queue.remove(d)
+                self._net.remove_node(d)
+                continue
+            if silent:
+                self._net.crash(d)
+            else:
+                self._execute(d, core.leave(self.time))
+                self._net.remove_node(d)
+        self.fleet = self.fleet.select(keep)
+        self.neighbours.invalidate()
         if self.allocation == "direct":
             self._direct_allocation()
-            self._refresh_targets()
+        self._changed = True
+        self._refresh()
 
     def _direct_allocation(self) -> None:
         n = len(self.fleet.ids)
-        self._direct_slots = {int(d): k for k, d in enumerate(self.fleet.ids.tolist())}
-        self._direct_size = n
+        for k, d in enumerate(self.fleet.ids.tolist()):
+            agent = self.cores[d].agent
+            assert isinstance(agent, DirectAgent)
+            agent.assign(k, n)
+            self._execute(d, self.cores[d].refresh(self.time))
 
     # ----------------------------------------------------------------- protocol
 
-    def _schedule(self, drone: int, agent: Agent) -> None:
-        deadline = agent.next_deadline
-        if deadline is None:
-            self._scheduled.pop(drone, None)
-            return
-        deadline = float(deadline)
-        if self._scheduled.get(drone) == deadline:
-            return
-        self._scheduled[drone] = deadline
-        heapq.heappush(self._deadlines, (deadline, drone))
+    def _execute(self, drone: int, actions: list[Any]) -> None:
+        """Carry out a core's actions (the simulator's side of the host contract)."""
+        for a in actions:
+            if isinstance(a, Broadcast):
+                self._net.broadcast(drone, a.payload, self.time)
+        core = self.cores.get(drone)
+        if core is not None and self._revisions.get(drone) != core.revision:
+            self._changed = True
 
-    def _broadcast(self, sender: int | str, msg: Message) -> None:
+    def _reschedule(self, drone: int) -> None:
+        if self._loop is not None:
+            core = self.cores.get(drone)
+            self._loop.schedule(drone, core.next_deadline if core is not None else None)
+
+    def _broadcast(self, sender: Hashable, msg: Message) -> None:
         self._net.broadcast(sender, encode(msg), self.time)
 
-    def _run_protocol_until(self, t_end: float) -> bool:
-        """Deliver datagrams and tick agents, in time order, up to ``t_end``.
+    def _deliver(self, deliveries: list[Delivery], now: float) -> None:
+        saved = self.time
+        self.time = max(now, saved)
+        for delivery in deliveries:
+            d = delivery.receiver
+            if not isinstance(d, int):
+                continue  # the operator's node
+            core = self.cores.get(d)
+            if core is None or core.agent is None:
+                continue
+            payload = delivery.payload
+            try:
+                msg: Message | None = decode_cached(payload)
+            except ProtocolError:
+                msg = None
+            self._execute(d, core.on_message(msg, payload, None, self.time))
+            self._reschedule(d)
+        self.time = saved
 
-        Returns True when any agent's slot or fleet size may have changed.
-        """
-        changed = False
-        saved_time = self.time
-        guard = 0
-        while True:
-            guard += 1
-            if guard > 10_000_000:  # pragma: no cover - a protocol bug, not a user error
-                raise RuntimeError("protocol does not settle within one control step")
-            t_net = self._net.next_time
-            while self._deadlines:
-                dl, d = self._deadlines[0]
-                if self._scheduled.get(d) != dl or d not in self.agents:
-                    heapq.heappop(self._deadlines)
-                    continue
-                break
-            t_dl = self._deadlines[0][0] if self._deadlines else None
-            candidates = [t for t in (t_net, t_dl) if t is not None and t <= t_end]
-            if not candidates:
-                break
-            now = min(candidates)
-            self.time = max(now, saved_time)
-            if t_net is not None and t_net <= now:
-                for delivery in self._net.pop_due(now):
-                    receiver = delivery.receiver
-                    if not isinstance(receiver, int):
-                        continue  # the operator's node (pose broadcasts only)
-                    d = receiver
-                    agent = self.agents.get(d)
-                    if agent is None:
-                        continue
-                    payload = delivery.payload
-                    try:
-                        msg = decode(payload)
-                    except ProtocolError:
-                        msg = None
-                    if isinstance(msg, PoseMessage):
-                        self._apply_pose(d, msg)
-                        continue
-                    before = (agent.slot, agent.fleet_size)
-                    out = agent.receive(msg if msg is not None else payload, self.time)
-                    for m in out:
-                        self._broadcast(d, m)
-                    if (agent.slot, agent.fleet_size) != before:
-                        changed = True
-                    self._schedule(d, agent)
-            else:
-                dl, d = heapq.heappop(self._deadlines)
-                self._scheduled.pop(d, None)
-                agent = self.agents.get(d)
-                if agent is None:
-                    continue
-                before = (agent.slot, agent.fleet_size)
-                out = agent.tick(self.time)
-                for m in out:
-                    self._broadcast(d, m)
-                if (agent.slot, agent.fleet_size) != before:
-                    changed = True
-                nd = agent.next_deadline
-                if nd is not None and float(nd) <= self.time:
-                    # never spin: an agent asking for "now" again is ticked next step
-                    self._scheduled[d] = self.time + self.dt
-                    heapq.heappush(self._deadlines, (self.time + self.dt, d))
-                else:
-                    self._schedule(d, agent)
-        self.time = saved_time
-        return changed
+    def _fire(self, node: Hashable, now: float) -> float | None:
+        core = self.cores.get(node) if isinstance(node, int) else None
+        if core is None:
+            return None
+        saved = self.time
+        self.time = max(now, saved)
+        assert isinstance(node, int)
+        self._execute(node, core.tick(self.time))
+        t = self.time
+        self.time = saved
+        nd = core.next_deadline
+        if nd is not None and nd <= t:
+            return t + self.dt  # never spin: asked for "now" again, ticked next step
+        return nd
 
-    def _beliefs(self) -> tuple[IntArray, IntArray]:
-        """(slot, fleet size) per drone row, -1 where unknown."""
-        n = len(self.fleet.ids)
-        slots = np.full(n, -1, dtype=np.int64)
-        sizes = np.full(n, -1, dtype=np.int64)
-        if self.allocation == "direct":
-            for k, d in enumerate(self.fleet.ids.tolist()):
-                slots[k] = self._direct_slots[d]
-                sizes[k] = self._direct_size
-            return slots, sizes
-        for k, d in enumerate(self.fleet.ids.tolist()):
-            a = self.agents.get(d)  # None: still waiting for its turn to join
-            if (
-                a is not None
-                and a.slot is not None
-                and a.fleet_size is not None
-                and a.fleet_size > 0
-            ):
-                slots[k] = int(a.slot)
-                sizes[k] = int(a.fleet_size)
-        return slots, sizes
+    def _run_protocol_until(self, t_end: float) -> None:
+        assert self._loop is not None
+        self._loop.run_until(t_end, self._deliver, self._fire)
 
-    # ----------------------------------------------------------------- shape/targets
+    # ----------------------------------------------------------------- decisions -> rows
 
     def _shape_for_epoch(self, epoch: int) -> Shape:
         cache = self._shape_cache
@@ -601,39 +478,80 @@ class World:
             cache[epoch] = self.base_shape.with_pose(self._epochs[epoch][0])
         return cache[epoch]
 
-    def _refresh_targets(self) -> None:
-        slots, sizes = self._beliefs()
-        self._slots, self._sizes = slots, sizes
-        n = len(slots)
-        targets = np.full((n, 3), np.nan)
-        if n == 0:
-            self.fleet.targets = targets
-            return
-        ok = slots >= 0
-        epochs = np.array([self._drone_epoch[d] for d in self.fleet.ids.tolist()])
-        beta = np.where(
-            ok, 2.0 * np.pi * np.mod(slots, np.maximum(sizes, 1)) / np.maximum(sizes, 1), 0.0
-        )
-        for k, d in enumerate(self.fleet.ids.tolist()):
-            if d in self._follow and ok[k]:
-                t0, rate = self._follow[d]
-                beta[k] += rate * (self.time - t0)
-        for e in np.unique(epochs[ok]).tolist():
-            sel = ok & (epochs == e)
-            shape = self._shape_for_epoch(int(e))
-            targets[sel] = shape.points_ned(beta[sel]) + self._epochs[int(e)][1]
-        self.fleet.targets = targets
+    def _refresh(self) -> None:
+        """Re-read every core's decisions into the per-row arrays and the targets."""
+        ids = self.fleet.ids.tolist()
+        n = len(ids)
+        cores = [self.cores[d] for d in ids]
+        slots = np.array([c.slot if c.slot is not None else -1 for c in cores], dtype=np.int64)
+        sizes = np.array(
+            [c.fleet_size if c.fleet_size else -1 for c in cores], dtype=np.int64
+        ).reshape(n)
+        epochs = np.array([min(c.epoch, len(self._epochs) - 1) for c in cores], dtype=np.int64)
+        old_epochs = self._epoch_rows if len(self._epoch_rows) == n else epochs
+        moved = np.flatnonzero(epochs != old_epochs)
+        if len(moved):  # C moved for these drones: restart their smoothers around it
+            self._reset_loop_rows(moved, epochs)
+        self._slots, self._sizes, self._epoch_rows = slots.reshape(n), sizes, epochs.reshape(n)
+        self._phase = np.array([PHASE_CODES[c.phase] for c in cores], dtype=np.int8).reshape(n)
+        self._climbing = np.array(
+            [c.phase is Phase.TAKEOFF and not c.climbed for c in cores], dtype=bool
+        ).reshape(n)
+        self._following = np.array([c.follow is not None for c in cores], dtype=bool).reshape(n)
+        self._revisions = {d: c.revision for d, c in zip(ids, cores, strict=True)}
+        self._changed = False
+        homes = np.array([c.home_ned for c in cores], dtype=np.float64).reshape(n, 3)
+        self._top_z = homes[:, 2] - self.core_config.takeoff_m
+        self._homes = homes
+        self._holds = np.array(
+            [c.hold_point_ned if c.hold_point_ned is not None else (np.nan,) * 3 for c in cores],
+            dtype=np.float64,
+        ).reshape(n, 3)
+        self._refresh_targets(cores)
 
-    def _apply_pose(self, drone: int, msg: PoseMessage) -> None:
-        epoch = int(msg.epoch)
-        if epoch <= self._drone_epoch.get(drone, 0) or epoch >= len(self._epochs):
-            return
-        self._drone_epoch[drone] = epoch
-        self._targets_dirty = True
+    def _refresh_targets(self, cores: list[DroneCore] | None = None) -> None:
+        """Slot targets of every row (one slot_targets call per pose epoch)."""
+        if cores is None:
+            cores = [self.cores[d] for d in self.fleet.ids.tolist()]
+        n = len(cores)
+        targets = np.full((n, 3), np.nan)
+        if n:
+            offsets = np.array([c.bearing_offset_rad(self.time) for c in cores])
+            for e in np.unique(self._epoch_rows).tolist():
+                sel = self._epoch_rows == e
+                targets[sel] = slot_targets(
+                    self._shape_for_epoch(int(e)),
+                    self._slots[sel],
+                    self._sizes[sel],
+                    offset_rad=offsets[sel],
+                    centre_ned=self._epochs[int(e)][1],
+                )
+        self.targets = targets
+        refs, commanded, priority = references_for(
+            self._phase, targets, self._homes, self._top_z, self._holds
+        )
+        self._references = refs
+        self._commanded = commanded
+        self._priority = priority
+
+    def _reset_loop_rows(self, rows: IntArray, epochs: IntArray) -> None:
+        centres = np.array([self._epochs[int(epochs[r])][1] for r in rows]).reshape(-1, 3)
+        fresh = PositionLoopState.start(self.fleet.gps.position_ned[rows] - centres)
+        pl = self.fleet.pos_loop
+        for dst, src in ((pl.distance, fresh.distance), (pl.bearing, fresh.bearing)):
+            dst.level[rows] = src.level
+            dst.trend[rows] = src.trend
+            dst.elapsed[rows] = src.elapsed
+        pl.pid.integral[rows] = 0.0
+        pl.pid.previous_error[rows] = 0.0
+
+    def _beliefs(self) -> tuple[IntArray, IntArray]:
+        """(slot, fleet size) per drone row, -1 where unknown."""
+        return self._slots, self._sizes
 
     # ----------------------------------------------------------------- events
 
-    def _fire(self, ev: Event) -> None:
+    def _fire_event(self, ev: Event) -> None:
         self.event_log.append((self.time, _describe(ev)))
         if ev.kind == "leave":
             present = self.fleet.ids.tolist()
@@ -648,49 +566,46 @@ class World:
             self._mark_change()
         elif ev.kind == "obstacle":
             self.obstacles.append((ev.position_m, ev.radius_m))
-            self._obstacle_arr = np.array([o[0] for o in self.obstacles], dtype=np.float64)
-            self._obstacle_r = np.array([o[1] for o in self.obstacles], dtype=np.float64)
+            self._obstacles = Obstacles(
+                np.array([o[0] for o in self.obstacles], dtype=np.float64),
+                np.array([o[1] for o in self.obstacles], dtype=np.float64),
+            )
         elif ev.kind == "pose":
             assert ev.pose is not None
-            offset = np.zeros(3)
-            if ev.reference is not None:
-                offset = np.asarray(
-                    geodetic_to_ned(
-                        ev.reference.lat_deg,
-                        ev.reference.lon_deg,
-                        ev.reference.alt_m,
-                        self.scenario.reference,
-                    ),
-                    dtype=np.float64,
-                ).reshape(3)
+            ref = ev.reference or self.scenario.reference
+            offset = np.asarray(
+                geodetic_to_ned(ref.lat_deg, ref.lon_deg, ref.alt_m, self.scenario.reference),
+                dtype=np.float64,
+            ).reshape(3)
             self._epochs.append((ev.pose, offset))
-            epoch = len(self._epochs) - 1
+            msg = PoseMessage(
+                epoch=len(self._epochs) - 1,
+                scale=ev.pose.scale,
+                rotation_rad=ev.pose.rotation_rad,
+                tilt_axis=ev.pose.tilt_axis,
+                tilt_angle_rad=ev.pose.tilt_angle_rad,
+                lat_deg=ref.lat_deg,
+                lon_deg=ref.lon_deg,
+                alt_m=ref.alt_m,
+            )
             if self.allocation == "protocol":
-                from encircle.protocol import PoseMessage
-
-                ref = ev.reference or self.scenario.reference
-                msg = PoseMessage(
-                    epoch=epoch,
-                    scale=ev.pose.scale,
-                    rotation_rad=ev.pose.rotation_rad,
-                    tilt_axis=ev.pose.tilt_axis,
-                    tilt_angle_rad=ev.pose.tilt_angle_rad,
-                    lat_deg=ref.lat_deg,
-                    lon_deg=ref.lon_deg,
-                    alt_m=ref.alt_m,
-                )
                 self._pose_repeats = [(self.time + 0.5 * k, msg) for k in range(5)]
             else:
-                for d in self.fleet.ids.tolist():
-                    self._drone_epoch[d] = epoch
+                cmd = OperatorCommand(CommandKind.POSE, pose=msg)
+                for d, core in self.cores.items():
+                    self._execute(d, core.on_command(cmd, self.time))
             self._mark_change()
         elif ev.kind == "follow":
-            self._follow[ev.drone] = (self.time, math.radians(ev.rate_deg_s))
+            follower = self.cores.get(ev.drone)
+            if follower is not None:
+                rate = math.radians(ev.rate_deg_s)
+                cmd = OperatorCommand(CommandKind.FOLLOW, rate_rad_s=rate)
+                self._execute(ev.drone, follower.on_command(cmd, self.time))
 
     def _mark_change(self) -> None:
         self._last_change = self.time
         self._formation_since = None
-        self._targets_dirty = True
+        self._changed = True
 
     # ----------------------------------------------------------------- stepping
 
@@ -698,113 +613,72 @@ class World:
         """Advance the world by one control step ``dt``."""
         dt = self.dt
         while self._pending_events and self._pending_events[0].t_s <= self.time + 1e-9:
-            self._fire(self._pending_events.pop(0))
+            self._fire_event(self._pending_events.pop(0))
         repeats = self._pose_repeats
         while repeats and repeats[0][0] <= self.time + 1e-9:
             _, msg = repeats.pop(0)
             self._broadcast(OPERATOR, msg)
         if self.allocation == "protocol":
             self._boot_when_quiet()
-            if self._run_protocol_until(self.time):
-                self._targets_dirty = True
-        follow_due = bool(self._follow) and self.step_index % self._metric_every == 0
-        if self._targets_dirty or follow_due:
+            self._run_protocol_until(self.time)
+        if self._changed:
+            self._refresh()
+        elif np.any(self._following) and self.step_index % self._metric_every == 0:
             self._refresh_targets()
-            self._targets_dirty = False
 
         f = self.fleet
         n = len(f.ids)
         if n:
             gps, fresh = self.model.gps_step(f.gps, f.quad, dt, self.rng)
             known = gps.position_ned
-            have = ~np.isnan(f.targets[:, 0])
-            # climb phase: hold the takeoff spot, climb; formation once high and allocated
-            z = f.quad.position_ned[:, 2]
-            up = z <= f.climb_z + 0.5
-            phase = np.where(up & have, PHASE_FORMATION, f.phase).astype(np.int8)
-            tgt = f.targets.copy()
-            climbing = (phase == PHASE_CLIMB) | ~have
-            if np.any(climbing):
-                tgt[climbing, 0] = f.home[climbing, 0]
-                tgt[climbing, 1] = f.home[climbing, 1]
-                tgt[climbing, 2] = f.climb_z[climbing]
-            rep = self._repulsion(known, np.where(climbing[:, None], np.nan, tgt), gps.velocity_ned)
-            vcmd, pos_loop = position_step(
-                f.pos_loop, known, tgt, dt, self.config, repulsion_ned=rep, fresh=fresh
-            )
-            guarded = nearest_guard(
-                vcmd.velocity_ned,
+            # vehicle events that matter to a core: the climb is done
+            if np.any(self._climbing):
+                reach = self.core_config.reached_m
+                done = np.flatnonzero(self._climbing & (known[:, 2] <= self._top_z + reach))
+                if len(done):
+                    self.fleet = f = replace(f, gps=gps)
+                    for r in done.tolist():
+                        d = int(f.ids[r])
+                        state = self._vehicle_state(r)
+                        self._execute(d, self.cores[d].on_vehicle(state, self.time))
+                    self._refresh()
+            pairs, guard_pairs = self.neighbours.pairs(known)
+            centres = None
+            if len(self._epochs) > 1:
+                centres = np.array([e[1] for e in self._epochs])[self._epoch_rows]
+            cmd, pos_loop = formation_step(
+                f.pos_loop,
                 known,
-                self.config.avoidance,
-                pairs=self._near_pairs if n > self.config.avoidance.kdtree_above else None,
+                gps.velocity_ned,
+                np.where(self._commanded[:, None], self._references, known),
+                self._priority,
+                dt,
+                self.config,
+                centre_ned=centres,
+                fresh=fresh,
+                obstacles=self._obstacles,
+                pairs=pairs,
+                guard_pairs=guard_pairs,
             )
+            vcmd = cmd.velocity_ned
+            if not np.all(self._commanded):
+                vcmd = np.where(self._commanded[:, None], vcmd, 0.0)
             att, vel_loop = velocity_step(
                 f.vel_loop,
-                guarded,
+                vcmd,
                 gps.velocity_ned,
                 f.quad.attitude_rad[:, 2],
-                vcmd.yaw_rad,
+                cmd.yaw_rad,
                 dt,
                 self.config,
             )
             quad = self.model.step(f.quad, att, dt, self.rng)
-            self.fleet = _Fleet(
-                f.ids, quad, gps, pos_loop, vel_loop, phase, f.targets, f.climb_z, f.home
-            )
+            self.fleet = _Fleet(f.ids, quad, gps, pos_loop, vel_loop)
         self.step_index += 1
         self.time = self.step_index * dt
-        if self.allocation == "protocol" and self._run_protocol_until(self.time):
-            self._targets_dirty = True
+        if self.allocation == "protocol":
+            self._run_protocol_until(self.time)
         self._metrics()
-
-    def _repulsion(
-        self, known: FloatArray, targets: FloatArray, velocities: FloatArray
-    ) -> FloatArray:
-        cfg = self.config.avoidance
-        n = len(known)
-        if n > cfg.kdtree_above:
-            # Verlet list: a pair outside radius + skin at the build can only come inside
-            # the radius once some drone has moved more than skin/2 since; rebuild then
-            # (whatever the speeds), and at the latest every ``neighbour_every`` steps.
-            stale = self._pairs is None or self._pairs_age >= self.neighbour_every
-            if not stale:
-                moved = known - self._pairs_at
-                stale = float(np.max(np.einsum("ij,ij->i", moved, moved))) > (0.5 * self.skin) ** 2
-            if stale:
-                self._pairs_at = known.copy()
-                found = candidate_pairs(known, cfg.threshold_m + self.skin, cfg)
-                ij = np.ascontiguousarray(found.T, dtype=np.intp)  # (2, P)
-                self._pairs = ij.T
-                self._pairs_age = 0
-                # the close subset (guard and exact minimum separation): pairs within
-                # NEAR_RADIUS_M + skin now are all the pairs that can come within
-                # NEAR_RADIUS_M before the next rebuild (closing speed <= skin / 0.2 s)
-                cols = (known[:, 0].copy(), known[:, 1].copy(), known[:, 2].copy())
-                _, _, _, d = pair_offsets(cols, ij[0], ij[1])
-                near = max(NEAR_RADIUS_M, cfg.guard_radius_m) + self.skin
-                self._near_pairs = np.ascontiguousarray(ij[:, d < near]).T
-            self._pairs_age += 1
-            pairs: PairArray | None = self._pairs
-        else:
-            pairs = None
-        # pairs with an unknown target (climbing) use the full threshold
-        safe_targets = None
-        if cfg.target_aware:
-            far = self._far_targets
-            if len(far) != n:
-                far = self._far_targets = np.asarray(
-                    1e9 * (1 + np.arange(n))[:, None], dtype=np.float64
-                )
-            safe_targets = np.where(np.isnan(targets), far, targets)
-        return repulsion_velocity(
-            known,
-            cfg,
-            targets_ned=safe_targets,
-            obstacles_ned=self._obstacle_arr if self.obstacles else None,
-            obstacle_radii_m=self._obstacle_r,
-            pairs=pairs,
-            velocities_ned=velocities,
-        )
 
     # ----------------------------------------------------------------- metrics
 
@@ -820,10 +694,7 @@ class World:
         # exact minimum separation: every pair closer than the threshold is a candidate
         if n >= 2:
             pairs: NDArray[np.integer[Any]]
-            if self._pairs is not None and n > cfg.kdtree_above:
-                pairs = self._near_pairs
-            else:
-                pairs = candidate_pairs(p, cfg.threshold_m + self.skin, cfg)
+            pairs = self.neighbours.metric_pairs(p)
             if len(pairs):
                 work = np.float32 if n > cfg.kdtree_above else np.float64
                 pc = np.ascontiguousarray(p.T, dtype=work)  # (3, N): one copy for 3 columns
@@ -865,7 +736,7 @@ class World:
             lg["position_ned"].append(p.copy())
             lg["velocity_ned"].append(f.quad.velocity_ned.copy())
             lg["yaw_rad"].append(f.quad.attitude_rad[:, 2].copy())
-            lg["target_ned"].append(f.targets.copy())
+            lg["target_ned"].append(self.targets.copy())
             lg["nearest_m"].append(nearest)
             self._sep_t.append(self.time)
             self._sep_v.append(float(nearest.min()) if n >= 2 else math.inf)
@@ -876,7 +747,7 @@ class World:
         if n == 0:
             return
         slots, sizes = self._slots, self._sizes
-        err = np.linalg.norm(f.quad.position_ned - f.targets, axis=1)
+        err = np.linalg.norm(f.quad.position_ned - self.targets, axis=1)
         allocated = bool(np.all(slots >= 0))
         agreed = allocated and bool(np.all(sizes == n)) and len(np.unique(slots)) == n
         tol = self.scenario.run.formation_tolerance_m
@@ -900,10 +771,7 @@ class World:
 
     def spacing_error(self, positions: FloatArray, slots: IntArray, sizes: IntArray) -> float:
         """Angular spacing error (rad) of the fleet, border-following drones excluded."""
-        if self._follow:
-            mask = np.array([d not in self._follow for d in self.fleet.ids.tolist()])
-        else:
-            mask = np.ones(len(self.fleet.ids), dtype=bool)
+        mask = ~self._following
         if np.count_nonzero(mask) < 2:
             return 0.0
         pose, offset = self._epochs[-1]
@@ -998,7 +866,10 @@ class World:
             "allocation": self.allocation,
             "simulated_s": self.time,
             "wall_s": self.wall_s,
-            "rejected_datagrams": int(sum(getattr(a, "rejected", 0) for a in self.agents.values())),
+            "rejected_datagrams": int(
+                sum(a.rejected for a in self.agents.values())
+                + sum(c.rejected for c in self.cores.values())
+            ),
         }
         return SimResult(
             summary,

@@ -1,0 +1,805 @@
+"""The drone core: one sans-IO object per drone that makes every decision of that drone.
+
+Modelled on h11: no socket, clock, thread or sleep.  Inputs come in with the time they
+happened (``now``, s, the host's monotonic clock); outputs are lists of
+:mod:`~encircle.drone.actions`::
+
+    core = DroneCore(mission, config, rng=random.Random(seed), now=0.0)
+    core.on_vehicle(state, now)            # vehicle telemetry (VehicleState)
+    core.start(now)                        # join the fleet, take off
+    core.on_datagram(payload, sender, now) # a datagram from the group (sender: any id)
+    core.on_command(command, now)          # an operator command
+    core.tick(now); core.next_deadline     # timers (protocol, broadcasts, failsafes)
+    core.control(now, dt)                  # one formation step (N = 1) -> [Setpoint]
+
+The core owns the protocol agent, the neighbour table (with staleness), the mission and
+its epoch (pose updates), the flight phase (:class:`~encircle.drone.phase.Phase`) with its
+failsafes, border following and the slot -> target mapping
+(:func:`encircle.shapes.targets.slot_targets`).  The continuous control law is
+:func:`encircle.control.formation_step`: the simulator calls it for all drones at once
+with the targets the cores decided (:meth:`DroneCore.reference_ned`), a real drone's host
+through :meth:`DroneCore.control`.
+
+Frames: positions are NED in metres relative to the mission's *original* reference point
+C (the frame never moves); a pose update that moves C moves ``centre_ned`` instead.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Hashable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from encircle.control import ControllerConfig, Obstacles, PositionLoopState, formation_step
+from encircle.drone.actions import Action, Broadcast, Hold, Land, Log, ReturnHome, Setpoint, Takeoff
+from encircle.drone.phase import Failsafe, Phase
+from encircle.drone.telemetry import fix_plausible
+from encircle.errors import EncircleError, ProtocolError
+from encircle.geo import Reference, geodetic_to_ned
+from encircle.mission import Mission
+from encircle.protocol import (
+    DEFAULT_PROTOCOL,
+    PROTOCOLS,
+    Agent,
+    DynamicMessage,
+    DynamicType,
+    LeaveMessage,
+    Message,
+    PoseMessage,
+    StateMessage,
+    create_agent,
+    decode,
+    encode,
+)
+from encircle.protocol.messages import ALLOCATION_KINDS
+from encircle.shapes import Pose, Shape
+from encircle.shapes.targets import slot_targets
+from encircle.vehicle.base import VehicleState
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CoreConfig:
+    """Settings of a drone core (SI units).
+
+    protocol / fleet_size: the allocation protocol (default protocol when None) and, for
+    static protocols, the fleet size.  takeoff_m: climb height above the take-off point
+    before flying to the slot; reached_m: within this of the take-off height the climb is
+    done.  min_height_m: targets never lie lower than home + this (None: no floor).
+    state_period_s: period of the state broadcast (None: the host shares state itself, as
+    the simulator does); pose_rebroadcast_s: the latest pose is repeated this often (None:
+    never).  neighbour_timeout_s: a neighbour unheard this long is stale (None: no
+    neighbour failsafe); isolation_hold_s: all neighbours stale this long -> leave and land.
+    position_timeout_s: no new fix this long -> FAILSAFE hold (None: never); max_speed_ms:
+    jumps beyond what this speed allows are refused.  obstacles: static obstacles (NED).
+    """
+
+    protocol: str | None = None
+    fleet_size: int | None = None
+    takeoff_m: float = 5.0
+    reached_m: float = 0.6
+    min_height_m: float | None = 2.0
+    state_period_s: float | None = 0.1
+    pose_rebroadcast_s: float | None = 2.0
+    neighbour_timeout_s: float | None = 3.0
+    isolation_hold_s: float = 10.0
+    position_timeout_s: float | None = 1.0
+    max_speed_ms: float = 25.0
+    on_exit: str = "land"
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    obstacles: Obstacles = field(default_factory=Obstacles.none)
+
+    def __post_init__(self) -> None:
+        name = self.protocol or DEFAULT_PROTOCOL
+        if name not in PROTOCOLS and name != "direct":
+            known = ", ".join(sorted(PROTOCOLS))
+            raise EncircleError(f"unknown protocol {name!r} (known: {known})")
+        if self.on_exit not in ("land", "rtl"):
+            raise EncircleError(f"on_exit must be 'land' or 'rtl', got {self.on_exit!r}")
+        for name_, value in (("takeoff_m", self.takeoff_m), ("max_speed_ms", self.max_speed_ms)):
+            if not (math.isfinite(value) and value > 0):
+                raise EncircleError(f"{name_} must be finite and > 0, got {value!r}")
+
+
+@dataclass
+class Neighbour:
+    """What a core knows of one peer (keyed by the host's sender id)."""
+
+    position_ned: FloatArray  # (3,) m
+    velocity_ned: FloatArray  # (3,) m/s
+    slot: int | None
+    fleet_size: int | None
+    heard_s: float
+    departed: bool = False
+
+
+class CommandKind:
+    """Operator command kinds (strings, as on the station's API)."""
+
+    POSE = "pose"
+    HOLD = "hold"
+    RESUME = "resume"
+    LAND = "land"
+    RETURN = "return"
+    FOLLOW = "follow"
+
+
+@dataclass(frozen=True)
+class OperatorCommand:
+    """An operator's command: ``kind`` (:class:`CommandKind`), a pose for ``pose``, a
+    border-following rate (rad/s, bearing per second; 0 stops) for ``follow``."""
+
+    kind: str
+    pose: PoseMessage | None = None
+    rate_rad_s: float = 0.0
+
+
+class DirectAgent(Agent):
+    """A stand-in "protocol" whose slot and fleet size are handed to it (no messages).
+
+    For speed benchmarks of the flight part only (``allocation = "direct"``).
+    """
+
+    def __init__(self, slot: int, fleet_size: int, *, now: float = 0.0) -> None:
+        super().__init__(rng=random.Random(0), fleet_size=fleet_size, now=now)
+        self._slot_value = slot
+        self._size_value = fleet_size
+
+    def assign(self, slot: int, fleet_size: int) -> None:
+        """Hand a new slot and fleet size."""
+        self._slot_value, self._size_value = slot, fleet_size
+
+    @property
+    def slot(self) -> int | None:
+        return self._slot_value
+
+    @property
+    def fleet_size(self) -> int | None:
+        return self._size_value
+
+    @property
+    def settled(self) -> bool:
+        return True
+
+    @property
+    def next_deadline(self) -> float | None:
+        return None
+
+    def _on_message(self, msg: Message, now: float) -> list[Message]:
+        return []
+
+    def _on_tick(self, now: float) -> list[Message]:
+        return []
+
+    def _on_leave(self, now: float) -> list[Message]:
+        return []
+
+
+def is_leave(msg: object) -> bool:
+    """True for an announced departure (gossip-rank LEAVE or the paper's A2/A3 LEAVE)."""
+    if isinstance(msg, LeaveMessage):
+        return True
+    return isinstance(msg, DynamicMessage) and msg.type == DynamicType.LEAVE
+
+
+def pose_from_message(msg: PoseMessage) -> tuple[Pose, Reference]:
+    """The pose and reference point a pose message carries; raises on bad values."""
+    ax = msg.tilt_axis
+    pose = Pose(msg.scale, msg.rotation_rad, (ax[0], ax[1], ax[2]), msg.tilt_angle_rad)
+    ref = Reference(float(msg.lat_deg), float(msg.lon_deg), float(msg.alt_m))
+    return pose, ref
+
+
+#: int8 codes of the phases, for hosts that keep the phases of many drones in an array
+PHASE_CODES: dict[Phase, int] = {ph: k for k, ph in enumerate(Phase)}
+_TAKEOFF = PHASE_CODES[Phase.TAKEOFF]
+_FLYING = (PHASE_CODES[Phase.FORMING], PHASE_CODES[Phase.FOLLOWING])
+_HOLDING = PHASE_CODES[Phase.HOLDING]
+
+
+def references_for(
+    phases: NDArray[np.int8],
+    slot_targets_ned: FloatArray,
+    homes_ned: FloatArray,
+    top_z_ned: FloatArray,
+    holds_ned: FloatArray,
+) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
+    """Where the position loop of each drone goes in its phase, vectorised (N drones).
+
+    Parameters
+    ----------
+    phases : (N,) int8
+        :data:`PHASE_CODES` of each drone's phase.
+    slot_targets_ned : (N, 3)
+        Slot targets (NaN: no slot).
+    homes_ned : (N, 3)
+        Take-off points on the ground.
+    top_z_ned : (N,)
+        Down coordinate of the top of the climb.
+    holds_ned : (N, 3)
+        Hold points (NaN: none).
+
+    Returns
+    -------
+    references : (N, 3)
+        TAKEOFF: above home at the top of the climb; FORMING/FOLLOWING: the slot target,
+        or the hold point without a slot; HOLDING: the hold point; other phases: NaN.
+    commanded : (N,) bool
+        Rows with a finite reference (the others get no setpoint: zero velocity).
+    priority_targets : (N, 3)
+        The targets avoidance's priority uses: the slot target while flying to it, NaN
+        while climbing or holding.
+    """
+    ph = np.asarray(phases)
+    n = len(ph)
+    refs = np.full((n, 3), np.nan)
+    takeoff = ph == _TAKEOFF
+    flying = (ph == _FLYING[0]) | (ph == _FLYING[1])
+    holding = ph == _HOLDING
+    if np.any(takeoff):
+        refs[takeoff, :2] = homes_ned[takeoff, :2]
+        refs[takeoff, 2] = top_z_ned[takeoff]
+    if np.any(flying):
+        has = flying & ~np.isnan(slot_targets_ned[:, 0])
+        refs[has] = slot_targets_ned[has]
+        lost = flying & ~has
+        refs[lost] = holds_ned[lost]
+    if np.any(holding):
+        refs[holding] = holds_ned[holding]
+    commanded = np.all(np.isfinite(refs), axis=1)
+    priority = np.where(flying[:, None], slot_targets_ned, np.nan)
+    return refs, commanded, priority
+
+
+class DroneCore:
+    """All decisions of one drone (see the module docstring).
+
+    Parameters
+    ----------
+    mission : Mission
+        Reference point C (the frame's origin) and the posed shape.
+    config : CoreConfig
+    rng : random.Random
+        The only randomness (the protocol agent's).
+    now : float
+        Boot time, s.
+    agent : Agent, optional
+        A protocol agent to use instead of creating one at :meth:`start` (the simulator's
+        ``direct`` allocation).
+    """
+
+    def __init__(
+        self,
+        mission: Mission,
+        config: CoreConfig | None = None,
+        *,
+        rng: random.Random,
+        now: float,
+        agent: Agent | None = None,
+    ) -> None:
+        self.config = config if config is not None else CoreConfig()
+        self.mission = mission
+        self.base_shape: Shape = mission.shape
+        self.shape: Shape = mission.shape
+        self.reference = mission.reference
+        self.centre_ned: FloatArray = np.zeros(3)
+        self.epoch = 0
+        self.pose_message: PoseMessage | None = None
+        self.rng = rng
+        self.boot_s = now
+        self.agent: Agent | None = agent
+        self.phase = Phase.GROUND
+        self.failsafe: Failsafe | None = None
+        self.stop_reason: str | None = None
+        self.neighbours: dict[Hashable, Neighbour] = {}
+        self.heard_any = False
+        self.home_ned: FloatArray | None = None
+        self.position_ned: FloatArray | None = None
+        self.velocity_ned: FloatArray = np.zeros(3)
+        self.position_s = -math.inf  # time of the last accepted fix
+        self.follow: tuple[float, float] | None = None  # (t0 s, rate rad/s)
+        self.follow_base_rad = 0.0  # bearing offset accumulated by earlier following
+        self.hold_point_ned: FloatArray | None = None
+        self.climbed = False
+        self._resume_phase = Phase.FORMING
+        self.isolated_since: float | None = None
+        self.revision = 0  # bumps whenever slot, size, epoch, phase or following change
+        self.rejected = 0  # datagrams refused by the core (decode errors, bad values)
+        self.messages_in = 0
+        self.messages_out = 0
+        self._loop: PositionLoopState | None = None
+        self._fresh = False
+        self._next_state: float | None = None
+        self._next_pose: float | None = None
+        self._next_check: float | None = None
+        self._last_alloc: tuple[int | None, int | None] = (None, None)
+
+    # ------------------------------------------------------------------ read-only views
+
+    @property
+    def slot(self) -> int | None:
+        """This drone's slot, None when unknown."""
+        return self.agent.slot if self.agent is not None else None
+
+    @property
+    def fleet_size(self) -> int | None:
+        """The fleet size this drone believes in, None when unknown."""
+        return self.agent.fleet_size if self.agent is not None else None
+
+    @property
+    def settled(self) -> bool:
+        """True when the protocol agent believes its allocation is final."""
+        return bool(self.agent.settled) if self.agent is not None else False
+
+    @property
+    def next_deadline(self) -> float | None:
+        """When :meth:`tick` must be called next (s), None when nothing is scheduled."""
+        times = [
+            t
+            for t in (
+                self.agent.next_deadline if self.agent is not None else None,
+                self._next_state,
+                self._next_pose,
+                self._next_check,
+            )
+            if t is not None
+        ]
+        return min(times) if times else None
+
+    def bearing_offset_rad(self, now: float) -> float:
+        """The border-following bearing offset φ (rad) at time ``now``."""
+        if self.follow is None:
+            return self.follow_base_rad
+        t0, rate = self.follow
+        return self.follow_base_rad + rate * (now - t0)
+
+    @property
+    def max_down_m(self) -> float | None:
+        """Lowest target allowed (NED down, m): home + min_height, None when unknown."""
+        if self.config.min_height_m is None or self.home_ned is None:
+            return None
+        return float(self.home_ned[2]) - self.config.min_height_m
+
+    @property
+    def takeoff_point_ned(self) -> FloatArray | None:
+        """Where the climb goes: above home by ``takeoff_m`` (m NED)."""
+        if self.home_ned is None:
+            return None
+        p = self.home_ned.copy()
+        p[2] -= self.config.takeoff_m
+        return p
+
+    def target_ned(self, now: float) -> FloatArray | None:
+        """This drone's slot target (3,) m NED, None when it has no slot."""
+        slot, size = self.slot, self.fleet_size
+        if slot is None or not size or not 0 <= slot < size:
+            return None
+        out = slot_targets(
+            self.shape,
+            [slot],
+            [size],
+            offset_rad=self.bearing_offset_rad(now),
+            centre_ned=self.centre_ned,
+            max_down_m=self.max_down_m,
+        )
+        return np.asarray(out[0])
+
+    def reference_ned(self, now: float) -> FloatArray | None:
+        """Where the position loop goes in the current phase (None: send no setpoint).
+
+        The rule is :func:`references_for` (the simulator applies it to all drones).
+        """
+        ref, ok, _ = self._references(now)
+        return ref[0] if ok[0] else None
+
+    def _references(self, now: float) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
+        nan3 = np.full((1, 3), np.nan)
+        t = self.target_ned(now)
+        home = self.home_ned.reshape(1, 3) if self.home_ned is not None else nan3
+        hold = self.hold_point_ned.reshape(1, 3) if self.hold_point_ned is not None else nan3
+        return references_for(
+            np.array([PHASE_CODES[self.phase]], dtype=np.int8),
+            t.reshape(1, 3) if t is not None else nan3,
+            home,
+            home[:, 2] - self.config.takeoff_m,
+            hold,
+        )
+
+    def refresh(self, now: float) -> list[Action]:
+        """The host changed the agent directly (``direct`` allocation): re-check it."""
+        out: list[Action] = []
+        self._check_allocation(now, out)
+        return out
+
+    # ------------------------------------------------------------------ inputs
+
+    def start(self, now: float) -> list[Action]:
+        """Join the fleet (start the protocol agent) and take off."""
+        if self.phase is not Phase.GROUND:
+            return []
+        out: list[Action] = []
+        if self.agent is None:
+            name = self.config.protocol or DEFAULT_PROTOCOL
+            size = self.config.fleet_size if PROTOCOLS[name].needs_fleet_size else None
+            self.agent = create_agent(name, rng=self.rng, fleet_size=size, now=now)
+        self._set_phase(Phase.TAKEOFF, now, out)
+        out.append(Takeoff(self.config.takeoff_m))
+        if self.config.state_period_s is not None:
+            self._next_state = now
+        if self.config.position_timeout_s is not None or self.config.neighbour_timeout_s:
+            self._next_check = now + 0.5
+        self._check_allocation(now, out)
+        return out
+
+    def on_datagram(self, payload: bytes, sender: Hashable, now: float) -> list[Action]:
+        """A datagram received from the group (``sender``: the host's id of the peer)."""
+        try:
+            msg: Message | None = decode(payload)
+        except ProtocolError:
+            msg = None
+        return self.on_message(msg, payload, sender, now)
+
+    def on_message(
+        self, msg: Message | None, payload: bytes, sender: Hashable, now: float
+    ) -> list[Action]:
+        """A decoded datagram (``msg`` None when it did not decode; ``payload`` its bytes)."""
+        out: list[Action] = []
+        if msg is None:
+            self.rejected += 1
+            if self.agent is not None:
+                self._emit(self.agent.receive(payload, now), out)  # counted by the agent
+            return out
+        self.heard_any = True
+        if isinstance(msg, StateMessage):
+            self._on_state(msg, sender, now)
+            return out
+        nb = self.neighbours.get(sender)
+        if nb is not None:
+            nb.heard_s = now
+            if is_leave(msg):
+                nb.departed = True
+        elif is_leave(msg):
+            nan3 = np.full(3, np.nan)
+            self.neighbours[sender] = Neighbour(nan3, np.zeros(3), None, None, now, True)
+        if isinstance(msg, PoseMessage):
+            self._adopt_pose(msg, now, out)
+            return out
+        if isinstance(msg, ALLOCATION_KINDS) and self.agent is not None:
+            self.messages_in += 1
+            self._emit(self.agent.receive(msg, now), out)
+            self._check_allocation(now, out)
+        return out
+
+    def on_vehicle(self, state: VehicleState, now: float) -> list[Action]:
+        """A vehicle report: validate the fix, then advance take-off."""
+        out: list[Action] = []
+        if state.fresh_fix or self.position_ned is None:
+            p = np.asarray(state.position_ned, dtype=np.float64).reshape(1, 3)
+            prev = (
+                self.position_ned.reshape(1, 3)
+                if self.position_ned is not None
+                else np.full((1, 3), np.nan)
+            )
+            ok = bool(
+                fix_plausible(
+                    p,
+                    prev,
+                    np.array([now - self.position_s]),
+                    max_speed_ms=self.config.max_speed_ms,
+                )[0]
+            )
+            if not ok:
+                self._enter_failsafe(Failsafe.POSITION_IMPLAUSIBLE, now, out, position=p[0])
+                return out
+            self.position_ned = p[0].copy()
+            v = np.asarray(state.velocity_ned, dtype=np.float64).reshape(3)
+            self.velocity_ned = np.where(np.isfinite(v), v, 0.0)
+            self.position_s = now
+            self._fresh = True
+            if self.home_ned is None:
+                self.home_ned = self.position_ned.copy()
+            if self.failsafe in (Failsafe.POSITION_STALE, Failsafe.POSITION_IMPLAUSIBLE):
+                self._leave_failsafe(now, out)
+        if self.phase is Phase.TAKEOFF and not self.climbed and self.position_ned is not None:
+            top = self.takeoff_point_ned
+            if top is not None and self.position_ned[2] <= top[2] + self.config.reached_m:
+                self.climbed = True
+                out.append(Log("climbed", {"height_m": float(-self.position_ned[2])}))
+                self._check_allocation(now, out)
+        return out
+
+    def on_command(self, cmd: OperatorCommand, now: float) -> list[Action]:
+        """An operator command (already authenticated by the host)."""
+        out: list[Action] = []
+        if cmd.kind == CommandKind.POSE and cmd.pose is not None:
+            self._adopt_pose(cmd.pose, now, out)
+        elif cmd.kind == CommandKind.FOLLOW:
+            rate = float(cmd.rate_rad_s)
+            if not math.isfinite(rate):
+                self.rejected += 1
+                return out
+            self.follow_base_rad = self.bearing_offset_rad(now)
+            self.follow = (now, rate) if rate != 0.0 else None
+            self.revision += 1
+            if self.phase in (Phase.FORMING, Phase.FOLLOWING):
+                self._set_phase(Phase.FOLLOWING if rate else Phase.FORMING, now, out)
+            out.append(Log("follow", {"rate_rad_s": rate}))
+        elif cmd.kind == CommandKind.HOLD:
+            if self.phase.flies_setpoints:
+                self.hold_point_ned = self._here()
+                self._set_phase(Phase.HOLDING, now, out)
+        elif cmd.kind == CommandKind.RESUME:
+            if self.phase is Phase.HOLDING and self.failsafe is None:
+                self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
+        elif cmd.kind == CommandKind.LAND:
+            out += self.leave(now)
+            self._set_phase(Phase.LANDING, now, out)
+            out.append(Land("operator"))
+        elif cmd.kind == CommandKind.RETURN:
+            out += self.leave(now)
+            self._set_phase(Phase.RETURNING, now, out)
+            out.append(ReturnHome("operator"))
+        else:
+            self.rejected += 1
+        return out
+
+    def tick(self, now: float) -> list[Action]:
+        """Timers: protocol, state broadcast, pose rebroadcast, failsafe checks."""
+        out: list[Action] = []
+        if self.agent is not None:
+            dl = self.agent.next_deadline
+            if dl is not None and dl <= now:
+                self._emit(self.agent.tick(now), out)
+                self._check_allocation(now, out)
+        if self._next_state is not None and now >= self._next_state:
+            period = self.config.state_period_s or 0.1
+            self._next_state = max(self._next_state + period, now - period)
+            if self.position_ned is not None and self.phase is not Phase.LEFT:
+                out.append(Broadcast(encode(self.state_message())))
+        if self._next_pose is not None and now >= self._next_pose:
+            self._next_pose = now + (self.config.pose_rebroadcast_s or 2.0)
+            if self.pose_message is not None:
+                out.append(Broadcast(encode(self.pose_message)))
+        if self._next_check is not None and now >= self._next_check:
+            self._next_check = now + 0.1
+            self._check_failsafes(now, out)
+        return out
+
+    def leave(self, now: float) -> list[Action]:
+        """Announce the departure (the protocol's LEAVE); no more setpoints after it."""
+        out: list[Action] = []
+        if self.agent is not None and not self.agent.left:
+            self._emit(self.agent.leave(now), out)
+            out.append(Log("leave", {}))
+        if self.phase not in (Phase.LANDING, Phase.RETURNING):
+            self._set_phase(Phase.LEFT, now, out)
+        self._next_state = None
+        self._next_pose = None
+        self._next_check = None
+        return out
+
+    # ------------------------------------------------------------------ control (N = 1)
+
+    def live_neighbours(self, now: float) -> list[Neighbour]:
+        """Neighbours heard within the timeout that did not announce a departure."""
+        timeout = self.config.neighbour_timeout_s
+        horizon = now - timeout if timeout is not None else -math.inf
+        return [
+            n
+            for n in self.neighbours.values()
+            if not n.departed and n.heard_s >= horizon and math.isfinite(float(n.position_ned[0]))
+        ]
+
+    def control(self, now: float, dt: float) -> list[Action]:
+        """One formation step for this drone on its own neighbour table -> [Setpoint] or []."""
+        refs, ok, priority = self._references(now)
+        if not ok[0] or self.position_ned is None or not self.phase.flies_setpoints:
+            self._loop = None
+            return []
+        ref = refs[0]
+        live = self.live_neighbours(now)
+        pos = np.empty((1 + len(live), 3))
+        vel = np.empty((1 + len(live), 3))
+        tgt = np.full((1 + len(live), 3), np.nan)
+        pos[0], vel[0] = self.position_ned, self.velocity_ned
+        tgt[0] = priority[0]
+        if live:
+            pos[1:] = np.array([n.position_ned for n in live])
+            vel[1:] = np.array([n.velocity_ned for n in live])
+            tgt[1:] = self.neighbour_targets(live, now)
+        if self._loop is None:
+            self._loop = PositionLoopState.start((pos[:1] - self.centre_ned).reshape(1, 3))
+        cmd, self._loop = formation_step(
+            self._loop,
+            pos,
+            vel,
+            ref.reshape(1, 3),
+            tgt,
+            dt,
+            self.config.controller,
+            centre_ned=self.centre_ned.reshape(1, 3),
+            fresh=np.array([self._fresh]),
+            obstacles=self.config.obstacles,
+        )
+        self._fresh = False
+        return [Setpoint(cmd.velocity_ned[0].copy(), float(cmd.yaw_rad[0]))]
+
+    def neighbour_targets(self, neighbours: list[Neighbour], now: float) -> FloatArray:
+        """Slot targets (M, 3) of neighbours from their broadcast slot and fleet size.
+
+        Computed with this drone's mission epoch, without border following (a neighbour's
+        following offset is not broadcast); a neighbour that broadcast no slot gets NaN.
+        """
+        slots = np.array([n.slot if n.slot is not None else -1 for n in neighbours])
+        sizes = np.array([n.fleet_size if n.fleet_size is not None else -1 for n in neighbours])
+        return slot_targets(
+            self.shape,
+            slots,
+            sizes,
+            centre_ned=self.centre_ned,
+            max_down_m=self.max_down_m,
+        )
+
+    def state_message(self) -> StateMessage:
+        """This drone's state broadcast (position and velocity NED, slot, fleet size)."""
+        assert self.position_ned is not None
+        p, v = self.position_ned, self.velocity_ned
+        return StateMessage(
+            position_ned=(float(p[0]), float(p[1]), float(p[2])),
+            velocity_ned=(float(v[0]), float(v[1]), float(v[2])),
+            slot=self.slot,
+            fleet_size=self.fleet_size,
+        )
+
+    # ------------------------------------------------------------------ internals
+
+    def _emit(self, messages: list[Message], out: list[Action]) -> None:
+        for m in messages:
+            out.append(Broadcast(encode(m)))
+            self.messages_out += 1
+
+    def _here(self) -> FloatArray | None:
+        return None if self.position_ned is None else self.position_ned.copy()
+
+    def _set_phase(self, phase: Phase, now: float, out: list[Action]) -> None:
+        if phase is self.phase:
+            return
+        out.append(Log("phase", {"from": self.phase.value, "to": phase.value, "t_s": now}))
+        self.phase = phase
+        self.revision += 1
+
+    def _check_allocation(self, now: float, out: list[Action]) -> None:
+        alloc = (self.slot, self.fleet_size)
+        if alloc != self._last_alloc:
+            self._last_alloc = alloc
+            self.revision += 1
+            out.append(Log("slot", {"slot": alloc[0], "fleet_size": alloc[1]}))
+        if self.phase is Phase.TAKEOFF and self.climbed and self.target_ned(now) is not None:
+            self.hold_point_ned = self._here()
+            self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
+
+    def _on_state(self, msg: StateMessage, sender: Hashable, now: float) -> None:
+        pos = np.asarray(msg.position_ned, dtype=np.float64)
+        vel = np.asarray(msg.velocity_ned, dtype=np.float64)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            self.rejected += 1
+            return
+        nb = self.neighbours.get(sender)
+        if nb is None:
+            self.neighbours[sender] = Neighbour(pos, vel, msg.slot, msg.fleet_size, now)
+        else:
+            nb.position_ned, nb.velocity_ned = pos, vel
+            nb.slot, nb.fleet_size, nb.heard_s = msg.slot, msg.fleet_size, now
+            nb.departed = False
+        if len(self.neighbours) > 4096:  # a flood of senders: forget the stalest
+            stale = min(self.neighbours, key=lambda k: self.neighbours[k].heard_s)
+            del self.neighbours[stale]
+
+    def _adopt_pose(self, msg: PoseMessage, now: float, out: list[Action]) -> None:
+        if msg.epoch <= self.epoch:
+            return
+        try:
+            pose, ref = pose_from_message(msg)
+            centre = np.asarray(
+                geodetic_to_ned(ref.lat_deg, ref.lon_deg, ref.alt_m, self.reference),
+                dtype=np.float64,
+            ).reshape(3)
+            if not np.all(np.isfinite(centre)) or float(np.linalg.norm(centre)) > 50_000.0:
+                raise ValueError("reference point too far")
+        except (EncircleError, ValueError, TypeError):
+            self.rejected += 1
+            out.append(Log("pose_rejected", {"epoch": int(msg.epoch)}))
+            return
+        self.shape = self.base_shape.with_pose(pose)
+        self.centre_ned = centre
+        self.epoch = int(msg.epoch)
+        self.pose_message = msg
+        self._loop = None  # C may have moved: restart the smoothers
+        self.revision += 1
+        if self.config.pose_rebroadcast_s is not None:
+            self._next_pose = now + self.config.pose_rebroadcast_s
+        out.append(
+            Log(
+                "pose",
+                {
+                    "epoch": self.epoch,
+                    "scale": pose.scale,
+                    "rotation_rad": pose.rotation_rad,
+                    "reference": [ref.lat_deg, ref.lon_deg, ref.alt_m],
+                },
+            )
+        )
+
+    def _enter_failsafe(
+        self, why: Failsafe, now: float, out: list[Action], **fields: object
+    ) -> None:
+        if self.failsafe is why:
+            return
+        first = self.failsafe is None
+        self.failsafe = why
+        self.revision += 1
+        out.append(Log("failsafe", {"reason": why.value, **_jsonish(fields)}))
+        if first and self.phase.flies_setpoints:
+            self._resume_phase = self.phase
+            self._set_phase(Phase.FAILSAFE, now, out)
+            out.append(Hold(why.value))
+
+    def _leave_failsafe(self, now: float, out: list[Action]) -> None:
+        why = self.failsafe
+        self.failsafe = None
+        self.revision += 1
+        out.append(Log("failsafe_cleared", {"reason": why.value if why else None}))
+        if self.phase is Phase.FAILSAFE:
+            self.hold_point_ned = self._here()
+            self._set_phase(self._resume_phase, now, out)
+
+    def _check_failsafes(self, now: float, out: list[Action]) -> None:
+        cfg = self.config
+        if (
+            cfg.position_timeout_s is not None
+            and self.phase.flies_setpoints
+            and now - self.position_s > cfg.position_timeout_s
+        ):
+            self._enter_failsafe(
+                Failsafe.POSITION_STALE, now, out, age_s=round(now - self.position_s, 3)
+            )
+        if cfg.neighbour_timeout_s is None or self.phase not in (
+            Phase.FORMING,
+            Phase.FOLLOWING,
+            Phase.HOLDING,
+        ):
+            return
+        expected = [n for n in self.neighbours.values() if not n.departed]
+        if self.heard_any and expected and not self.live_neighbours(now):
+            if self.isolated_since is None:
+                self.isolated_since = now
+                self.hold_point_ned = self._here()
+                self._set_phase(Phase.HOLDING, now, out)
+                out.append(Log("isolated_hold", {"neighbours_lost": len(expected)}))
+            elif now - self.isolated_since > cfg.isolation_hold_s:
+                self.stop_reason = Failsafe.ISOLATED.value
+                out += self.leave(now)
+                exit_action: Action = Land(Failsafe.ISOLATED.value)
+                if cfg.on_exit == "rtl":
+                    exit_action = ReturnHome(Failsafe.ISOLATED.value)
+                self._set_phase(
+                    Phase.LANDING if cfg.on_exit == "land" else Phase.RETURNING, now, out
+                )
+                out.append(exit_action)
+        elif self.isolated_since is not None:
+            out.append(Log("neighbours_back", {"after_s": now - self.isolated_since}))
+            self.isolated_since = None
+            if self.phase is Phase.HOLDING:
+                self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
+
+
+def _jsonish(fields: dict[str, object]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in fields.items():
+        out[k] = v.tolist() if isinstance(v, np.ndarray) else v
+    return out

@@ -1,0 +1,57 @@
+"""Telemetry checks, vectorised over drones: is a position fix fit to steer on?
+
+Both hosts call :func:`fix_plausible`: the simulator for all N drones each step, a drone
+core (N = 1) on every vehicle report.  A fix is refused when it is not finite, lies
+farther than ``max_range_m`` from the reference point, or jumped farther from the previous
+accepted fix than the vehicle could have flown (``max_speed_ms`` · elapsed + ``slack_m``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: Farther than this from C (m) a fix is refused outright (the Earth's radius order:
+#: a latitude of 214° decodes to a point thousands of km away).
+MAX_RANGE_M = 50_000.0
+
+
+def fix_plausible(
+    position_ned: NDArray[np.float64],
+    previous_ned: NDArray[np.float64],
+    elapsed_s: NDArray[np.float64],
+    *,
+    max_speed_ms: float,
+    slack_m: float = 2.0,
+    max_range_m: float = MAX_RANGE_M,
+) -> BoolArray:
+    """Which fixes (N,) are plausible.
+
+    Parameters
+    ----------
+    position_ned : (N, 3) array
+        New fixes, m NED relative to C.
+    previous_ned : (N, 3) array
+        The last accepted fixes (NaN rows: none yet, only finiteness and range count).
+    elapsed_s : (N,) array
+        Time since the previous accepted fix, s.
+    max_speed_ms : float
+        The vehicle's top speed (m/s); a jump beyond ``max_speed_ms · elapsed + slack_m``
+        is refused.
+    """
+    p = np.asarray(position_ned, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(previous_ned, dtype=np.float64).reshape(-1, 3)
+    dt = np.asarray(elapsed_s, dtype=np.float64).reshape(-1)
+    finite = np.all(np.isfinite(p), axis=1)
+    safe = np.where(finite[:, None], p, 0.0)
+    in_range = np.einsum("ij,ij->i", safe, safe) <= max_range_m**2
+    known = np.all(np.isfinite(q), axis=1)
+    jump = np.linalg.norm(
+        np.where(known[:, None], safe - np.where(known[:, None], q, 0.0), 0.0), axis=1
+    )
+    reach = max_speed_ms * np.maximum(np.where(np.isfinite(dt), dt, np.inf), 0.0) + slack_m
+    out: BoolArray = finite & in_range & (~known | (jump <= reach))
+    return out

@@ -1,0 +1,90 @@
+"""The simulator's one protocol event loop: deliveries and deadlines, in time order.
+
+Hosts (the flight world, the allocation simulator) own the nodes; this loop owns the
+deadline heap and the order of events.  Between two instants it delivers every datagram due
+on the seeded medium and fires every node's deadline at its exact time, in time order
+(deliveries first at equal times).  A node is never called merely because time passed.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable, Hashable
+
+from encircle.sim.network import BroadcastMedium, Delivery
+
+
+class ProtocolLoop:
+    """Deadline heap + the medium's delivery queue, drained in time order.
+
+    Parameters
+    ----------
+    medium : BroadcastMedium
+    respin_s : float
+        A node whose deadline, after it was fired, is still not in the future is fired
+        again ``respin_s`` later (never spin at one instant).
+    """
+
+    def __init__(self, medium: BroadcastMedium, *, respin_s: float) -> None:
+        self.medium = medium
+        self.respin_s = respin_s
+        self._heap: list[tuple[float, int, Hashable]] = []
+        self._scheduled: dict[Hashable, float] = {}
+        self._seq = 0
+
+    def schedule(self, node: Hashable, deadline: float | None) -> None:
+        """(Re)schedule ``node``'s next deadline (None: nothing scheduled)."""
+        if deadline is None:
+            self._scheduled.pop(node, None)
+            return
+        deadline = float(deadline)
+        if self._scheduled.get(node) == deadline:
+            return
+        self._scheduled[node] = deadline
+        self._seq += 1
+        heapq.heappush(self._heap, (deadline, self._seq, node))
+
+    def forget(self, node: Hashable) -> None:
+        """Drop ``node``'s deadline (it left the world)."""
+        self._scheduled.pop(node, None)
+
+    def _next_deadline(self) -> float | None:
+        heap = self._heap
+        while heap:
+            t, _, node = heap[0]
+            if self._scheduled.get(node) != t:
+                heapq.heappop(heap)
+                continue
+            return t
+        return None
+
+    def run_until(
+        self,
+        t_end: float,
+        deliver: Callable[[list[Delivery], float], None],
+        fire: Callable[[Hashable, float], float | None],
+    ) -> None:
+        """Process every event due at or before ``t_end`` (s).
+
+        ``deliver(deliveries, now)`` receives all deliveries due at ``now``;
+        ``fire(node, now)`` runs a node's deadline and returns its next deadline.
+        """
+        medium = self.medium
+        guard = 0
+        while True:
+            guard += 1
+            if guard > 50_000_000:  # pragma: no cover - a protocol bug, not a user error
+                raise RuntimeError("protocol does not settle")
+            t_net = medium.next_time
+            t_dl = self._next_deadline()
+            if t_net is not None and t_net <= t_end and (t_dl is None or t_net <= t_dl):
+                deliver(medium.pop_due(t_net), t_net)
+                continue
+            if t_dl is None or t_dl > t_end:
+                return
+            _, _, node = heapq.heappop(self._heap)
+            self._scheduled.pop(node, None)
+            nd = fire(node, t_dl)
+            if nd is not None and nd <= t_dl:
+                nd = t_dl + self.respin_s
+            self.schedule(node, nd)
