@@ -11,6 +11,7 @@ import json
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from encircle.geo import Reference
@@ -90,7 +91,7 @@ def test_all_neighbours_lost_hold_then_land(tmp_path: Path) -> None:
         stop.set()
         thread.join(timeout=5)
         sim.close()
-    assert code == 0
+    assert code == 1  # a failsafe ended the flight: non-zero
     assert agent.stop_reason == "all_neighbours_lost"
     events = _events(tmp_path)
     assert events.index("airborne") < events.index("isolated_hold") < events.index("leave")
@@ -138,8 +139,18 @@ def test_pose_message_highest_epoch_wins(tmp_path: Path) -> None:
 
     agent, sim, _ = _setup(tmp_path)
     sim.close()
-    before = agent._target_for(0, 4)
-    assert before is not None and abs(before[0] - 6.0) < 1e-9
+    core = agent.core
+    core.home_ned = np.array([0.0, 0.0, 20.0])  # far below the shape: no height clamp
+
+    def target_x() -> float:
+        from encircle.drone import DirectAgent
+
+        core.agent = DirectAgent(0, 4)
+        t = core.target_ned(0.0)
+        assert t is not None
+        return float(t[0])
+
+    assert abs(target_x() - 6.0) < 1e-9
 
     def pose(epoch: int, scale: float, lat: float = 47.3977) -> bytes:
         msg = PoseMessage(epoch, scale, 0.0, (1.0, 0.0, 0.0), 0.0, lat, 8.5456, 500.0)
@@ -148,11 +159,12 @@ def test_pose_message_highest_epoch_wins(tmp_path: Path) -> None:
     def deliver(payload: bytes) -> None:
         agent._on_datagram(Opened(b"N" * 8, payload, 0.0, 1), 0.0)
 
-    deliver(pose(2, 12.0))  # the absolute pose: 12 m per signature unit
-    after = agent._target_for(0, 4)
-    assert agent.pose_epoch == 2 and after is not None and abs(after[0] - 12.0) < 1e-9
-    deliver(pose(1, 5.0))  # older epoch: ignored
-    assert agent.pose_epoch == 2 and agent.mission.shape.pose.scale == 12.0
-    deliver(pose(3, 1.0, lat=95.0))  # invalid reference: ignored and counted
-    assert agent.pose_epoch == 2 and agent.decode_errors == 1
-    agent.log.close()
+    try:
+        deliver(pose(2, 12.0))  # the absolute pose: 12 m per signature unit
+        assert core.epoch == 2 and abs(target_x() - 12.0) < 1e-9
+        deliver(pose(1, 5.0))  # older epoch: ignored
+        assert core.epoch == 2 and core.shape.pose.scale == 12.0
+        deliver(pose(3, 1.0, lat=95.0))  # invalid reference: ignored and counted
+        assert core.epoch == 2 and core.rejected == 1
+    finally:
+        agent.log.close()

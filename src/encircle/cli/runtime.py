@@ -167,6 +167,26 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
 @click.option("--control-hz", default=10.0, show_default=True, help="setpoint rate (Hz)")
 @click.option("--state-hz", default=10.0, show_default=True, help="state broadcast rate (Hz)")
 @click.option("--seed", type=int, default=None, help="seed of the protocol agent")
+@click.option(
+    "--follow-at-s",
+    type=click.FloatRange(0.0, 86400.0),
+    default=None,
+    help="start border following this many seconds after take-off (s)",
+)
+@click.option(
+    "--follow-rate-deg-s",
+    type=click.FloatRange(-90.0, 90.0),
+    default=0.0,
+    show_default=True,
+    help="border-following rate (deg/s of bearing)",
+)
+@click.option(
+    "--obstacle",
+    "obstacles",
+    multiple=True,
+    metavar="N,E,D,R",
+    help="a static obstacle: centre NED (m, relative to C) and radius (m); repeatable",
+)
 def agent_cmd(
     mission: str,
     mavlink_url: str,
@@ -185,6 +205,9 @@ def agent_cmd(
     control_hz: float,
     state_hz: float,
     seed: int | None,
+    follow_at_s: float | None,
+    follow_rate_deg_s: float,
+    obstacles: tuple[str, ...],
 ) -> None:
     """Fly one drone: join the fleet over signed multicast and drive the autopilot.
 
@@ -220,6 +243,9 @@ def agent_cmd(
         status_path=status_file,
         log_path=log_path,
         seed=seed,
+        follow_at_s=follow_at_s,
+        follow_rate_deg_s=follow_rate_deg_s,
+        obstacles=tuple(_obstacle(o) for o in obstacles),
     )
     code = run_agent(cfg)
     if code:
@@ -461,3 +487,18 @@ def register(main: click.Group, reproduce: click.Group) -> None:
 
 
 __all__ = ["register"]
+
+
+def _obstacle(text: str) -> tuple[float, float, float, float]:
+    """Parse ``N,E,D,R`` (m) into a finite obstacle with a positive radius."""
+    import math
+
+    try:
+        parts = [float(x) for x in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) != 4 or not all(math.isfinite(x) and abs(x) < 1e5 for x in parts):
+        raise click.BadParameter(f"{text!r}: expected N,E,D,R (four finite numbers, m)")
+    if parts[3] <= 0:
+        raise click.BadParameter(f"{text!r}: the radius must be > 0")
+    return parts[0], parts[1], parts[2], parts[3]

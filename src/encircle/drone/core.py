@@ -91,6 +91,8 @@ class CoreConfig:
     position_timeout_s: float | None = 1.0
     max_speed_ms: float = 25.0
     on_exit: str = "land"
+    link_hold_s: float = 5.0
+    failsafe_land_s: float = 30.0
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     obstacles: Obstacles = field(default_factory=Obstacles.none)
 
@@ -308,6 +310,8 @@ class DroneCore:
         self.climbed = False
         self._resume_phase = Phase.FORMING
         self.isolated_since: float | None = None
+        self.failsafe_since: float | None = None
+        self.link_lost_since: float | None = None
         self.revision = 0  # bumps whenever slot, size, epoch, phase or following change
         self.rejected = 0  # datagrams refused by the core (decode errors, bad values)
         self.messages_in = 0
@@ -548,6 +552,35 @@ class DroneCore:
             self.rejected += 1
         return out
 
+    def on_link(self, alive: bool, now: float) -> list[Action]:
+        """The host's view of the autopilot link (MAVLink messages arriving or not)."""
+        out: list[Action] = []
+        if not alive and self.link_lost_since is None:
+            self.link_lost_since = now
+            out.append(Log("autopilot_link_lost", {}))
+        elif alive and self.link_lost_since is not None:
+            out.append(Log("autopilot_link_restored", {"after_s": now - self.link_lost_since}))
+            self.link_lost_since = None
+        elif (
+            not alive
+            and self.link_lost_since is not None
+            and now - self.link_lost_since > self.config.link_hold_s
+            and self.stop_reason is None
+        ):
+            self._stop(Failsafe.LINK_LOST.value, now, out)
+        return out
+
+    def _stop(self, reason: str, now: float, out: list[Action]) -> None:
+        """End the flight: announce the departure, then land or return (``on_exit``)."""
+        self.stop_reason = reason
+        out += self.leave(now)
+        if self.config.on_exit == "rtl":
+            self._set_phase(Phase.RETURNING, now, out)
+            out.append(ReturnHome(reason))
+        else:
+            self._set_phase(Phase.LANDING, now, out)
+            out.append(Land(reason))
+
     def tick(self, now: float) -> list[Action]:
         """Timers: protocol, state broadcast, pose rebroadcast, failsafe checks."""
         out: list[Action] = []
@@ -745,6 +778,7 @@ class DroneCore:
         self.revision += 1
         out.append(Log("failsafe", {"reason": why.value, **_jsonish(fields)}))
         if first and self.phase.flies_setpoints:
+            self.failsafe_since = now
             self._resume_phase = self.phase
             self._set_phase(Phase.FAILSAFE, now, out)
             out.append(Hold(why.value))
@@ -752,6 +786,7 @@ class DroneCore:
     def _leave_failsafe(self, now: float, out: list[Action]) -> None:
         why = self.failsafe
         self.failsafe = None
+        self.failsafe_since = None
         self.revision += 1
         out.append(Log("failsafe_cleared", {"reason": why.value if why else None}))
         if self.phase is Phase.FAILSAFE:
@@ -760,6 +795,15 @@ class DroneCore:
 
     def _check_failsafes(self, now: float, out: list[Action]) -> None:
         cfg = self.config
+        if (
+            self.phase is Phase.FAILSAFE
+            and self.failsafe_since is not None
+            and now - self.failsafe_since > cfg.failsafe_land_s
+            and self.stop_reason is None
+        ):
+            reason = self.failsafe.value if self.failsafe is not None else "failsafe"
+            self._stop(reason, now, out)
+            return
         if (
             cfg.position_timeout_s is not None
             and self.phase.flies_setpoints

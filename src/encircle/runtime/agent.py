@@ -43,7 +43,8 @@ import os
 import random
 import signal
 import time
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,20 +52,27 @@ import numpy as np
 from numpy.typing import NDArray
 
 from encircle._io import atomic_write_text, jsonable
-from encircle.control import (
-    ControllerConfig,
-    PositionLoopState,
-    position_step,
-    repulsion_from_neighbours,
+from encircle.control import ControllerConfig, Obstacles
+from encircle.drone import (
+    Action,
+    Broadcast,
+    CommandKind,
+    CoreConfig,
+    DroneCore,
+    Hold,
+    Land,
+    Log,
+    OperatorCommand,
+    Phase,
+    ReturnHome,
+    Setpoint,
+    Takeoff,
 )
 from encircle.errors import EncircleError
-from encircle.geo import Reference, geodetic_to_ned
 from encircle.mission import Mission, load_mission
-from encircle.runtime import proto
 from encircle.runtime.logs import JsonLinesLog
 from encircle.runtime.security import Authenticator, Opened
 from encircle.runtime.transport import MulticastConfig, MulticastTransport
-from encircle.shapes import Pose
 from encircle.vehicle.mavlink import Autopilot, MavlinkConfig, MavlinkError, MavlinkVehicle
 
 FloatArray = NDArray[np.float64]
@@ -105,6 +113,10 @@ class AgentConfig:
     pose_rebroadcast_s: float = 2.0
     log_path: str | None = None
     seed: int | None = None
+    position_timeout_s: float = 1.0
+    follow_at_s: float | None = None
+    follow_rate_deg_s: float = 0.0
+    obstacles: tuple[tuple[float, float, float, float], ...] = ()
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 
     def __post_init__(self) -> None:
@@ -114,20 +126,35 @@ class AgentConfig:
             raise EncircleError("control_hz must be >= 2 and state_hz >= 1")
 
 
-@dataclass
-class Neighbour:
-    """What this drone knows of one peer (keyed by the peer's per-boot nonce)."""
-
-    position_ned: tuple[float, float, float]  # m, NED relative to C
-    velocity_ned: tuple[float, float, float]  # m/s
-    slot: int | None
-    fleet_size: int | None
-    heard_s: float
-    departed: bool = False
+def core_config_for(config: AgentConfig) -> CoreConfig:
+    """The drone core's settings for an agent's settings."""
+    obstacles = Obstacles.none()
+    if config.obstacles:
+        arr = np.asarray(config.obstacles, dtype=np.float64).reshape(-1, 4)
+        obstacles = Obstacles(arr[:, :3].copy(), arr[:, 3].copy())
+    return CoreConfig(
+        protocol=config.protocol,
+        takeoff_m=config.takeoff_m,
+        min_height_m=config.min_height_m,
+        state_period_s=1.0 / config.state_hz,
+        pose_rebroadcast_s=config.pose_rebroadcast_s,
+        neighbour_timeout_s=config.neighbour_timeout_s,
+        isolation_hold_s=config.isolation_hold_s,
+        position_timeout_s=config.position_timeout_s,
+        link_hold_s=config.link_hold_s,
+        on_exit=config.on_exit,
+        controller=config.controller,
+        obstacles=obstacles,
+    )
 
 
 class DroneAgent:
-    """The host of one drone: wires transport, protocol agent, controller and vehicle."""
+    """The runtime host of one drone core: multicast, MAVLink, clocks and signals.
+
+    Every decision is the core's (:class:`encircle.drone.DroneCore`); this class only
+    carries its inputs in (datagrams, vehicle telemetry, time) and executes its actions
+    (broadcast, setpoint, hold, land, return, log).
+    """
 
     def __init__(self, config: AgentConfig, mission: Mission | None = None) -> None:
         self.config = config
@@ -135,167 +162,80 @@ class DroneAgent:
         self.log = JsonLinesLog(config.log_path)
         self.auth = Authenticator(config.key)
         self.transport = MulticastTransport(config.group, self.auth, self._on_datagram)
-        self.vehicle = MavlinkVehicle(config.mavlink)
+        self.vehicle = MavlinkVehicle(
+            replace(config.mavlink, reference=self.mission.reference)
+            if config.mavlink.reference is None
+            else config.mavlink
+        )
         seed = config.seed if config.seed is not None else int.from_bytes(os.urandom(8), "big")
-        self.rng = random.Random(seed)
-        self.protocol: Any = None
-        self.neighbours: dict[bytes, Neighbour] = {}
-        self.heard_any = False
-        self.phase = "starting"
+        self.core = DroneCore(
+            self.mission,
+            core_config_for(config),
+            rng=random.Random(seed),
+            now=time.monotonic(),
+        )
+        self.phase = "starting"  # the host's own start-up stages, then the core's phase
         self.stop_reason: str | None = None
         self.stop_event: asyncio.Event | None = None
-        self.position_ned: FloatArray | None = None
-        self.velocity_ned = np.zeros(3)
-        self.target_ned: FloatArray | None = None
-        self.pos_state: PositionLoopState | None = None
         self.state_broadcasts = 0
         self.first_state_s: float | None = None
         self.last_state_s: float | None = None
-        self.protocol_messages_in = 0
-        self.protocol_messages_out = 0
-        self.decode_errors = 0
-        self.home_alt_m: float | None = None
-        self._targets: dict[tuple[int, int, bool], FloatArray] = {}
-        self._last_pos_time = -math.inf
         self._t0 = time.monotonic()
         self._cpu0 = time.process_time()
         self.exit_code = 0
-        self._fresh = True  # a new GPS fix since the last control step
-        self.isolated_since: float | None = None
-        self.pose_epoch = 0
-        self.pose_message: Any = None
-        self.link_lost_since: float | None = None
+        self._flying = False  # the autopilot flies our setpoints (after take-off)
+        self._follow_due: float | None = None
 
-    # -- internals -------------------------------------------------------------------
+    # -- the core's actions ------------------------------------------------------------
     def _now(self) -> float:
         return asyncio.get_running_loop().time()
 
-    def _broadcast(self, messages: list[Any]) -> None:
-        for msg in messages:
-            try:
-                self.transport.send(proto.encode(msg))
-                self.protocol_messages_out += 1
-            except (EncircleError, ValueError) as exc:
-                self.log.event("send_error", error=str(exc))
+    def execute(self, actions: Sequence[Action]) -> None:
+        """Carry out the core's actions with this process's I/O."""
+        for a in actions:
+            if isinstance(a, Broadcast):
+                try:
+                    self.transport.send(a.payload)
+                except (EncircleError, ValueError, OSError) as exc:
+                    self.log.event("send_error", error=str(exc))
+                    continue
+                if a.payload[2:3] == b"\x10":  # Kind.STATE
+                    now = self._now()
+                    self.state_broadcasts += 1
+                    if self.first_state_s is None:
+                        self.first_state_s = now
+                    self.last_state_s = now
+            elif isinstance(a, Setpoint):
+                if self._flying:
+                    self.vehicle.send_velocity(a.velocity_ned, a.yaw_rad)
+            elif isinstance(a, Hold):
+                if self._flying:
+                    self.vehicle.hold()
+            elif isinstance(a, (Land, ReturnHome)):
+                self.stop_reason = self.stop_reason or a.reason or "stop"
+                if self.core.stop_reason is not None and self.exit_code == 0:
+                    self.exit_code = 1  # a failsafe ended the flight
+                if self.stop_event is not None:
+                    self.stop_event.set()
+            elif isinstance(a, Log):
+                self.log.event(a.event, **dict(a.fields))
 
     def _on_datagram(self, opened: Opened, now: float) -> None:
-        try:
-            msg = proto.decode(opened.payload)
-        except EncircleError:
-            self.decode_errors += 1
-            if self.protocol is not None:
-                self.protocol.receive(opened.payload, now)  # counted by the agent
-            return
-        self.heard_any = True
-        nb = self.neighbours.get(opened.nonce)
-        if isinstance(msg, proto.StateMessage):
-            pos, vel = msg.position_ned, msg.velocity_ned
-            if not all(math.isfinite(x) for x in (*pos, *vel)):
-                self.decode_errors += 1
-                return
-            if nb is None:
-                self.neighbours[opened.nonce] = Neighbour(pos, vel, msg.slot, msg.fleet_size, now)
-            else:
-                nb.position_ned, nb.velocity_ned = pos, vel
-                nb.slot, nb.fleet_size, nb.heard_s = msg.slot, msg.fleet_size, now
-                nb.departed = False
-            return
-        if nb is not None:
-            nb.heard_s = now
-            if proto.is_leave(msg):
-                nb.departed = True
-        elif proto.is_leave(msg):
-            nan = math.nan
-            self.neighbours[opened.nonce] = Neighbour(
-                (nan, nan, nan), (0.0, 0.0, 0.0), None, None, now, departed=True
-            )
-        if isinstance(msg, proto.PoseMessage):
-            self.apply_pose(msg)
-            return
-        if self.protocol is None:
-            return
-        self.protocol_messages_in += 1
-        self._broadcast(self.protocol.receive(msg, now))
+        self.execute(self.core.on_datagram(opened.payload, opened.nonce, now))
 
     def apply_pose(self, msg: Any) -> bool:
-        """Adopt a new mission pose/reference if its epoch is higher; returns True if so.
+        """Adopt a pose message as the operator's command; True if its epoch was newer."""
+        before = self.core.epoch
+        self.execute(self.core.on_command(OperatorCommand(CommandKind.POSE, pose=msg), self._now()))
+        return self.core.epoch != before
 
-        The latest pose is re-broadcast every ``pose_rebroadcast_s`` so that drones that
-        missed it (or joined later) learn it: the highest epoch wins fleet-wide.
-        """
-        if msg.epoch <= self.pose_epoch:
-            return False
-        try:
-            pose = Pose(msg.scale, msg.rotation_rad, tuple(msg.tilt_axis), msg.tilt_angle_rad)
-            ref = Reference(float(msg.lat_deg), float(msg.lon_deg), float(msg.alt_m))
-            if not (abs(ref.lat_deg) <= 90 and abs(ref.lon_deg) <= 180):
-                raise ValueError("reference out of range")
-            if not math.isfinite(ref.alt_m):
-                raise ValueError("reference altitude not finite")
-        except (EncircleError, ValueError, TypeError):
-            self.decode_errors += 1
-            return False
-        self.mission = Mission(ref, self.mission.shape.with_pose(pose), self.mission.source)
-        self.pose_epoch = int(msg.epoch)
-        self.pose_message = msg
-        self._targets.clear()
-        self.pos_state = None  # the reference may have moved: restart the smoothers
-        self._last_pos_time = -math.inf  # recompute our position in the new frame
-        self.log.event(
-            "pose",
-            epoch=self.pose_epoch,
-            scale=pose.scale,
-            rotation_rad=pose.rotation_rad,
-            reference=[ref.lat_deg, ref.lon_deg, ref.alt_m],
-        )
-        return True
-
-    def _read_position(self) -> bool:
-        t = self.vehicle.telemetry
-        if not math.isfinite(t.lat_deg) or t.last_position_s <= self._last_pos_time:
-            return False
-        self._last_pos_time = t.last_position_s
-        ned = geodetic_to_ned(t.lat_deg, t.lon_deg, t.alt_m, self.mission.reference)
-        self.position_ned = np.asarray(ned, dtype=np.float64).reshape(3)
-        v = t.velocity_ned
-        self.velocity_ned = np.where(np.isfinite(v), v, 0.0)
-        if math.isfinite(t.relative_alt_m) and self.home_alt_m is None:
-            self.home_alt_m = t.alt_m - t.relative_alt_m  # fixed once known (targets cached)
-        return True
-
-    def _target_for(self, slot: int | None, fleet_size: int | None) -> FloatArray | None:
-        """Target (3,) m NED of a slot (cached: the shape is fixed during a flight)."""
-        if slot is None or not fleet_size or not 0 <= slot < fleet_size:
-            return None
-        key = (slot, fleet_size, self.home_alt_m is not None)
-        cached = self._targets.get(key)
-        if cached is not None:
-            return cached
-        beta = np.array([2.0 * math.pi * slot / fleet_size])
-        target: FloatArray = np.asarray(self.mission.shape.points_ned(beta), dtype=np.float64)[
-            0
-        ].copy()
-        if self.home_alt_m is not None:
-            # never below home + min_height: z is down, C is at the reference altitude
-            ref_alt = self.mission.reference.alt_m
-            lowest_z = -(self.home_alt_m + self.config.min_height_m - ref_alt)
-            target[2] = min(target[2], lowest_z)
-        if len(self._targets) > 4096:
-            self._targets.clear()
-        self._targets[key] = target
-        return target
-
-    def _state_message(self) -> Any:
-        assert self.position_ned is not None
-        slot = self.protocol.slot if self.protocol is not None else None
-        size = self.protocol.fleet_size if self.protocol is not None else None
-        p, v = self.position_ned, self.velocity_ned
-        return proto.StateMessage(
-            position_ned=(float(p[0]), float(p[1]), float(p[2])),
-            velocity_ned=(float(v[0]), float(v[1]), float(v[2])),
-            slot=slot,
-            fleet_size=size,
-        )
+    def _read_vehicle(self, now: float) -> None:
+        st = self.vehicle.state()
+        if not st.fresh_fix and self.core.position_ned is not None:
+            return
+        if not np.all(np.isfinite(st.position_ned)) and self.core.position_ned is None:
+            return  # no fix yet
+        self.execute(self.core.on_vehicle(st, now))
 
     def status(self) -> dict[str, Any]:
         """Everything worth knowing about this drone now (JSON-ready)."""
@@ -306,19 +246,25 @@ class DroneAgent:
             if span > 0:
                 rate = (self.state_broadcasts - 1) / span
         t = self.vehicle.telemetry
-        p = self.protocol
+        core = self.core
+        p = core.agent
         counters = self.transport.counters()
+        now = time.monotonic()
+        target = core.target_ned(now)
+        pos = core.position_ned
         return {
             "pid": os.getpid(),
-            "phase": self.phase,
+            "phase": core.phase.value if self.phase == "core" else self.phase,
+            "failsafe": core.failsafe.value if core.failsafe is not None else None,
             "stop_reason": self.stop_reason,
             "nonce": self.auth.nonce.hex(),
-            "slot": p.slot if p is not None else None,
-            "fleet_size": p.fleet_size if p is not None else None,
-            "settled": bool(p.settled) if p is not None else False,
-            "position_ned": None if self.position_ned is None else self.position_ned.tolist(),
-            "target_ned": None if self.target_ned is None else self.target_ned.tolist(),
-            "neighbours": sum(1 for n in self.neighbours.values() if not n.departed),
+            "slot": core.slot,
+            "fleet_size": core.fleet_size,
+            "settled": core.settled,
+            "epoch": core.epoch,
+            "position_ned": None if pos is None else pos.tolist(),
+            "target_ned": None if target is None else target.tolist(),
+            "neighbours": len(core.live_neighbours(now)),
             "autopilot": t.autopilot.value if t.autopilot is not None else None,
             "mode": t.mode,
             "armed": t.armed,
@@ -327,17 +273,14 @@ class DroneAgent:
                 # datagrams of others (our own multicast echoes are not counted)
                 "received": counters["received"] - counters["echoes"],
                 "rejected": counters["rejected"]
-                + self.decode_errors
+                + core.rejected
                 + (int(p.rejected) if p is not None else 0),
                 "rejected_by_reason": counters["rejected_by_reason"],
                 "echoes": counters["echoes"],
-                "decode_errors": self.decode_errors,
+                "decode_errors": core.rejected,
                 "protocol_rejected": int(p.rejected) if p is not None else 0,
             },
-            "protocol_messages": {
-                "in": self.protocol_messages_in,
-                "out": self.protocol_messages_out,
-            },
+            "protocol_messages": {"in": core.messages_in, "out": core.messages_out},
             "state_broadcasts": self.state_broadcasts,
             "state_rate_hz": rate,
             "setpoints_sent": self.vehicle.setpoints_sent,
@@ -404,41 +347,35 @@ class DroneAgent:
                 await self._until(v.position_fix_ok, 3.0, "position fix")
             if self._now() > deadline:
                 raise MavlinkError("no GPS/EKF position fix")
-        await self._until(self._read_position, 5.0, "a position")
-        self.log.event("fix", position_ned=self.position_ned)
+        await self._until(lambda: np.all(np.isfinite(v.state().position_ned)), 5.0, "a position")
+        self._read_vehicle(self._now())
+        self.log.event("fix", position_ned=self.core.position_ned)
         # join the fleet now: allocation runs while we take off
-        name = self.config.protocol
-        self.protocol = proto.create_agent(name, rng=self.rng, now=self._now())
-        self.phase = "takeoff"
+        self.phase = "core"
+        actions = self.core.start(self._now())
+        self.execute([a for a in actions if not isinstance(a, Takeoff)])
         px4 = v.telemetry.autopilot is Autopilot.PX4
         # ArduPilot arms and takes off in GUIDED; PX4 arms in Hold (AUTO.LOITER), which
         # needs no manual control input, then NAV_TAKEOFF switches it to AUTO.TAKEOFF
         await self._set_mode("AUTO.LOITER" if px4 else "GUIDED")
         await self._arm(deadline=self._now() + 30.0)
         t = v.telemetry
+        height = self.core.config.takeoff_m
         if px4:
             home_alt = t.alt_m - (t.relative_alt_m if math.isfinite(t.relative_alt_m) else 0.0)
-            params: tuple[float, ...] = (
-                -1,
-                0,
-                0,
-                math.nan,
-                math.nan,
-                math.nan,
-                home_alt + self.config.takeoff_m,
-            )
+            params: tuple[float, ...] = (-1, 0, 0, math.nan, math.nan, math.nan, home_alt + height)
         else:
-            params = (0, 0, 0, 0, 0, 0, self.config.takeoff_m)
+            params = (0, 0, 0, 0, 0, 0, height)
         await self._command(m2.MAV_CMD_NAV_TAKEOFF, *params, what="takeoff")
-        await self._until(
-            lambda: v.telemetry.relative_alt_m >= self.config.takeoff_m - 0.6, 60.0, "takeoff"
-        )
+        await self._until(lambda: v.telemetry.relative_alt_m >= height - 0.6, 60.0, "takeoff")
         if px4:
-            self.phase = "offboard_priming"  # the control loop streams hold setpoints
-            await asyncio.sleep(1.5)  # PX4 wants > 1 s of "proof of life" at > 2 Hz
+            self._flying = True  # the control loop streams setpoints: PX4's proof of life
+            await asyncio.sleep(1.5)  # PX4 wants > 1 s of setpoints at > 2 Hz
             await self._set_mode("OFFBOARD")
-        self.phase = "flying"
+        self._flying = True
         self.log.event("airborne", height_m=v.telemetry.relative_alt_m)
+        if self.config.follow_at_s is not None:
+            self._follow_due = self._now() + self.config.follow_at_s
 
     async def _arm(self, deadline: float) -> None:
         """Arm, retrying while pre-arm checks refuse (EKF still converging, ...)."""
@@ -458,151 +395,71 @@ class DroneAgent:
 
     # -- periodic work ---------------------------------------------------------------
     def _control_step(self, now: float, dt: float) -> None:
-        if self.position_ned is None:
+        """One control step: the core's formation step (N = 1) -> the autopilot."""
+        if not self._flying:
             return
-        v = self.vehicle
-        ccfg = self.config.controller
-        if self.phase == "offboard_priming":
-            v.hold()
+        if self.core.phase is Phase.TAKEOFF and not self.core.climbed:
+            self.vehicle.hold()  # the autopilot's take-off is done: hover until the core agrees
             return
-        if self.phase not in ("flying", "holding"):
-            return
-        live = self._live_neighbours(now)
-        target = self._target_for(
-            self.protocol.slot if self.protocol is not None else None,
-            self.protocol.fleet_size if self.protocol is not None else None,
-        )
-        self.target_ned = target
-        if self.phase == "holding" or target is None:
-            v.hold()
-            self.pos_state = None
-            return
-        if self.pos_state is None:
-            self.pos_state = PositionLoopState.start(self.position_ned.reshape(1, 3))
-        rep = np.zeros(3)
-        if live:
-            nb_pos = np.array([n.position_ned for n in live])
-            nb_tgt = np.array(
-                [
-                    t
-                    if (t := self._target_for(n.slot, n.fleet_size)) is not None
-                    else n.position_ned
-                    for n in live
-                ]
-            )
-            rep = repulsion_from_neighbours(
-                self.position_ned,
-                nb_pos,
-                ccfg.avoidance,
-                target_ned=target,
-                neighbour_targets_ned=nb_tgt,
-            )
-        cmd, self.pos_state = position_step(
-            self.pos_state,
-            self.position_ned.reshape(1, 3),
-            target.reshape(1, 3),
-            dt,
-            ccfg,
-            repulsion_ned=rep.reshape(1, 3),
-            fresh=np.array([self._fresh]),
-        )
-        self._fresh = False
-        v.send_velocity(cmd.velocity_ned[0], float(cmd.yaw_rad[0]))
-
-    def _live_neighbours(self, now: float) -> list[Neighbour]:
-        horizon = now - self.config.neighbour_timeout_s
-        return [
-            n
-            for n in self.neighbours.values()
-            if not n.departed and n.heard_s >= horizon and math.isfinite(n.position_ned[0])
-        ]
-
-    def _check_failsafes(self, now: float) -> str | None:
-        """Returns a stop reason when a failsafe decides to end the flight."""
-        if self.phase not in ("flying", "holding"):
-            return None
-        if not self.vehicle.link_alive():
-            if self.link_lost_since is None:
-                self.link_lost_since = now
-                self.log.event("autopilot_link_lost")
-            if now - self.link_lost_since > self.config.link_hold_s:
-                return "autopilot_link_lost"
-        elif self.link_lost_since is not None:
-            self.log.event("autopilot_link_restored", after_s=now - self.link_lost_since)
-            self.link_lost_since = None
-        expected = [n for n in self.neighbours.values() if not n.departed]
-        live = self._live_neighbours(now)
-        if self.heard_any and expected and not live:
-            if self.isolated_since is None:
-                self.isolated_since = now
-                self.phase = "holding"
-                self.log.event("isolated_hold", neighbours_lost=len(expected))
-            if now - self.isolated_since > self.config.isolation_hold_s:
-                return "all_neighbours_lost"
-        elif self.isolated_since is not None:
-            self.log.event("neighbours_back", after_s=now - self.isolated_since)
-            self.isolated_since = None
-            self.phase = "flying"
-        return None
+        actions = self.core.control(now, dt)
+        if actions:
+            self.execute(actions)
+        elif self.core.phase is Phase.FAILSAFE or self.core.phase.flies_setpoints:
+            self.vehicle.hold()  # position not trusted / no reference: hover in place
 
     async def _periodic(self) -> None:
         cfg = self.config
         loop_dt = 1.0 / cfg.control_hz
-        state_dt = 1.0 / cfg.state_hz
         next_control = self._now()
-        next_state = next_control
         next_status = next_control
-        next_pose = next_control
         last_control = next_control
         assert self.stop_event is not None
         while not self.stop_event.is_set():
             now = self._now()
-            if self._read_position():
-                self._fresh = True
-            if self.protocol is not None:
-                deadline = self.protocol.next_deadline
-                if deadline is not None and deadline <= now:
-                    self._broadcast(self.protocol.tick(now))
-            if now >= next_state and self.position_ned is not None:
-                self.transport.send(proto.encode(self._state_message()))
-                self.state_broadcasts += 1
-                self.first_state_s = self.first_state_s if self.first_state_s is not None else now
-                self.last_state_s = now
-                next_state = max(next_state + state_dt, now - state_dt)
+            self._read_vehicle(now)
+            if self.phase == "core":
+                self.execute(self.core.on_link(self.vehicle.link_alive(), now))
+            if self._follow_due is not None and now >= self._follow_due:
+                self._follow_due = None
+                rate = math.radians(cfg.follow_rate_deg_s)
+                self.execute(
+                    self.core.on_command(OperatorCommand(CommandKind.FOLLOW, rate_rad_s=rate), now)
+                )
+            deadline = self.core.next_deadline
+            if deadline is not None and deadline <= now:
+                self.execute(self.core.tick(now))
             if now >= next_control:
                 self._control_step(now, now - last_control)
                 last_control = now
                 next_control = max(next_control + loop_dt, now - loop_dt)
-                reason = self._check_failsafes(now)
-                if reason is not None:
-                    self.stop_reason = reason
-                    self.stop_event.set()
-                    break
             if now >= next_status:
                 self.write_status()
                 next_status = now + cfg.status_period_s
-                if self.pose_message is not None and now >= next_pose:
-                    self._broadcast([self.pose_message])
-                    next_pose = now + cfg.pose_rebroadcast_s
-            wake = min(next_control, next_state)
+            if self.stop_event.is_set():
+                break
+            wake = next_control
+            deadline = self.core.next_deadline
             now = self._now()
-            if self.protocol is not None:
-                deadline = self.protocol.next_deadline
-                if deadline is not None and deadline > now:  # a past one waits for a tick
-                    wake = min(wake, deadline)
+            if deadline is not None and deadline > now:  # a past one waits for a tick
+                wake = min(wake, deadline)
             await asyncio.sleep(min(max(wake - now, 0.002), 0.1))
 
     async def _shutdown(self) -> None:
         now = self._now()
-        if self.protocol is not None:
-            msgs = self.protocol.leave(now)
-            for _ in range(3):  # LEAVE over a lossy link: repeat (the protocol dedups)
-                self._broadcast(msgs)
-                await asyncio.sleep(0.05)
-            self.log.event("leave", messages=len(msgs))
+        if self.core.phase not in (Phase.LEFT, Phase.LANDING, Phase.RETURNING):
+            leave = self.core.leave(now)
+        else:
+            leave = []
+        msgs = [a for a in leave if isinstance(a, Broadcast)]
+        for _ in range(3):  # LEAVE over a lossy link: repeat (the protocol dedups)
+            self.execute(msgs)
+            await asyncio.sleep(0.05)
+        self.execute([a for a in leave if not isinstance(a, Broadcast)])
+        self._flying = False
         v = self.vehicle
-        if self.phase in ("takeoff", "offboard_priming", "flying", "holding") or v.telemetry.armed:
-            name = v.mode_name(self.config.on_exit)
+        if self.phase == "core" or v.telemetry.armed:
+            generic = "rtl" if self.core.phase is Phase.RETURNING else self.config.on_exit
+            name = v.mode_name(generic)
             deadline = self._now() + self.config.exit_timeout_s
             while self._now() < deadline:
                 try:

@@ -30,9 +30,7 @@ class PointsShape(Protocol):
         ...
 
 
-def slot_bearings_of(
-    slots: ArrayLike, sizes: ArrayLike, offset_rad: ArrayLike = 0.0
-) -> FloatArray:
+def slot_bearings_of(slots: ArrayLike, sizes: ArrayLike, offset_rad: ArrayLike = 0.0) -> FloatArray:
     """Bearings β (M,) rad of slots ``slots`` (M,) in fleets of ``sizes`` (M,), plus ``offset_rad``.
 
     Rows with a negative slot or a size < 1 get NaN.

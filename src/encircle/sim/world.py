@@ -139,6 +139,7 @@ class World:
         record: bool = True,
         neighbour_skin_m: float = 3.0,
         neighbour_every: int = 10,
+        tap: Iterable[int] = (),
     ) -> None:
         if allocation not in ("protocol", "direct"):
             raise ValueError(f"allocation must be 'protocol' or 'direct', got {allocation!r}")
@@ -157,7 +158,10 @@ class World:
         self.rng = np.random.default_rng(scenario.run.seed)
         self._py_rng = random.Random(scenario.run.seed)
         self.neighbours = VerletList(self.config.avoidance, neighbour_skin_m, neighbour_every)
-        self._targets_dirty = False
+        #: inputs of the tapped drones' cores, in order: (kind, time, data), for replays
+        self.taps: dict[int, list[tuple[str, float, Any]]] = {d: [] for d in tap}
+        #: the inputs and outputs of the last formation step (for differential tests)
+        self.last_control: dict[str, Any] = {}
         self._pose_repeats: list[tuple[float, PoseMessage]] = []
 
         # shapes: pose epochs (pose, centre of the shape in the world frame)
@@ -326,12 +330,15 @@ class World:
             core = DroneCore(
                 self.mission,
                 self.core_config,
-                rng=random.Random(self._py_rng.getrandbits(64)),
+                rng=random.Random(seed := self._py_rng.getrandbits(64)),
                 now=self.time,
                 agent=agent,
             )
             self.cores[d] = core
-            core.on_vehicle(self._vehicle_state(len(f.ids) + k, quad_row=k, quad=quad), self.time)
+            first = self._vehicle_state(len(f.ids) + k, quad_row=k, quad=quad)
+            if d in self.taps:
+                self.taps[d].append(("boot", self.time, (seed, first)))
+            core.on_vehicle(first, self.time)
             if self.allocation == "protocol":
                 self._net.add_node(d)
                 if self._sequential_boot:
@@ -360,6 +367,8 @@ class World:
 
     def _boot(self, drone: int) -> None:
         """Start drone ``drone``'s core now: it joins the fleet and takes off."""
+        if drone in self.taps:
+            self.taps[drone].append(("start", self.time, None))
         self._execute(drone, self.cores[drone].start(self.time))
         self._reschedule(drone)
 
@@ -447,6 +456,8 @@ class World:
                 msg: Message | None = decode_cached(payload)
             except ProtocolError:
                 msg = None
+            if d in self.taps:
+                self.taps[d].append(("datagram", self.time, payload))
             self._execute(d, core.on_message(msg, payload, None, self.time))
             self._reschedule(d)
         self.time = saved
@@ -458,6 +469,8 @@ class World:
         saved = self.time
         self.time = max(now, saved)
         assert isinstance(node, int)
+        if node in self.taps:
+            self.taps[node].append(("tick", self.time, None))
         self._execute(node, core.tick(self.time))
         t = self.time
         self.time = saved
@@ -640,6 +653,8 @@ class World:
                     for r in done.tolist():
                         d = int(f.ids[r])
                         state = self._vehicle_state(r)
+                        if d in self.taps:
+                            self.taps[d].append(("vehicle", self.time, state))
                         self._execute(d, self.cores[d].on_vehicle(state, self.time))
                     self._refresh()
             pairs, guard_pairs = self.neighbours.pairs(known)
@@ -661,6 +676,17 @@ class World:
                 guard_pairs=guard_pairs,
             )
             vcmd = cmd.velocity_ned
+            if self.taps:
+                self.last_control = {
+                    "time": self.time,
+                    "ids": f.ids.copy(),
+                    "positions": known.copy(),
+                    "velocities": gps.velocity_ned.copy(),
+                    "fresh": np.asarray(fresh).copy(),
+                    "loop": f.pos_loop,
+                    "velocity_ned": vcmd.copy(),
+                    "yaw_rad": np.asarray(cmd.yaw_rad).copy(),
+                }
             if not np.all(self._commanded):
                 vcmd = np.where(self._commanded[:, None], vcmd, 0.0)
             att, vel_loop = velocity_step(

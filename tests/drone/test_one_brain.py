@@ -1,0 +1,203 @@
+"""One drone brain: the simulator's drone and the runtime's drone are the same code.
+
+* differential: the inputs the simulator's formation step saw for one drone, fed to a
+  runtime agent (its real datagram path, its core's N = 1 formation step, a recording
+  vehicle), give the same setpoint to 1e-9;
+* replay: a simulator run's inputs to one drone core (datagrams, timers, vehicle events),
+  fed to a fresh core with the same seed, reproduce its decisions and its bytes;
+* the law is composed in one place (``formation_step``) and slot targets in one place
+  (``slot_targets``): a source scan shows no other caller composes them.
+"""
+
+from __future__ import annotations
+
+import random
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from encircle.control import PIDState, PositionLoopState
+from encircle.control.smoothing import HoltState
+from encircle.drone import Broadcast, DroneCore, Phase
+from encircle.protocol import StateMessage, encode
+from encircle.runtime.agent import AgentConfig, DroneAgent
+from encircle.runtime.security import Opened
+from encircle.runtime.transport import MulticastConfig
+from encircle.sim.scenario import parse_scenario
+from encircle.sim.world import World
+from encircle.vehicle.base import VehicleState
+from encircle.vehicle.mavlink import MavlinkConfig
+
+SRC = Path(__file__).resolve().parents[2] / "src" / "encircle"
+
+
+def _doc(**over: Any) -> dict[str, Any]:
+    d: dict[str, Any] = {
+        "shape": {"kind": "pear", "harmonics": 12, "scale_m": 14.0},
+        "fleet": {"drones": 7, "takeoff": "grid", "spacing_m": 3.0, "ground_below_m": 10.0},
+        "network": {"loss": 0.1},
+        "run": {"duration_s": 30.0, "dt_s": 0.02, "seed": 5},
+    }
+    d.update(over)
+    return d
+
+
+class RecordingVehicle:
+    """Stands in for the MAVLink backend: records the setpoints the agent sends."""
+
+    def __init__(self) -> None:
+        self.setpoints: list[tuple[np.ndarray, float]] = []
+        self.setpoints_sent = 0
+
+    def send_velocity(self, velocity_ned: np.ndarray, yaw_rad: float) -> None:
+        self.setpoints.append((np.array(velocity_ned, dtype=float), float(yaw_rad)))
+        self.setpoints_sent += 1
+
+    def hold(self) -> None:  # pragma: no cover - not reached in formation
+        raise AssertionError("no hold expected")
+
+
+def _row(loop: PositionLoopState, r: int) -> PositionLoopState:
+    def hs(h: HoltState) -> HoltState:
+        return HoltState(
+            h.level[r : r + 1].copy(), h.trend[r : r + 1].copy(), h.elapsed[r : r + 1].copy()
+        )
+
+    pid = PIDState(
+        loop.pid.integral[r : r + 1].copy(),
+        loop.pid.previous_error[r : r + 1].copy(),
+        loop.pid.started,
+    )
+    return PositionLoopState(hs(loop.distance), hs(loop.bearing), pid)
+
+
+@pytest.mark.parametrize("row", [0, 3, 6])
+def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) -> None:
+    scen = parse_scenario(_doc(), origin="test")
+    world = World(scen, tap=[row])
+    world.run(until_s=24.0)
+    rec = world.last_control
+    ids = rec["ids"].tolist()
+    d = ids[row]
+    sim_core = world.cores[d]
+    assert sim_core.phase is Phase.FORMING  # flying to its slot, neighbours too
+
+    # the agent: its own core, fed through the runtime's own entry points
+    mission = tmp_path / "m.toml"
+    from encircle.mission import Mission, save_mission
+
+    save_mission(Mission(scen.reference, scen.shape), mission)
+    cfg = AgentConfig(
+        mission_path=str(mission),
+        mavlink=MavlinkConfig("udpin:127.0.0.1:1"),
+        group=MulticastConfig.loopback(port=1),
+        key=b"k" * 32,
+        min_height_m=None,  # type: ignore[arg-type]
+        controller=world.config,
+    )
+    agent = DroneAgent(cfg)
+    vehicle = RecordingVehicle()
+    agent.vehicle = vehicle  # type: ignore[assignment]
+    agent._flying = True
+    core = agent.core
+    now = float(rec["time"])
+    # the same allocation the simulated drone had
+    core.agent = sim_core.agent
+    core.phase = Phase.FORMING
+    core.home_ned = sim_core.home_ned
+    # own telemetry through the core's vehicle input
+    p, v = rec["positions"], rec["velocities"]
+    core.on_vehicle(
+        VehicleState(now, p[row].copy(), v[row].copy(), np.zeros(3), True, True, True), now
+    )
+    core._fresh = bool(rec["fresh"][row])
+    # neighbours through the runtime's datagram path (real bytes, one nonce each)
+    for j, other in enumerate(ids):
+        if j == row:
+            continue
+        oc = world.cores[other]
+        msg = StateMessage(tuple(p[j]), tuple(v[j]), oc.slot, oc.fleet_size)
+        agent._on_datagram(Opened(other.to_bytes(8, "big"), encode(msg), now, 1), now)
+    core._loop = _row(rec["loop"], row)
+    agent._control_step(now, world.dt)
+    assert len(vehicle.setpoints) == 1
+    vel, yaw = vehicle.setpoints[0]
+    np.testing.assert_allclose(vel, rec["velocity_ned"][row], rtol=0, atol=1e-9)
+    assert abs(yaw - float(rec["yaw_rad"][row])) < 1e-9
+
+
+def test_replay_reproduces_a_cores_decisions() -> None:
+    scen = parse_scenario(
+        _doc(
+            events=[
+                {"t_s": 12.0, "leave": 2, "drones": [2, 4]},
+                {"t_s": 16.0, "join": 1},
+            ]
+        ),
+        origin="test",
+    )
+    tapped = 1
+    world = World(scen, tap=[tapped])
+    world.run()
+    log = world.taps[tapped]
+    kinds = {k for k, _, _ in log}
+    assert {"boot", "start", "datagram", "tick", "vehicle"} <= kinds
+    original = world.cores[tapped]
+
+    seed, first = log[0][2]
+    fresh = DroneCore(world.mission, world.core_config, rng=random.Random(seed), now=log[0][1])
+    out_bytes: list[bytes] = []
+    slots: list[tuple[int | None, int | None]] = []
+    for kind, t, data in log:
+        if kind == "boot":
+            actions = fresh.on_vehicle(first, t)
+        elif kind == "start":
+            actions = fresh.start(t)
+        elif kind == "datagram":
+            actions = fresh.on_datagram(data, None, t)
+        elif kind == "tick":
+            actions = fresh.tick(t)
+        else:
+            actions = fresh.on_vehicle(data, t)
+        out_bytes += [a.payload for a in actions if isinstance(a, Broadcast)]
+        slots.append((fresh.slot, fresh.fleet_size))
+    assert (fresh.slot, fresh.fleet_size) == (original.slot, original.fleet_size)
+    assert fresh.phase is original.phase and fresh.epoch == original.epoch
+    assert fresh.messages_out == original.messages_out > 0
+    assert len(out_bytes) == original.messages_out
+    # the allocation changed during the run (leaves, a join) and the replay followed it
+    assert len(set(slots)) > 2
+
+
+def _code_files() -> list[Path]:
+    # package __init__ files only re-export (their docstrings show usage)
+    return [p for p in SRC.rglob("*.py") if p.name != "__init__.py"]
+
+
+def test_the_law_is_composed_in_one_place() -> None:
+    callers = {
+        p.relative_to(SRC).as_posix()
+        for p in _code_files()
+        if re.search(r"\bposition_step\(", p.read_text())
+        and "def position_step" not in p.read_text()
+    }
+    assert callers == {"control/formation.py"}
+    repulsion = {
+        p.relative_to(SRC).as_posix()
+        for p in _code_files()
+        if re.search(r"\brepulsion_velocity\(", p.read_text())
+        and "def repulsion_velocity" not in p.read_text()
+    }
+    assert repulsion == {"control/formation.py"}
+
+
+def test_slot_targets_are_computed_in_one_place() -> None:
+    offenders = {
+        p.relative_to(SRC).as_posix()
+        for p in _code_files()
+        if re.search(r"2\.0 \* (math|np)\.pi \* .*slot", p.read_text())
+    }
+    assert offenders <= {"shapes/targets.py"}, offenders
