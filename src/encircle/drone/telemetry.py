@@ -42,6 +42,18 @@ def fix_plausible(
         The vehicle's top speed (m/s); a jump beyond ``max_speed_ms · elapsed + slack_m``
         is refused.
     """
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _plausible(position_ned, previous_ned, elapsed_s, max_speed_ms, slack_m, max_range_m)
+
+
+def _plausible(
+    position_ned: NDArray[np.float64],
+    previous_ned: NDArray[np.float64],
+    elapsed_s: NDArray[np.float64],
+    max_speed_ms: float,
+    slack_m: float,
+    max_range_m: float,
+) -> BoolArray:
     p = np.asarray(position_ned, dtype=np.float64).reshape(-1, 3)
     q = np.asarray(previous_ned, dtype=np.float64).reshape(-1, 3)
     dt = np.asarray(elapsed_s, dtype=np.float64).reshape(-1)

@@ -1,0 +1,215 @@
+"""The drone core on a fake clock and an in-memory medium (no sockets, no sleeps)."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from encircle.drone import (
+    Broadcast,
+    CommandKind,
+    CoreConfig,
+    DirectAgent,
+    DroneCore,
+    Failsafe,
+    Hold,
+    Land,
+    Log,
+    OperatorCommand,
+    Phase,
+    Setpoint,
+    Takeoff,
+    fix_plausible,
+)
+from encircle.geo import Reference
+from encircle.mission import Mission
+from encircle.protocol import PoseMessage, StateMessage, encode
+from encircle.shapes import Pose, builtin
+from encircle.sim.loop import ProtocolLoop
+from encircle.sim.network import BroadcastMedium, NetworkConfig
+from encircle.vehicle.base import VehicleState
+
+REF = Reference(47.3977, 8.5456, 500.0)
+MISSION = Mission(REF, builtin("circle", harmonics=4, pose=Pose(scale=10.0)))
+
+
+def vstate(t: float, pos: tuple[float, float, float], fresh: bool = True) -> VehicleState:
+    return VehicleState(t, np.array(pos, float), np.zeros(3), np.zeros(3), True, True, fresh)
+
+
+def core(**cfg: object) -> DroneCore:
+    return DroneCore(MISSION, CoreConfig(**cfg), rng=random.Random(1), now=0.0)  # type: ignore[arg-type]
+
+
+def airborne(c: DroneCore, t: float = 0.0) -> None:
+    """Boot on the ground at (0, 20, 10), start, climb to the take-off height."""
+    c.on_vehicle(vstate(t, (0.0, 20.0, 10.0)), t)
+    acts = c.start(t)
+    assert any(isinstance(a, Takeoff) for a in acts)
+    c.on_vehicle(vstate(t + 0.5, (0.0, 20.0, 5.2)), t + 0.5)
+    assert c.climbed
+
+
+def logs(actions: list[object], event: str) -> list[Log]:
+    return [a for a in actions if isinstance(a, Log) and a.event == event]
+
+
+def test_three_cores_allocate_over_a_lossy_medium_on_a_fake_clock() -> None:
+    medium = BroadcastMedium(NetworkConfig(loss=0.2, delay_s=(0.001, 0.02)), seed=4)
+    loop = ProtocolLoop(medium, respin_s=0.02)
+    cores = {
+        d: DroneCore(MISSION, CoreConfig(state_period_s=None), rng=random.Random(d), now=0.0)
+        for d in range(3)
+    }
+
+    def run(actions: list[object], d: int, now: float) -> None:
+        for a in actions:
+            if isinstance(a, Broadcast):
+                medium.broadcast(d, a.payload, now)
+        loop.schedule(d, cores[d].next_deadline)
+
+    for d, c in cores.items():
+        medium.add_node(d)
+        c.on_vehicle(vstate(0.0, (0.0, 3.0 * d, 10.0)), 0.0)
+        run(c.start(0.0), d, 0.0)
+
+    def deliver(deliveries: list[object], now: float) -> None:
+        for dl in deliveries:
+            d = dl.receiver  # type: ignore[attr-defined]
+            run(
+                cores[d].on_datagram(dl.payload, dl.sender if hasattr(dl, "sender") else None, now),
+                d,
+                now,
+            )  # type: ignore[attr-defined]
+
+    def fire(d: object, now: float) -> float | None:
+        assert isinstance(d, int)
+        run(cores[d].tick(now), d, now)
+        return cores[d].next_deadline
+
+    loop.run_until(20.0, deliver, fire)
+    assert sorted(c.slot for c in cores.values()) == [0, 1, 2]  # type: ignore[type-var]
+    assert {c.fleet_size for c in cores.values()} == {3}
+
+
+def test_takeoff_then_forming_once_climbed_and_allocated() -> None:
+    c = core(protocol="paper-static", fleet_size=1)
+    c.on_vehicle(vstate(0.0, (0.0, 20.0, 10.0)), 0.0)
+    c.start(0.0)
+    assert c.phase is Phase.TAKEOFF
+    ref = c.reference_ned(0.0)
+    assert ref is not None and np.allclose(ref, [0.0, 20.0, 5.0])  # straight up 5 m
+    for t in np.arange(0.1, 5.0, 0.1):
+        c.tick(float(t))
+    c.on_vehicle(vstate(5.0, (0.0, 20.0, 5.3)), 5.0)
+    assert c.phase is Phase.FORMING and c.slot == 0
+    tgt = c.target_ned(5.0)
+    assert tgt is not None and np.allclose(tgt, [10.0, 0.0, 0.0], atol=1e-9)
+    acts = c.control(5.0, 0.1)
+    assert len(acts) == 1 and isinstance(acts[0], Setpoint)
+
+
+def test_stale_position_holds_once_and_lands_after_the_bound() -> None:
+    c = core(protocol="paper-static", fleet_size=1, position_timeout_s=1.0, failsafe_land_s=20.0)
+    airborne(c)
+    c.tick(0.6)
+    assert c.phase is Phase.FORMING
+    out: list[object] = []
+    for t in np.arange(0.7, 3.0, 0.1):  # no fix after t = 0.5
+        out += c.tick(float(t))
+    assert c.phase is Phase.FAILSAFE and c.failsafe is Failsafe.POSITION_STALE
+    assert sum(isinstance(a, Hold) for a in out) == 1  # decided and logged once
+    assert len(logs(out, "failsafe")) == 1
+    assert c.control(3.0, 0.1) == []  # never steers on extrapolation
+    # a fix comes back: resume
+    c.on_vehicle(vstate(3.0, (0.0, 20.0, 5.0)), 3.0)
+    assert c.phase is Phase.FORMING and c.failsafe is None
+    # it stops again and stays stopped: land after failsafe_land_s
+    out = []
+    for t in np.arange(3.1, 30.0, 0.1):
+        out += c.tick(float(t))
+    assert any(isinstance(a, Land) for a in out) and c.phase is Phase.LANDING
+    assert c.stop_reason == Failsafe.POSITION_STALE.value
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [(1e7, 0.0, 0.0), (math.nan, 0.0, 0.0), (math.inf, 1.0, 1.0), (40.0, 20.0, 5.0)],
+)
+def test_implausible_fix_is_refused_and_holds(bad: tuple[float, float, float]) -> None:
+    c = core(protocol="paper-static", fleet_size=1)
+    airborne(c)
+    c.tick(0.6)
+    before = c.position_ned.copy()  # type: ignore[union-attr]
+    out = c.on_vehicle(vstate(0.7, bad), 0.7)  # 40 m in 0.2 s is beyond 25 m/s
+    assert c.failsafe is Failsafe.POSITION_IMPLAUSIBLE and c.phase is Phase.FAILSAFE
+    assert any(isinstance(a, Hold) for a in out)
+    assert np.array_equal(c.position_ned, before)  # the bad fix was not adopted
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=3, max_size=3),
+    st.floats(0.0, 10.0),
+)
+def test_fix_plausible_never_accepts_non_finite_or_too_far(xyz: list[float], dt: float) -> None:
+    p = np.array([xyz])
+    ok = fix_plausible(p, np.zeros((1, 3)), np.array([dt]), max_speed_ms=20.0)[0]
+    if ok:
+        assert np.all(np.isfinite(p)) and np.linalg.norm(p) <= 20.0 * dt + 2.0 + 1e-9
+
+
+def test_isolation_hold_then_land() -> None:
+    c = core(protocol="paper-static", fleet_size=2, neighbour_timeout_s=1.0, isolation_hold_s=2.0)
+    airborne(c)
+    msg = encode(StateMessage((0.0, -10.0, -2.0), (0.0, 0.0, 0.0), 1, 2))
+    out: list[object] = []
+    for k in range(10):
+        t = 0.6 + 0.1 * k
+        out += c.on_datagram(msg, b"peer", t)
+        c.on_vehicle(vstate(t, (0.0, 20.0, 5.0)), t)
+        out += c.tick(t)
+    assert len(c.live_neighbours(1.5)) == 1
+    for k in range(60):
+        t = 1.6 + 0.1 * k
+        c.on_vehicle(vstate(t, (0.0, 20.0, 5.0)), t)
+        out += c.tick(t)
+    assert len(logs(out, "isolated_hold")) == 1
+    assert c.stop_reason == Failsafe.ISOLATED.value and any(isinstance(a, Land) for a in out)
+
+
+def test_pose_epochs_and_commands() -> None:
+    c = core(protocol="paper-static", fleet_size=4)
+    airborne(c)
+    c.agent = DirectAgent(0, 4)  # slot 0 of 4, handed over
+    c.refresh(1.0)
+    assert c.phase is Phase.FORMING
+    t0 = c.target_ned(1.0)
+    assert t0 is not None
+    new_ref = REF.offset(30.0, 0.0)
+    msg = PoseMessage(
+        2, 10.0, math.pi / 2, (1.0, 0.0, 0.0), 0.0, new_ref.lat_deg, new_ref.lon_deg, new_ref.alt_m
+    )
+    c.on_datagram(encode(msg), b"op", 1.0)
+    assert c.epoch == 2
+    t1 = c.target_ned(1.0)
+    assert t1 is not None and np.allclose(t1, [40.0, 0.0, 0.0], atol=1e-3)  # C moved 30 m north
+    older = PoseMessage(1, 20.0, 0.0, (1.0, 0.0, 0.0), 0.0, REF.lat_deg, REF.lon_deg, REF.alt_m)
+    c.on_datagram(encode(older), b"op", 1.1)
+    assert c.epoch == 2 and c.shape.pose.scale == 10.0
+    # border following moves the slot's bearing at the given rate
+    c.on_command(OperatorCommand(CommandKind.FOLLOW, rate_rad_s=math.radians(2.0)), 2.0)
+    assert c.phase is Phase.FOLLOWING
+    assert math.isclose(c.bearing_offset_rad(12.0), math.radians(20.0))
+    c.on_command(OperatorCommand(CommandKind.HOLD), 12.0)
+    assert c.phase is Phase.HOLDING
+    c.on_command(OperatorCommand(CommandKind.RESUME), 13.0)
+    assert c.phase is Phase.FOLLOWING
+    out = c.on_command(OperatorCommand(CommandKind.LAND), 14.0)
+    assert any(isinstance(a, Land) for a in out) and c.phase is Phase.LANDING
+    assert any(isinstance(a, Broadcast) for a in out) or c.agent is not None
