@@ -382,8 +382,9 @@ class Fleet:
 
     def target_ned(self, slot: int, fleet_size: int) -> FloatArray:
         """Target point (3,) m NED of ``slot`` in a fleet of ``fleet_size``."""
-        beta = np.array([2.0 * math.pi * slot / fleet_size])
-        out: FloatArray = np.asarray(self.mission.shape.points_ned(beta), dtype=np.float64)[0]
+        from encircle.shapes.targets import slot_targets
+
+        out: FloatArray = slot_targets(self.mission.shape, [slot], [fleet_size])[0]
         return out
 
     def _sample(self, now: float) -> bool:
