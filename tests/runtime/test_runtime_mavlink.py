@@ -2,26 +2,27 @@
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
 from encircle.runtime.fleet import free_udp_port
-from encircle.vehicle.base import AttitudeSetpoint, Vehicle, VelocitySetpoint
+from encircle.vehicle.base import AttitudeSetpoint, Mode, Vehicle, VelocitySetpoint
 from encircle.vehicle.mavlink import (
     TYPE_MASK_VELOCITY_YAW,
     Autopilot,
     MavlinkConfig,
-    MavlinkError,
     MavlinkVehicle,
     decode_mode,
     px4_custom_mode,
 )
 from encircle.vehicle.mavsim import SimCopter, SimCopterConfig
+from encircle.vehicle.sequences import SequenceError, arm, enter_mode, take_off, wait_state
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -58,6 +59,33 @@ def copter_and_backend(
         sim.close()
 
 
+def wait(v: MavlinkVehicle, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    asyncio.run(wait_state(v, lambda _s: predicate(), timeout_s, what))
+
+
+def ready(v: MavlinkVehicle) -> None:
+    """Heartbeat, telemetry streams, a position fix (bounded)."""
+    wait(v, lambda: v.telemetry.system_id is not None, 5, "the autopilot's HEARTBEAT")
+    v.request_streams()
+    wait(v, v.position_fix_ok, 10, "a position fix")
+
+
+def guided_flight(v: MavlinkVehicle, height_m: float) -> None:
+    """The runtime's sequences: READY, arm, take off; PX4: OFFBOARD after 1.2 s of setpoints."""
+
+    async def run() -> None:
+        await enter_mode(v, Mode.READY)
+        await arm(v, timeout_s=15)
+        await take_off(v, height_m, timeout_s=20)
+        if v.mode_name(Mode.GUIDED) != v.mode_name(Mode.READY):
+            for _ in range(24):
+                v.hold()
+                await asyncio.sleep(0.05)
+            await enter_mode(v, Mode.GUIDED)
+
+    asyncio.run(run())
+
+
 def fly(vehicle: MavlinkVehicle, velocity: np.ndarray, yaw: float, seconds: float) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -69,12 +97,10 @@ def fly(vehicle: MavlinkVehicle, velocity: np.ndarray, yaw: float, seconds: floa
 
 
 def _full_flight(sim: SimCopter, v: MavlinkVehicle, expected: Autopilot) -> None:
-    v.wait_heartbeat(5)
+    ready(v)
     assert v.telemetry.autopilot is expected
-    v.request_streams()
-    v.wait_position_fix(10)
     assert v.telemetry.gps_fix_type >= 3 and v.telemetry.home_received
-    v.start_guided_flight(2.0, timeout_s=20)
+    guided_flight(v, 2.0)
     assert v.telemetry.armed
     assert v.telemetry.mode == ("OFFBOARD" if expected is Autopilot.PX4 else "GUIDED")
     start = sim.position_ned
@@ -84,8 +110,8 @@ def _full_flight(sim: SimCopter, v: MavlinkVehicle, expected: Autopilot) -> None
     assert abs(float(v.telemetry.attitude_rad[2]) - 0.6) < 0.2  # yaw setpoint followed
     assert sim.setpoints_received >= 15
     assert np.all(np.isfinite(v.telemetry.local_ned)) and v.telemetry.relative_alt_m > 1.0
-    v.land(wait=True)
-    v.wait_for(lambda: not v.telemetry.armed, 15, "landed and disarmed")
+    asyncio.run(enter_mode(v, Mode.LAND))
+    wait(v, lambda: not v.telemetry.armed, 15, "landed and disarmed")
     assert not sim.in_air
 
 
@@ -99,12 +125,11 @@ def test_vehicle_interface_over_mavlink() -> None:
     """The same Vehicle interface as the simulated model: arm, takeoff, send, state, land."""
     with copter_and_backend(Autopilot.ARDUPILOT) as (sim, v):
         assert isinstance(v, Vehicle)
-        v.wait_heartbeat(5)
-        v.request_streams()
-        v.wait_position_fix(10)
-        v.arm()
+        ready(v)
+        asyncio.run(enter_mode(v, Mode.READY))
+        asyncio.run(arm(v, timeout_s=10))
         v.takeoff(1.5)
-        v.wait_for(lambda: v.telemetry.relative_alt_m > 1.2, 15, "climb")
+        wait(v, lambda: v.state().height_m > 1.2, 15, "climb")
         for _ in range(10):
             v.send(VelocitySetpoint(np.array([0.0, 1.0, 0.0]), 0.0))
             time.sleep(0.1)
@@ -117,7 +142,7 @@ def test_vehicle_interface_over_mavlink() -> None:
         with pytest.raises(NotImplementedError):
             v.send(AttitudeSetpoint(0.0, 0.0, 0.0, 9.8))
         v.land()
-        v.wait_for(lambda: not v.telemetry.armed, 15, "landed")
+        wait(v, lambda: not v.telemetry.armed, 15, "landed")
 
 
 def test_px4_offboard_flight_signed() -> None:
@@ -130,26 +155,25 @@ def test_px4_offboard_flight_signed() -> None:
 
 def test_unsigned_commands_rejected_by_signing_copter() -> None:
     with copter_and_backend(Autopilot.ARDUPILOT, sim_key=KEY, backend_key=None) as (sim, v):
-        v.wait_heartbeat(5)  # its signed telemetry is readable...
-        with pytest.raises(MavlinkError, match="COMMAND_ACK"):
-            v.command(400, 1, timeout_s=0.6)  # ...but our unsigned ARM is dropped
+        wait(v, lambda: v.telemetry.system_id is not None, 5, "HEARTBEAT")  # signed: readable
+        v.arm()  # ...but our unsigned ARM is dropped: no ACK, not armed
+        with pytest.raises(SequenceError, match="timed out"):
+            wait(v, lambda: v.telemetry.armed or 400 in v.acks, 0.8, "an ACK")
         assert sim.rejected_messages >= 1 and not sim.armed
 
 
 def test_wrong_key_rejects_everything() -> None:
     with copter_and_backend(Autopilot.ARDUPILOT, sim_key=KEY, backend_key=bytes(32)) as (_, v):
-        with pytest.raises(MavlinkError, match="HEARTBEAT"):
-            v.wait_heartbeat(1.0)
+        with pytest.raises(SequenceError, match="HEARTBEAT"):
+            wait(v, lambda: v.telemetry.system_id is not None, 1.0, "HEARTBEAT")
         assert v.signing_counters["badsig"] > 0
 
 
 def test_px4_refuses_offboard_without_setpoint_stream_and_link_loss() -> None:
     with copter_and_backend(Autopilot.PX4) as (sim, v):
-        v.wait_heartbeat(5)
-        v.request_streams()
-        v.wait_position_fix(10)
-        with pytest.raises(MavlinkError, match="refused mode OFFBOARD"):
-            v.set_mode("OFFBOARD")
+        ready(v)
+        with pytest.raises(SequenceError, match="refused mode OFFBOARD"):
+            asyncio.run(enter_mode(v, Mode.GUIDED))
         assert sim.mode == "POSCTL" and v.link_alive()
     # the copter is gone: the link times out
     time.sleep(0.6)

@@ -73,7 +73,9 @@ from encircle.mission import Mission, load_mission
 from encircle.runtime.logs import JsonLinesLog
 from encircle.runtime.security import Authenticator, Opened
 from encircle.runtime.transport import MulticastConfig, MulticastTransport
-from encircle.vehicle.mavlink import Autopilot, MavlinkConfig, MavlinkError, MavlinkVehicle
+from encircle.vehicle.base import Mode
+from encircle.vehicle.mavlink import MavlinkConfig, MavlinkError, MavlinkVehicle
+from encircle.vehicle.sequences import SequenceError, arm, enter_mode, take_off
 
 FloatArray = NDArray[np.float64]
 
@@ -185,6 +187,7 @@ class DroneAgent:
         self.exit_code = 0
         self._flying = False  # the autopilot flies our setpoints (after take-off)
         self._follow_due: float | None = None
+        self._last_fix_s = -math.inf
 
     # -- the core's actions ------------------------------------------------------------
     def _now(self) -> float:
@@ -231,11 +234,15 @@ class DroneAgent:
 
     def _read_vehicle(self, now: float) -> None:
         st = self.vehicle.state()
-        if not st.fresh_fix and self.core.position_ned is not None:
+        # a new fix since the core last saw one (state() itself is also read by sequences)
+        fix_s = self.vehicle.telemetry.last_position_s
+        fresh = fix_s > self._last_fix_s
+        if not fresh and self.core.position_ned is not None:
             return
         if not np.all(np.isfinite(st.position_ned)) and self.core.position_ned is None:
             return  # no fix yet
-        self.execute(self.core.on_vehicle(st, now))
+        self._last_fix_s = fix_s
+        self.execute(self.core.on_vehicle(replace(st, fresh_fix=True), now))
 
     def status(self) -> dict[str, Any]:
         """Everything worth knowing about this drone now (JSON-ready)."""
@@ -307,28 +314,13 @@ class DroneAgent:
                 raise MavlinkError(f"timed out after {timeout_s:g} s waiting for {what}")
             await asyncio.sleep(0.05)
 
-    async def _command(self, command: int, *params: float, what: str) -> None:
-        for _ in range(3):
-            self.vehicle.command_nowait(command, *params)
-            try:
-                await self._until(lambda: command in self.vehicle.acks, 1.0, what)
-            except MavlinkError:
-                continue
-            result = self.vehicle.acks[command]
-            if result != 0:
-                raise MavlinkError(f"autopilot refused {what} (MAV_RESULT {result})")
-            return
-        raise MavlinkError(f"no COMMAND_ACK for {what}")
-
-    async def _set_mode(self, name: str) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as m2
-
-        params = self.vehicle.mode_params(name)
-        await self._command(m2.MAV_CMD_DO_SET_MODE, *params, what=f"mode {name}")
-        await self._until(lambda: self.vehicle.telemetry.mode == name, 5.0, f"mode {name}")
+    async def _sleep(self, seconds: float) -> None:
+        """The sequences' sleep: ends a start-up or shutdown wait when a stop arrives."""
+        if self.stop_event is not None and self.stop_event.is_set():
+            raise _Stopped()
+        await asyncio.sleep(seconds)
 
     async def _startup(self) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as m2
 
         v = self.vehicle
         self.phase = "connecting"
@@ -354,44 +346,23 @@ class DroneAgent:
         self.phase = "core"
         actions = self.core.start(self._now())
         self.execute([a for a in actions if not isinstance(a, Takeoff)])
-        px4 = v.telemetry.autopilot is Autopilot.PX4
-        # ArduPilot arms and takes off in GUIDED; PX4 arms in Hold (AUTO.LOITER), which
-        # needs no manual control input, then NAV_TAKEOFF switches it to AUTO.TAKEOFF
-        await self._set_mode("AUTO.LOITER" if px4 else "GUIDED")
-        await self._arm(deadline=self._now() + 30.0)
-        t = v.telemetry
-        height = self.core.config.takeoff_m
-        if px4:
-            home_alt = t.alt_m - (t.relative_alt_m if math.isfinite(t.relative_alt_m) else 0.0)
-            params: tuple[float, ...] = (-1, 0, 0, math.nan, math.nan, math.nan, home_alt + height)
-        else:
-            params = (0, 0, 0, 0, 0, 0, height)
-        await self._command(m2.MAV_CMD_NAV_TAKEOFF, *params, what="takeoff")
-        await self._until(lambda: v.telemetry.relative_alt_m >= height - 0.6, 60.0, "takeoff")
-        if px4:
-            self._flying = True  # the control loop streams setpoints: PX4's proof of life
-            await asyncio.sleep(1.5)  # PX4 wants > 1 s of setpoints at > 2 Hz
-            await self._set_mode("OFFBOARD")
-        self._flying = True
+        # the Vehicle interface's sequences (ArduPilot: GUIDED, arm, NAV_TAKEOFF; PX4: Hold,
+        # arm, NAV_TAKEOFF, then OFFBOARD after > 1 s of setpoints)
+        sleep, clock = self._sleep, self._now
+        await enter_mode(v, Mode.READY, sleep=sleep, clock=clock)
+
+        def retry(why: str) -> None:
+            self.log.event("arm_retry", error=why)
+
+        await arm(v, timeout_s=30.0, on_retry=retry, sleep=sleep, clock=clock)
+        await take_off(v, self.core.config.takeoff_m, sleep=sleep, clock=clock)
+        self._flying = True  # the control loop streams setpoints from now on
+        if v.mode_name(Mode.GUIDED) != v.mode_name(Mode.READY):
+            await self._sleep(1.5)  # PX4 wants > 1 s of setpoints at > 2 Hz before OFFBOARD
+            await enter_mode(v, Mode.GUIDED, sleep=sleep, clock=clock)
         self.log.event("airborne", height_m=v.telemetry.relative_alt_m)
         if self.config.follow_at_s is not None:
             self._follow_due = self._now() + self.config.follow_at_s
-
-    async def _arm(self, deadline: float) -> None:
-        """Arm, retrying while pre-arm checks refuse (EKF still converging, ...)."""
-        from pymavlink.dialects.v20 import ardupilotmega as m2
-
-        v = self.vehicle
-        while True:
-            try:
-                await self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming")
-                await self._until(lambda: v.telemetry.armed, 5.0, "armed")
-                return
-            except MavlinkError as exc:
-                if self._now() > deadline:
-                    raise MavlinkError(f"{exc}; autopilot says: {v.statustexts[-3:]}") from None
-                self.log.event("arm_retry", error=str(exc))
-                await asyncio.sleep(2.0)
 
     # -- periodic work ---------------------------------------------------------------
     def _control_step(self, now: float, dt: float) -> None:
@@ -458,15 +429,16 @@ class DroneAgent:
         self._flying = False
         v = self.vehicle
         if self.phase == "core" or v.telemetry.armed:
-            generic = "rtl" if self.core.phase is Phase.RETURNING else self.config.on_exit
-            name = v.mode_name(generic)
+            rtl = self.core.phase is Phase.RETURNING or self.config.on_exit == "rtl"
+            mode = Mode.RTL if rtl else Mode.LAND
+            name = v.mode_name(mode)
             deadline = self._now() + self.config.exit_timeout_s
             while self._now() < deadline:
                 try:
-                    await self._set_mode(name)
+                    await enter_mode(v, mode, sleep=self._sleep, clock=self._now)
                     self.log.event("exit_mode", mode=name)
                     break
-                except (MavlinkError, _Stopped):
+                except (SequenceError, _Stopped):
                     await asyncio.sleep(0.5)
             else:
                 self.log.event("exit_mode_failed", mode=name)
@@ -505,7 +477,7 @@ class DroneAgent:
                 await self._startup()
             except _Stopped:
                 pass
-            except MavlinkError as exc:
+            except (MavlinkError, SequenceError) as exc:
                 self.log.event("startup_failed", error=str(exc))
                 self.stop_reason = f"startup_failed: {exc}"
                 self.exit_code = 1

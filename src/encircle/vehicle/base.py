@@ -9,6 +9,8 @@ the mission reference point C; angles in rad.
 from __future__ import annotations
 
 import abc
+import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +26,11 @@ class VehicleState:
     ``time_s``: the vehicle's clock (s); ``position_ned`` (3,) m and ``velocity_ned`` (3,)
     m/s as measured (GPS / the flight controller's estimate), NED relative to C;
     ``attitude_rad`` (3,) roll, pitch, yaw; ``armed`` and ``in_air`` flags; ``fresh_fix``
-    True when the position is a new GPS fix since the previous ``state()``.
+    True when the position is a new GPS fix since the previous ``state()``.  ``mode``: the
+    generic flight mode the vehicle is in (:class:`Mode` value, "" unknown);
+    ``height_m``: height above the take-off point (m, NaN unknown); ``link_ok``: the
+    vehicle is heard; ``battery_pct``: state of charge (%), None unknown; ``refused``:
+    the reason the vehicle refused the latest request, None if it did not.
     """
 
     time_s: float
@@ -34,6 +40,27 @@ class VehicleState:
     armed: bool
     in_air: bool
     fresh_fix: bool = True
+    mode: str = ""
+    height_m: float = math.nan
+    link_ok: bool = True
+    battery_pct: float | None = None
+    refused: str | None = None
+
+
+class Mode(enum.Enum):
+    """Generic flight modes (each backend maps them to its flight stack's modes).
+
+    ``READY``: the mode the vehicle arms and takes off in (ArduPilot GUIDED, PX4 Hold);
+    ``GUIDED``: flies our velocity setpoints (ArduPilot GUIDED, PX4 OFFBOARD);
+    ``HOLD``: the autopilot holds position itself (ArduPilot BRAKE, PX4 Hold);
+    ``LAND`` and ``RTL`` (return to launch and land).
+    """
+
+    READY = "ready"
+    GUIDED = "guided"
+    HOLD = "hold"
+    LAND = "land"
+    RTL = "rtl"
 
 
 @dataclass(frozen=True)
@@ -58,14 +85,16 @@ Command = VelocitySetpoint | AttitudeSetpoint
 
 
 class Vehicle(abc.ABC):
-    """A drone that can be armed, take off, be commanded and land.
+    """A drone that can be armed, take off, be commanded and land: sans-IO requests.
 
-    Implementations: :class:`encircle.vehicle.model.SimulatedQuadrotor` (the vectorised
-    model for one drone, driven in simulated time by :meth:`advance`) and the MAVLink
-    backend of the runtime.  ``send`` accepts a :class:`VelocitySetpoint` (the velocity
-    loop then runs in the vehicle: in the companion computer for the simulated model, in
-    the autopilot for MAVLink) or an :class:`AttitudeSetpoint`; a backend that supports only
-    one of them raises ``NotImplementedError`` for the other.
+    Every method returns at once: a request (``arm``, ``takeoff``, ``set_mode``, ``land``,
+    ``return_home``) is sent, and its effect shows in :meth:`state` later (``armed``,
+    ``height_m``, ``mode``, or ``refused`` with the reason).  The waiting is the host's,
+    with its own clock: :mod:`encircle.vehicle.sequences` does it with asyncio for the
+    runtime.  Implementations: the MAVLink backend
+    (:class:`encircle.vehicle.mavlink.MavlinkVehicle`) and the in-process model
+    (:class:`encircle.vehicle.model.SimulatedQuadrotor`, advanced in simulated time).
+    Positions are NED in metres relative to the mission reference point C; angles in rad.
     """
 
     @abc.abstractmethod
@@ -76,14 +105,31 @@ class Vehicle(abc.ABC):
     def send(self, command: Command) -> None:
         """Send one setpoint; it holds until the next one."""
 
+    def hold(self) -> None:
+        """Hover in place: a zero-velocity setpoint at the current yaw."""
+        yaw = float(self.state().attitude_rad[2])
+        self.send(VelocitySetpoint(np.zeros(3), yaw if math.isfinite(yaw) else 0.0))
+
+    @abc.abstractmethod
+    def set_mode(self, mode: Mode) -> None:
+        """Request a generic flight mode."""
+
+    @abc.abstractmethod
+    def mode_name(self, mode: Mode) -> str:
+        """This vehicle's own name of a generic mode (what ``state().mode`` shows)."""
+
     @abc.abstractmethod
     def arm(self) -> None:
-        """Arm the motors (on the ground)."""
+        """Request arming (on the ground, in :attr:`Mode.READY`)."""
 
     @abc.abstractmethod
-    def takeoff(self, altitude_m: float) -> None:
-        """Climb to ``altitude_m`` above the takeoff point and hover."""
+    def takeoff(self, height_m: float) -> None:
+        """Request a climb to ``height_m`` above the take-off point (armed)."""
 
-    @abc.abstractmethod
     def land(self) -> None:
-        """Descend and disarm on the ground."""
+        """Request landing where the vehicle is."""
+        self.set_mode(Mode.LAND)
+
+    def return_home(self) -> None:
+        """Request return to launch and landing there."""
+        self.set_mode(Mode.RTL)

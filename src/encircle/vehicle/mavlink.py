@@ -3,19 +3,20 @@
 The backend is written for a companion computer next to the flight controller.  It is
 non-blocking at its core: :meth:`MavlinkVehicle.poll` reads every pending message and
 updates :attr:`MavlinkVehicle.telemetry`; commands are sent at once and their
-COMMAND_ACKs recorded; :meth:`MavlinkVehicle.wait_for` blocks (bounded) for scripts and
-tests, while an asyncio host calls :meth:`poll` from a reader callback on
-:meth:`fileno`.
+COMMAND_ACKs recorded (a refusal shows in ``state().refused``); an asyncio host calls
+:meth:`poll` from a reader callback on :meth:`fileno`.
 
 Sequence (see ``docs/runtime.md`` for the autopilot-side parameters)::
 
     v = MavlinkVehicle(MavlinkConfig("udpin:0.0.0.0:14550"))
-    v.connect(); v.wait_heartbeat()        # learns autopilot type, system id
+    v.connect()                            # then poll() from the event loop
     v.request_streams()                    # SET_MESSAGE_INTERVAL (+ REQUEST_DATA_STREAM)
-    v.wait_position_fix()                  # GPS 3D fix, EKF absolute position, home
-    v.start_guided_flight(height_m=10)     # mode, arm, takeoff; PX4: offboard after it
+    v.position_fix_ok()                    # GPS 3D fix, EKF absolute position, home
+    v.set_mode(Mode.READY); v.arm(); v.takeoff(10.0)   # requests: effects in v.state()
     v.send_velocity(v_ned, yaw_rad)        # >= 10 Hz (SET_POSITION_TARGET_LOCAL_NED)
-    v.land()  /  v.return_to_launch()
+    v.land()  /  v.return_home()
+
+The waiting (bounded, with retries) is :mod:`encircle.vehicle.sequences`.
 
 Frames: velocities are NED in m/s (``MAV_FRAME_LOCAL_NED``), yaw in rad from north
 towards east; positions are reported as WGS84 lat/lon (deg), altitude AMSL (m), and
@@ -26,7 +27,6 @@ from __future__ import annotations
 
 import math
 import os
-import select
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from encircle.errors import EncircleError
 from encircle.geo import Reference, geodetic_to_ned
-from encircle.vehicle.base import Command, Vehicle, VehicleState, VelocitySetpoint
+from encircle.vehicle.base import Command, Mode, Vehicle, VehicleState, VelocitySetpoint
 
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing (needed for signing)
 
@@ -222,6 +222,9 @@ class MavlinkVehicle(Vehicle):
         self._boot = clock()
         self.setpoints_sent = 0
         self._last_state_fix = -math.inf
+        self._pending: int | None = None  # the command of the latest request
+        self._pending_what = ""
+        self._refused: str | None = None
 
     # -- connection ------------------------------------------------------------------
     def connect(self) -> None:
@@ -375,75 +378,25 @@ class MavlinkVehicle(Vehicle):
         elif mtype == "SYS_STATUS":
             t.battery_remaining_pct = int(msg.battery_remaining)
         elif mtype == "COMMAND_ACK":
-            self.acks[int(msg.command)] = int(msg.result)
+            cmd, result = int(msg.command), int(msg.result)
+            self.acks[cmd] = result
+            if cmd == self._pending and result not in (
+                mavlink2.MAV_RESULT_ACCEPTED,
+                mavlink2.MAV_RESULT_IN_PROGRESS,
+            ):
+                hint = f"; autopilot says: {self.statustexts[-3:]}" if self.statustexts else ""
+                self._refused = f"{self._pending_what} refused (MAV_RESULT {result}){hint}"
         elif mtype == "STATUSTEXT":
             self.statustexts.append(str(msg.text))
             del self.statustexts[:-50]
 
-    # -- blocking waits (bounded) ----------------------------------------------------
-    def wait_for(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
-        """Poll until ``predicate()`` holds; raise MavlinkError after ``timeout_s``."""
-        deadline = self.clock() + timeout_s
-        while True:
-            self.poll()
-            if predicate():
-                return
-            remaining = deadline - self.clock()
-            if remaining <= 0:
-                raise MavlinkError(f"timed out after {timeout_s:g} s waiting for {what}")
-            fd = self.fileno()
-            try:
-                select.select([fd], [], [], min(0.05, remaining))
-            except (OSError, ValueError):
-                time.sleep(min(0.05, remaining))
-
-    def wait_heartbeat(self, timeout_s: float = 30.0) -> None:
-        """Wait for the autopilot's HEARTBEAT (learns its type and system id)."""
-        self.wait_for(
-            lambda: self.telemetry.system_id is not None, timeout_s, "the autopilot's HEARTBEAT"
-        )
-
+    # -- waits ---------------------------------------------------------------------
     def position_fix_ok(self) -> bool:
         """3D GPS fix, a global position, home set and (ArduPilot) EKF absolute position."""
         t = self.telemetry
         if t.gps_fix_type < 3 or not math.isfinite(t.lat_deg) or not t.home_received:
             return False
         return t.ekf_flags is None or (t.ekf_flags & _EKF_POS_OK) == _EKF_POS_OK
-
-    def wait_position_fix(self, timeout_s: float = 60.0) -> None:
-        """Wait until :meth:`position_fix_ok` (re-requesting streams every 5 s)."""
-        deadline = self.clock() + timeout_s
-        while not self.position_fix_ok():
-            step = min(5.0, deadline - self.clock())
-            if step <= 0:
-                t = self.telemetry
-                raise MavlinkError(
-                    f"no position fix after {timeout_s:g} s (GPS fix type {t.gps_fix_type}, "
-                    f"home {'set' if t.home_received else 'not set'})"
-                )
-            try:
-                self.wait_for(self.position_fix_ok, step, "a position fix")
-            except MavlinkError:
-                self.request_streams()
-
-    def command(
-        self, command: int, *params: float, timeout_s: float = 3.0, retries: int = 3
-    ) -> int:
-        """COMMAND_LONG with up to 7 params; wait for its COMMAND_ACK and return the result.
-
-        Raises MavlinkError when no ACK arrives after ``retries`` attempts.
-        """
-        p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        sysid, compid = self.target
-        for attempt in range(retries):
-            self.acks.pop(command, None)
-            self.mav.command_long_send(sysid, compid, command, attempt, *p)
-            try:
-                self.wait_for(lambda: command in self.acks, timeout_s / retries, "COMMAND_ACK")
-            except MavlinkError:
-                continue
-            return self.acks[command]
-        raise MavlinkError(f"no COMMAND_ACK for command {command} after {retries} tries")
 
     def command_nowait(self, command: int, *params: float) -> None:
         """COMMAND_LONG without waiting (for use from an event loop)."""
@@ -497,51 +450,38 @@ class MavlinkVehicle(Vehicle):
             raise MavlinkError(f"unknown ArduCopter mode {name!r}")
         return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_MODES[name], 0)
 
-    def mode_name(self, generic: str) -> str:
-        """The flight-stack-specific mode for a generic one (guided, land, rtl, hold)."""
+    def mode_name(self, mode: Mode | str) -> str:
+        """This flight stack's name of a generic mode (a :class:`Mode` or its value)."""
+        generic = Mode(mode)
         px4 = self.telemetry.autopilot is Autopilot.PX4
         table = {
-            "guided": "OFFBOARD" if px4 else "GUIDED",
-            "land": "AUTO.LAND" if px4 else "LAND",
-            "rtl": "AUTO.RTL" if px4 else "RTL",
-            "hold": "AUTO.LOITER" if px4 else "BRAKE",
-            "takeoff": "AUTO.TAKEOFF" if px4 else "GUIDED",
+            Mode.READY: "AUTO.LOITER" if px4 else "GUIDED",
+            Mode.GUIDED: "OFFBOARD" if px4 else "GUIDED",
+            Mode.LAND: "AUTO.LAND" if px4 else "LAND",
+            Mode.RTL: "AUTO.RTL" if px4 else "RTL",
+            Mode.HOLD: "AUTO.LOITER" if px4 else "BRAKE",
         }
         return table[generic]
 
-    def set_mode(self, name: str, timeout_s: float = 5.0) -> None:
-        """MAV_CMD_DO_SET_MODE with the custom mode; wait until the HEARTBEAT shows it."""
-        result = self.command(mavlink2.MAV_CMD_DO_SET_MODE, *self.mode_params(name))
-        if result != mavlink2.MAV_RESULT_ACCEPTED:
-            raise MavlinkError(f"autopilot refused mode {name} (MAV_RESULT {result})")
-        self.wait_for(lambda: self.telemetry.mode == name, timeout_s, f"mode {name}")
+    def _request(self, command: int, what: str, *params: float) -> None:
+        self._pending, self._pending_what, self._refused = command, what, None
+        self.command_nowait(command, *params)
 
-    def set_mode_nowait(self, name: str) -> None:
-        """Request a mode without waiting (for an event loop or a failsafe)."""
-        self.command_nowait(mavlink2.MAV_CMD_DO_SET_MODE, *self.mode_params(name))
+    def set_mode(self, mode: Mode | str) -> None:
+        """Request a generic mode (MAV_CMD_DO_SET_MODE with the flight stack's custom mode)."""
+        name = self.mode_name(mode)
+        self._request(mavlink2.MAV_CMD_DO_SET_MODE, f"mode {name}", *self.mode_params(name))
 
-    def arm(self, timeout_s: float = 10.0) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM(1); wait until the HEARTBEAT shows armed.
-
-        Switches first to the mode the flight stack arms and takes off in (ArduPilot
-        GUIDED, PX4 Hold) unless it is already there.
-        """
-        wanted = "AUTO.LOITER" if self.telemetry.autopilot is Autopilot.PX4 else "GUIDED"
-        if self.telemetry.mode != wanted:
-            self.set_mode(wanted)
-        result = self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        if result != mavlink2.MAV_RESULT_ACCEPTED:
-            raise MavlinkError(
-                f"arming refused (MAV_RESULT {result}); last messages: {self.statustexts[-3:]}"
-            )
-        self.wait_for(lambda: self.telemetry.armed, timeout_s, "armed")
+    def arm(self) -> None:
+        """Request arming: MAV_CMD_COMPONENT_ARM_DISARM(1)."""
+        self._request(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, "arming", 1)
 
     def disarm(self) -> None:
-        """Disarm (only accepted by the autopilot on the ground)."""
-        self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        """Request disarming (only accepted by the autopilot on the ground)."""
+        self._request(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, "disarming", 0)
 
-    def takeoff(self, altitude_m: float) -> None:
-        """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` above home (armed, GUIDED / Hold).
+    def takeoff(self, height_m: float) -> None:
+        """Request MAV_CMD_NAV_TAKEOFF to ``height_m`` above home (armed, in Mode.READY).
 
         ArduPilot takes param7 as altitude relative to home; PX4 takes it AMSL (NaN
         lat/lon = here), so home altitude is added for PX4.
@@ -549,40 +489,10 @@ class MavlinkVehicle(Vehicle):
         t = self.telemetry
         if t.autopilot is Autopilot.PX4:
             home_alt = t.alt_m - (t.relative_alt_m if math.isfinite(t.relative_alt_m) else 0.0)
-            params = (-1, 0, 0, math.nan, math.nan, math.nan, home_alt + altitude_m)
+            params = (-1, 0, 0, math.nan, math.nan, math.nan, home_alt + height_m)
         else:
-            params = (0, 0, 0, 0, 0, 0, altitude_m)
-        result = self.command(mavlink2.MAV_CMD_NAV_TAKEOFF, *params)
-        if result != mavlink2.MAV_RESULT_ACCEPTED:
-            raise MavlinkError(f"takeoff refused (MAV_RESULT {result})")
-
-    def start_guided_flight(
-        self, height_m: float, timeout_s: float = 60.0, tolerance_m: float = 0.5
-    ) -> None:
-        """Take off to ``height_m`` and hand over to velocity setpoints (blocking, bounded).
-
-        ArduPilot: GUIDED, arm, NAV_TAKEOFF, wait for the height.  PX4: Hold, arm, NAV_TAKEOFF
-        (AUTO.TAKEOFF), wait for the height, stream zero-velocity setpoints for 1 s at 20
-        Hz (PX4 accepts OFFBOARD only after a setpoint stream), then OFFBOARD.
-        """
-        self.arm()  # after GUIDED (ArduPilot) / Hold (PX4: no manual control input needed)
-        self.takeoff(height_m)
-        self.wait_for(
-            lambda: self.telemetry.relative_alt_m >= height_m - tolerance_m,
-            timeout_s,
-            f"takeoff to {height_m:g} m",
-        )
-        if self.telemetry.autopilot is Autopilot.PX4:
-            self.prime_offboard()
-            self.set_mode("OFFBOARD")
-
-    def prime_offboard(self, duration_s: float = 1.0, rate_hz: float = 20.0) -> None:
-        """Stream hold setpoints (zero velocity, current yaw) before the OFFBOARD switch."""
-        n = max(1, int(duration_s * rate_hz))
-        for _ in range(n):
-            self.hold()
-            self.poll()
-            time.sleep(1.0 / rate_hz)
+            params = (0, 0, 0, 0, 0, 0, height_m)
+        self._request(mavlink2.MAV_CMD_NAV_TAKEOFF, "take-off", *params)
 
     def send_velocity(self, velocity_ned: NDArray[np.float64], yaw_rad: float) -> None:
         """SET_POSITION_TARGET_LOCAL_NED: velocity (3,) m/s NED and absolute yaw (rad).
@@ -620,22 +530,6 @@ class MavlinkVehicle(Vehicle):
         yaw = float(self.telemetry.attitude_rad[2])
         self.send_velocity(np.zeros(3), yaw if math.isfinite(yaw) else 0.0)
 
-    def land(self, wait: bool = False, timeout_s: float = 5.0) -> None:
-        """Switch to the autopilot's LAND mode (ArduPilot LAND, PX4 AUTO.LAND)."""
-        name = self.mode_name("land")
-        if wait:
-            self.set_mode(name, timeout_s)
-        else:
-            self.set_mode_nowait(name)
-
-    def return_to_launch(self, wait: bool = False, timeout_s: float = 5.0) -> None:
-        """Switch to the autopilot's RTL mode (ArduPilot RTL, PX4 AUTO.RTL)."""
-        name = self.mode_name("rtl")
-        if wait:
-            self.set_mode(name, timeout_s)
-        else:
-            self.set_mode_nowait(name)
-
     # -- the Vehicle interface ---------------------------------------------------------
     def state(self) -> VehicleState:
         """Latest telemetry as a :class:`VehicleState` (never blocks; polls first).
@@ -663,6 +557,7 @@ class MavlinkVehicle(Vehicle):
             )
         else:
             in_air = t.armed and t.relative_alt_m > 0.5
+        battery = float(t.battery_remaining_pct) if t.battery_remaining_pct >= 0 else None
         return VehicleState(
             time_s=self.clock(),
             position_ned=pos,
@@ -671,6 +566,11 @@ class MavlinkVehicle(Vehicle):
             armed=t.armed,
             in_air=bool(in_air),
             fresh_fix=fresh,
+            mode=t.mode,
+            height_m=t.relative_alt_m,
+            link_ok=self.link_alive(),
+            battery_pct=battery,
+            refused=self._refused,
         )
 
     def send(self, command: Command) -> None:

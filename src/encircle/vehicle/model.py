@@ -36,6 +36,7 @@ from encircle.control.smoothing import wrap_angle
 from encircle.vehicle.base import (
     AttitudeSetpoint,
     Command,
+    Mode,
     Vehicle,
     VehicleState,
     VelocitySetpoint,
@@ -411,6 +412,7 @@ class SimulatedQuadrotor(Vehicle):
         self._time = 0.0
         self._command: Command = VelocitySetpoint(np.zeros(3), yaw_rad)
         self._mode = "idle"  # idle | takeoff | command | land
+        self._flight_mode = Mode.READY
         self._takeoff_z = 0.0
 
     @property
@@ -421,15 +423,30 @@ class SimulatedQuadrotor(Vehicle):
     def state(self) -> VehicleState:
         """The measured state (GPS position, estimated velocity)."""
         fresh, self._fresh = self._fresh, False
+        ground = self.model.params.ground_z_ned
         return VehicleState(
             time_s=self._time,
             position_ned=self._gps.position_ned[0].copy(),
             velocity_ned=self._gps.velocity_ned[0].copy(),
             attitude_rad=self._state.attitude_rad[0].copy(),
             armed=bool(self._state.armed[0]),
-            in_air=bool(self._state.position_ned[0, 2] < self.model.params.ground_z_ned - 0.05),
+            in_air=bool(self._state.position_ned[0, 2] < ground - 0.05),
             fresh_fix=fresh,
+            mode=self._flight_mode.value,
+            height_m=float(ground - self._gps.position_ned[0, 2]),
         )
+
+    def mode_name(self, mode: Mode) -> str:
+        """Generic modes are this model's own mode names."""
+        return Mode(mode).value
+
+    def set_mode(self, mode: Mode) -> None:
+        """Enter a generic mode at once (LAND/RTL descend where the drone is)."""
+        self._flight_mode = Mode(mode)
+        if self._flight_mode in (Mode.LAND, Mode.RTL):
+            self._mode = "land"
+        elif self._flight_mode is Mode.HOLD:
+            self._command = VelocitySetpoint(np.zeros(3), float(self._state.attitude_rad[0, 2]))
 
     def send(self, command: Command) -> None:
         """Hold ``command`` until the next one (ignored while taking off or landing)."""
@@ -450,7 +467,7 @@ class SimulatedQuadrotor(Vehicle):
 
     def land(self) -> None:
         """Descend at 1 m/s and disarm on touchdown."""
-        self._mode = "land"
+        self.set_mode(Mode.LAND)
 
     def advance(self, duration_s: float) -> None:
         """Run the simulation for ``duration_s`` simulated seconds."""
