@@ -23,7 +23,7 @@ from encircle.control import PIDState, PositionLoopState
 from encircle.control.smoothing import HoltState
 from encircle.drone import Broadcast, DroneCore, Phase
 from encircle.protocol import StateMessage, encode
-from encircle.runtime.agent import AgentConfig, DroneAgent
+from encircle.runtime.agent import AgentConfig, DroneProcess
 from encircle.runtime.security import Opened
 from encircle.runtime.transport import MulticastConfig
 from encircle.sim.scenario import parse_scenario
@@ -98,7 +98,7 @@ def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) ->
         min_height_m=None,  # type: ignore[arg-type]
         controller=world.config,
     )
-    agent = DroneAgent(cfg)
+    agent = DroneProcess(cfg)
     vehicle = RecordingVehicle()
     agent.vehicle = vehicle  # type: ignore[assignment]
     agent._flying = True

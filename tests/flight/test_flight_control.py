@@ -26,7 +26,6 @@ from encircle.control import (
     obstacle_repulsion,
     polar_errors,
     position_step,
-    repulsion_from_neighbours,
     repulsion_speed,
     repulsion_velocity,
     saturate,
@@ -241,13 +240,12 @@ def test_avoidance_symmetric_and_zero_beyond_threshold(p: np.ndarray, swirl: flo
     np.fill_diagonal(d, np.inf)
     lonely = d.min(axis=1) >= cfg.threshold_m
     np.testing.assert_array_equal(v[lonely], 0.0)
-    # each row equals the single-drone form a real drone computes
+    # each row equals what a real drone computes: its own row first, its neighbours after
     for k in range(len(p)):
         if np.all(d[k][np.isfinite(d[k])] > 1e-6):
             others = np.delete(p, k, axis=0)
-            np.testing.assert_allclose(
-                repulsion_from_neighbours(p[k], others, cfg), v[k], atol=1e-9
-            )
+            own_first = repulsion_velocity(np.vstack([p[k : k + 1], others]), cfg)[0]
+            np.testing.assert_allclose(own_first, v[k], atol=1e-9)
 
 
 def test_avoidance_two_drones_push_apart() -> None:

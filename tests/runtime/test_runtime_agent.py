@@ -17,7 +17,7 @@ import pytest
 from encircle.geo import Reference
 from encircle.mission import Mission, save_mission
 from encircle.protocol import StateMessage, encode
-from encircle.runtime.agent import AgentConfig, DroneAgent
+from encircle.runtime.agent import AgentConfig, DroneProcess
 from encircle.runtime.fleet import free_udp_port
 from encircle.runtime.security import Authenticator
 from encircle.runtime.transport import MulticastConfig, MulticastTransport
@@ -31,7 +31,7 @@ KEY = bytes(range(32))
 REF = Reference(47.3977, 8.5456, 500.0)
 
 
-def _setup(tmp_path: Path, **overrides: float) -> tuple[DroneAgent, SimCopter, MulticastConfig]:
+def _setup(tmp_path: Path, **overrides: float) -> tuple[DroneProcess, SimCopter, MulticastConfig]:
     mission = tmp_path / "m.toml"
     save_mission(Mission(REF, builtin("circle", pose=Pose(scale=6.0)), {}), mission)
     port = free_udp_port()
@@ -56,7 +56,7 @@ def _setup(tmp_path: Path, **overrides: float) -> tuple[DroneAgent, SimCopter, M
         seed=3,
         **overrides,  # type: ignore[arg-type]
     )
-    return DroneAgent(cfg), sim, group
+    return DroneProcess(cfg), sim, group
 
 
 def _events(tmp_path: Path) -> list[str]:

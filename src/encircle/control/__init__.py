@@ -20,7 +20,6 @@ from encircle.control.avoidance import (
     obstacle_repulsion,
     pair_offsets,
     pair_thresholds,
-    repulsion_from_neighbours,
     repulsion_speed,
     repulsion_velocity,
     search_radius,
@@ -34,7 +33,6 @@ from encircle.control.cascade import (
     polar_errors,
     position_step,
     velocity_step,
-    yaw_toward_center,
 )
 from encircle.control.config import (
     GRAVITY,
@@ -73,7 +71,6 @@ __all__ = [
     "pair_thresholds",
     "polar_errors",
     "position_step",
-    "repulsion_from_neighbours",
     "repulsion_speed",
     "repulsion_velocity",
     "saturate",
@@ -81,5 +78,4 @@ __all__ = [
     "shrunk_thresholds",
     "velocity_step",
     "wrap_angle",
-    "yaw_toward_center",
 ]

@@ -158,14 +158,6 @@ def _weighted(
     return total, PIDState(integral, error, True)
 
 
-def yaw_toward_center(position_ned: NDArray[np.float64], fallback_rad: FloatArray) -> FloatArray:
-    """Bearing (rad) from each drone (N, 3) NED to C at the origin; ``fallback`` within 0.5 m."""
-    p = np.asarray(position_ned, dtype=np.float64)
-    yaw = np.arctan2(-p[:, 1], -p[:, 0])
-    near = np.hypot(p[:, 0], p[:, 1]) < 0.5
-    return np.where(near, np.asarray(fallback_rad, dtype=np.float64), yaw)
-
-
 def polar_errors(
     distance_m: FloatArray, bearing_rad: FloatArray, target_ned: NDArray[np.float64]
 ) -> tuple[FloatArray, FloatArray]:
@@ -265,7 +257,7 @@ def position_step(
         v += rep
         vmax = pcfg.max_avoid_vz_ms
         np.minimum(np.maximum(v[:, 2], -vmax), vmax, out=v[:, 2])
-    # yaw toward C (yaw_toward_center), the fallback only computed where it is needed
+    # yaw toward C, with the target's opposite bearing within 0.5 m of C
     yaw = np.arctan2(-p[:, 1], -p[:, 0])
     near = np.hypot(p[:, 0], p[:, 1]) < 0.5
     if np.any(near):
@@ -327,7 +319,7 @@ def _limit_speed_inplace(
     max_vertical: float,
     horizontal: FloatArray | None = None,
 ) -> FloatArray:
-    """:func:`_limit_speed` on an array (N, 3) the caller owns, in place.
+    """Limit the horizontal norm to ``h_max`` and the vertical part to ``v_max``, in place.
 
     ``horizontal`` (N,) is ``hypot(out[:, 0], out[:, 1])`` if the caller has it.  Returns
     that norm after the scaling (recomputed only for the rows that were scaled).
@@ -342,16 +334,6 @@ def _limit_speed_inplace(
         h = h.copy()
         h[scaled] = np.hypot(out[scaled, 0], out[scaled, 1])
     return h
-
-
-def _limit_speed(
-    v: FloatArray, max_horizontal: float | FloatArray, max_vertical: float
-) -> FloatArray:
-    """Scale the horizontal part of (N, 3) velocities to norm <= max (scalar or (N,)),
-    clip the vertical part to ±max_vertical."""
-    out = np.array(v, dtype=np.float64)
-    _limit_speed_inplace(out, max_horizontal, max_vertical)
-    return out
 
 
 def velocity_step(

@@ -150,7 +150,7 @@ def core_config_for(config: AgentConfig) -> CoreConfig:
     )
 
 
-class DroneAgent:
+class DroneProcess:
     """The runtime host of one drone core: multicast, MAVLink, clocks and signals.
 
     Every decision is the core's (:class:`encircle.drone.DroneCore`); this class only
@@ -517,4 +517,4 @@ def run_agent(config: AgentConfig) -> int:
     """Run one drone until a signal or a failsafe ends it; returns the exit status."""
     if config.status_path:
         Path(config.status_path).parent.mkdir(parents=True, exist_ok=True)
-    return asyncio.run(DroneAgent(config).run())
+    return asyncio.run(DroneProcess(config).run())

@@ -10,15 +10,10 @@ from __future__ import annotations
 import random
 from typing import Any
 
+from encircle.drone.core import is_leave
 from encircle.protocol import DEFAULT_PROTOCOL, decode, encode
 from encircle.protocol import create_agent as _create_agent
-from encircle.protocol.messages import (
-    DynamicMessage,
-    DynamicType,
-    LeaveMessage,
-    PoseMessage,
-    StateMessage,
-)
+from encircle.protocol.messages import PoseMessage, StateMessage
 
 __all__ = [
     "DEFAULT_PROTOCOL",
@@ -34,10 +29,3 @@ __all__ = [
 def create_agent(name: str | None, *, rng: random.Random, now: float) -> Any:
     """A protocol agent of ``name`` (default protocol if None) that discovers the fleet."""
     return _create_agent(name or DEFAULT_PROTOCOL, rng=rng, fleet_size=None, now=now)
-
-
-def is_leave(msg: object) -> bool:
-    """True for an announced departure (gossip-rank LEAVE or the paper's A2/A3 LEAVE)."""
-    if isinstance(msg, LeaveMessage):
-        return True
-    return isinstance(msg, DynamicMessage) and msg.type == DynamicType.LEAVE

@@ -1,6 +1,5 @@
 """Formation metrics of a fleet snapshot (pure functions over (N, 3) NED arrays).
 
-* formation error: distance (m) of each drone to its own target M(β_slot);
 * angular spacing error: how far the gaps between drones consecutive in slot order,
   measured as planar bearings in the shape's plane, are from the ideal 2π/N (rad);
 * nearest distance: distance (m) of each drone to its nearest other drone (3D).
@@ -19,13 +18,6 @@ from encircle.shapes.transforms import rotate_vectors
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-
-def formation_errors(positions_ned: FloatArray, targets_ned: FloatArray) -> FloatArray:
-    """|p_i - M_i| (N,) in metres (NaN where the target is unknown)."""
-    p = np.asarray(positions_ned, dtype=np.float64)
-    t = np.asarray(targets_ned, dtype=np.float64)
-    return np.asarray(np.linalg.norm(p - t, axis=1))
 
 
 def planar_bearings(
