@@ -17,9 +17,37 @@ Dynamics (NED, z down; positions relative to C)::
     acceleration  a = -T · z_body + g e_z - k_drag (v - w) - k_quad |v - w| (v - w)
     ground        z <= ground_z_ned (a drone on the ground stays there until T > g)
 
+Gusts and Dryden's spectrum: the gust of each axis is the exact discretisation of an
+Ornstein–Uhlenbeck process, ``g[k+1] = a g[k] + σ_g sqrt(1 - a²) ξ`` with ``a = exp(-dt/τ_g)``,
+so its variance is σ_g², its autocorrelation ``σ_g² exp(-|t|/τ_g)`` and its one-sided power
+spectral density ``σ_g² (2 τ_g / π) / (1 + (τ_g ω)²)``.  That is the first-order
+(longitudinal) Dryden form ``σ² (2 L / (π V)) / (1 + (L ω / V)²)`` with ``τ_g = L / V``:
+turbulence of scale length L carried past the drone at airspeed V (for a hovering drone,
+the mean wind speed).  :meth:`WindConfig.dryden` builds the config from the turbulence
+intensity σ/|U| and L; the same first-order form is used on all three axes (the vertical
+one scaled by ``vertical_fraction``), a simplification of Dryden's second-order lateral
+and vertical filters.
+
 GPS: fixes at ``rate_hz`` with white noise (σ_h horizontal, σ_v vertical) plus an
-optional slowly wandering bias; between fixes the last fix is held.  The velocity
-estimate (the flight controller's EKF) gets a small white noise.
+optional slowly wandering bias; between fixes the last fix is held.  Optional dropouts
+(seeded, Poisson onsets at ``dropout_rate_hz`` per drone, each ``dropout_duration_s``
+long) suppress the fixes: the last fix is held, :attr:`GpsState.fix_age_s` grows and
+:attr:`GpsState.has_fix` is False.  The velocity estimate (the flight controller's EKF)
+gets a small white noise and stays available during a dropout (inertial dead reckoning
+over a few seconds is not modelled as a drift).
+
+Battery (:class:`BatteryConfig`, :class:`BatteryState`, :meth:`QuadrotorModel.battery_step`):
+the electrical power drawn is ::
+
+    P = P_avionics + armed · (P_hover · (T / g)^(3/2) + k_v · |v - w|²)
+
+Momentum theory gives the rotors' induced power proportional to thrust^(3/2), so
+``P_hover`` (the measured hover power of the airframe) scales with (T/g)^(3/2) in climbs,
+descents and tilted flight; ``k_v |v - w|²`` is the extra power to push the airframe
+through the air at air-relative speed |v - w| (linear drag force m k_drag |v - w| times
+the speed, divided by a propulsive efficiency).  The energy is integrated per drone; the
+state of charge is reported in percent, the pack voltage on a linear per-cell curve and
+the remaining flight time as the energy left over a low-passed power.
 """
 
 from __future__ import annotations
@@ -66,11 +94,82 @@ class WindConfig:
             raise ValueError(f"WindConfig.gust_std_ms must be >= 0, got {self.gust_std_ms}")
         if not math.isfinite(self.gust_tau_s) or self.gust_tau_s <= 0.0:
             raise ValueError(f"WindConfig.gust_tau_s must be > 0, got {self.gust_tau_s}")
+        if not math.isfinite(self.vertical_fraction) or self.vertical_fraction < 0.0:
+            raise ValueError(
+                f"WindConfig.vertical_fraction must be >= 0, got {self.vertical_fraction}"
+            )
+
+    @classmethod
+    def dryden(
+        cls,
+        mean_ned: tuple[float, float, float],
+        intensity: float,
+        scale_length_m: float,
+        *,
+        airspeed_ms: float | None = None,
+        vertical_fraction: float = 0.3,
+    ) -> WindConfig:
+        """Gusts with the first-order Dryden spectrum (see the module docstring).
+
+        Parameters
+        ----------
+        mean_ned : (3,) tuple of float
+            Mean wind, m/s NED (the velocity of the air).
+        intensity : float
+            Turbulence intensity σ/|U| (dimensionless): the gust std is ``intensity``
+            times the mean wind speed |U| (horizontal and vertical components).
+        scale_length_m : float
+            Dryden's scale length L, m.
+        airspeed_ms : float, optional
+            The speed V at which the turbulence is carried past the drone, m/s; default
+            |U| (a drone holding position in the wind).  The time constant is L / V.
+        vertical_fraction : float
+            Vertical gust std over the horizontal one.
+
+        Raises
+        ------
+        ValueError
+            On a negative intensity, a scale length <= 0, or V <= 0 (no mean wind and no
+            ``airspeed_ms``).
+        """
+        speed = math.sqrt(sum(float(v) * float(v) for v in mean_ned))
+        if not math.isfinite(intensity) or intensity < 0.0:
+            raise ValueError(f"Dryden intensity must be >= 0, got {intensity}")
+        if not math.isfinite(scale_length_m) or scale_length_m <= 0.0:
+            raise ValueError(f"Dryden scale length must be > 0 m, got {scale_length_m}")
+        v = speed if airspeed_ms is None else float(airspeed_ms)
+        if not math.isfinite(v) or v <= 0.0:
+            raise ValueError(
+                f"Dryden gusts need an airspeed > 0: give a mean wind or airspeed_ms, got {v} m/s"
+            )
+        mean = (float(mean_ned[0]), float(mean_ned[1]), float(mean_ned[2]))
+        return cls(mean, intensity * speed, scale_length_m / v, vertical_fraction)
+
+    def gust_autocorrelation(self, lag_s: NDArray[np.float64] | float) -> FloatArray:
+        """Autocorrelation σ_g² exp(-|lag| / τ_g) (m²/s²) of a horizontal gust component."""
+        lag = np.abs(np.asarray(lag_s, dtype=np.float64))
+        return np.asarray(self.gust_std_ms**2 * np.exp(-lag / self.gust_tau_s))
+
+    def gust_psd(self, omega_rad_s: NDArray[np.float64] | float) -> FloatArray:
+        """One-sided PSD (m²/s² per rad/s) of a horizontal gust component at ω (rad/s).
+
+        Dryden's first-order form ``σ² (2 L/(π V)) / (1 + (L ω/V)²)`` with L/V = τ_g; its
+        integral over ω in [0, ∞) is σ_g².
+        """
+        w = np.asarray(omega_rad_s, dtype=np.float64)
+        tau = self.gust_tau_s
+        return np.asarray(self.gust_std_ms**2 * (2.0 * tau / math.pi) / (1.0 + (tau * w) ** 2))
 
 
 @dataclass(frozen=True)
 class GpsConfig:
-    """GPS fix rate (Hz), white noise std (m) horizontal/vertical, bias std (m) and time (s)."""
+    """GPS fix rate (Hz), white noise std (m) horizontal/vertical, bias std (m) and time (s).
+
+    ``bias_std_m`` is the std of a first-order Gauss–Markov bias per drone and axis
+    (correlation time ``bias_tau_s``), drawn at its stationary spread when the GPS starts.
+    Dropouts: each drone loses its fix at random (Poisson onsets, ``dropout_rate_hz``
+    per second while it has a fix; 0 = never) for ``dropout_duration_s`` seconds.
+    """
 
     rate_hz: float = 10.0
     noise_horizontal_m: float = 0.15
@@ -78,16 +177,75 @@ class GpsConfig:
     bias_std_m: float = 0.0
     bias_tau_s: float = 60.0
     velocity_noise_ms: float = 0.05
+    dropout_rate_hz: float = 0.0
+    dropout_duration_s: float = 3.0
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.rate_hz) or self.rate_hz <= 0.0:
             raise ValueError(f"GpsConfig.rate_hz must be > 0, got {self.rate_hz}")
-        for name in ("noise_horizontal_m", "noise_vertical_m", "bias_std_m", "velocity_noise_ms"):
+        for name in (
+            "noise_horizontal_m",
+            "noise_vertical_m",
+            "bias_std_m",
+            "velocity_noise_ms",
+            "dropout_rate_hz",
+        ):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0.0:
                 raise ValueError(f"GpsConfig.{name} must be >= 0, got {value}")
-        if not math.isfinite(self.bias_tau_s) or self.bias_tau_s <= 0.0:
-            raise ValueError(f"GpsConfig.bias_tau_s must be > 0, got {self.bias_tau_s}")
+        for name in ("bias_tau_s", "dropout_duration_s"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0.0:
+                raise ValueError(f"GpsConfig.{name} must be > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class BatteryConfig:
+    """Battery and power parameters of one airframe (SI; see the module docstring).
+
+    Defaults: a 1.5 kg F450-class quadrotor on a 4S 5000 mAh LiPo (74 Wh), hovering on
+    180 W (about 22 minutes of hover on a full pack).
+
+    ``capacity_wh``: usable energy of a full pack, Wh; ``hover_power_w``: electrical
+    power in hover (T = g), W; ``speed_power_w_per_ms2``: k_v, W per (m/s)² of
+    air-relative speed; ``avionics_power_w``: flight controller, radio, companion
+    computer, drawn whenever the vehicle is on, W; ``cells``: cells in series;
+    ``cell_full_v``/``cell_empty_v``: open-circuit cell voltage full/empty, V (a linear
+    curve in between); ``power_tau_s``: time constant of the low-passed power of the
+    remaining-time estimate, s.
+    """
+
+    capacity_wh: float = 74.0
+    hover_power_w: float = 180.0
+    speed_power_w_per_ms2: float = 0.75
+    avionics_power_w: float = 5.0
+    cells: int = 4
+    cell_full_v: float = 4.2
+    cell_empty_v: float = 3.5
+    power_tau_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("capacity_wh", "hover_power_w", "power_tau_s", "cell_empty_v"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0.0:
+                raise ValueError(f"BatteryConfig.{name} must be finite and > 0, got {value}")
+        for name in ("speed_power_w_per_ms2", "avionics_power_w"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0.0:
+                raise ValueError(f"BatteryConfig.{name} must be finite and >= 0, got {value}")
+        if int(self.cells) != self.cells or not 1 <= self.cells <= 24:
+            raise ValueError(f"BatteryConfig.cells must be an integer in 1..24, got {self.cells}")
+        if not math.isfinite(self.cell_full_v) or self.cell_full_v <= self.cell_empty_v:
+            raise ValueError(
+                f"BatteryConfig.cell_full_v must exceed cell_empty_v ({self.cell_empty_v}), "
+                f"got {self.cell_full_v}"
+            )
+
+    def voltage_v(self, soc: NDArray[np.float64] | float) -> FloatArray:
+        """Pack voltage (V) at state of charge ``soc`` (fraction 0..1), linear per cell."""
+        frac = np.clip(np.asarray(soc, dtype=np.float64), 0.0, 1.0)
+        cell = self.cell_empty_v + (self.cell_full_v - self.cell_empty_v) * frac
+        return np.asarray(self.cells * cell)
 
 
 @dataclass(frozen=True)
@@ -106,6 +264,7 @@ class QuadrotorParams:
     ground_z_ned: float = math.inf
     wind: WindConfig = field(default_factory=WindConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
+    battery: BatteryConfig = field(default_factory=BatteryConfig)
 
     def __post_init__(self) -> None:
         for name in (
@@ -188,15 +347,39 @@ class QuadState:
         )
 
 
+#: Marks a GpsState field left at its default (filled in by ``__post_init__``).
+_UNSET: FloatArray = np.empty(0)
+
+
 @dataclass(frozen=True)
 class GpsState:
-    """Held GPS output of N drones: last fix ``position_ned`` (N, 3), ``velocity_ned`` (N, 3),
-    ``bias_ned`` (N, 3) and ``phase_s`` (N,) time left until the next fix."""
+    """Held GPS output of N drones.
+
+    ``position_ned`` (N, 3) m: the last fix (NED); ``velocity_ned`` (N, 3) m/s: the velocity
+    estimate; ``bias_ned`` (N, 3) m: the current bias; ``phase_s`` (N,) s: time left until
+    the next fix; ``fix_age_s`` (N,) s: time since the last fix (0 at a fix; grows through a
+    dropout); ``outage_s`` (N,) s: time left in the current dropout (0: the receiver has a
+    fix).  The last two default to zeros (N,).
+    """
 
     position_ned: FloatArray
     velocity_ned: FloatArray
     bias_ned: FloatArray
     phase_s: FloatArray
+    fix_age_s: FloatArray = field(default_factory=lambda: _UNSET)
+    outage_s: FloatArray = field(default_factory=lambda: _UNSET)
+
+    def __post_init__(self) -> None:
+        n = len(self.phase_s)
+        if self.fix_age_s is _UNSET:
+            object.__setattr__(self, "fix_age_s", np.zeros(n))
+        if self.outage_s is _UNSET:
+            object.__setattr__(self, "outage_s", np.zeros(n))
+
+    @property
+    def has_fix(self) -> BoolArray:
+        """(N,) bool: the receiver has a fix (not in a dropout)."""
+        return np.asarray(self.outage_s <= 0.0)
 
     def select(self, index: NDArray[np.int64] | NDArray[np.bool_]) -> GpsState:
         """The sub-fleet at ``index``."""
@@ -205,6 +388,8 @@ class GpsState:
             self.velocity_ned[index],
             self.bias_ned[index],
             self.phase_s[index],
+            self.fix_age_s[index],
+            self.outage_s[index],
         )
 
     def concat(self, other: GpsState) -> GpsState:
@@ -214,6 +399,62 @@ class GpsState:
             np.concatenate([self.velocity_ned, other.velocity_ned]),
             np.concatenate([self.bias_ned, other.bias_ned]),
             np.concatenate([self.phase_s, other.phase_s]),
+            np.concatenate([self.fix_age_s, other.fix_age_s]),
+            np.concatenate([self.outage_s, other.outage_s]),
+        )
+
+
+@dataclass(frozen=True)
+class BatteryState:
+    """Batteries of N drones.
+
+    ``energy_wh`` (N,) Wh left; ``capacity_wh`` (N,) Wh of the full pack (per drone, so a
+    fleet can mix packs); ``power_w`` (N,) W, the low-passed electrical power drawn.
+    """
+
+    energy_wh: FloatArray
+    capacity_wh: FloatArray
+    power_w: FloatArray
+
+    @property
+    def n(self) -> int:
+        """The number of drones."""
+        return int(self.energy_wh.shape[0])
+
+    @property
+    def soc(self) -> FloatArray:
+        """(N,) state of charge, fraction 0..1."""
+        return np.asarray(self.energy_wh / self.capacity_wh)
+
+    @property
+    def remaining_pct(self) -> NDArray[np.int64]:
+        """(N,) state of charge in whole percent 0..100, rounded down, as an autopilot reports
+        it (MAVLink ``battery_remaining``)."""
+        pct = np.floor(np.clip(self.soc, 0.0, 1.0) * 100.0 + 1e-9)
+        return pct.astype(np.int64)
+
+    @property
+    def depleted(self) -> BoolArray:
+        """(N,) bool: no energy left."""
+        return np.asarray(self.energy_wh <= 0.0)
+
+    @property
+    def remaining_s(self) -> FloatArray:
+        """(N,) s of flight left at the low-passed power (inf while no power is drawn)."""
+        with np.errstate(divide="ignore"):
+            t = np.where(self.power_w > 0.0, self.energy_wh * 3600.0 / self.power_w, np.inf)
+        return np.asarray(t)
+
+    def select(self, index: NDArray[np.int64] | NDArray[np.bool_]) -> BatteryState:
+        """The sub-fleet at ``index``."""
+        return BatteryState(self.energy_wh[index], self.capacity_wh[index], self.power_w[index])
+
+    def concat(self, other: BatteryState) -> BatteryState:
+        """This fleet followed by ``other``."""
+        return BatteryState(
+            np.concatenate([self.energy_wh, other.energy_wh]),
+            np.concatenate([self.capacity_wh, other.capacity_wh]),
+            np.concatenate([self.power_w, other.power_w]),
         )
 
 
@@ -307,25 +548,46 @@ class QuadrotorModel:
         return QuadState(pos, vel, attitude, thrust, gust, state.armed.copy())
 
     def gps_start(self, state: QuadState, rng: np.random.Generator) -> GpsState:
-        """A GPS output for N drones, first fix now, fix phases staggered at random."""
-        period = 1.0 / self.params.gps.rate_hz
+        """A GPS output for N drones, first fix now, fix phases staggered at random.
+
+        The bias starts at its stationary spread (``bias_std_m`` per axis), so a scenario's
+        bias is there from the first fix.
+        """
+        cfg = self.params.gps
+        period = 1.0 / cfg.rate_hz
         n = state.n
-        return GpsState(
-            state.position_ned.copy(),
-            state.velocity_ned.copy(),
-            np.zeros((n, 3)),
-            rng.uniform(0.0, period, n),
-        )
+        phase = rng.uniform(0.0, period, n)
+        bias = np.zeros((n, 3))
+        if cfg.bias_std_m > 0.0:
+            bias = rng.standard_normal((n, 3)) * cfg.bias_std_m
+        return GpsState(state.position_ned + bias, state.velocity_ned.copy(), bias, phase)
 
     def gps_step(
         self, gps: GpsState, state: QuadState, dt: float, rng: np.random.Generator
     ) -> tuple[GpsState, BoolArray]:
-        """Advance the GPS by ``dt``; returns the new held output and which drones got a fix."""
+        """Advance the GPS of N drones by ``dt`` seconds.
+
+        Returns the new held output and which drones got a fix (N,) bool.  A drone in a
+        dropout gets no fix (its ``position_ned`` is held, ``fix_age_s`` grows); a dropout
+        starts with probability ``1 - exp(-dropout_rate_hz · dt)`` per step while the
+        receiver has a fix.  With no dropouts configured the random draws are the same as
+        without the dropout model.
+        """
         cfg = self.params.gps
         period = 1.0 / cfg.rate_hz
         phase = gps.phase_s - dt
         fresh = phase <= 0.0
         phase[fresh] += period
+        outage = gps.outage_s
+        if cfg.dropout_rate_hz > 0.0:
+            outage = np.maximum(outage - dt, 0.0)
+            p_start = 1.0 - math.exp(-cfg.dropout_rate_hz * dt)
+            starts = (rng.random(len(phase)) < p_start) & (outage <= 0.0)
+            outage[starts] = cfg.dropout_duration_s
+            fresh &= outage <= 0.0
+        elif np.any(outage > 0.0):
+            outage = np.maximum(outage - dt, 0.0)
+            fresh &= outage <= 0.0
         bias = gps.bias_ned
         if cfg.bias_std_m > 0.0:
             a = math.exp(-dt / cfg.bias_tau_s)
@@ -348,7 +610,53 @@ class QuadrotorModel:
             velocity += state.velocity_ned
         else:
             velocity = state.velocity_ned.copy()
-        return GpsState(position, velocity, bias, phase), fresh
+        age = np.where(fresh, 0.0, gps.fix_age_s + dt)
+        return GpsState(position, velocity, bias, phase, age, outage), fresh
+
+    def battery_start(
+        self,
+        n: int,
+        capacity_wh: NDArray[np.float64] | float | None = None,
+        soc: NDArray[np.float64] | float = 1.0,
+    ) -> BatteryState:
+        """Batteries of N drones at state of charge ``soc`` (fraction, scalar or (N,)).
+
+        ``capacity_wh`` (scalar or (N,)) defaults to the airframe's ``capacity_wh``.
+        """
+        cfg = self.params.battery
+        cap = np.broadcast_to(
+            np.asarray(cfg.capacity_wh if capacity_wh is None else capacity_wh, dtype=np.float64),
+            (n,),
+        ).copy()
+        if not np.all(np.isfinite(cap) & (cap > 0.0)):
+            raise ValueError(f"battery capacity must be finite and > 0 Wh, got {capacity_wh}")
+        frac = np.broadcast_to(np.asarray(soc, dtype=np.float64), (n,))
+        if not np.all((frac >= 0.0) & (frac <= 1.0)):
+            raise ValueError(f"battery state of charge must be in [0, 1], got {soc}")
+        return BatteryState(cap * frac, cap, np.zeros(n))
+
+    def battery_power_w(self, state: QuadState) -> FloatArray:
+        """Electrical power (N,) W drawn now: the module docstring's power model."""
+        cfg = self.params.battery
+        air = state.velocity_ned - (self._mean_wind(self.params.wind) + state.gust_ned)
+        air2 = np.einsum("ij,ij->i", air, air)
+        ratio = np.maximum(state.thrust_ms2, 0.0) / self.params.gravity_ms2
+        flying = cfg.hover_power_w * ratio * np.sqrt(ratio) + cfg.speed_power_w_per_ms2 * air2
+        return np.asarray(cfg.avionics_power_w + np.where(state.armed, flying, 0.0))
+
+    def battery_step(self, battery: BatteryState, state: QuadState, dt: float) -> BatteryState:
+        """Drain N batteries for ``dt`` seconds at the power of ``state`` (N drones).
+
+        The energy stops at 0 (:attr:`BatteryState.depleted`); what a depleted vehicle
+        does is the host's business (an autopilot cuts the motors).
+        """
+        power = self.battery_power_w(state)
+        energy = np.maximum(battery.energy_wh - power * (dt / 3600.0), 0.0)
+        k = 1.0 - math.exp(-dt / self.params.battery.power_tau_s)
+        smoothed = np.where(
+            battery.power_w > 0.0, battery.power_w + (power - battery.power_w) * k, power
+        )
+        return BatteryState(energy, battery.capacity_wh, smoothed)
 
 
 def closed_loop_velocity_step(
