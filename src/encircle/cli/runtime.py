@@ -8,12 +8,15 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from encircle.cli._common import parse_floats, print_json
 from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
+
+if TYPE_CHECKING:
+    from encircle.vehicle.model import QuadrotorParams
 
 _SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is reached
 _GROUP_HELP = "multicast group ADDR:PORT"
@@ -262,7 +265,39 @@ def agent_cmd(
     default=None,
     help="MAVLink 2 signing key file; unsigned if omitted",
 )
-@click.option("--seed", default=0, show_default=True, help="GPS noise seed")
+@click.option("--seed", default=0, show_default=True, help="seed of GPS noise, gusts, dropouts")
+@click.option(
+    "--air",
+    "air_file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="TOML file (e.g. a scenario) whose [wind], [gps] and [battery] tables to fly in; "
+    "the options below override its keys",
+)
+@click.option("--wind", default=None, help="mean wind N,E (m/s, the velocity of the air)")
+@click.option("--gust-std-ms", type=float, default=None, help="gust std per axis (m/s)")
+@click.option("--gust-tau-s", type=float, default=None, help="gust time constant (s)")
+@click.option("--gps-noise-m", type=float, default=None, help="GPS white noise, horizontal (m)")
+@click.option("--gps-bias-m", type=float, default=None, help="GPS bias std (m)")
+@click.option(
+    "--gps-dropout-rate-hz", type=float, default=None, help="GPS dropouts per second (mean)"
+)
+@click.option("--gps-dropout-s", type=float, default=None, help="length of a GPS dropout (s)")
+@click.option("--battery-wh", type=float, default=None, help="battery capacity (Wh)")
+@click.option(
+    "--battery-pct",
+    type=click.FloatRange(0.0, 100.0),
+    default=100.0,
+    show_default=True,
+    help="battery charge at start (%)",
+)
+@click.option(
+    "--battery-failsafe-pct",
+    type=click.FloatRange(0.0, 100.0),
+    default=5.0,
+    show_default=True,
+    help="switch to LAND at or below this charge (%, 0: never)",
+)
 @click.option("--duration-s", type=float, default=None, help="stop after this many seconds")
 @click.option(
     "--status-file",
@@ -278,6 +313,17 @@ def vehicle_sim_cmd(
     sysid: int,
     mavlink_key_file: str | None,
     seed: int,
+    air_file: str | None,
+    wind: str | None,
+    gust_std_ms: float | None,
+    gust_tau_s: float | None,
+    gps_noise_m: float | None,
+    gps_bias_m: float | None,
+    gps_dropout_rate_hz: float | None,
+    gps_dropout_s: float | None,
+    battery_wh: float | None,
+    battery_pct: float,
+    battery_failsafe_pct: float,
     duration_s: float | None,
     status_file: str | None,
 ) -> None:
@@ -285,7 +331,8 @@ def vehicle_sim_cmd(
 
     It behaves like an ArduPilot SITL (or PX4 SITL) vehicle: sends to --target, answers
     whoever talks to it, GUIDED/OFFBOARD velocity setpoints, arm, take-off, land, RTL.
-    Stops on SIGINT/SIGTERM.
+    It flies in the wind and with the GPS error of --air / the wind and GPS options,
+    and reports its battery in SYS_STATUS and BATTERY_STATUS.  Stops on SIGINT/SIGTERM.
     """
     from encircle._io import atomic_write_text
     from encircle.runtime.security import read_key_file
@@ -295,6 +342,19 @@ def vehicle_sim_cmd(
     lat, lon, alt = parse_floats(home, 3, "--home")
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
         raise click.BadParameter(f"--home latitude/longitude out of range: {home!r}")
+    params = _vehicle_air(
+        air_file,
+        {
+            ("wind", "mean_ms"): list(parse_floats(wind, 2, "--wind")) if wind else None,
+            ("wind", "gust_std_ms"): gust_std_ms,
+            ("wind", "gust_tau_s"): gust_tau_s,
+            ("gps", "noise_m"): gps_noise_m,
+            ("gps", "bias_m"): gps_bias_m,
+            ("gps", "dropout_rate_hz"): gps_dropout_rate_hz,
+            ("gps", "dropout_duration_s"): gps_dropout_s,
+            ("battery", "capacity_wh"): battery_wh,
+        },
+    )
     key = read_key_file(mavlink_key_file) if mavlink_key_file else None
     cfg = SimCopterConfig(
         autopilot=Autopilot(autopilot),
@@ -304,8 +364,10 @@ def vehicle_sim_cmd(
         system_id=sysid,
         signing_key=key,
         seed=seed,
+        battery_soc=battery_pct / 100.0,
+        battery_failsafe_pct=battery_failsafe_pct,
     )
-    copter = SimCopter(cfg)
+    copter = SimCopter(cfg, params=params)
     stopping: list[int] = []
     dump: list[int] = []
 
@@ -335,6 +397,38 @@ def vehicle_sim_cmd(
         copter.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) -> QuadrotorParams:
+    """The QuadrotorParams of ``vehicle-sim``: the --air file's tables, then the options.
+
+    Options map to the scenario keys (e.g. ``--gps-noise-m`` to ``[gps] noise_m``), so one
+    reader validates both; an error names the option's table and key.
+    """
+    from encircle.vehicle.air import AIR_TABLES, parse_air
+
+    doc: dict[str, Any] = {}
+    origin = "vehicle-sim options"
+    if air_file is not None:
+        import tomllib
+
+        try:
+            raw = tomllib.loads(Path(air_file).read_bytes().decode("utf-8"))
+        except OSError as exc:
+            raise click.BadParameter(f"--air: cannot read {air_file} ({exc.strerror})") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise click.BadParameter(f"--air: {air_file} is not valid TOML ({exc})") from None
+        doc = {name: dict(raw[name]) for name in AIR_TABLES if isinstance(raw.get(name), dict)}
+        origin = f"{air_file} (with the vehicle-sim options)"
+    for (table, key), value in overrides.items():
+        if value is not None:
+            section = doc.setdefault(table, {})
+            if key == "gust_std_ms":
+                section.pop("turbulence_intensity", None)
+            if key == "gust_tau_s":
+                section.pop("scale_length_m", None)
+            section[key] = value
+    return parse_air(doc, origin).params()
 
 
 @click.command("fleet")
