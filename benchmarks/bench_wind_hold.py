@@ -4,15 +4,16 @@ Run: ``python benchmarks/bench_wind_hold.py`` — prints one JSON document (abou
 
 64 drones hold fixed targets on a 20 m circle, 10 m above C, yawed toward C (so the wind
 hits each drone at a different body angle), for 80 s; the first 30 s are not measured.
-The air: mean wind 6, 8 or 10 m/s from 40° plus Dryden gusts of 2 m/s std (scale length
-100 m, :meth:`encircle.vehicle.model.WindConfig.dryden`).  The loop is the simulator's:
-``position_step`` → ``velocity_step`` → ``QuadrotorModel.step`` on true positions (no GPS
-error, to isolate the wind).  Reported: horizontal error RMS, 95th percentile and max (m),
-and the largest tilt (deg).
+The air: a mean wind of 6, 8 or 10 m/s blowing toward 40° (north-east) plus Dryden gusts
+of 2 m/s std (scale length 100 m, :meth:`encircle.vehicle.model.WindConfig.dryden`).  The
+loop is the simulator's control path without avoidance: ``position_step`` →
+``velocity_step`` → ``QuadrotorModel.step`` on true positions (no GPS error, to isolate
+the wind).  Reported: horizontal error RMS, 95th percentile and max (m), and the largest tilt (deg).
 
 Controllers: the defaults of ``encircle.control.config``; the defaults with the velocity
 loop's integral limit raised (2 → 4 m/s·s); and with the attitude limits raised as well
 (Θ̄ = Φ̄ 25° → 35°), once with the saturation slope kept (V̄x = V̄y 1.75 → 2.45 m/s).
+Also a steady 10 m/s wind without gusts, for the first two (the integral limit alone).
 Target ("pass"): the default controller holds at 6 m/s and the 35° variant at 10 m/s,
 where "holds" is p95 <= 1 m and max <= 2 m.
 """
@@ -44,14 +45,16 @@ SCALE_LENGTH_M = 100.0
 WIND_FROM_RAD = 0.7
 
 
-def hold(speed_ms: float, config: ControllerConfig, seed: int = 0) -> dict[str, float]:
+def hold(
+    speed_ms: float, config: ControllerConfig, seed: int = 0, gust_ms: float = GUST_MS
+) -> dict[str, float]:
     """Fly the hold of the module docstring; errors in m, tilt in degrees."""
     rng = np.random.default_rng(seed)
     ang = np.linspace(0.0, 2.0 * math.pi, N, endpoint=False)
     target = np.c_[20.0 * np.cos(ang), 20.0 * np.sin(ang), np.full(N, -10.0)]
     mean = (speed_ms * math.cos(WIND_FROM_RAD), speed_ms * math.sin(WIND_FROM_RAD), 0.0)
     model = QuadrotorModel(
-        QuadrotorParams(wind=WindConfig.dryden(mean, GUST_MS / speed_ms, SCALE_LENGTH_M))
+        QuadrotorParams(wind=WindConfig.dryden(mean, gust_ms / speed_ms, SCALE_LENGTH_M))
     )
     state = QuadState.at_rest(target, np.arctan2(-target[:, 1], -target[:, 0]), hovering=True)
     pos_loop = PositionLoopState.start(state.position_ned)
@@ -115,6 +118,8 @@ def main() -> None:
     }
     for name, cfg in variants().items():
         out[name] = {f"{speed:g}_ms": hold(speed, cfg) for speed in (6.0, 8.0, 10.0)}
+    for name in ("default", "integral_limit_4"):
+        out[name]["10_ms_no_gusts"] = hold(10.0, variants()[name], gust_ms=0.0)
     out["target_default_holds_6_ms"] = {"pass": _holds(out["default"]["6_ms"])}
     out["target_tilt_35deg_holds_10_ms"] = {
         "pass": _holds(out["integral_limit_4_tilt_35deg"]["10_ms"])
