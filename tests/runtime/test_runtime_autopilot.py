@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -215,3 +217,14 @@ def test_next_deadline_and_config_checks() -> None:
         SimCopterConfig(battery_failsafe_pct=-1.0)
     half = SimAutopilot(SimCopterConfig(battery_wh=10.0, battery_soc=0.5))
     assert half.battery_pct == 50 and np.isclose(half.battery_voltage_v, 4 * 3.85)
+
+
+@settings(max_examples=60, deadline=None)
+@given(junk=st.lists(st.binary(min_size=0, max_size=300), min_size=1, max_size=5))
+def test_garbage_never_raises_and_never_commands(junk: list[bytes]) -> None:
+    ap = SimAutopilot(SimCopterConfig(gps_fix_delay_s=0.0))
+    ap.step(0.5)
+    for i, data in enumerate(junk):
+        ap.receive(data, 0.5 + 0.01 * i)
+    ap.step(1.0)
+    assert not ap.armed and ap.mode == "STABILIZE" and ap.setpoints_received == 0
