@@ -316,7 +316,7 @@ class SimAutopilot:
     @property
     def next_deadline(self) -> float:
         """The next time (s) :meth:`step` has something to do (physics or telemetry)."""
-        due = min(self.next_due.values(), default=math.inf)
+        due = min((self.next_due.get(m, self.now) for m in self.intervals), default=math.inf)
         return min(self.next_physics, self.next_heartbeat, due)
 
     def receive(self, data: bytes, now: float) -> list[bytes]:
