@@ -132,3 +132,7 @@ def test_simulated_quadrotor_is_a_vehicle() -> None:
     v.advance(15.0)
     st = v.state()
     assert not st.armed and not st.in_air
+    # 28.5 s on, about 17.5 of them flying at ~190 W: about 0.95 Wh of the 74 Wh pack
+    used = float(v.battery.capacity_wh[0] - v.battery.energy_wh[0])
+    assert 0.85 < used < 1.05 and v.battery.remaining_pct[0] == 98
+    assert v.gps.has_fix[0] and v.gps.fix_age_s[0] < 0.1 + 1e-9

@@ -714,6 +714,7 @@ class SimulatedQuadrotor(Vehicle):
         self._rng = np.random.default_rng(seed)
         self._state = QuadState.at_rest(np.array([position_ned]), np.array([yaw_rad]))
         self._gps = self.model.gps_start(self._state, self._rng)
+        self._battery = self.model.battery_start(1)
         self._fresh = True
         self._loop = PIDState.zeros(1)
         self._time = 0.0
@@ -725,6 +726,16 @@ class SimulatedQuadrotor(Vehicle):
     def true_state(self) -> QuadState:
         """The model's true state (1 drone)."""
         return self._state
+
+    @property
+    def battery(self) -> BatteryState:
+        """The battery (1 drone), drained by :meth:`QuadrotorModel.battery_step`."""
+        return self._battery
+
+    @property
+    def gps(self) -> GpsState:
+        """The GPS output (1 drone): last fix, fix age, dropout."""
+        return self._gps
 
     def state(self) -> VehicleState:
         """The measured state (GPS position, estimated velocity)."""
@@ -805,5 +816,6 @@ class SimulatedQuadrotor(Vehicle):
             )
             self._state = self.model.step(self._state, att, dt, self._rng)
         self._gps, fresh = self.model.gps_step(self._gps, self._state, dt, self._rng)
+        self._battery = self.model.battery_step(self._battery, self._state, dt)
         self._fresh = self._fresh or bool(fresh[0])
         self._time += dt
