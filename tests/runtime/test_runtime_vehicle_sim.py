@@ -99,3 +99,37 @@ def test_vehicle_sim_bad_air_file(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main(["vehicle-sim", "--duration-s", "0.1", "--air", str(air)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "[gps] noise: unknown key" in err[0] and "air.toml" in err[0]
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_backend_sees_the_battery_drain_over_udp() -> None:
+    """What an agent reads: SYS_STATUS battery_remaining from a copter with a 0.02 Wh pack."""
+    import threading
+
+    from encircle.runtime.fleet import free_udp_port
+    from encircle.vehicle.mavlink import MavlinkConfig, MavlinkVehicle
+    from encircle.vehicle.mavsim import SimCopter, SimCopterConfig
+
+    port = free_udp_port()
+    # 0.02 Wh at the 5 W of the avionics: 1 % every 0.144 s on the ground
+    sim = SimCopter(SimCopterConfig(target=("127.0.0.1", port), battery_wh=0.02))
+    stop = threading.Event()
+    thread = threading.Thread(target=sim.run, kwargs={"duration_s": 20.0, "stop": stop.is_set})
+    thread.start()
+    vehicle = MavlinkVehicle(MavlinkConfig(f"udpin:127.0.0.1:{port}", link_timeout_s=1.0))
+    try:
+        vehicle.connect()
+        vehicle.wait_heartbeat(5)
+        vehicle.request_streams()
+        vehicle.wait_for(lambda: vehicle.telemetry.battery_remaining_pct >= 0, 5, "SYS_STATUS")
+        first = vehicle.telemetry.battery_remaining_pct
+        vehicle.wait_for(
+            lambda: vehicle.telemetry.battery_remaining_pct <= first - 5, 10, "a draining pack"
+        )
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        vehicle.close()
+        sim.close()
+    assert 0 <= vehicle.telemetry.battery_remaining_pct <= first - 5 < 100
