@@ -29,7 +29,8 @@ from encircle.shapes import Pose, Shape
 from encircle.shapes.design import design_shape
 from encircle.shapes.samples import from_builtin, parse_samples_csv
 from encircle.shapes.shape import PAPER_SAMPLES
-from encircle.vehicle.model import GpsConfig, WindConfig
+from encircle.vehicle.air import parse_battery, parse_gps, parse_wind
+from encircle.vehicle.model import BatteryConfig, GpsConfig, WindConfig
 
 TAKEOFF_PATTERNS = ("line", "grid", "random", "explicit")
 EVENT_KINDS = ("leave", "join", "obstacle", "pose", "follow")
@@ -146,6 +147,25 @@ class Scenario:
     run: RunSpec
     base_dir: Path = field(default=Path("."), compare=False)
     name: str = field(default="scenario", compare=False)
+    energy: EnergySpec | None = None
+
+
+@dataclass(frozen=True)
+class EnergySpec:
+    """Batteries and spares (present only when the scenario has a ``[battery]`` table).
+
+    ``battery``: the pack and its drain model; ``reserve_pct``: at or below this state of
+    charge a drone announces its LEAVE, flies back to its staging point and lands;
+    ``start_pct``: charge at take-off; ``spares``: charged drones waiting at the staging
+    area, one of which takes off when a slot is vacated or a drone reaches its reserve;
+    ``recharge_s``: a drone that landed is a charged spare again after this long.
+    """
+
+    battery: BatteryConfig
+    reserve_pct: float = 25.0
+    start_pct: float = 100.0
+    spares: int = 0
+    recharge_s: float = 600.0
 
 
 # --------------------------------------------------------------------------- parsing
@@ -396,24 +416,30 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
     )
 
 
-def _parse_wind(r: _Reader) -> WindConfig:
-    mean = r.vector("mean_ms", (0.0, 0.0), 2)
-    gust = r.number("gust_std_ms", 0.0, low=0.0, high=20.0)
-    tau = r.number("gust_tau_s", 2.0, low=0.0, strict_low=True)
-    r.finish()
-    return WindConfig(mean_ned=(mean[0], mean[1], 0.0), gust_std_ms=gust, gust_tau_s=tau)
-
-
-def _parse_gps(r: _Reader) -> GpsConfig:
-    d = GpsConfig()
-    rate = r.number("rate_hz", d.rate_hz, low=0.0, strict_low=True, high=100.0)
-    noise = r.number("noise_m", d.noise_horizontal_m, low=0.0, high=50.0)
-    noise_v = r.number("noise_vertical_m", d.noise_vertical_m, low=0.0, high=50.0)
-    bias = r.number("bias_m", d.bias_std_m, low=0.0, high=50.0)
-    r.finish()
-    return GpsConfig(
-        rate_hz=rate, noise_horizontal_m=noise, noise_vertical_m=noise_v, bias_std_m=bias
+def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
+    """``[battery]`` (the pack, via :func:`encircle.vehicle.air.parse_battery`, plus
+    ``reserve_pct`` and ``start_pct``) and ``[spares]`` (``count``, ``recharge_s``)."""
+    if "battery" not in doc:
+        if "spares" in doc:
+            raise ScenarioError(f"{origin}: [spares]: needs a [battery] table")
+        return None
+    table = doc["battery"]
+    if not isinstance(table, Mapping):
+        raise ScenarioError(f"{origin}: [battery] must be a table")
+    battery = parse_battery(table, origin, ignore=("reserve_pct", "start_pct"))
+    r = _Reader(
+        {k: table[k] for k in ("reserve_pct", "start_pct") if k in table}, "battery", origin
     )
+    reserve = r.number("reserve_pct", 25.0, low=0.0, high=99.0)
+    start = r.number("start_pct", 100.0, low=1.0, high=100.0)
+    if start <= reserve:
+        raise r.fail("start_pct", f"must be above reserve_pct ({reserve:g}), got {start:g}")
+    r.finish()
+    sp = _section(doc, "spares", origin)
+    spares = sp.integer("count", 0, low=0)
+    recharge = sp.number("recharge_s", 600.0, low=0.0, high=86400.0)
+    sp.finish()
+    return EnergySpec(battery, reserve, start, spares, recharge)
 
 
 def _parse_reference(r: _Reader) -> Reference:
@@ -502,7 +528,19 @@ def parse_scenario(
     """
     if not isinstance(doc, Mapping):
         raise ScenarioError(f"{origin}: a scenario must be a TOML table")
-    known = ("shape", "reference", "fleet", "network", "avoidance", "wind", "gps", "events", "run")
+    known = (
+        "shape",
+        "reference",
+        "fleet",
+        "network",
+        "avoidance",
+        "wind",
+        "gps",
+        "battery",
+        "spares",
+        "events",
+        "run",
+    )
     for key in doc:
         if key not in known:
             raise ScenarioError(f"{origin}: [{key}]: unknown table (known: {', '.join(known)})")
@@ -512,8 +550,9 @@ def parse_scenario(
     fleet = _parse_fleet(_section(doc, "fleet", origin))
     network = _parse_network(_section(doc, "network", origin))
     avoidance = _parse_avoidance(_section(doc, "avoidance", origin))
-    wind = _parse_wind(_section(doc, "wind", origin))
-    gps = _parse_gps(_section(doc, "gps", origin))
+    wind = parse_wind(_section(doc, "wind", origin).table, origin)
+    gps = parse_gps(_section(doc, "gps", origin).table, origin)
+    energy = _parse_energy(doc, origin)
     rr = _section(doc, "run", origin)
     duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=86400.0)
     dt = rr.number("dt_s", 0.02, low=0.0, strict_low=True, high=0.1)
@@ -569,6 +608,7 @@ def parse_scenario(
         run,
         base,
         name,
+        energy,
     )
 
 
@@ -691,12 +731,17 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "mean_ms": list(s.wind.mean_ned[:2]),
             "gust_std_ms": s.wind.gust_std_ms,
             "gust_tau_s": s.wind.gust_tau_s,
+            "vertical_fraction": s.wind.vertical_fraction,
         },
         "gps": {
             "rate_hz": s.gps.rate_hz,
             "noise_m": s.gps.noise_horizontal_m,
             "noise_vertical_m": s.gps.noise_vertical_m,
             "bias_m": s.gps.bias_std_m,
+            "bias_tau_s": s.gps.bias_tau_s,
+            "velocity_noise_ms": s.gps.velocity_noise_ms,
+            "dropout_rate_hz": s.gps.dropout_rate_hz,
+            "dropout_duration_s": s.gps.dropout_duration_s,
         },
         "run": {
             "duration_s": s.run.duration_s,
@@ -706,6 +751,20 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "formation_tolerance_m": s.run.formation_tolerance_m,
         },
     }
+    if s.energy is not None:
+        b = s.energy.battery
+        doc["battery"] = {
+            "capacity_wh": b.capacity_wh,
+            "hover_power_w": b.hover_power_w,
+            "speed_power_w_per_ms2": b.speed_power_w_per_ms2,
+            "avionics_power_w": b.avionics_power_w,
+            "cells": b.cells,
+            "cell_full_v": b.cell_full_v,
+            "cell_empty_v": b.cell_empty_v,
+            "reserve_pct": s.energy.reserve_pct,
+            "start_pct": s.energy.start_pct,
+        }
+        doc["spares"] = {"count": s.energy.spares, "recharge_s": s.energy.recharge_s}
     if events:
         doc["events"] = events
     return doc
