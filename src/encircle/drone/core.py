@@ -77,6 +77,8 @@ class CoreConfig:
     neighbour failsafe); isolation_hold_s: all neighbours stale this long -> leave and land.
     position_timeout_s: no new fix this long -> FAILSAFE hold (None: never); max_speed_ms:
     jumps beyond what this speed allows are refused.  obstacles: static obstacles (NED).
+    reserve_pct: at or below this battery charge (%) the drone leaves the fleet and
+    returns to its take-off point to land (None: batteries are not watched).
     """
 
     protocol: str | None = None
@@ -93,6 +95,7 @@ class CoreConfig:
     on_exit: str = "land"
     link_hold_s: float = 5.0
     failsafe_land_s: float = 30.0
+    reserve_pct: float | None = None
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     obstacles: Obstacles = field(default_factory=Obstacles.none)
 
@@ -202,6 +205,10 @@ PHASE_CODES: dict[Phase, int] = {ph: k for k, ph in enumerate(Phase)}
 _TAKEOFF = PHASE_CODES[Phase.TAKEOFF]
 _FLYING = (PHASE_CODES[Phase.FORMING], PHASE_CODES[Phase.FOLLOWING])
 _HOLDING = PHASE_CODES[Phase.HOLDING]
+_RETURNING = PHASE_CODES[Phase.RETURNING]
+_LANDING = PHASE_CODES[Phase.LANDING]
+#: A returning drone descends once it is this close (m, horizontally) to its home.
+HOME_RADIUS_M = 1.5
 
 
 def references_for(
@@ -210,6 +217,7 @@ def references_for(
     homes_ned: FloatArray,
     top_z_ned: FloatArray,
     holds_ned: FloatArray,
+    positions_ned: FloatArray | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
     """Where the position loop of each drone goes in its phase, vectorised (N drones).
 
@@ -225,12 +233,17 @@ def references_for(
         Down coordinate of the top of the climb.
     holds_ned : (N, 3)
         Hold points (NaN: none).
+    positions_ned : (N, 3), optional
+        Where the drones are (for RETURNING: climb-level transit home, then descend).
 
     Returns
     -------
     references : (N, 3)
         TAKEOFF: above home at the top of the climb; FORMING/FOLLOWING: the slot target,
-        or the hold point without a slot; HOLDING: the hold point; other phases: NaN.
+        or the hold point without a slot; HOLDING: the hold point; RETURNING: above home
+        at the top of the climb, then home on the ground once within
+        :data:`HOME_RADIUS_M`; LANDING: the ground under the hold point; other phases:
+        NaN.  (Over MAVLink the autopilot flies RETURNING/LANDING itself: RTL, LAND.)
     commanded : (N,) bool
         Rows with a finite reference (the others get no setpoint: zero velocity).
     priority_targets : (N, 3)
@@ -253,6 +266,18 @@ def references_for(
         refs[lost] = holds_ned[lost]
     if np.any(holding):
         refs[holding] = holds_ned[holding]
+    returning = ph == _RETURNING
+    if np.any(returning):
+        refs[returning, :2] = homes_ned[returning, :2]
+        refs[returning, 2] = top_z_ned[returning]
+        if positions_ned is not None:
+            gap = np.hypot(*(positions_ned[:, :2] - homes_ned[:, :2]).T)
+            down = returning & (gap < HOME_RADIUS_M)
+            refs[down, 2] = homes_ned[down, 2]
+    landing = ph == _LANDING
+    if np.any(landing):
+        refs[landing, :2] = holds_ned[landing, :2]
+        refs[landing, 2] = homes_ned[landing, 2]
     commanded = np.all(np.isfinite(refs), axis=1)
     priority = np.where(flying[:, None], slot_targets_ned, np.nan)
     return refs, commanded, priority
@@ -509,6 +534,17 @@ class DroneCore:
                 self.home_ned = self.position_ned.copy()
             if self.failsafe in (Failsafe.POSITION_STALE, Failsafe.POSITION_IMPLAUSIBLE):
                 self._leave_failsafe(now, out)
+        reserve = self.config.reserve_pct
+        if (
+            reserve is not None
+            and state.battery_pct is not None
+            and state.battery_pct <= reserve
+            and self.stop_reason is None
+            and self.phase in (Phase.TAKEOFF, Phase.FORMING, Phase.FOLLOWING, Phase.HOLDING)
+        ):
+            out.append(Log("battery_reserve", {"battery_pct": float(state.battery_pct)}))
+            self._stop("battery_reserve", now, out, home=True)
+            return out
         if self.phase is Phase.TAKEOFF and not self.climbed and self.position_ned is not None:
             top = self.takeoff_point_ned
             if top is not None and self.position_ned[2] <= top[2] + self.config.reached_m:
@@ -570,11 +606,13 @@ class DroneCore:
             self._stop(Failsafe.LINK_LOST.value, now, out)
         return out
 
-    def _stop(self, reason: str, now: float, out: list[Action]) -> None:
-        """End the flight: announce the departure, then land or return (``on_exit``)."""
+    def _stop(self, reason: str, now: float, out: list[Action], *, home: bool = False) -> None:
+        """End the flight: announce the departure, then land or return (``on_exit``, or
+        always return with ``home``)."""
         self.stop_reason = reason
+        self.hold_point_ned = self._here()
         out += self.leave(now)
-        if self.config.on_exit == "rtl":
+        if home or self.config.on_exit == "rtl":
             self._set_phase(Phase.RETURNING, now, out)
             out.append(ReturnHome(reason))
         else:

@@ -116,6 +116,7 @@ class AgentConfig:
     log_path: str | None = None
     seed: int | None = None
     position_timeout_s: float = 1.0
+    reserve_pct: float | None = 25.0
     follow_at_s: float | None = None
     follow_rate_deg_s: float = 0.0
     obstacles: tuple[tuple[float, float, float, float], ...] = ()
@@ -143,6 +144,7 @@ def core_config_for(config: AgentConfig) -> CoreConfig:
         neighbour_timeout_s=config.neighbour_timeout_s,
         isolation_hold_s=config.isolation_hold_s,
         position_timeout_s=config.position_timeout_s,
+        reserve_pct=config.reserve_pct,
         link_hold_s=config.link_hold_s,
         on_exit=config.on_exit,
         controller=config.controller,

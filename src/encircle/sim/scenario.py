@@ -156,7 +156,9 @@ class EnergySpec:
 
     ``battery``: the pack and its drain model; ``reserve_pct``: at or below this state of
     charge a drone announces its LEAVE, flies back to its staging point and lands;
-    ``start_pct``: charge at take-off; ``spares``: charged drones waiting at the staging
+    ``start_pct``: charge at take-off, less a seeded uniform draw in [0,
+    ``start_spread_pct``] per drone of the first take-off (so the fleet does not reach its
+    reserve all at once); ``spares``: charged drones waiting at the staging
     area, one of which takes off when a slot is vacated or a drone reaches its reserve;
     ``recharge_s``: a drone that landed is a charged spare again after this long.
     """
@@ -164,6 +166,7 @@ class EnergySpec:
     battery: BatteryConfig
     reserve_pct: float = 25.0
     start_pct: float = 100.0
+    start_spread_pct: float = 0.0
     spares: int = 0
     recharge_s: float = 600.0
 
@@ -426,20 +429,25 @@ def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
     table = doc["battery"]
     if not isinstance(table, Mapping):
         raise ScenarioError(f"{origin}: [battery] must be a table")
-    battery = parse_battery(table, origin, ignore=("reserve_pct", "start_pct"))
+    battery = parse_battery(table, origin, ignore=("reserve_pct", "start_pct", "start_spread_pct"))
     r = _Reader(
         {k: table[k] for k in ("reserve_pct", "start_pct") if k in table}, "battery", origin
     )
     reserve = r.number("reserve_pct", 25.0, low=0.0, high=99.0)
     start = r.number("start_pct", 100.0, low=1.0, high=100.0)
-    if start <= reserve:
-        raise r.fail("start_pct", f"must be above reserve_pct ({reserve:g}), got {start:g}")
+    spread = r.number("start_spread_pct", 0.0, low=0.0, high=99.0)
+    if start - spread <= reserve:
+        raise r.fail(
+            "start_pct",
+            f"less start_spread_pct must be above reserve_pct ({reserve:g}), "
+            f"got {start - spread:g}",
+        )
     r.finish()
     sp = _section(doc, "spares", origin)
     spares = sp.integer("count", 0, low=0)
     recharge = sp.number("recharge_s", 600.0, low=0.0, high=86400.0)
     sp.finish()
-    return EnergySpec(battery, reserve, start, spares, recharge)
+    return EnergySpec(battery, reserve, start, spread, spares, recharge)
 
 
 def _parse_reference(r: _Reader) -> Reference:
@@ -763,6 +771,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "cell_empty_v": b.cell_empty_v,
             "reserve_pct": s.energy.reserve_pct,
             "start_pct": s.energy.start_pct,
+            "start_spread_pct": s.energy.start_spread_pct,
         }
         doc["spares"] = {"count": s.energy.spares, "recharge_s": s.energy.recharge_s}
     if events:

@@ -54,7 +54,7 @@ from encircle.drone import (
     OperatorCommand,
     Phase,
 )
-from encircle.drone.core import PHASE_CODES, references_for
+from encircle.drone.core import HOME_RADIUS_M, PHASE_CODES, references_for
 from encircle.errors import ProtocolError
 from encircle.geo import geodetic_to_ned
 from encircle.mission import Mission
@@ -77,7 +77,14 @@ from encircle.sim.recorder import SimResult, Trajectory
 from encircle.sim.scenario import Event, Scenario
 from encircle.sim.takeoff import takeoff_positions
 from encircle.vehicle.base import VehicleState
-from encircle.vehicle.model import GpsState, QuadrotorModel, QuadrotorParams, QuadState
+from encircle.vehicle.model import (
+    BatteryConfig,
+    BatteryState,
+    GpsState,
+    QuadrotorModel,
+    QuadrotorParams,
+    QuadState,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -153,7 +160,13 @@ class World:
         self.step_index = 0
         ground_z = scenario.fleet.ground_below_m
         self.ground_z = ground_z
-        params = QuadrotorParams(ground_z_ned=ground_z, wind=scenario.wind, gps=scenario.gps)
+        self.energy = scenario.energy
+        params = QuadrotorParams(
+            ground_z_ned=ground_z,
+            wind=scenario.wind,
+            gps=scenario.gps,
+            battery=self.energy.battery if self.energy is not None else BatteryConfig(),
+        )
         self.model = QuadrotorModel(params)
         self.rng = np.random.default_rng(scenario.run.seed)
         self._py_rng = random.Random(scenario.run.seed)
@@ -194,8 +207,20 @@ class World:
             pose_rebroadcast_s=None,  # the operator node repeats poses instead
             neighbour_timeout_s=None,
             position_timeout_s=None,
+            reserve_pct=self.energy.reserve_pct if self.energy is not None else None,
             controller=self.config,
         )
+        # batteries and spares (only with a [battery] table)
+        self._battery: BatteryState | None = None
+        self._told_reserve = np.zeros(0, dtype=bool)
+        self.spares_ready = self.energy.spares if self.energy is not None else 0
+        self._recharging: list[float] = []  # times at which landed drones are charged
+        self.swaps = 0
+        self.energy_used_wh = 0.0
+        self.depleted = 0
+        self.slot_target = scenario.fleet.drones
+        self.slot_gap_s = 0.0
+        self._gap_since: float | None = None
         if allocation == "protocol":
             self._setup_network(name)
         self._changed = False  # some core's decisions changed since the last refresh
@@ -323,6 +348,16 @@ class World:
                 f.vel_loop.started,
             ),
         )
+        if self.energy is not None:
+            soc = np.full(count, self.energy.start_pct / 100.0)
+            if self._launched == count and self.energy.start_spread_pct > 0:  # first take-off
+                draw = np.random.default_rng(self.scenario.run.seed + 104729).uniform(size=count)
+                soc -= draw * self.energy.start_spread_pct / 100.0
+            fresh_packs = self.model.battery_start(count, soc=soc)
+            self._battery = (
+                fresh_packs if self._battery is None else self._battery.concat(fresh_packs)
+            )
+            self._told_reserve = np.concatenate([self._told_reserve, np.zeros(count, bool)])
         for k, d in enumerate(ids.tolist()):
             agent: Agent | None = None
             if self.allocation == "direct":
@@ -408,6 +443,9 @@ class World:
                 self._execute(d, core.leave(self.time))
                 self._net.remove_node(d)
         self.fleet = self.fleet.select(keep)
+        if self._battery is not None:
+            self._battery = self._battery.select(keep)
+            self._told_reserve = self._told_reserve[keep]
         self.neighbours.invalidate()
         if self.allocation == "direct":
             self._direct_allocation()
@@ -541,7 +579,7 @@ class World:
                 )
         self.targets = targets
         refs, commanded, priority = references_for(
-            self._phase, targets, self._homes, self._top_z, self._holds
+            self._phase, targets, self._homes, self._top_z, self._holds, self.fleet.gps.position_ned
         )
         self._references = refs
         self._commanded = commanded
@@ -636,7 +674,9 @@ class World:
             self._run_protocol_until(self.time)
         if self._changed:
             self._refresh()
-        elif np.any(self._following) and self.step_index % self._metric_every == 0:
+        elif (np.any(self._following) and self.step_index % self._metric_every == 0) or (
+            self.energy is not None and not np.all(self._members())
+        ):
             self._refresh_targets()
 
         f = self.fleet
@@ -702,9 +742,78 @@ class World:
             self.fleet = _Fleet(f.ids, quad, gps, pos_loop, vel_loop)
         self.step_index += 1
         self.time = self.step_index * dt
+        if self.energy is not None:
+            self._energy_step(dt)
         if self.allocation == "protocol":
             self._run_protocol_until(self.time)
         self._metrics()
+
+    # ----------------------------------------------------------------- energy
+
+    def _energy_step(self, dt: float) -> None:
+        """Drain the packs; tell the cores that reach their reserve; land, recharge, swap."""
+        assert self.energy is not None
+        while self._recharging and self._recharging[0] <= self.time:
+            self._recharging.pop(0)
+            self.spares_ready += 1
+        f = self.fleet
+        if len(f.ids) == 0 or self._battery is None:
+            return
+        before = self._battery.energy_wh
+        self._battery = self.model.battery_step(self._battery, f.quad, dt)
+        self.energy_used_wh += float(np.sum(before - self._battery.energy_wh))
+        pct = self._battery.remaining_pct
+        flying = (self._phase == PHASE_CODES[Phase.TAKEOFF]) | self._flying_rows()
+        low = flying & ~self._told_reserve & (pct <= self.energy.reserve_pct)
+        for r in np.flatnonzero(low).tolist():
+            self._told_reserve[r] = True
+            d = int(f.ids[r])
+            st = replace(self._vehicle_state(r), battery_pct=float(pct[r]))
+            self._execute(d, self.cores[d].on_vehicle(st, self.time))
+            self.event_log.append((self.time, f"drone {d} battery reserve ({pct[r]} %)"))
+        f = self.fleet  # spares may have joined
+        gone: list[int] = []
+        dead = self._battery.depleted & (f.quad.position_ned[:, 2] < self.ground_z - 0.2)
+        if np.any(dead):
+            self.depleted += int(np.count_nonzero(dead))
+            self._remove([int(d) for d in f.ids[dead]], silent=True)
+            f = self.fleet
+        home_codes = (PHASE_CODES[Phase.RETURNING], PHASE_CODES[Phase.LANDING])
+        down = np.isin(self._phase, home_codes)
+        if np.any(down):
+            p = f.quad.position_ned
+            gap = np.hypot(*(p[:, :2] - self._homes[:, :2]).T)
+            landed = down & (p[:, 2] >= self._homes[:, 2] - 0.3)
+            landed &= (gap < HOME_RADIUS_M) | (self._phase == PHASE_CODES[Phase.LANDING])
+            gone = [int(d) for d in f.ids[landed]]
+        if gone:
+            self._remove(gone, silent=False)
+            self._recharging += [self.time + self.energy.recharge_s] * len(gone)
+            self._recharging.sort()
+            self.event_log.append((self.time, f"{len(gone)} landed, recharging"))
+        # a vacated slot: a charged spare takes off (one per step, so they never collide
+        # at the staging area)
+        if self.spares_ready > 0 and np.count_nonzero(self._members()) < self.slot_target:
+            self._launch_spare()
+
+    def _launch_spare(self) -> None:
+        """A charged spare takes off from the staging area and joins (if one is ready)."""
+        if self.energy is None or self.spares_ready <= 0:
+            return
+        self.spares_ready -= 1
+        self.swaps += 1
+        self.event_log.append((self.time, "spare takes off"))
+        self._spawn(1)
+        self._mark_change()
+
+    def _flying_rows(self) -> NDArray[np.bool_]:
+        codes = [PHASE_CODES[p] for p in (Phase.FORMING, Phase.FOLLOWING, Phase.HOLDING)]
+        return np.isin(self._phase, codes)
+
+    def _members(self) -> NDArray[np.bool_]:
+        """Rows that are part of the formation (not returning, landing or gone)."""
+        codes = [PHASE_CODES[p] for p in (Phase.RETURNING, Phase.LANDING, Phase.LEFT)]
+        return ~np.isin(self._phase, codes)
 
     # ----------------------------------------------------------------- metrics
 
@@ -769,20 +878,32 @@ class World:
 
     def _formation_metrics(self) -> None:
         f = self.fleet
-        n = len(f.ids)
+        member = self._members()
+        n = int(np.count_nonzero(member))
         if n == 0:
             return
-        slots, sizes = self._slots, self._sizes
-        err = np.linalg.norm(f.quad.position_ned - self.targets, axis=1)
+        slots, sizes = self._slots[member], self._sizes[member]
+        p = f.quad.position_ned[member]
+        err = np.linalg.norm(p - self.targets[member], axis=1)
         allocated = bool(np.all(slots >= 0))
         agreed = allocated and bool(np.all(sizes == n)) and len(np.unique(slots)) == n
         tol = self.scenario.run.formation_tolerance_m
         in_form = agreed and bool(np.all(err < tol))
-        spacing = self.spacing_error(f.quad.position_ned, slots, sizes) if agreed else math.nan
+        spacing = self.spacing_error(p, slots, sizes, member) if agreed else math.nan
         self._window.append((self.time, np.where(np.isnan(err), np.inf, err), spacing))
         horizon = self.time - 10.0 - 1e-9
         while self._window and self._window[0][0] < horizon:
             self._window.pop(0)
+        # slot gap: after the first formation, the longest time with fewer drones in place
+        # (within tolerance of their targets, in an agreed allocation) than the slots
+        if self.formation_time is not None or in_form:
+            placed = int(np.count_nonzero(err < tol)) if agreed else 0
+            if placed < self.slot_target:
+                if self._gap_since is None:
+                    self._gap_since = self.time
+                self.slot_gap_s = max(self.slot_gap_s, self.time - self._gap_since)
+            else:
+                self._gap_since = None
         if in_form:
             if self.formation_time is None:
                 self.formation_time = self.time
@@ -795,9 +916,20 @@ class World:
                 )
                 self._last_change = None
 
-    def spacing_error(self, positions: FloatArray, slots: IntArray, sizes: IntArray) -> float:
-        """Angular spacing error (rad) of the fleet, border-following drones excluded."""
-        mask = ~self._following
+    def spacing_error(
+        self,
+        positions: FloatArray,
+        slots: IntArray,
+        sizes: IntArray,
+        rows: NDArray[np.bool_] | None = None,
+    ) -> float:
+        """Angular spacing error (rad) of the fleet, border-following drones excluded.
+
+        ``positions``, ``slots``, ``sizes`` are of the fleet rows selected by ``rows``
+        (default: all rows).
+        """
+        following = self._following if rows is None else self._following[rows]
+        mask = ~following
         if np.count_nonzero(mask) < 2:
             return 0.0
         pose, offset = self._epochs[-1]
@@ -833,7 +965,8 @@ class World:
         """The summary of the issue's ``--json`` (keys fixed), plus a few extras."""
         window = self._window
         errs = [e for _, e, _ in window]
-        n = len(self.fleet.ids)
+        member = self._members() if len(self._phase) == len(self.fleet.ids) else None
+        n = len(self.fleet.ids) if member is None else int(np.count_nonzero(member))
         if errs and n:
             stack = np.concatenate(errs)
             finite = np.isfinite(stack)
@@ -846,6 +979,8 @@ class World:
             math.degrees(max(spac)) if spac and not any(math.isnan(s) for s in spac) else math.inf
         )
         slots, sizes = self._beliefs() if n else (np.zeros(0, np.int64), np.zeros(0, np.int64))
+        if n and member is not None:
+            slots, sizes = slots[member], sizes[member]
         distinct = bool(
             n == 0 or (np.all(slots >= 0) and len(np.unique(slots)) == n and np.all(sizes == n))
         )
@@ -861,6 +996,10 @@ class World:
             "messages": messages,
             "realtime_factor": sim_s / self.wall_s if self.wall_s > 0 else math.inf,
             "slots_distinct": distinct,
+            "slot_gap_s": self.slot_gap_s,
+            "swaps": self.swaps,
+            "energy_used_wh": self.energy_used_wh if self.energy is not None else None,
+            "battery_depleted": self.depleted,
         }
 
     def result(self) -> SimResult:
