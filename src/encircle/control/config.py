@@ -52,15 +52,16 @@ class VelocityLoopConfig:
     largest deviation of the commanded thrust acceleration from g, reached at V̄z.
     Defaults hold a drone in 10 m/s of mean wind with 2 m/s gusts
     (``benchmarks/bench_wind_hold.py``): 35° of tilt (holding against 10 m/s needs 19.6°,
-    29° with a 2σ gust on top) at the same saturation slope Θ̄/V̄x as 25° at 1.75 m/s,
-    and an integrator that may hold the steady wind's share (limit 4).
+    29° with a 2σ gust on top), reached at 1.75 m/s of weighted velocity error (slope
+    λ = 0.35 rad/(m/s), damping ζ ≈ 0.7 with the 0.15 s attitude lag), and an integrator
+    that may hold the steady wind's share (limit 4).
     """
 
     max_pitch_rad: float = math.radians(35.0)
     max_roll_rad: float = math.radians(35.0)
     max_az_ms2: float = 4.0
-    lim_vx_ms: float = 2.45
-    lim_vy_ms: float = 2.45
+    lim_vx_ms: float = 1.75
+    lim_vy_ms: float = 1.75
     lim_vz_ms: float = 1.0
     weights_xy: PIDWeights = field(default_factory=lambda: PIDWeights(1.0, 0.4, 0.0, 4.0))
     weights_z: PIDWeights = field(default_factory=lambda: PIDWeights(1.0, 0.5, 0.0, 2.0))
