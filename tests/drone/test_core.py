@@ -213,3 +213,44 @@ def test_pose_epochs_and_commands() -> None:
     out = c.on_command(OperatorCommand(CommandKind.LAND), 14.0)
     assert any(isinstance(a, Land) for a in out) and c.phase is Phase.LANDING
     assert any(isinstance(a, Broadcast) for a in out) or c.agent is not None
+
+
+def test_a_skewed_clock_never_takes_off_and_holds_in_the_air() -> None:
+    from encircle.drone import LinkHealth
+
+    c = core(protocol="paper-static", fleet_size=1)
+    c.on_vehicle(vstate(0.0, (0.0, 20.0, 10.0)), 0.0)
+    c.on_link_health(LinkHealth(clock_offset_s=-30.0, clock_skewed=True), 0.0)
+    why = c.start_refusal()
+    assert why is not None and "+30.0 s" in why
+    out = c.start(0.0)
+    assert c.phase is Phase.GROUND and c.agent is None  # no slot taken, no take-off
+    assert not any(isinstance(a, Takeoff) for a in out)
+    # fixed: it may start; skewed again in the air: hold, log once, resume when fixed
+    c.on_link_health(LinkHealth(), 1.0)
+    assert c.start_refusal() is None
+    airborne(c, 1.0)
+    c.tick(2.0)
+    assert c.phase is Phase.FORMING
+    out = c.on_link_health(LinkHealth(-30.0, True), 3.0)
+    out += c.on_link_health(LinkHealth(-30.0, True), 4.0)
+    assert c.phase is Phase.HOLDING and len(logs(out, "failsafe")) == 1
+    c.on_link_health(LinkHealth(0.0, False), 5.0)
+    assert c.phase is Phase.FORMING
+
+
+def test_another_fleet_is_reported_and_refuses_take_off() -> None:
+    from encircle.drone import LinkHealth
+
+    c = core(protocol="paper-static", fleet_size=1)
+    c.on_vehicle(vstate(0.0, (0.0, 20.0, 10.0)), 0.0)
+    out = c.on_link_health(LinkHealth(foreign_fleets=("a1b2c3d4",)), 0.0)
+    assert len(logs(out, "foreign_fleet")) == 1
+    assert "a1b2c3d4" in (c.start_refusal() or "")
+    # in the air (another drone of ours): logged once, the formation is kept
+    d = core(protocol="paper-static", fleet_size=1)
+    airborne(d)
+    d.tick(1.0)
+    out = d.on_link_health(LinkHealth(foreign_fleets=("a1b2c3d4",)), 1.0)
+    out += d.on_link_health(LinkHealth(foreign_fleets=("a1b2c3d4",)), 2.0)
+    assert len(logs(out, "foreign_fleet")) == 1 and d.phase is Phase.FORMING

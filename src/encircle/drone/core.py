@@ -135,6 +135,21 @@ class CommandKind:
 
 
 @dataclass(frozen=True)
+class LinkHealth:
+    """What the host's authentication layer measured about the group.
+
+    ``clock_offset_s``: median (peer timestamp - our clock) over recent peers, s;
+    ``clock_skewed``: a majority of peers puts our clock outside the acceptance window
+    (their datagrams are refused as stale, ours by them); ``foreign_fleets``: key ids
+    (hex) of other fleets heard on our group recently.
+    """
+
+    clock_offset_s: float = 0.0
+    clock_skewed: bool = False
+    foreign_fleets: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class OperatorCommand:
     """An operator's command: ``kind`` (:class:`CommandKind`), a pose for ``pose``, a
     border-following rate (rad/s, bearing per second; 0 stops) for ``follow``."""
@@ -337,6 +352,9 @@ class DroneCore:
         self.isolated_since: float | None = None
         self.failsafe_since: float | None = None
         self.link_lost_since: float | None = None
+        self.health = LinkHealth()
+        self.foreign_heard: set[str] = set()
+        self.skew_hold = False
         self.revision = 0  # bumps whenever slot, size, epoch, phase or following change
         self.rejected = 0  # datagrams refused by the core (decode errors, bad values)
         self.messages_in = 0
@@ -447,10 +465,60 @@ class DroneCore:
 
     # ------------------------------------------------------------------ inputs
 
+    def start_refusal(self) -> str | None:
+        """Why this drone must not join and take off now (None: it may).
+
+        Another fleet heard on the group (two formations on the same targets), or a clock
+        the peers disagree with (it would hear nobody and fly as a fleet of one).
+        """
+        if self.foreign_heard:
+            ids = ", ".join(sorted(self.foreign_heard))
+            return f"another fleet (key id {ids}) is on this group"
+        if self.health.clock_skewed:
+            return (
+                f"this drone's clock is {-self.health.clock_offset_s:+.1f} s off the fleet's "
+                "(fix the clock, e.g. NTP/GPS time)"
+            )
+        return None
+
+    def on_link_health(self, health: LinkHealth, now: float) -> list[Action]:
+        """The authentication layer's measurements: clock skew, other fleets."""
+        out: list[Action] = []
+        self.health = health
+        for key_id in health.foreign_fleets:
+            if key_id not in self.foreign_heard:
+                self.foreign_heard.add(key_id)
+                out.append(Log("foreign_fleet", {"key_id": key_id, "phase": self.phase.value}))
+        flying = self.phase in (Phase.FORMING, Phase.FOLLOWING, Phase.HOLDING, Phase.TAKEOFF)
+        if health.clock_skewed and not self.skew_hold and flying:
+            self.skew_hold = True
+            out.append(
+                Log(
+                    "failsafe",
+                    {"reason": Failsafe.CLOCK_SKEW.value, "offset_s": health.clock_offset_s},
+                )
+            )
+            if self.phase is not Phase.TAKEOFF:
+                self.hold_point_ned = self._here()
+                self._set_phase(Phase.HOLDING, now, out)
+        elif not health.clock_skewed and self.skew_hold:
+            self.skew_hold = False
+            out.append(Log("failsafe_cleared", {"reason": Failsafe.CLOCK_SKEW.value}))
+            if self.phase is Phase.HOLDING:
+                self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
+        return out
+
     def start(self, now: float) -> list[Action]:
-        """Join the fleet (start the protocol agent) and take off."""
+        """Join the fleet (start the protocol agent) and take off.
+
+        Refused (nothing happens, a ``start_refused`` log) while :meth:`start_refusal`
+        gives a reason: the host must not take off then.
+        """
         if self.phase is not Phase.GROUND:
             return []
+        why = self.start_refusal()
+        if why is not None:
+            return [Log("start_refused", {"reason": why})]
         out: list[Action] = []
         if self.agent is None:
             name = self.config.protocol or DEFAULT_PROTOCOL
@@ -750,6 +818,8 @@ class DroneCore:
             self._last_alloc = alloc
             self.revision += 1
             out.append(Log("slot", {"slot": alloc[0], "fleet_size": alloc[1]}))
+        if self.skew_hold:
+            return
         if self.phase is Phase.TAKEOFF and self.climbed and self.target_ned(now) is not None:
             self.hold_point_ned = self._here()
             self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
@@ -876,7 +946,7 @@ class DroneCore:
         elif self.isolated_since is not None:
             out.append(Log("neighbours_back", {"after_s": now - self.isolated_since}))
             self.isolated_since = None
-            if self.phase is Phase.HOLDING:
+            if self.phase is Phase.HOLDING and not self.skew_hold:
                 self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
 
 
