@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from encircle._io import atomic_write_text, staged_output_dir
+from encircle._io import atomic_write_text, jsonable, staged_output_dir
 from encircle.cli._common import out_dir_option, print_json, progress
 
 #: Keys printed by ``simulate --json`` (the issue's contract), in order.
@@ -205,6 +205,63 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         for line in report_lines(report):
             click.echo(line)
         click.echo(f"figures in {out_dir}")
+
+    @reproduce.command("endurance")
+    @out_dir_option("reproduce-endurance")
+    @click.option(
+        "--duration-s",
+        type=click.FloatRange(60.0, 4 * 3600.0),
+        default=3600.0,
+        show_default=True,
+        help="simulated time (s), 60 s to 4 h",
+    )
+    @click.option(
+        "--slots", type=click.IntRange(2, 200), default=20, show_default=True, help="slots"
+    )
+    @click.option(
+        "--spares",
+        type=click.IntRange(0, 200),
+        default=8,
+        show_default=True,
+        help="charged spares at the staging area",
+    )
+    @click.option("--seed", type=click.IntRange(0, 2**31 - 1), default=1, show_default=True)
+    @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+    def reproduce_endurance(
+        out_dir: Path, duration_s: float, slots: int, spares: int, seed: int, as_json: bool
+    ) -> None:
+        """A persistent mission: 20 slots held for an hour through battery swaps.
+
+        Gusty wind (6 m/s mean, 2 m/s gusts), 20 % loss, GPS sigma 0.5 m, 74 Wh packs,
+        a spare sent up at 32 %, the tired drone home at 25 %, 3 min pack swaps.  Reports
+        slot_gap_s, collisions, swaps and min_separation_m, with plots over time.
+        """
+        from encircle.reproduce.endurance import run_endurance
+
+        with staged_output_dir(out_dir) as stage:
+            report = run_endurance(
+                stage,
+                slots=slots,
+                spares=spares,
+                duration_s=duration_s,
+                seed=seed,
+                steps=_steps("endurance"),
+            )
+            report["plot"] = str(out_dir / "endurance.png")
+            atomic_write_text(
+                stage / "endurance.json", json.dumps(jsonable(report), indent=2) + "\n"
+            )
+        if as_json:
+            print_json(report)
+            return
+        click.echo(
+            f"{slots} slots, {spares} spares, {report['simulated_s'] / 60:.0f} min: "
+            f"slot gap {_fmt(report['slot_gap_s'], ' s', 1)}, {report['swaps']} swaps "
+            f"({report['swaps_per_slot']:.1f} per slot), collisions {report['collisions']}, "
+            f"min separation {_fmt(report['min_separation_m'], ' m')}, "
+            f"energy {_fmt(report['energy_used_wh'], ' Wh', 0)}"
+        )
+        click.echo(f"plot in {out_dir / 'endurance.png'}")
 
 
 def bench_run(drones: int, duration_s: float, allocation: str = "auto") -> dict[str, Any]:

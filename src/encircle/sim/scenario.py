@@ -160,7 +160,9 @@ class EnergySpec:
     ``start_spread_pct``] per drone of the first take-off (so the fleet does not reach its
     reserve all at once); ``spares``: charged drones waiting at the staging
     area, one of which takes off when a slot is vacated or a drone reaches its reserve;
-    ``recharge_s``: a drone that landed is a charged spare again after this long.
+    ``recharge_s``: a drone that landed is a charged spare again after this long;
+    ``swap_pct``: at or below this charge (above the reserve) a spare already takes off to
+    relieve the drone, which leaves at its reserve (None: spares only fill vacated slots).
     """
 
     battery: BatteryConfig
@@ -169,6 +171,7 @@ class EnergySpec:
     start_spread_pct: float = 0.0
     spares: int = 0
     recharge_s: float = 600.0
+    swap_pct: float | None = None
 
 
 # --------------------------------------------------------------------------- parsing
@@ -446,8 +449,11 @@ def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
     sp = _section(doc, "spares", origin)
     spares = sp.integer("count", 0, low=0)
     recharge = sp.number("recharge_s", 600.0, low=0.0, high=86400.0)
+    swap: float | None = None
+    if sp.has("swap_pct"):
+        swap = sp.number("swap_pct", reserve, low=reserve, high=100.0)
     sp.finish()
-    return EnergySpec(battery, reserve, start, spread, spares, recharge)
+    return EnergySpec(battery, reserve, start, spread, spares, recharge, swap)
 
 
 def _parse_reference(r: _Reader) -> Reference:
@@ -774,6 +780,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "start_spread_pct": s.energy.start_spread_pct,
         }
         doc["spares"] = {"count": s.energy.spares, "recharge_s": s.energy.recharge_s}
+        if s.energy.swap_pct is not None:
+            doc["spares"]["swap_pct"] = s.energy.swap_pct
     if events:
         doc["events"] = events
     return doc

@@ -213,6 +213,7 @@ class World:
         # batteries and spares (only with a [battery] table)
         self._battery: BatteryState | None = None
         self._told_reserve = np.zeros(0, dtype=bool)
+        self._told_swap = np.zeros(0, dtype=bool)
         self.spares_ready = self.energy.spares if self.energy is not None else 0
         self._recharging: list[float] = []  # times at which landed drones are charged
         self.swaps = 0
@@ -221,6 +222,9 @@ class World:
         self.slot_target = scenario.fleet.drones
         self.slot_gap_s = 0.0
         self._gap_since: float | None = None
+        #: one row a second: (t s, formation members, drones in place, RMS error m,
+        #: nearest distance m, swaps so far)
+        self.series: list[tuple[float, int, int, float, float, int]] = []
         if allocation == "protocol":
             self._setup_network(name)
         self._changed = False  # some core's decisions changed since the last refresh
@@ -358,6 +362,7 @@ class World:
                 fresh_packs if self._battery is None else self._battery.concat(fresh_packs)
             )
             self._told_reserve = np.concatenate([self._told_reserve, np.zeros(count, bool)])
+            self._told_swap = np.concatenate([self._told_swap, np.zeros(count, bool)])
         for k, d in enumerate(ids.tolist()):
             agent: Agent | None = None
             if self.allocation == "direct":
@@ -446,6 +451,7 @@ class World:
         if self._battery is not None:
             self._battery = self._battery.select(keep)
             self._told_reserve = self._told_reserve[keep]
+            self._told_swap = self._told_swap[keep]
         self.neighbours.invalidate()
         if self.allocation == "direct":
             self._direct_allocation()
@@ -764,6 +770,14 @@ class World:
         self.energy_used_wh += float(np.sum(before - self._battery.energy_wh))
         pct = self._battery.remaining_pct
         flying = (self._phase == PHASE_CODES[Phase.TAKEOFF]) | self._flying_rows()
+        if self.energy.swap_pct is not None:
+            relieve = flying & ~self._told_swap & (pct <= self.energy.swap_pct)
+            for r in np.flatnonzero(relieve).tolist():
+                self._told_swap[r] = True
+                self._launch_spare()
+            f = self.fleet
+            flying = np.concatenate([flying, np.zeros(len(f.ids) - len(flying), dtype=bool)])
+            pct = self._battery.remaining_pct
         low = flying & ~self._told_reserve & (pct <= self.energy.reserve_pct)
         for r in np.flatnonzero(low).tolist():
             self._told_reserve[r] = True
@@ -894,10 +908,17 @@ class World:
         horizon = self.time - 10.0 - 1e-9
         while self._window and self._window[0][0] < horizon:
             self._window.pop(0)
+        placed = int(np.count_nonzero(err < tol)) if agreed else 0
+        if self.step_index % (10 * self._metric_every) == 0:
+            finite = err[np.isfinite(err)]
+            rms = float(np.sqrt(np.mean(finite**2))) if len(finite) else math.nan
+            near = (
+                float(nearest_distances(f.quad.position_ned).min()) if len(f.ids) > 1 else math.inf
+            )
+            self.series.append((self.time, n, placed, rms, near, self.swaps))
         # slot gap: after the first formation, the longest time with fewer drones in place
         # (within tolerance of their targets, in an agreed allocation) than the slots
         if self.formation_time is not None or in_form:
-            placed = int(np.count_nonzero(err < tol)) if agreed else 0
             if placed < self.slot_target:
                 if self._gap_since is None:
                     self._gap_since = self.time
