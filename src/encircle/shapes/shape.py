@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from encircle.errors import ShapeError
 from encircle.shapes import signatures
+from encircle.shapes.curve import PosedCurve, ShapeKind
 from encircle.shapes.fourier import METHODS, Harmonics, analyze, lanczos, lowest, synthesize
 from encircle.shapes.transforms import (
     Pose,
@@ -27,12 +28,17 @@ PAPER_SCALE = 20.0
 
 
 @dataclass(frozen=True)
-class Shape:
-    """A planar shape around the reference point C, posed in 3D.
+class Shape(PosedCurve):
+    """A planar shape around the reference point C, posed in 3D (the polar kind).
 
     harmonics : unit-scale harmonics of the signature (as analysed; pose not applied).
     pose : scale, planar rotation, tilt.
     method : "exact" (real Fourier series, default) or "paper" (eq. 3 literally).
+
+    Besides the bearing interface (``distance``, ``points_ned``) it offers the posed-curve
+    interface shared with the elliptic kind (:class:`encircle.shapes.curve.PosedCurve`:
+    ``length_m``, ``arc_points_ned``, ``curve_points_ned``), with curve parameter τ the
+    unit-scale bearing: p(τ) = d₀(τ)·(cos τ, sin τ).
     """
 
     harmonics: Harmonics
@@ -80,6 +86,27 @@ class Shape:
     def gamma(self, beta: ArrayLike) -> NDArray[np.float64]:
         """Altitude angle γ(β) (rad, positive up) of M(β) seen from C, (M,)."""
         return altitude_angle(self.points_ned(beta))
+
+    @property
+    def kind(self) -> ShapeKind:
+        """Always :attr:`ShapeKind.POLAR`."""
+        return ShapeKind.POLAR
+
+    @property
+    def max_harmonic(self) -> int:
+        """Highest kept harmonic number."""
+        return int(self.harmonics.index.max())
+
+    def unit_points(self, tau: ArrayLike) -> NDArray[np.float64]:
+        """Unit-scale planar curve d₀(τ)·(cos τ, sin τ) (M, 2), τ (M,) the unit bearing."""
+        t = np.asarray(tau, dtype=np.float64).reshape(-1)
+        d = synthesize(self.harmonics, t, self.method)
+        out: NDArray[np.float64] = np.stack([d * np.cos(t), d * np.sin(t)], axis=-1)
+        return out
+
+    def _start_parameter(self) -> float:
+        # the posed curve at τ has bearing τ + θ: bearing 0 is τ = -θ (one crossing)
+        return float(np.mod(-self.pose.rotation_rad, 2.0 * math.pi))
 
     def with_pose(self, pose: Pose) -> Shape:
         """The same harmonics and method under another pose (no new DFT)."""
