@@ -1,9 +1,10 @@
 """The mission file (TOML): reference point, kept harmonics, pose and provenance.
 
-Layout (format version 1)::
+Layout (format version 2; version 1 files, which have no ``shape.kind`` and are always
+polar, still load)::
 
     format = "encircle-mission"
-    version = 1
+    version = 2
 
     [reference]            # the reference point C (WGS84)
     lat_deg = 49.44
@@ -11,13 +12,19 @@ Layout (format version 1)::
     alt_m = 50.0
 
     [shape]
-    method = "exact"       # or "paper" (eq. 3 literally)
+    kind = "polar"         # or "elliptic" (then [elliptic] replaces [harmonics])
+    method = "exact"       # polar only: or "paper" (eq. 3 literally)
 
-    [harmonics]            # unit-scale harmonics a_n = magnitude * exp(i*phase)
+    [harmonics]            # polar: unit-scale harmonics a_n = magnitude * exp(i*phase)
     sample_count = 1000    # N of the analysis (0 if unknown)
     index = [0, 3]
     magnitude = [0.8333333333333334, 0.08333333333333333]
     phase = [0.0, 0.0]     # rad
+
+    # [elliptic]           # elliptic: descriptors (a_n, b_n, c_n, d_n), unit scale
+    # index = [0, 1, ...]
+    # a = [...]  b = [...]  c = [...]  d = [...]
+    # corner_weight = 0.1  # the parameterisation the descriptors were made with
 
     [pose]
     scale = 20.0           # m per signature unit
@@ -50,25 +57,68 @@ from encircle._io import atomic_write_text
 from encircle.errors import EncircleError, MissionError
 from encircle.geo import Reference
 from encircle.shapes import METHODS, Harmonics, Pose, Shape
+from encircle.shapes.curve import ShapeKind
+from encircle.shapes.elliptic import EllipticHarmonics, EllipticShape
 
 FORMAT_NAME = "encircle-mission"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions this code reads (1: polar only, no ``shape.kind``).
+READABLE_VERSIONS = (1, 2)
 
-_TOP_KEYS = {"format", "version", "reference", "shape", "harmonics", "pose", "source"}
+_TOP_KEYS = {
+    "format",
+    "version",
+    "reference",
+    "shape",
+    "harmonics",
+    "elliptic",
+    "pose",
+    "source",
+}
 
 
 @dataclass(frozen=True)
 class Mission:
-    """Everything a drone needs: reference point C, the posed shape, and provenance."""
+    """Everything a drone needs: reference point C, the posed shape, and provenance.
+
+    ``shape`` is a polar :class:`~encircle.shapes.Shape` or an
+    :class:`~encircle.shapes.elliptic.EllipticShape` (``shape.kind`` tells which).
+    """
 
     reference: Reference
-    shape: Shape
+    shape: Shape | EllipticShape
     source: dict[str, Any] = field(default_factory=dict)
+
+
+def _shape_tables(shape: Shape | EllipticShape) -> dict[str, Any]:
+    if isinstance(shape, EllipticShape):
+        h = shape.harmonics
+        c = h.coefficients
+        return {
+            "shape": {"kind": ShapeKind.ELLIPTIC.value},
+            "elliptic": {
+                "index": [int(v) for v in h.index],
+                "a": [float(v) for v in c[:, 0]],
+                "b": [float(v) for v in c[:, 1]],
+                "c": [float(v) for v in c[:, 2]],
+                "d": [float(v) for v in c[:, 3]],
+                "corner_weight": float(h.corner_weight),
+            },
+        }
+    ph = shape.harmonics
+    return {
+        "shape": {"kind": ShapeKind.POLAR.value, "method": shape.method},
+        "harmonics": {
+            "sample_count": int(ph.sample_count),
+            "index": [int(v) for v in ph.index],
+            "magnitude": [float(v) for v in ph.magnitude],
+            "phase": [float(v) for v in ph.phase],
+        },
+    }
 
 
 def mission_to_dict(mission: Mission) -> dict[str, Any]:
     """The TOML document of ``mission`` as plain Python data."""
-    h = mission.shape.harmonics
     p = mission.shape.pose
     return {
         "format": FORMAT_NAME,
@@ -78,13 +128,7 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
             "lon_deg": mission.reference.lon_deg,
             "alt_m": mission.reference.alt_m,
         },
-        "shape": {"method": mission.shape.method},
-        "harmonics": {
-            "sample_count": int(h.sample_count),
-            "index": [int(v) for v in h.index],
-            "magnitude": [float(v) for v in h.magnitude],
-            "phase": [float(v) for v in h.phase],
-        },
+        **_shape_tables(mission.shape),
         "pose": {
             "scale": p.scale,
             "rotation_rad": p.rotation_rad,
@@ -190,11 +234,11 @@ def mission_from_dict(doc: Mapping[str, Any], where: str = "<mission>") -> Missi
     version = doc.get("version")
     if isinstance(version, bool) or not isinstance(version, int):
         raise f.fail("version", f"must be an integer, got {version!r}")
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise f.fail(
             "version",
-            f"unsupported mission format version {version} (this encircle reads version "
-            f"{FORMAT_VERSION})",
+            f"unsupported mission format version {version} (this encircle reads versions "
+            f"{', '.join(str(v) for v in READABLE_VERSIONS)})",
         )
     ref_t = f.table(doc, "reference", {"lat_deg", "lon_deg", "alt_m"})
     lat = f.number(ref_t, "reference", "lat_deg")
@@ -206,11 +250,58 @@ def mission_from_dict(doc: Mapping[str, Any], where: str = "<mission>") -> Missi
         raise f.fail("reference.lon_deg", f"must be in [-180, 180], got {lon}")
     reference = Reference(lat, lon, alt)
 
-    shape_t = f.table(doc, "shape", {"method"})
-    method = shape_t.get("method", "exact")
-    if method not in METHODS:
-        raise f.fail("shape.method", f"must be one of {', '.join(METHODS)}, got {method!r}")
+    shape_t = f.table(doc, "shape", {"method"} if version == 1 else {"kind", "method"})
+    if version == 1:
+        kind = ShapeKind.POLAR
+    else:
+        raw_kind = shape_t.get("kind")
+        if raw_kind not in [k.value for k in ShapeKind]:
+            raise f.fail("shape.kind", f"must be 'polar' or 'elliptic', got {raw_kind!r}")
+        kind = ShapeKind(raw_kind)
+    pose = _pose(f, doc)
+    source = doc.get("source", {})
+    if not isinstance(source, Mapping):
+        raise f.fail("source", "must be a table")
+    shape: Shape | EllipticShape
+    if kind is ShapeKind.ELLIPTIC:
+        if "method" in shape_t:
+            raise f.fail("shape.method", "only applies to the polar kind")
+        if "harmonics" in doc:
+            raise f.fail("harmonics", "an elliptic mission has [elliptic], not [harmonics]")
+        shape = EllipticShape(_elliptic(f, doc), pose)
+    else:
+        if "elliptic" in doc:
+            raise f.fail("elliptic", "a polar mission has [harmonics], not [elliptic]")
+        method = shape_t.get("method", "exact")
+        if method not in METHODS:
+            raise f.fail("shape.method", f"must be one of {', '.join(METHODS)}, got {method!r}")
+        shape = Shape(_polar(f, doc), pose, str(method))
+    return Mission(reference, shape, dict(source))
 
+
+def _elliptic(f: _Fields, doc: Mapping[str, Any]) -> EllipticHarmonics:
+    e_t = f.table(doc, "elliptic", {"index", "a", "b", "c", "d", "corner_weight"})
+    index = f.numbers(e_t, "elliptic", "index", integer=True)
+    cols = [f.numbers(e_t, "elliptic", key) for key in ("a", "b", "c", "d")]
+    if any(len(c) != len(index) for c in cols):
+        raise f.fail(
+            "elliptic",
+            "index, a, b, c and d differ in length ("
+            + ", ".join(str(len(c)) for c in [index, *cols])
+            + ")",
+        )
+    weight = f.number(e_t, "elliptic", "corner_weight") if "corner_weight" in e_t else 0.0
+    try:
+        return EllipticHarmonics(
+            np.array(index, dtype=np.int64),
+            np.array(cols, dtype=np.float64).T.reshape(-1, 4),
+            weight,
+        )
+    except EncircleError as exc:
+        raise f.fail("elliptic", str(exc)) from None
+
+
+def _polar(f: _Fields, doc: Mapping[str, Any]) -> Harmonics:
     h_t = f.table(doc, "harmonics", {"sample_count", "index", "magnitude", "phase"})
     sample_count = h_t.get("sample_count", 0)
     if isinstance(sample_count, bool) or not isinstance(sample_count, int) or sample_count < 0:
@@ -225,7 +316,7 @@ def mission_from_dict(doc: Mapping[str, Any], where: str = "<mission>") -> Missi
             f"{len(phase)})",
         )
     try:
-        harmonics = Harmonics(
+        return Harmonics(
             np.array(index, dtype=np.int64),
             np.array(magnitude, dtype=np.float64),
             np.array(phase, dtype=np.float64),
@@ -234,6 +325,8 @@ def mission_from_dict(doc: Mapping[str, Any], where: str = "<mission>") -> Missi
     except EncircleError as exc:
         raise f.fail("harmonics", str(exc)) from None
 
+
+def _pose(f: _Fields, doc: Mapping[str, Any]) -> Pose:
     pose_t = f.table(doc, "pose", {"scale", "rotation_rad", "tilt_axis", "tilt_angle_rad"})
     scale = f.number(pose_t, "pose", "scale")
     if not scale > 0:
@@ -245,12 +338,7 @@ def mission_from_dict(doc: Mapping[str, Any], where: str = "<mission>") -> Missi
     if math.hypot(*(float(a) for a in axis)) < 1e-12:
         raise f.fail("pose.tilt_axis", "must be non-zero")
     angle = f.number(pose_t, "pose", "tilt_angle_rad")
-    pose = Pose(scale, rotation, (float(axis[0]), float(axis[1]), float(axis[2])), angle)
-
-    source = doc.get("source", {})
-    if not isinstance(source, Mapping):
-        raise f.fail("source", "must be a table")
-    return Mission(reference, Shape(harmonics, pose, str(method)), dict(source))
+    return Pose(scale, rotation, (float(axis[0]), float(axis[1]), float(axis[2])), angle)
 
 
 def loads_mission(text: str, where: str = "<mission>") -> Mission:

@@ -54,6 +54,7 @@ def test_design_then_targets(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     keys = {
         "slot",
         "beta_deg",
+        "arc_m",
         "north_m",
         "east_m",
         "down_m",
@@ -73,7 +74,7 @@ def test_design_then_targets(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert math.isclose(targets[0]["alt_m"], 60.0 + 400 / (2 * 6.371e6), abs_tol=1e-6)
 
     code, out, _ = run(capsys, "targets", str(mission), "--drones", "3")
-    assert code == 0 and out.splitlines()[0].split()[:3] == ["slot", "beta_deg", "north_m"]
+    assert code == 0 and out.splitlines()[0].split()[:4] == ["slot", "beta_deg", "arc_m", "north_m"]
 
 
 def test_design_json_and_tilt(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -155,7 +156,7 @@ BAD_CSV = "beta_deg,distance_m\n0,1\n90,-1\n180,1\n"
         (["--shape", "star", "--max-error", "1e-9", "--harmonics", "4"], "no harmonic subset"),
         (["--samples", "@BAD"], "must be > 0"),
         (["--samples", "@MISSING"], "cannot read samples file"),
-        (["--polygon", "@LSHAPE"], "not star-shaped"),
+        (["--polygon", "@LSHAPE", "--kind", "polar"], "not star-shaped"),
     ],
 )
 def test_design_bad_input_exits_2_and_writes_nothing(

@@ -97,8 +97,8 @@ GOOD = dumps_mission(Mission(Reference(1.0, 2.0, 3.0), builtin("pear", harmonics
 @pytest.mark.parametrize(
     ("old", "new", "field"),
     [
-        ("version = 1", "version = 2", "version"),
-        ("version = 1", 'version = "1"', "version"),
+        ("version = 2", "version = 3", "version"),
+        ("version = 2", 'version = "2"', "version"),
         ('format = "encircle-mission"', 'format = "other"', "format"),
         ("lat_deg = 1.0", "lat_deg = 100.0", "reference.lat_deg"),
         ("lat_deg = 1.0", 'lat_deg = "north"', "reference.lat_deg"),

@@ -15,10 +15,24 @@ from encircle.cli._common import parse_floats, print_json
 from encircle.errors import ShapeError
 from encircle.geo import Reference, ned_to_geodetic
 from encircle.mission import Mission, dumps_mission, load_mission
-from encircle.shapes import METHODS, Pose, canonical_name, resolve_params, slot_bearings
-from encircle.shapes.design import Design, design_shape
-from encircle.shapes.polygon import parse_polygon, polygon_signature
-from encircle.shapes.samples import SampledSignature, from_builtin, parse_samples_csv
+from encircle.shapes import METHODS, Pose, slot_bearings
+from encircle.shapes.curve import ShapeKind, Spacing
+from encircle.shapes.design import Design
+from encircle.shapes.elliptic import EllipticDesign
+from encircle.shapes.feasibility import (
+    default_safety_distance_m,
+    feasibility_warning,
+    min_neighbour_distance_m,
+)
+from encircle.shapes.sources import (
+    ShapeSource,
+    builtin_source,
+    design_source,
+    polygon_source,
+    samples_source,
+)
+from encircle.shapes.spacing import arc_slot_fractions, check_spacing
+from encircle.shapes.transforms import altitude_angle
 
 _DEFAULT_REFERENCE = Reference(0.0, 0.0, 0.0)
 
@@ -162,6 +176,37 @@ def _g(v: float, digits: int = 5) -> str:
     help="Write signature, retrieved shape and spectrum in one figure.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@click.option(
+    "--kind",
+    type=click.Choice(["polar", "elliptic"]),
+    default=None,
+    help="Shape kind [default: polar where the input is star-shaped from C, else elliptic].",
+)
+@click.option(
+    "--smoothing-criterion",
+    type=click.Choice(["mean", "max"]),
+    default="mean",
+    show_default=True,
+    help="What --smoothing auto minimises: the mean or the worst-case retrieval error.",
+)
+@click.option(
+    "--drones",
+    type=int,
+    default=None,
+    help="Fleet size to check the shape against (warns when slots come too close).",
+)
+@click.option(
+    "--spacing",
+    type=click.Choice(["bearing", "arc"]),
+    default=None,
+    help="Slot spacing for --drones [default: bearing for polar, arc for elliptic].",
+)
+@click.option(
+    "--safety-distance-m",
+    type=float,
+    default=None,
+    help="Smallest distance between slots [default: the avoidance guard radius, 2.5 m].",
+)
 def design_cmd(
     shape_name: str | None,
     params: tuple[str, ...],
@@ -181,13 +226,20 @@ def design_cmd(
     output: str | None,
     plot_file: str | None,
     as_json: bool,
+    kind: str | None,
+    smoothing_criterion: str,
+    drones: int | None,
+    spacing: str | None,
+    safety_distance_m: float | None,
 ) -> None:
     """Design a shape: sample a signature, keep harmonics, write the mission.
 
     Built-in shapes: astroid (star; n), peanut (n), shell (offset), pear (offset,
     amplitude, divisor), square (square_signal; low, high), circle (radius), ellipse
     (a, b), cardioid (a, k).  --threshold and --max-error prune within the
-    --harmonics lowest harmonics.  Example:
+    --harmonics lowest harmonics.  --kind elliptic describes any closed perimeter by
+    elliptic Fourier descriptors (a polygon that is not star-shaped from C gets it by
+    default).  Example:
 
     \b
         encircle design --shape pear --scale 20 \\
@@ -221,102 +273,143 @@ def design_cmd(
         tilt_angle_rad=math.radians(tilt_angle_deg),
     )
 
-    source: dict[str, Any]
-    signature: SampledSignature
-    if shape_name is not None:
-        canon = canonical_name(shape_name)
-        merged = resolve_params(canon, _parse_params(params))
-        signature = from_builtin(canon, merged, samples_count)
-        source = {"kind": "builtin", "name": canon, "params": merged}
-        describe = (
-            f"built-in shape {canon!r} (" + ", ".join(f"{k}={v:g}" for k, v in merged.items()) + ")"
-        )
-    elif samples_file is not None:
-        text, digest = _read_text(samples_file, "samples file")
-        signature = parse_samples_csv(text, samples_file, samples_count)
-        source = {
-            "kind": "samples",
-            "file": samples_file,
-            "sha256": digest,
-            "rows": int(signature.sample_beta.size),
-            "resampled": signature.resampled,
-        }
-        describe = f"{signature.sample_beta.size} samples from {samples_file}" + (
-            " (resampled: non-uniform angles)" if signature.resampled else ""
-        )
-    else:
-        assert polygon_file is not None
-        text, digest = _read_text(polygon_file, "polygon file")
-        poly = parse_polygon(text, polygon_file, reference)
-        if poly.reference is not None and reference is None:
-            reference = poly.reference
-        signature = polygon_signature(poly.north_m, poly.east_m, samples_count, polygon_file)
-        vertices = int(poly.north_m.size)
-        if (
-            vertices > 1
-            and poly.north_m[0] == poly.north_m[-1]
-            and poly.east_m[0] == poly.east_m[-1]
-        ):
-            vertices -= 1  # closing vertex
-        source = {
-            "kind": "polygon",
-            "file": polygon_file,
-            "sha256": digest,
-            "vertices": int(poly.north_m.size),
-            "geodetic": poly.reference is not None,
-        }
-        describe = f"polygon of {vertices} vertices from {polygon_file}"
-    source.update({"samples": signature.sample_count, "method": method, "smoothing": smoothing})
-    for key, val in (("harmonics", harmonics), ("threshold", threshold), ("max_error", max_error)):
-        if val is not None:
-            source[key] = val
+    if drones is not None and drones < 1:
+        raise click.BadParameter(f"--drones must be >= 1, got {drones}")
+    if (spacing is not None or safety_distance_m is not None) and drones is None:
+        raise click.UsageError("--spacing and --safety-distance-m need --drones")
+    if safety_distance_m is not None and not (
+        math.isfinite(safety_distance_m) and safety_distance_m > 0
+    ):
+        raise click.BadParameter("--safety-distance-m must be a finite number > 0")
 
-    result = design_shape(
-        signature,
+    shape_source = _read_source(
+        shape_name, params, samples_file, polygon_file, samples_count, reference
+    )
+    if shape_source.reference is not None and reference is None:
+        reference = shape_source.reference
+    result = design_source(
+        shape_source,
+        kind,
         harmonics=harmonics,
         threshold=threshold,
         max_error=max_error,
         method=method,
         smooth=_SMOOTHING[smoothing],
+        criterion=smoothing_criterion,
         pose=pose,
     )
+    chosen = result.shape.kind
+    source = dict(shape_source.provenance)
+    source.update(
+        {
+            "samples": samples_count,
+            "shape_kind": chosen.value,
+            "smoothing": smoothing,
+            "smoothing_criterion": smoothing_criterion,
+        }
+    )
+    if chosen is ShapeKind.POLAR:
+        source["method"] = method
+    for key, val in (("harmonics", harmonics), ("threshold", threshold), ("max_error", max_error)):
+        if val is not None:
+            source[key] = val
     source["lanczos"] = result.smoothed
+    if isinstance(result, EllipticDesign):
+        source["corner_weight"] = result.corner_weight
+    describe = shape_source.describe
+    if chosen is ShapeKind.ELLIPTIC:
+        describe += " (elliptic Fourier descriptors)"
+    warnings: list[str] = []
+    feasibility: dict[str, Any] | None = None
+    if drones is not None:
+        sp = check_spacing(result.shape, spacing or _default_spacing(chosen))
+        safety = default_safety_distance_m() if safety_distance_m is None else safety_distance_m
+        feasibility = {
+            "drones": drones,
+            "spacing": sp.value,
+            "safety_distance_m": safety,
+            "min_neighbour_distance_m": min_neighbour_distance_m(result.shape, drones, sp),
+        }
+        warn = feasibility_warning(result.shape, drones, sp, safety)
+        if warn is not None:
+            warnings.append(warn)
     mission = Mission(reference or _DEFAULT_REFERENCE, result.shape, source)
     mission_text = dumps_mission(mission) if output else None
     png = None
     if plot_file:
-        from encircle.viz.shapes import figure_png, plot_design
+        from encircle.viz.shapes import figure_png, plot_design, plot_elliptic_design
 
-        png = figure_png(plot_design(result, title=describe))
+        if isinstance(result, EllipticDesign):
+            png = figure_png(plot_elliptic_design(result, title=describe))
+        else:
+            png = figure_png(plot_design(result, title=describe))
     # everything computed: only now write (each atomically)
     if png is not None and plot_file:
         atomic_write_bytes(plot_file, png)
     if mission_text is not None and output:
         atomic_write_text(output, mission_text)
+    for warn in warnings:
+        click.echo(f"encircle: warning: {warn}", err=True)
 
     err = _metres(result)
     if as_json:
-        print_json(
-            {
-                "harmonics_kept": len(result.shape.harmonics),
-                "error": err,
-                "method": method,
-                "lanczos": result.smoothed,
-                "samples": signature.sample_count,
-                "harmonic_index": result.shape.harmonics.index,
-                "mission": output,
-                "plot": plot_file,
-            }
-        )
+        doc: dict[str, Any] = {
+            "kind": chosen.value,
+            "harmonics_kept": len(result.shape.harmonics),
+            "error": err,
+            "method": method if chosen is ShapeKind.POLAR else None,
+            "lanczos": result.smoothed,
+            "smoothing_criterion": smoothing_criterion,
+            "samples": samples_count,
+            "harmonic_index": result.shape.harmonics.index,
+            "length_m": result.shape.length_m,
+            "mission": output,
+            "plot": plot_file,
+            "warnings": warnings,
+        }
+        if isinstance(result, EllipticDesign):
+            doc["corner_weight"] = result.corner_weight
+            doc["mean_radius_m"] = result.error.radius * result.shape.pose.scale
+        if feasibility is not None:
+            doc["feasibility"] = feasibility
+        print_json(doc)
         return
-    _print_design(result, describe, mission, err, output, plot_file)
+    _print_design(result, describe, mission, err, output, plot_file, feasibility)
+
+
+def _default_spacing(kind: ShapeKind) -> Spacing:
+    return Spacing.BEARING if kind is ShapeKind.POLAR else Spacing.ARC
+
+
+def _read_source(
+    shape_name: str | None,
+    params: tuple[str, ...],
+    samples_file: str | None,
+    polygon_file: str | None,
+    samples_count: int,
+    reference: Reference | None,
+) -> ShapeSource:
+    """Read the one given source (files read here, parsed by encircle.shapes.sources)."""
+    if shape_name is not None:
+        return builtin_source(shape_name, _parse_params(params), samples_count)
+    if samples_file is not None:
+        text, digest = _read_text(samples_file, "samples file")
+        return samples_source(text, samples_file, samples_count, digest)
+    assert polygon_file is not None
+    text, digest = _read_text(polygon_file, "polygon file")
+    return polygon_source(text, polygon_file, samples_count, reference, digest)
 
 
 _SMOOTHING: dict[str, bool | Literal["auto"]] = {"auto": "auto", "none": False, "lanczos": True}
 
 
-def _metres(result: Design) -> dict[str, float]:
-    """The six metrics with absolute errors in metres (scale applied)."""
+def _metres(result: Design | EllipticDesign) -> dict[str, float]:
+    """The six metrics with absolute errors in metres (scale applied).
+
+    Polar: retrieval errors of d(β) at the sample angles.  Elliptic: nearest-point
+    distances between the reconstruction and the input contour (symmetric mean,
+    Hausdorff max), relative to the contour's mean radius.
+    """
     s = result.shape.pose.scale
     e = result.error
     return {
@@ -330,23 +423,38 @@ def _metres(result: Design) -> dict[str, float]:
 
 
 def _print_design(
-    result: Design,
+    result: Design | EllipticDesign,
     describe: str,
     mission: Mission,
     err: dict[str, float],
     output: str | None,
     plot_file: str | None,
+    feasibility: dict[str, Any] | None = None,
 ) -> None:
     h = result.shape.harmonics
     p = result.shape.pose
     idx = ", ".join(str(int(n)) for n in h.index[:12]) + (" ..." if len(h) > 12 else "")
     ref = mission.reference
+    if isinstance(result, EllipticDesign):
+        grid = (
+            f"contour of {len(result.contour)} points; errors are nearest-point distances "
+            "to it (mean of both directions; max = Hausdorff)"
+        )
+        how = f"elliptic, corner weight {result.corner_weight:g}" + (
+            " + Lanczos" if result.smoothed else ""
+        )
+    else:
+        grid = (
+            f"{result.signature.sample_count} bearings; errors measured at "
+            f"{result.signature.sample_beta.size} sample angles"
+        )
+        how = result.shape.method + (" + Lanczos" if result.smoothed else "")
     lines = [
         f"source      {describe}",
-        f"grid        {result.signature.sample_count} bearings; errors measured at "
-        f"{result.signature.sample_beta.size} sample angles",
+        f"grid        {grid}",
         f"harmonics   {len(h)} kept of {len(result.spectrum)} (n = {idx})",
-        f"method      {result.shape.method}",
+        f"method      {how}",
+        f"length      {result.shape.length_m:.6g} m",
         f"pose        scale {p.scale:g} m, rotation {math.degrees(p.rotation_rad):g} deg, "
         f"tilt {math.degrees(p.tilt_angle_rad):g} deg about "
         f"({', '.join(f'{v:g}' for v in p.tilt_axis)}) NED",
@@ -359,8 +467,15 @@ def _print_design(
             ],
             ["error", "mean", "max", "variance"],
         ),
-        f"mean relative error: {100 * err['rel_mean']:.4g} %",
+        f"mean relative error: {100 * err['rel_mean']:.4g} %, "
+        f"worst case: {100 * err['rel_max']:.4g} %",
     ]
+    if feasibility is not None:
+        lines.append(
+            f"fleet       {feasibility['drones']} drones, {feasibility['spacing']} spacing: "
+            f"closest slots {feasibility['min_neighbour_distance_m']:.3g} m apart "
+            f"(safety distance {feasibility['safety_distance_m']:g} m)"
+        )
     if output:
         lines.append(f"mission written to {output}")
     if plot_file:
@@ -372,19 +487,59 @@ def _print_design(
 @click.argument("mission_file", metavar="MISSION")
 @click.option("--drones", type=int, required=True, help="Fleet size N (slots 0..N-1).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def targets_cmd(mission_file: str, drones: int, as_json: bool) -> None:
-    """Where each slot's drone goes: bearing 2πk/N, target M relative to C, lat/lon/alt."""
+@click.option(
+    "--spacing",
+    type=click.Choice(["bearing", "arc"]),
+    default=None,
+    help="bearing 2πk/N (polar only) or arc length kL/N [default: bearing for polar "
+    "missions, arc for elliptic].",
+)
+@click.option(
+    "--safety-distance-m",
+    type=float,
+    default=None,
+    help="Warn when slots come closer [default: the avoidance guard radius, 2.5 m].",
+)
+def targets_cmd(
+    mission_file: str,
+    drones: int,
+    as_json: bool,
+    spacing: str | None,
+    safety_distance_m: float | None,
+) -> None:
+    """Where each slot's drone goes: its bearing or arc position, M relative to C, lat/lon/alt."""
     if drones < 1:
         raise click.BadParameter(f"--drones must be >= 1, got {drones}")
+    if safety_distance_m is not None and not (
+        math.isfinite(safety_distance_m) and safety_distance_m > 0
+    ):
+        raise click.BadParameter("--safety-distance-m must be a finite number > 0")
     mission = load_mission(mission_file)
-    targets = compute_targets(mission, drones)
+    sp = check_spacing(mission.shape, spacing or _default_spacing(mission.shape.kind))
+    targets = compute_targets(mission, drones, sp)
+    safety = default_safety_distance_m() if safety_distance_m is None else safety_distance_m
+    warn = feasibility_warning(mission.shape, drones, sp, safety)
+    warnings = [] if warn is None else [warn]
+    for w in warnings:
+        click.echo(f"encircle: warning: {w}", err=True)
     if as_json:
-        print_json({"targets": targets})
+        print_json(
+            {
+                "kind": mission.shape.kind.value,
+                "spacing": sp.value,
+                "length_m": mission.shape.length_m,
+                "min_neighbour_distance_m": min_neighbour_distance_m(mission.shape, drones, sp),
+                "safety_distance_m": safety,
+                "targets": targets,
+                "warnings": warnings,
+            }
+        )
         return
     rows = [
         [
             str(t["slot"]),
             f"{t['beta_deg']:.2f}",
+            f"{t['arc_m']:.3f}",
             f"{t['north_m']:.3f}",
             f"{t['east_m']:.3f}",
             f"{t['down_m']:.3f}",
@@ -402,6 +557,7 @@ def targets_cmd(mission_file: str, drones: int, as_json: bool) -> None:
             [
                 "slot",
                 "beta_deg",
+                "arc_m",
                 "north_m",
                 "east_m",
                 "down_m",
@@ -415,17 +571,38 @@ def targets_cmd(mission_file: str, drones: int, as_json: bool) -> None:
     )
 
 
-def compute_targets(mission: Mission, drones: int) -> list[dict[str, Any]]:
-    """Target of each slot k = 0..N-1 (see ``encircle targets``)."""
-    beta = slot_bearings(drones)
-    pts = mission.shape.points_ned(beta)
+def compute_targets(
+    mission: Mission, drones: int, spacing: str | Spacing = Spacing.BEARING
+) -> list[dict[str, Any]]:
+    """Target of each slot k = 0..N-1 (see ``encircle targets``).
+
+    ``beta_deg`` is the slot's bearing 360°·k/N for bearing spacing and the bearing of the
+    target in the shape's plane for arc spacing; ``arc_m`` is its arc length from the
+    curve's start.
+    """
+    shape = mission.shape
+    sp = check_spacing(shape, spacing)
+    table = shape.arc_table
+    if sp is Spacing.BEARING:
+        beta = slot_bearings(drones)
+        pts = shape.points_ned(beta)
+        # curve parameter of bearing β is β - θ; unwrap into the table's range
+        tau = table.tau[0] + np.mod(beta - shape.pose.rotation_rad - table.tau[0], 2 * math.pi)
+        arc = np.interp(tau, table.tau, table.s)
+    else:
+        frac = arc_slot_fractions(shape, np.arange(drones), drones)
+        pts = shape.arc_points_ned(frac)
+        arc = frac * table.length_m
+        planar = shape.flatten_ned(pts)
+        beta = np.mod(np.arctan2(planar[:, 1], planar[:, 0]), 2 * math.pi)
     dist = np.linalg.norm(pts, axis=1)
-    gamma = mission.shape.gamma(beta)
+    gamma = altitude_angle(pts)
     lat, lon, alt = ned_to_geodetic(pts, mission.reference)
     return [
         {
             "slot": k,
             "beta_deg": math.degrees(float(beta[k])),
+            "arc_m": float(arc[k]),
             "north_m": float(pts[k, 0]),
             "east_m": float(pts[k, 1]),
             "down_m": float(pts[k, 2]),

@@ -47,6 +47,7 @@ def design_shape(
     method: str = "exact",
     smooth: bool | Literal["auto"] = "auto",
     pose: Pose | None = None,
+    criterion: str = "mean",
 ) -> Design:
     """Analyse ``signature``, keep harmonics, and measure the retrieval error.
 
@@ -57,9 +58,12 @@ def design_shape(
     applies Lanczos σ factors before pruning: ``True`` always, ``False`` never, ``"auto"``
     (the default) when they lower the mean relative error at the sample angles — which
     happens for signatures with jumps (square, shell: Gibbs ringing) and never for
-    band-limited ones, whose truncated series is already exact.  Errors are measured at
-    the sample angles.
+    band-limited ones, whose truncated series is already exact.  ``criterion`` is what
+    "auto" compares: ``"mean"`` (default) the mean relative error, ``"max"`` the maximum
+    relative error.  Errors are measured at the sample angles.
     """
+    if criterion not in ("mean", "max"):
+        raise ShapeError(f"smoothing criterion must be 'mean' or 'max', got {criterion!r}")
     if smooth not in (True, False, "auto"):
         raise ShapeError(f"smoothing must be True, False or 'auto', got {smooth!r}")
     if method not in METHODS:
@@ -79,14 +83,14 @@ def design_shape(
     spectrum = signature.harmonics()
     kept = prune_count(spectrum, count)
     if smooth == "auto":
-        plain = retrieval_error(
-            signature.sample_distance, synthesize(kept, signature.sample_beta, method)
-        ).rel_mean
-        damped = lanczos(kept)
-        smoothed = retrieval_error(
-            signature.sample_distance, synthesize(damped, signature.sample_beta, method)
-        ).rel_mean
-        smooth = bool(smoothed < plain)
+
+        def score(h: Harmonics) -> float:
+            e = retrieval_error(
+                signature.sample_distance, synthesize(h, signature.sample_beta, method)
+            )
+            return e.rel_mean if criterion == "mean" else e.rel_max
+
+        smooth = bool(score(lanczos(kept)) < score(kept))
     if smooth:
         kept = lanczos(kept)
     if threshold is not None:

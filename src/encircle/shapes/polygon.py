@@ -35,6 +35,10 @@ from encircle.shapes.samples import SampledSignature
 TWO_PI = 2.0 * math.pi
 
 
+class NotStarShapedError(ShapeError):
+    """The polygon is not star-shaped from the reference point (no polar signature)."""
+
+
 @dataclass(frozen=True, eq=False)
 class LocalPolygon:
     """Polygon vertices (K,) north_m and east_m relative to C, and C itself if geodetic."""
@@ -90,7 +94,7 @@ def polygon_signature(
     bad = np.nonzero(side <= 1e-9 * size)[0]
     if bad.size:
         k = int(bad[0])
-        raise ShapeError(
+        raise NotStarShapedError(
             f"{where}: the polygon is not star-shaped from the reference point: the line of "
             f"edge {k + 1} (vertex {k + 1} to {(k + 1) % len(p) + 1}) passes on the wrong "
             "side of it, so a ray from the reference crosses the boundary more than once "
@@ -100,7 +104,7 @@ def polygon_signature(
     turn = np.angle(np.exp(1j * (np.roll(ang, -1) - ang)))
     winding = round(float(np.sum(turn)) / TWO_PI)
     if abs(winding) != 1:
-        raise ShapeError(
+        raise NotStarShapedError(
             f"{where}: the polygon winds {abs(winding)} times around the reference point; "
             "rays from it cross the boundary more than once (self-intersecting polygon)"
         )
@@ -116,12 +120,12 @@ def polygon_signature(
     t_hit = np.where(hit, t, np.nan)
     n_hits = hit.sum(axis=1)
     if np.any(n_hits == 0):
-        raise ShapeError(f"{where}: some rays from the reference point miss the polygon")
+        raise NotStarShapedError(f"{where}: some rays from the reference point miss the polygon")
     d = np.nanmin(t_hit, axis=1)
     spread = np.nanmax(t_hit, axis=1) - d
     if np.any(spread > 1e-7 * size):
         i = int(np.argmax(spread))
-        raise ShapeError(
+        raise NotStarShapedError(
             f"{where}: the polygon is not star-shaped from the reference point: the ray at "
             f"bearing {math.degrees(beta[i]):.6g} deg crosses the boundary more than once"
         )

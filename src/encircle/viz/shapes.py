@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from encircle.shapes import Design, Pose, Shape
+from encircle.shapes.elliptic import EllipticDesign
 from encircle.shapes.fourier import Harmonics
 
 _DENSE = 2000
@@ -75,6 +76,71 @@ def plot_design(design: Design, title: str = "") -> Figure:
     ax2.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=8)
     ax2.grid(alpha=0.3)
     _spectrum(ax3, design.spectrum, shape.harmonics, scale)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_elliptic_design(design: EllipticDesign, title: str = "", drones: int = 0) -> Figure:
+    """Input contour vs elliptic reconstruction in the plane, and the descriptor sizes.
+
+    Metres (the pose's scale applied), east to the right and north up, C at the origin;
+    the curve's start is marked, and with ``drones`` > 0 the arc-spaced slots too.
+    """
+    shape = design.shape
+    scale = shape.pose.scale
+    flat = shape.with_pose(Pose(scale=scale, rotation_rad=shape.pose.rotation_rad))
+    fig = Figure(figsize=(11, 4.8), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2, width_ratios=[1.2, 1.0])
+    c, s_ = math.cos(shape.pose.rotation_rad), math.sin(shape.pose.rotation_rad)
+    rot = np.array([[c, -s_], [s_, c]])
+    contour = scale * np.vstack([design.contour, design.contour[:1]]) @ rot.T
+    curve = flat.planar_polyline(_DENSE)
+    curve = np.vstack([curve, curve[:1]])
+    ax1.plot(contour[:, 1], contour[:, 0], "-", lw=2.5, alpha=0.35, label="input contour")
+    ax1.plot(
+        curve[:, 1], curve[:, 0], "-", lw=1.1, label=f"reconstruction ({len(shape.harmonics)})"
+    )
+    ax1.plot([curve[0, 1]], [curve[0, 0]], "o", ms=5, color="C3", label="curve start")
+    if drones > 0:
+        slots = flat.planar_points(flat.arc_parameters(np.arange(drones) / drones))
+        ax1.plot(slots[:, 1], slots[:, 0], "^", ms=5, color="C2", label=f"{drones} arc slots")
+    ax1.plot([0], [0], "k+", ms=10, label="reference C")
+    ax1.set_aspect("equal")
+    ax1.set_xlabel("east (m)")
+    ax1.set_ylabel("north (m)")
+    ax1.set_title(
+        f"elliptic descriptors, boundary error mean {100 * design.error.rel_mean:.3g} %, "
+        f"max {100 * design.error.rel_max:.3g} %"
+    )
+    ax1.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8)
+    ax1.grid(alpha=0.3)
+    amp = design.spectrum.amplitude * scale
+    kept_amp = shape.harmonics.amplitude * scale
+    keep = np.isin(design.spectrum.index, shape.harmonics.index)
+    both = np.concatenate([amp, kept_amp])
+    floor = max(float(both[both > 0].min()) if np.any(both > 0) else 1e-16, 1e-16)
+    ax2.semilogy(
+        design.spectrum.index[~keep],
+        np.maximum(amp[~keep], floor),
+        ".",
+        ms=2.5,
+        color="0.6",
+        label="dropped",
+    )
+    ax2.semilogy(
+        shape.harmonics.index,
+        np.maximum(kept_amp, floor),
+        ".",
+        ms=3.5,
+        color="C3",
+        label=f"kept ({len(shape.harmonics)})",
+    )
+    ax2.set_xlabel("harmonic n")
+    ax2.set_ylabel("ellipse semi-major axis (m)")
+    ax2.set_title(f"descriptor sizes (corner weight μ = {design.corner_weight:g})")
+    ax2.legend(loc="best")
+    ax2.grid(alpha=0.3, which="both")
     if title:
         fig.suptitle(title)
     return fig
