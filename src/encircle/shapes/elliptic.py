@@ -363,9 +363,20 @@ CRITERIA: tuple[str, ...] = ("mean", "max")
 
 
 def reconstruct_polyline(h: EllipticHarmonics, count: int | None = None) -> NDArray[np.float64]:
-    """The unit-scale reconstruction as a dense closed polyline (J, 2), uniform in τ."""
+    """The unit-scale reconstruction as a dense closed polyline (J, 2), evenly spaced in
+    arc length (points evaluated exactly on the curve; J defaults to max(8192, 32·n_max)).
+
+    With corner weighting the parameter slows down at corners, so points uniform in τ
+    would cluster there; the arc-length spacing avoids that.
+    """
     n = count if count is not None else max(8192, 32 * (int(h.index.max()) + 1))
-    return h.points(TWO_PI * np.arange(n) / n)
+    fine = 4 * n
+    tau = TWO_PI * np.arange(fine + 1) / fine
+    q = h.points(tau)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(q, axis=0).T))])
+    if not s[-1] > 0.0:
+        raise ShapeError("the reconstructed curve has no length")
+    return h.points(np.interp(s[-1] * np.arange(n) / n, s, tau))
 
 
 def prune_threshold(h: EllipticHarmonics, threshold: float) -> EllipticHarmonics:

@@ -2,9 +2,10 @@
 
 Curve distances (used by the elliptic kind's error report and by the benchmark): a closed
 polyline is resampled evenly in arc length, and the distance of each sample to the other
-polyline is the exact point-to-segment distance, the candidate segments being the ones
-next to the nearest vertices of the other polyline after it has been densified so that
-no segment is longer than a small fraction of its length (scipy's cKDTree finds them).
+polyline is the exact point-to-segment distance.  The other polyline is densified so that
+no segment is longer than h (1/10 000 of its length); the nearest point then lies on a
+segment with an end within (distance to the nearest vertex + h), and every segment next
+to a vertex in that ball is tested (scipy's cKDTree finds them).
 
 Keep-out (the interior of the shape less a margin, and the curve pushed outward by a
 margin) works in the shape's own plane: points are rotated back by the tilt and projected
@@ -50,17 +51,31 @@ def resample_closed(poly: ArrayLike, count: int) -> NDArray[np.float64]:
     return np.stack([np.interp(u, s, q[:, 0]), np.interp(u, s, q[:, 1])], axis=-1)
 
 
-def _densify(poly: NDArray[np.float64], step: float) -> NDArray[np.float64]:
-    """Insert vertices so that no segment of the closed polyline is longer than ``step``."""
+def _even_vertices(poly: NDArray[np.float64], step: float) -> NDArray[np.float64]:
+    """The closed polyline's vertices plus points every ``step`` of arc length, in order.
+
+    The shape is unchanged (only vertices on its segments are added) and no segment is
+    longer than ``step``.
+    """
     seg = closed_lengths(poly)
-    pieces = np.maximum(1, np.ceil(seg / step).astype(np.int64))
-    if int(pieces.max()) == 1:
-        return poly
-    idx = np.repeat(np.arange(len(poly)), pieces)
-    starts = np.cumsum(pieces) - pieces
-    frac = (np.arange(int(pieces.sum())) - np.repeat(starts, pieces)) / np.repeat(pieces, pieces)
-    nxt = np.roll(poly, -1, axis=0)
-    out: NDArray[np.float64] = poly[idx] + frac[:, None] * (nxt[idx] - poly[idx])
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    extra = np.arange(0.0, s[-1], step)
+    both = np.unique(np.concatenate([s[:-1], extra]))
+    q = np.vstack([poly, poly[:1]])
+    return np.stack([np.interp(both, s, q[:, 0]), np.interp(both, s, q[:, 1])], axis=-1)
+
+
+def _segment_sq(
+    p: NDArray[np.float64], v: NDArray[np.float64], a: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """Squared distances from points p (..., 2) to segments v[a] → v[a + 1] (closed)."""
+    pa = v[a]
+    ab = v[(a + 1) % len(v)] - pa
+    ap = p - pa
+    den = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
+    t = np.clip(np.sum(ap * ab, axis=-1) / den, 0.0, 1.0)
+    diff = ap - t[..., None] * ab
+    out: NDArray[np.float64] = np.sum(diff * diff, axis=-1)
     return out
 
 
@@ -73,19 +88,30 @@ def distance_to_polyline(points: ArrayLike, poly: ArrayLike) -> NDArray[np.float
     length = float(closed_lengths(v).sum())
     if not length > 0.0:
         raise ShapeError("the curve has no length")
-    v = _densify(v, length / 10000.0)
+    step = length / 10000.0
+    v = _even_vertices(v, step)
     k = len(v)
-    _, idx = cKDTree(v).query(p, k=min(2, k))
-    idx = np.asarray(idx).reshape(len(p), -1)
-    best = np.full(len(p), np.inf)
-    for j in range(idx.shape[1]):
-        i = idx[:, j]
-        for a, b in (((i - 1) % k, i), (i, (i + 1) % k)):
-            pa, ab = v[a], v[b] - v[a]
-            den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-            t = np.clip(np.einsum("ij,ij->i", p - pa, ab) / den, 0.0, 1.0)
-            best = np.minimum(best, np.hypot(*(pa + t[:, None] * ab - p).T))
-    return best
+    tree = cKDTree(v)
+    near = min(4, k)
+    dist, nn = tree.query(p, k=near)
+    dist = np.asarray(dist).reshape(len(p), -1)
+    nn = np.asarray(nn, dtype=np.int64).reshape(len(p), -1)
+    pp = p[:, None, :]
+    best = np.minimum(_segment_sq(pp, v, (nn - 1) % k), _segment_sq(pp, v, nn)).min(axis=1)
+    # the nearest point lies on a segment with an end within (nearest vertex + step); the
+    # k nearest vertices cover that ball unless the k-th is inside it: those few points
+    # (near vertex clusters) get every vertex of the ball
+    reach = dist[:, 0] + 1.0001 * step
+    full = np.nonzero(dist[:, -1] <= reach)[0] if near < k else np.zeros(0, dtype=np.int64)
+    if full.size:
+        balls = tree.query_ball_point(p[full], reach[full])
+        counts = np.fromiter((len(b) for b in balls), dtype=np.int64, count=full.size)
+        idx = np.fromiter((i for b in balls for i in b), dtype=np.int64, count=int(counts.sum()))
+        owner = np.repeat(full, counts)
+        sq = np.minimum(_segment_sq(p[owner], v, (idx - 1) % k), _segment_sq(p[owner], v, idx))
+        np.minimum.at(best, owner, sq)
+    out: NDArray[np.float64] = np.sqrt(best)
+    return out
 
 
 @dataclass(frozen=True)
