@@ -24,7 +24,8 @@ polar, still load)::
     # [elliptic]           # elliptic: descriptors (a_n, b_n, c_n, d_n), unit scale
     # index = [0, 1, ...]
     # a = [...]  b = [...]  c = [...]  d = [...]
-    # corner_weight = 0.1  # the parameterisation the descriptors were made with
+    # corner_weight = 0.1  # how the descriptors were made (informative): the corner
+    # parameter = "arc"    # weight μ and the curve parameter ("arc" or "samples")
 
     [pose]
     scale = 20.0           # m per signature unit
@@ -58,7 +59,7 @@ from encircle.errors import EncircleError, MissionError
 from encircle.geo import Reference
 from encircle.shapes import METHODS, Harmonics, Pose, Shape
 from encircle.shapes.curve import ShapeKind
-from encircle.shapes.elliptic import EllipticHarmonics, EllipticShape
+from encircle.shapes.elliptic import PARAMETERS, EllipticHarmonics, EllipticShape
 
 FORMAT_NAME = "encircle-mission"
 FORMAT_VERSION = 2
@@ -103,6 +104,7 @@ def _shape_tables(shape: Shape | EllipticShape) -> dict[str, Any]:
                 "c": [float(v) for v in c[:, 2]],
                 "d": [float(v) for v in c[:, 3]],
                 "corner_weight": float(h.corner_weight),
+                "parameter": h.parameter,
             },
         }
     ph = shape.harmonics
@@ -280,7 +282,7 @@ def mission_from_dict(doc: Mapping[str, Any], where: str = "<mission>") -> Missi
 
 
 def _elliptic(f: _Fields, doc: Mapping[str, Any]) -> EllipticHarmonics:
-    e_t = f.table(doc, "elliptic", {"index", "a", "b", "c", "d", "corner_weight"})
+    e_t = f.table(doc, "elliptic", {"index", "a", "b", "c", "d", "corner_weight", "parameter"})
     index = f.numbers(e_t, "elliptic", "index", integer=True)
     cols = [f.numbers(e_t, "elliptic", key) for key in ("a", "b", "c", "d")]
     if any(len(c) != len(index) for c in cols):
@@ -291,11 +293,15 @@ def _elliptic(f: _Fields, doc: Mapping[str, Any]) -> EllipticHarmonics:
             + ")",
         )
     weight = f.number(e_t, "elliptic", "corner_weight") if "corner_weight" in e_t else 0.0
+    parameter = e_t.get("parameter", "arc")
+    if parameter not in PARAMETERS:
+        raise f.fail("elliptic.parameter", f"must be 'arc' or 'samples', got {parameter!r}")
     try:
         return EllipticHarmonics(
             np.array(index, dtype=np.int64),
             np.array(cols, dtype=np.float64).T.reshape(-1, 4),
             weight,
+            str(parameter),
         )
     except EncircleError as exc:
         raise f.fail("elliptic", str(exc)) from None

@@ -316,6 +316,7 @@ def design_cmd(
     source["lanczos"] = result.smoothed
     if isinstance(result, EllipticDesign):
         source["corner_weight"] = result.corner_weight
+        source["parameter"] = result.shape.harmonics.parameter
     describe = shape_source.describe
     if chosen is ShapeKind.ELLIPTIC:
         describe += " (elliptic Fourier descriptors)"
@@ -369,6 +370,7 @@ def design_cmd(
         }
         if isinstance(result, EllipticDesign):
             doc["corner_weight"] = result.corner_weight
+            doc["parameter"] = result.shape.harmonics.parameter
             doc["mean_radius_m"] = result.error.radius * result.shape.pose.scale
         if feasibility is not None:
             doc["feasibility"] = feasibility
@@ -440,8 +442,11 @@ def _print_design(
             f"contour of {len(result.contour)} points; errors are nearest-point distances "
             "to it (mean of both directions; max = Hausdorff)"
         )
-        how = f"elliptic, corner weight {result.corner_weight:g}" + (
-            " + Lanczos" if result.smoothed else ""
+        param = result.shape.harmonics.parameter
+        how = (
+            "elliptic, parameter: "
+            + (f"arc length, corner weight {result.corner_weight:g}" if param == "arc" else param)
+            + (" + Lanczos" if result.smoothed else "")
         )
     else:
         grid = (

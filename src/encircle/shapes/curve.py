@@ -43,9 +43,9 @@ from encircle.shapes.transforms import Pose, rotate_vectors
 TWO_PI = 2.0 * math.pi
 
 #: Smallest dense grid (points) used for the arc-length table.
-_ARC_MIN = 8192
+_ARC_MIN = 16384
 #: Grid points per harmonic number of the highest kept harmonic.
-_ARC_PER_HARMONIC = 32
+_ARC_PER_HARMONIC = 64
 
 
 class ShapeKind(enum.StrEnum):

@@ -32,6 +32,15 @@ resolution where the contour bends.  The formulas above still hold exactly (a dw
 segment with Δx = Δy = 0 and Δt > 0: it only shifts the times).  μ = 0 is Kuhl &
 Giardina's arc length; :func:`design_elliptic` by default tries a few μ and keeps the one
 with the smallest boundary error against the input (``corner_weight="auto"``).
+
+**Uniform samples.**  The arc length is the right parameter for a polygon, but a curve
+given as uniform samples of its own parameter (a polar signature sampled at uniform
+bearings, a band-limited x(t), y(t) sampled at uniform t) is better served by that
+parameter: ``parameter="samples"`` takes the points as the samples at τ_j = 2πj/M and
+keeps the DFT's harmonics n < M/2, which reproduce a band-limited curve of degree < H
+exactly (to rounding), where the arc-length series of the same curve is not band-limited.
+The auto choice tries it too (when M >= 2H) and keeps it only where it fits the input
+better.
 """
 
 from __future__ import annotations
@@ -54,6 +63,8 @@ TWO_PI = 2.0 * math.pi
 
 #: Corner weights μ tried by ``corner_weight="auto"``.
 CORNER_WEIGHTS: tuple[float, ...] = (0.0, 0.05, 0.1, 0.2, 0.4, 0.8)
+#: Curve parameters: the (corner-weighted) arc length, or the points as uniform samples.
+PARAMETERS: tuple[str, ...] = ("arc", "samples")
 #: Default number of harmonics (n = 0..H-1), as for the polar kind.
 DEFAULT_HARMONICS = 250
 #: Largest number of harmonics accepted.
@@ -77,11 +88,13 @@ class EllipticHarmonics:
     coefficients : (K, 4) float64 — (a_n, b_n, c_n, d_n) per harmonic, in the unit of the
         contour (m for polygons); the DC row n = 0 holds (A_0, 0, C_0, 0).
     corner_weight : float — the μ the descriptors were computed with (informative).
+    parameter : "arc" (Kuhl & Giardina, corner-weighted) or "samples" (informative).
     """
 
     index: NDArray[np.int64]
     coefficients: NDArray[np.float64]
     corner_weight: float = field(default=0.0)
+    parameter: str = field(default="arc")
 
     def __post_init__(self) -> None:
         try:
@@ -112,6 +125,8 @@ class EllipticHarmonics:
         w = float(self.corner_weight)
         if not (math.isfinite(w) and w >= 0.0):
             raise ShapeError(f"corner weight must be a finite number >= 0, got {w!r}")
+        if self.parameter not in PARAMETERS:
+            raise ShapeError(f"parameter must be 'arc' or 'samples', got {self.parameter!r}")
         object.__setattr__(self, "index", _frozen(idx, np.int64, (-1,)))
         object.__setattr__(self, "coefficients", _frozen(coef, np.float64, (-1, 4)))
         object.__setattr__(self, "corner_weight", w)
@@ -123,6 +138,7 @@ class EllipticHarmonics:
             np.array_equal(self.index, other.index)
             and np.array_equal(self.coefficients, other.coefficients)
             and self.corner_weight == other.corner_weight
+            and self.parameter == other.parameter
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -147,7 +163,9 @@ class EllipticHarmonics:
         m = np.asarray(mask, dtype=bool).reshape(-1)
         if not m.any():
             raise ShapeError("no harmonic left after selection")
-        return EllipticHarmonics(self.index[m], self.coefficients[m], self.corner_weight)
+        return EllipticHarmonics(
+            self.index[m], self.coefficients[m], self.corner_weight, self.parameter
+        )
 
     def lowest(self, count: int) -> EllipticHarmonics:
         """Keep n = 0..count-1."""
@@ -161,7 +179,9 @@ class EllipticHarmonics:
         if m < 1:
             raise ShapeError("Lanczos cutoff must be >= 1")
         sigma = np.sinc(self.index / m)
-        return EllipticHarmonics(self.index, self.coefficients * sigma[:, None], self.corner_weight)
+        return EllipticHarmonics(
+            self.index, self.coefficients * sigma[:, None], self.corner_weight, self.parameter
+        )
 
     def points(self, tau: ArrayLike) -> NDArray[np.float64]:
         """The curve (M, 2) (x = north, y = east) at parameters τ (M,) rad."""
@@ -180,14 +200,18 @@ class EllipticHarmonics:
 # -- contour preparation -----------------------------------------------------------------
 
 
-def prepare_contour(points: ArrayLike, where: str = "contour") -> NDArray[np.float64]:
+def prepare_contour(
+    points: ArrayLike, where: str = "contour", insert_start: bool = True
+) -> NDArray[np.float64]:
     """Canonical closed polyline (K, 2) (north, east) of a contour given in any way.
 
     Removes consecutive repeated points (and the closing duplicate), checks the contour
     has >= 3 distinct points and an area, orients it to a positive signed area (increasing
     bearing) and rolls it to start at its crossing with the ray from the origin C towards
     north (the outermost crossing, inserted as a vertex), or where that ray misses, at the
-    vertex of smallest |bearing|.  Raises ShapeError naming ``where``.
+    vertex of smallest |bearing|.  With ``insert_start=False`` (uniform samples, whose
+    spacing must be kept) it starts at the vertex that begins the crossing segment
+    instead.  Raises ShapeError naming ``where``.
     """
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2:
@@ -208,10 +232,10 @@ def prepare_contour(points: ArrayLike, where: str = "contour") -> NDArray[np.flo
         raise ShapeError(f"{where}: the contour has no area")
     if area2 < 0.0:
         p = p[::-1].copy()
-    return _roll_to_start(p)
+    return _roll_to_start(p, insert_start)
 
 
-def _roll_to_start(p: NDArray[np.float64]) -> NDArray[np.float64]:
+def _roll_to_start(p: NDArray[np.float64], insert: bool = True) -> NDArray[np.float64]:
     q = np.roll(p, -1, axis=0)
     e0, e1 = p[:, 1], q[:, 1]
     spans = ((e0 <= 0.0) & (e1 > 0.0)) | ((e0 >= 0.0) & (e1 < 0.0))
@@ -227,6 +251,8 @@ def _roll_to_start(p: NDArray[np.float64]) -> NDArray[np.float64]:
         first = int(np.lexsort((-np.hypot(p[:, 0], p[:, 1]), bearing))[0])
         return np.roll(p, -first, axis=0)
     north, k, w = best
+    if not insert:
+        return np.roll(p, -k, axis=0)
     rolled = np.roll(p, -(k + 1), axis=0)  # starts at the segment's end vertex
     start = np.array([[north, 0.0]])
     if w <= 0.0:
@@ -263,21 +289,42 @@ def analyze_contour(
     harmonics: int = DEFAULT_HARMONICS,
     *,
     corner_weight: float = 0.0,
+    parameter: str = "arc",
     where: str = "contour",
 ) -> EllipticHarmonics:
     """Elliptic Fourier descriptors n = 0..harmonics-1 of the closed polyline (M, 2).
 
     ``points`` are (north, east) in any unit (m for polygons), any start point, either
     orientation, possibly repeated (see :func:`prepare_contour`).  ``corner_weight`` μ >= 0
-    (see the module docstring; 0 is the plain arc length).
+    (see the module docstring; 0 is the plain arc length).  ``parameter="samples"``
+    takes the points as uniform samples (needs harmonics <= M/2; μ unused).
     """
     count = int(harmonics)
     if not 1 <= count <= MAX_HARMONICS:
         raise ShapeError(f"the number of harmonics must be in 1..{MAX_HARMONICS}, got {count}")
     if not (math.isfinite(corner_weight) and corner_weight >= 0.0):
         raise ShapeError(f"corner weight must be a finite number >= 0, got {corner_weight!r}")
-    p = prepare_contour(points, where)
-    return _analyze_prepared(p, count, corner_weight)
+    if parameter not in PARAMETERS:
+        raise ShapeError(f"parameter must be 'arc' or 'samples', got {parameter!r}")
+    if parameter == "samples":
+        return _analyze_samples(prepare_contour(points, where, insert_start=False), count, where)
+    return _analyze_prepared(prepare_contour(points, where), count, corner_weight)
+
+
+def _analyze_samples(p: NDArray[np.float64], count: int, where: str) -> EllipticHarmonics:
+    """DFT of the points as uniform samples τ_j = 2πj/M, harmonics n = 0..count-1 < M/2."""
+    m = len(p)
+    if count > m // 2:
+        raise ShapeError(
+            f"{where}: {count} harmonics from {m} uniform samples: at most {m // 2} (Nyquist)"
+        )
+    z = np.fft.fft(p[:, 0])[:count] / m
+    w = np.fft.fft(p[:, 1])[:count] / m
+    coef = np.zeros((count, 4))
+    coef[:, 0], coef[:, 1] = 2.0 * z.real, -2.0 * z.imag
+    coef[:, 2], coef[:, 3] = 2.0 * w.real, -2.0 * w.imag
+    coef[0] = (z[0].real, 0.0, w[0].real, 0.0)
+    return EllipticHarmonics(np.arange(count), coef, 0.0, "samples")
 
 
 def _analyze_prepared(
@@ -395,8 +442,11 @@ def pointwise_errors(
     between it and the reconstruction at the vertex's own parameter, averaged with the
     vertices' arc-length weights (half the two adjacent segments).
     """
-    _, _, dt, vertex_t = _parameter_steps(contour, h.corner_weight)
-    tau = TWO_PI * vertex_t / float(dt.sum())
+    if h.parameter == "samples":
+        tau = TWO_PI * np.arange(len(contour)) / len(contour)
+    else:
+        _, _, dt, vertex_t = _parameter_steps(contour, h.corner_weight)
+        tau = TWO_PI * vertex_t / float(dt.sum())
     seg = np.hypot(*(np.roll(contour, -1, axis=0) - contour).T)
     weight = 0.5 * (seg + np.roll(seg, 1))
     weight = weight / weight.sum()
@@ -471,28 +521,34 @@ def design_elliptic(
     smooth: bool | Literal["auto"] = "auto",
     criterion: str = "mean",
     corner_weight: float | Literal["auto"] = "auto",
+    parameter: str = "auto",
     pose: Pose | None = None,
     where: str = "contour",
 ) -> EllipticDesign:
     """Analyse a contour, keep harmonics, and measure the boundary error.
 
-    ``harmonics`` H keeps n = 0..H-1 (default 250).  ``corner_weight``: μ, or ``"auto"``
-    (the μ of :data:`CORNER_WEIGHTS` with the smallest error by ``criterion``).
-    ``smooth``: Lanczos σ factors ``True``/``False``/``"auto"`` (when they lower the error
-    by ``criterion``: ``"mean"`` the symmetric mean distance, ``"max"`` the Hausdorff
-    distance).  ``threshold`` (semi-major axis, unit scale) and ``max_error`` (mean
-    pointwise error at the vertices over the mean radius) then prune inside those H.
+    ``harmonics`` H keeps n = 0..H-1 (default 250).  ``parameter``: "arc", "samples" or
+    "auto" (both, "samples" only when M >= 2H); ``corner_weight`` (arc only): μ, or
+    ``"auto"`` (each μ of :data:`CORNER_WEIGHTS`).  ``smooth``: Lanczos σ factors
+    ``True``/``False``/``"auto"`` (both).  Of all these candidates the one with the
+    smallest boundary error against the input by ``criterion`` is kept: ``"mean"`` the
+    symmetric mean distance, ``"max"`` the Hausdorff distance.  ``threshold`` (semi-major
+    axis, unit scale) and ``max_error`` (mean pointwise error at the vertices over the
+    mean radius) then prune inside those H.
     """
     if smooth not in (True, False, "auto"):
         raise ShapeError(f"smoothing must be True, False or 'auto', got {smooth!r}")
     if criterion not in CRITERIA:
         raise ShapeError(f"smoothing criterion must be 'mean' or 'max', got {criterion!r}")
+    if parameter not in (*PARAMETERS, "auto"):
+        raise ShapeError(f"parameter must be 'arc', 'samples' or 'auto', got {parameter!r}")
     if threshold is not None and max_error is not None:
         raise ShapeError("give either a threshold or an error budget, not both")
     count = DEFAULT_HARMONICS if harmonics is None else int(harmonics)
     if not 1 <= count <= MAX_HARMONICS:
         raise ShapeError(f"the number of harmonics must be in 1..{MAX_HARMONICS}, got {count}")
     contour = prepare_contour(points, where)
+    samples = prepare_contour(points, where, insert_start=False)
     radius = mean_radius(contour)
 
     def measure(h: EllipticHarmonics) -> tuple[BoundaryError, NDArray[np.float64]]:
@@ -507,20 +563,24 @@ def design_elliptic(
         if not (math.isfinite(w) and w >= 0.0):
             raise ShapeError(f"corner weight must be a finite number >= 0, got {corner_weight!r}")
         weights = (w,)
-    candidates: list[tuple[float, EllipticHarmonics, bool]] = []
-    for w in weights:
-        spectrum = _analyze_prepared(contour, count, w)
+    spectra: list[EllipticHarmonics] = []
+    if parameter in ("arc", "auto"):
+        spectra += [_analyze_prepared(contour, count, w) for w in weights]
+    if parameter == "samples" or (parameter == "auto" and count <= len(samples) // 2):
+        spectra.append(_analyze_samples(samples, count, where))
+    candidates: list[tuple[float, EllipticHarmonics, EllipticHarmonics, bool]] = []
+    for spectrum in spectra:
         options = [False, True] if smooth == "auto" else [bool(smooth)]
         for sm in options:
             h = spectrum.lanczos() if sm else spectrum
-            candidates.append((_score(measure(h)[0], criterion), h, sm))
+            candidates.append((_score(measure(h)[0], criterion), h, spectrum, sm))
     best = min(range(len(candidates)), key=lambda i: candidates[i][0])
-    _, kept, smoothed = candidates[best]
-    spectrum = _analyze_prepared(contour, count, kept.corner_weight)
+    _, kept, spectrum, smoothed = candidates[best]
     if threshold is not None:
         kept = prune_threshold(kept, threshold)
     if max_error is not None:
-        kept = prune_error(kept, contour, max_error, radius)
+        base = samples if kept.parameter == "samples" else contour
+        kept = prune_error(kept, base, max_error, radius)
     error, rec = measure(kept)
     shape = EllipticShape(kept, pose or Pose())
     return EllipticDesign(shape, spectrum, error, contour, rec, smoothed, kept.corner_weight)
@@ -530,6 +590,7 @@ __all__ = [
     "CORNER_WEIGHTS",
     "CRITERIA",
     "DEFAULT_HARMONICS",
+    "PARAMETERS",
     "EllipticDesign",
     "EllipticHarmonics",
     "EllipticShape",
