@@ -17,9 +17,8 @@ from encircle.shapes.elliptic import (
     analyze_contour,
     design_elliptic,
     prepare_contour,
-    reconstruct_polyline,
 )
-from encircle.shapes.geometry import boundary_error, distance_to_polyline, mean_radius
+from encircle.shapes.geometry import distance_to_polyline, mean_radius
 
 FINGERS = np.array(
     [

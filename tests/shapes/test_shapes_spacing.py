@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_shapes_elliptic import FINGERS
 
 from encircle.errors import ShapeError
 from encircle.shapes import Pose, builtin
@@ -20,8 +21,6 @@ from encircle.shapes.feasibility import (
 )
 from encircle.shapes.geometry import interior_contains, offset_curve_ned
 from encircle.shapes.spacing import arc_slot_points_ned, bearing_slot_points_ned, check_spacing
-
-from test_shapes_elliptic import FINGERS
 
 FINGER_SHAPE = EllipticShape(analyze_contour(FINGERS, 80, corner_weight=0.2))
 
