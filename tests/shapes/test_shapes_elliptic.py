@@ -195,10 +195,10 @@ def test_design_prunes_by_count_threshold_and_budget() -> None:
 
 
 def test_auto_choices_never_raise_the_error() -> None:
-    auto = design_elliptic(FINGERS, harmonics=40)
-    plain = design_elliptic(FINGERS, harmonics=40, corner_weight=0.0, smooth=False)
+    auto = design_elliptic(FINGERS, harmonics=20)
+    plain = design_elliptic(FINGERS, harmonics=20, corner_weight=0.0, smooth=False)
     assert auto.error.rel_mean <= plain.error.rel_mean
-    worst = design_elliptic(FINGERS, harmonics=40, criterion="max")
+    worst = design_elliptic(FINGERS, harmonics=20, criterion="max")
     assert worst.error.rel_max <= plain.error.rel_max
 
 

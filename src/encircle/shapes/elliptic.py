@@ -555,6 +555,11 @@ def design_elliptic(
         rec = reconstruct_polyline(h)
         return boundary_error(rec, contour, radius), rec
 
+    def screen(h: EllipticHarmonics) -> float:
+        # the choice between candidates, on half the points of the final measurement
+        rec = reconstruct_polyline(h, max(4096, 16 * (int(h.index.max()) + 1)))
+        return _score(boundary_error(rec, contour, radius, count=4096), criterion)
+
     weights: Sequence[float]
     if corner_weight == "auto":
         weights = CORNER_WEIGHTS
@@ -573,7 +578,7 @@ def design_elliptic(
         options = [False, True] if smooth == "auto" else [bool(smooth)]
         for sm in options:
             h = spectrum.lanczos() if sm else spectrum
-            candidates.append((_score(measure(h)[0], criterion), h, spectrum, sm))
+            candidates.append((screen(h), h, spectrum, sm))
     best = min(range(len(candidates)), key=lambda i: candidates[i][0])
     _, kept, spectrum, smoothed = candidates[best]
     if threshold is not None:
