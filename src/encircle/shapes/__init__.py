@@ -1,4 +1,4 @@
-"""Planar shapes by Fourier descriptors of a polar signature (pure maths, no I/O).
+"""Planar shapes by Fourier descriptors (pure maths, no I/O): two kinds, one curve.
 
 Public API::
 
@@ -6,11 +6,18 @@ Public API::
     shape = builtin("pear", pose=Pose(scale=20.0))       # 1000 samples, 250 harmonics
     d = shape.distance(beta)                              # (M,) m
     m_ned = shape.points_ned(slot_bearings(12))           # (12, 3) m, NED relative to C
+    arc = shape.arc_points_ned(np.arange(12) / 12)        # (12, 3) m, equal arc spacing
+
+Polar shapes (:class:`Shape`, a signature d(β)) and elliptic ones
+(:class:`~encircle.shapes.elliptic.EllipticShape`, any closed contour) share the pose and
+the posed-curve interface of :mod:`encircle.shapes.curve`; :data:`AnyShape` is either.
 """
 
 from __future__ import annotations
 
+from encircle.shapes.curve import PosedCurve, ShapeKind, Spacing
 from encircle.shapes.design import Design, design_shape
+from encircle.shapes.elliptic import EllipticDesign, EllipticHarmonics, EllipticShape
 from encircle.shapes.fourier import (
     METHODS,
     Harmonics,
@@ -42,19 +49,29 @@ from encircle.shapes.transforms import (
     rotate_vectors,
 )
 
+#: A shape of either kind.
+AnyShape = Shape | EllipticShape
+
 __all__ = [
     "BUILTIN_NAMES",
     "METHODS",
     "PAPER_HARMONICS",
     "PAPER_SAMPLES",
     "PAPER_SCALE",
+    "AnyShape",
     "Design",
+    "EllipticDesign",
+    "EllipticHarmonics",
+    "EllipticShape",
     "Harmonics",
     "LocalPolygon",
     "Pose",
+    "PosedCurve",
     "RetrievalError",
     "SampledSignature",
     "Shape",
+    "ShapeKind",
+    "Spacing",
     "altitude_angle",
     "analyze",
     "axis_angle_quaternion",
