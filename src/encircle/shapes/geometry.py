@@ -203,6 +203,21 @@ def _polygon(shape: PosedCurve, count: int) -> Any:
     return poly
 
 
+def _region(shape: PosedCurve, margin_m: float) -> Any:
+    """The interior shrunk by ``margin_m``, prepared; cached on the (immutable) shape."""
+    import shapely
+
+    cache: dict[float, Any] = shape.__dict__.setdefault("_keepout_regions", {})
+    if margin_m not in cache:
+        region = _polygon(shape, KEEPOUT_POINTS)
+        if margin_m > 0.0:
+            region = region.buffer(-margin_m)
+        if not region.is_empty:
+            shapely.prepare(region)
+        cache[margin_m] = region
+    return cache[margin_m]
+
+
 def interior_contains(
     shape: PosedCurve, points_ned: ArrayLike, margin_m: float = 0.0
 ) -> NDArray[np.bool_]:
@@ -211,16 +226,16 @@ def interior_contains(
     Planar test in the shape's own plane: the points are rotated back by the tilt and
     projected onto the plane; the interior is the posed curve (a polygon of
     ``KEEPOUT_POINTS`` points) shrunk by ``margin_m`` >= 0.  Points within the margin of
-    the curve, and points outside, are False.  Returns (M,) bool.
+    the curve, and points outside, are False.  Returns (M,) bool.  The region is built
+    once per shape and margin (cached on the shape), so a call per simulation step costs
+    only the point tests.
     """
     import shapely
 
     if not (math.isfinite(margin_m) and margin_m >= 0.0):
         raise ShapeError(f"the keep-out margin must be a finite number >= 0, got {margin_m!r}")
     flat = shape.flatten_ned(points_ned)
-    region = _polygon(shape, KEEPOUT_POINTS)
-    if margin_m > 0.0:
-        region = region.buffer(-margin_m)
+    region = _region(shape, float(margin_m))
     if region.is_empty:
         return np.zeros(len(flat), dtype=bool)
     out: NDArray[np.bool_] = np.asarray(
