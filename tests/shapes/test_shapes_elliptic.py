@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -244,3 +245,36 @@ def test_mean_radius_of_a_circle() -> None:
     beta = 2 * math.pi * np.arange(2000) / 2000
     circle = np.stack([3 + 2 * np.cos(beta), -1 + 2 * np.sin(beta)], axis=-1)
     assert math.isclose(mean_radius(circle), 2.0, rel_tol=1e-5)
+
+
+def test_elliptic_mission_round_trips_and_names_bad_fields() -> None:
+    from encircle.errors import MissionError
+    from encircle.geo import Reference
+    from encircle.mission import Mission, dumps_mission, loads_mission
+
+    shape = EllipticShape(
+        analyze_contour(FINGERS, 12, corner_weight=0.1),
+        Pose(scale=1.5, rotation_rad=0.2, tilt_axis=(0.0, 1.0, 0.0), tilt_angle_rad=0.1),
+    )
+    m = Mission(Reference(49.0, 1.0, 50.0), shape, {"kind": "polygon"})
+    text = dumps_mission(m)
+    back = loads_mission(text, "m.toml")
+    assert back == m and dumps_mission(back) == text
+    assert np.allclose(back.shape.arc_points_ned([0.3]), shape.arc_points_ned([0.3]))
+    for old, new, field in (
+        ('kind = "elliptic"', 'kind = "round"', "shape.kind"),
+        ('kind = "elliptic"\n', "", "shape.kind"),
+        (
+            '[shape]\nkind = "elliptic"',
+            '[shape]\nkind = "elliptic"\nmethod = "exact"',
+            "shape.method",
+        ),
+        ('parameter = "arc"', 'parameter = "bearing"', "elliptic.parameter"),
+        ("corner_weight = 0.1", "corner_weight = -1.0", "elliptic"),
+    ):
+        bad = text.replace(old, new, 1)
+        assert bad != text
+        with pytest.raises(MissionError, match=f"m.toml: field '{re.escape(field)}"):
+            loads_mission(bad, "m.toml")
+    with pytest.raises(MissionError, match="'elliptic'"):
+        loads_mission(text.replace('kind = "elliptic"', 'kind = "polar"', 1), "m.toml")
