@@ -524,6 +524,7 @@ def design_elliptic(
     parameter: str = "auto",
     pose: Pose | None = None,
     where: str = "contour",
+    truth: ArrayLike | None = None,
 ) -> EllipticDesign:
     """Analyse a contour, keep harmonics, and measure the boundary error.
 
@@ -534,7 +535,9 @@ def design_elliptic(
     smallest boundary error against the input by ``criterion`` is kept: ``"mean"`` the
     symmetric mean distance, ``"max"`` the Hausdorff distance.  ``threshold`` (semi-major
     axis, unit scale) and ``max_error`` (mean pointwise error at the vertices over the
-    mean radius) then prune inside those H.
+    mean radius) then prune inside those H.  ``truth`` (J, 2): where the true curve is
+    known more finely than the input points (a built-in signature), the closed polyline
+    the boundary errors are measured against; by default the input polyline itself.
     """
     if smooth not in (True, False, "auto"):
         raise ShapeError(f"smoothing must be True, False or 'auto', got {smooth!r}")
@@ -549,16 +552,17 @@ def design_elliptic(
         raise ShapeError(f"the number of harmonics must be in 1..{MAX_HARMONICS}, got {count}")
     contour = prepare_contour(points, where)
     samples = prepare_contour(points, where, insert_start=False)
-    radius = mean_radius(contour)
+    reference = contour if truth is None else prepare_contour(truth, f"{where} (truth)")
+    radius = mean_radius(reference)
 
     def measure(h: EllipticHarmonics) -> tuple[BoundaryError, NDArray[np.float64]]:
         rec = reconstruct_polyline(h)
-        return boundary_error(rec, contour, radius), rec
+        return boundary_error(rec, reference, radius), rec
 
     def screen(h: EllipticHarmonics) -> float:
         # the choice between candidates, on half the points of the final measurement
         rec = reconstruct_polyline(h, max(4096, 16 * (int(h.index.max()) + 1)))
-        return _score(boundary_error(rec, contour, radius, count=4096), criterion)
+        return _score(boundary_error(rec, reference, radius, count=4096), criterion)
 
     weights: Sequence[float]
     if corner_weight == "auto":

@@ -46,6 +46,8 @@ class ShapeSource:
     star_problem : why there is no polar signature (None when there is one).
     reference : the reference point C a GeoJSON polygon implies (its centroid unless one
         was given), else None.
+    truth : (J, 2) a finer closed polyline of the true curve where it is known (built-in
+        signatures: 16 times the bearings), for the elliptic kind's error; else None.
     """
 
     origin: SourceKind
@@ -55,6 +57,7 @@ class ShapeSource:
     signature: SampledSignature | None
     star_problem: str | None = None
     reference: Reference | None = field(default=None)
+    truth: NDArray[np.float64] | None = field(default=None)
 
     @property
     def star_shaped(self) -> bool:
@@ -76,12 +79,14 @@ def builtin_source(
     describe = (
         f"built-in shape {canon!r} (" + ", ".join(f"{k}={v:g}" for k, v in merged.items()) + ")"
     )
+    fine = from_builtin(canon, merged, 16 * count)
     return ShapeSource(
         "builtin",
         describe,
         {"kind": "builtin", "name": canon, "params": merged},
         _polar_contour(signature.sample_beta, signature.sample_distance),
         signature,
+        truth=_polar_contour(fine.sample_beta, fine.sample_distance),
     )
 
 
@@ -203,6 +208,7 @@ def design_source(
         criterion=criterion,
         pose=pose,
         where=source.describe,
+        truth=source.truth,
     )
 
 
