@@ -107,3 +107,20 @@ def test_fingers_bay_is_outside_and_offset_goes_around() -> None:
     assert not interior_contains(shape, ring, 0.0).any()
     # the offset starts next to the curve's start and runs the same way round
     assert np.linalg.norm(ring[0] - shape.arc_points_ned([0.0])[0]) < 4.0
+
+
+@settings(max_examples=15, deadline=None)
+@given(f=st.floats(0.0, 0.999), offset=st.floats(-2.0, 2.0))
+def test_nearest_arc_fraction_and_inward_normal(f: float, offset: float) -> None:
+    pose = Pose(scale=20.0, rotation_rad=0.5, tilt_axis=(0.0, 1.0, 0.0), tilt_angle_rad=0.2)
+    shape = builtin("pear", pose=pose)
+    on = shape.arc_points_ned([f])
+    normal = shape.arc_normals_ned([f])
+    assert abs(float(normal[0] @ shape.arc_tangents_ned([f])[0])) < 1e-9
+    assert abs(float(normal[0] @ pose.normal_ned)) < 1e-9
+    # a point moved along the normal projects back onto the same arc position
+    back = shape.nearest_arc_fractions(on + offset * normal)[0]
+    assert min(abs(back - f), 1 - abs(back - f)) * shape.length_m < 1e-3
+    # the inward normal points into the interior
+    assert interior_contains(shape, on + 0.5 * normal, 0.0)[0]
+    assert not interior_contains(shape, on - 0.5 * normal, 0.0)[0]

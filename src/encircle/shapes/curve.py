@@ -235,6 +235,52 @@ class PosedCurve:
         out: NDArray[np.float64] = d / np.maximum(norm, 1e-300)
         return out
 
+    def arc_normals_ned(self, fractions: ArrayLike) -> NDArray[np.float64]:
+        """Unit inward normals (M, 3) NED at arc fractions f (M,), in the shape's plane.
+
+        The curve runs with the interior on its left (positive area in (north, east)), so
+        the inward normal is the planar tangent turned +90°: (−t_e, t_n), then tilted.
+        """
+        tau = self.arc_parameters(fractions)
+        h = 1e-6
+        d = self.planar_points(tau + h) - self.planar_points(tau - h)
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+        return self.lift_ned(np.stack([-d[:, 1], d[:, 0]], axis=-1))
+
+    def nearest_arc_fractions(self, points_ned: ArrayLike) -> NDArray[np.float64]:
+        """Arc fraction (M,) in [0, 1) of the curve point nearest to each point (M, 3) NED.
+
+        Planar, in the shape's plane (points projected); exact projection onto the chords
+        of the arc table (error of the order of the chord sag, far below a millimetre).
+        For along/across-curve errors: along = (f_target − f) wrapped, times L.
+        """
+        from scipy.spatial import cKDTree
+
+        table = self.arc_table
+        if "_arc_tree" not in self.__dict__:
+            self.__dict__["_arc_tree"] = (
+                cKDTree(self.planar_points(table.tau[:-1])),
+                self.planar_points(table.tau),
+            )
+        tree, q = self.__dict__["_arc_tree"]
+        p = self.flatten_ned(points_ned)
+        _, idx = tree.query(p)
+        idx = np.asarray(idx, dtype=np.int64)
+        count = len(table.tau) - 1
+        best_s = np.zeros(len(p))
+        best_d = np.full(len(p), np.inf)
+        for a in ((idx - 1) % count, idx):
+            pa, ab = q[a], q[a + 1] - q[a]
+            den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+            t = np.clip(np.einsum("ij,ij->i", p - pa, ab) / den, 0.0, 1.0)
+            dist = np.hypot(*(pa + t[:, None] * ab - p).T)
+            s = table.s[a] + t * (table.s[a + 1] - table.s[a])
+            better = dist < best_d
+            best_d = np.where(better, dist, best_d)
+            best_s = np.where(better, s, best_s)
+        out: NDArray[np.float64] = np.mod(best_s / table.length_m, 1.0)
+        return out
+
     def curve_points_ned(self, count: int) -> NDArray[np.float64]:
         """Dense closed polyline (count, 3) m NED: ``count`` points evenly spaced in arc
         length from the curve's start (the closing point is not repeated)."""
