@@ -11,7 +11,8 @@ polyline through 10⁵ uniform bearings, so the signature's jumps are radial seg
 both directions averaged, each over 20 000 points evenly spaced in arc length, and
 divided by the true curve's mean radius (the mean of d(β) over those 10⁵ bearings).
 Target: encircle at most the issue's pyefd figures (0.29 / 0.039 / 0.064 / 0.12 / 0.001
-%) and at most pyefd as measured here, on every shape.
+%) and at most pyefd as measured here, on every shape, with a reconstruction that does not
+cross itself.
 
 Faults checked on both (issue 11): NaN or failure with repeated consecutive points, and
 a reconstruction that depends on the start point or on the orientation of the input (the
@@ -32,10 +33,15 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pyefd  # noqa: E402
+import shapely  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 from encircle.shapes import signatures  # noqa: E402
-from encircle.shapes.elliptic import design_elliptic, reconstruct_polyline  # noqa: E402
+from encircle.shapes.elliptic import (  # noqa: E402
+    design_elliptic,
+    is_simple,
+    reconstruct_polyline,
+)
 from encircle.shapes.geometry import boundary_error  # noqa: E402
 
 SHAPES = ("square_signal", "peanut", "star", "shell", "pear")
@@ -70,7 +76,13 @@ def pyefd_curve(points: Array) -> Array:
 
 def encircle_curve(points: Array) -> tuple[Array, dict[str, Any]]:
     design = design_elliptic(points, harmonics=ORDER + 1)
-    info = {"corner_weight": design.corner_weight, "lanczos": design.smoothed}
+    h = design.shape.harmonics
+    info = {
+        "corner_weight": design.corner_weight,
+        "parameter": h.parameter,
+        "lanczos": design.smoothed,
+        "simple": is_simple(h),
+    }
     return reconstruct_polyline(design.shape.harmonics, DENSE), info
 
 
@@ -98,9 +110,10 @@ def compare() -> dict[str, Any]:
             "issue_pyefd_percent": issue,
             "encircle_vs_pyefd": e_ours / e_theirs,
             "encircle_choice": info,
+            "pyefd_simple": bool(shapely.LinearRing(theirs).is_simple),
             "pyefd_s": t1 - t0,
             "encircle_s": t2 - t1,
-            "pass": bool(e_ours <= issue and e_ours <= e_theirs),
+            "pass": bool(e_ours <= issue and e_ours <= e_theirs and info["simple"]),
         }
     return out
 

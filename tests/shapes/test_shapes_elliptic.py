@@ -160,9 +160,12 @@ def test_auto_picks_the_exact_parameter_for_uniform_samples() -> None:
     beta = 2 * math.pi * np.arange(400) / 400
     d = (5 + np.cos(3 * beta)) / 6  # the band-limited pear
     pts = np.stack([d * np.cos(beta), d * np.sin(beta)], axis=-1)
-    design = design_elliptic(pts, harmonics=20, smooth=False)
+    fine = 2 * math.pi * np.arange(6400) / 6400
+    df = (5 + np.cos(3 * fine)) / 6
+    truth = np.stack([df * np.cos(fine), df * np.sin(fine)], axis=-1)
+    design = design_elliptic(pts, harmonics=20, smooth=False, truth=truth)
     assert design.shape.harmonics.parameter == "samples"
-    assert design.error.rel_max < 1e-3  # the chord error of the 400-point input polyline
+    assert design.error.rel_mean < 1e-6  # the chord error of the 6400-point truth
     exact = EllipticShape(design.shape.harmonics)
     back = exact.planar_points(2 * math.pi * np.arange(400) / 400)
     assert distance_to_polyline(back, pts).max() < 1e-12

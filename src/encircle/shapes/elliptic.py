@@ -62,7 +62,7 @@ from encircle.shapes.transforms import Pose
 TWO_PI = 2.0 * math.pi
 
 #: Corner weights μ tried by ``corner_weight="auto"``.
-CORNER_WEIGHTS: tuple[float, ...] = (0.0, 0.05, 0.1, 0.2, 0.4, 0.8)
+CORNER_WEIGHTS: tuple[float, ...] = (0.0, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
 #: Curve parameters: the (corner-weighted) arc length, or the points as uniform samples.
 PARAMETERS: tuple[str, ...] = ("arc", "samples")
 #: Default number of harmonics (n = 0..H-1), as for the polar kind.
@@ -70,6 +70,8 @@ DEFAULT_HARMONICS = 250
 #: Largest number of harmonics accepted.
 MAX_HARMONICS = 5000
 _ROW_CHUNK = 1024
+#: Points of each curve in the reported boundary error.
+_FINAL_POINTS = 65536
 
 
 def _frozen(a: ArrayLike, dtype: type, shape: tuple[int, ...]) -> NDArray[Any]:
@@ -508,6 +510,15 @@ class EllipticDesign:
     corner_weight: float
 
 
+def is_simple(h: EllipticHarmonics, count: int = 16384) -> bool:
+    """Whether the reconstruction does not cross itself (shapely, ``count`` points uniform
+    in τ: dense where the parameter dwells at corners, where small loops would form)."""
+    import shapely
+
+    ring = shapely.LinearRing(h.points(TWO_PI * np.arange(count) / count))
+    return bool(ring.is_simple)
+
+
 def _score(err: BoundaryError, criterion: str) -> float:
     return err.rel_mean if criterion == "mean" else err.rel_max
 
@@ -533,11 +544,16 @@ def design_elliptic(
     ``"auto"`` (each μ of :data:`CORNER_WEIGHTS`).  ``smooth``: Lanczos σ factors
     ``True``/``False``/``"auto"`` (both).  Of all these candidates the one with the
     smallest boundary error against the input by ``criterion`` is kept: ``"mean"`` the
-    symmetric mean distance, ``"max"`` the Hausdorff distance.  ``threshold`` (semi-major
-    axis, unit scale) and ``max_error`` (mean pointwise error at the vertices over the
-    mean radius) then prune inside those H.  ``truth`` (J, 2): where the true curve is
-    known more finely than the input points (a built-in signature), the closed polyline
-    the boundary errors are measured against; by default the input polyline itself.
+    symmetric mean distance, ``"max"`` the Hausdorff distance; candidates whose
+    reconstruction crosses itself (small loops where a corner-weighted series rings) come
+    last, so a simple contour gets a simple curve where any candidate gives one.
+    ``threshold`` (semi-major axis, unit scale) and ``max_error`` (mean pointwise error at
+    the vertices over the mean radius) then prune inside those H.  ``truth`` (J, 2): where
+    the true curve is known more finely than the input points (a built-in signature), the
+    closed polyline the boundary errors are measured against; by default the input
+    polyline itself.  The reported error uses 65 536 points per curve, and its max is an
+    upper bound of the Hausdorff distance (:func:`~encircle.shapes.geometry.boundary_error`
+    with ``bound``).
     """
     if smooth not in (True, False, "auto"):
         raise ShapeError(f"smoothing must be True, False or 'auto', got {smooth!r}")
@@ -556,13 +572,17 @@ def design_elliptic(
     radius = mean_radius(reference)
 
     def measure(h: EllipticHarmonics) -> tuple[BoundaryError, NDArray[np.float64]]:
-        rec = reconstruct_polyline(h)
-        return boundary_error(rec, reference, radius), rec
+        # the reported error: dense, and its max an upper bound (see boundary_error)
+        n = max(_FINAL_POINTS, 64 * (int(h.index.max()) + 1))
+        rec = reconstruct_polyline(h, n)
+        return boundary_error(rec, reference, radius, count=n, bound=True), rec
 
-    def screen(h: EllipticHarmonics) -> float:
-        # the choice between candidates, on half the points of the final measurement
+    def screen(h: EllipticHarmonics) -> tuple[bool, float]:
+        # the choice between candidates, on half the points of the final measurement;
+        # a reconstruction that crosses itself ranks after every one that does not
         rec = reconstruct_polyline(h, max(4096, 16 * (int(h.index.max()) + 1)))
-        return _score(boundary_error(rec, reference, radius, count=4096), criterion)
+        score = _score(boundary_error(rec, reference, radius, count=4096), criterion)
+        return (not is_simple(h), score)
 
     weights: Sequence[float]
     if corner_weight == "auto":
@@ -577,7 +597,7 @@ def design_elliptic(
         spectra += [_analyze_prepared(contour, count, w) for w in weights]
     if parameter == "samples" or (parameter == "auto" and count <= len(samples) // 2):
         spectra.append(_analyze_samples(samples, count, where))
-    candidates: list[tuple[float, EllipticHarmonics, EllipticHarmonics, bool]] = []
+    candidates: list[tuple[tuple[bool, float], EllipticHarmonics, EllipticHarmonics, bool]] = []
     for spectrum in spectra:
         options = [False, True] if smooth == "auto" else [bool(smooth)]
         for sm in options:
@@ -605,6 +625,7 @@ __all__ = [
     "EllipticShape",
     "analyze_contour",
     "design_elliptic",
+    "is_simple",
     "pointwise_errors",
     "prepare_contour",
     "prune_error",

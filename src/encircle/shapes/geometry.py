@@ -167,13 +167,20 @@ def mean_radius(poly: ArrayLike) -> float:
 
 
 def boundary_error(
-    reconstructed: ArrayLike, true_curve: ArrayLike, radius: float, count: int = 8192
+    reconstructed: ArrayLike,
+    true_curve: ArrayLike,
+    radius: float,
+    count: int = 8192,
+    bound: bool = False,
 ) -> BoundaryError:
     """Symmetric nearest-point distances between two closed polylines (K, 2).
 
     Each polyline is resampled with ``count`` points evenly spaced in arc length and the
     distance of each point to the other polyline is measured (see the module docstring).
-    ``radius`` (> 0) divides the absolute errors into relative ones.
+    ``radius`` (> 0) divides the absolute errors into relative ones.  With ``bound`` the
+    max is an upper bound of the Hausdorff distance: the largest sampled distance plus
+    half the larger sample spacing (the distance to a set is 1-Lipschitz, and every point
+    of a polyline is within half a spacing of a sample).
     """
     if not (math.isfinite(radius) and radius > 0.0):
         raise ShapeError(f"the mean radius must be a finite number > 0, got {radius!r}")
@@ -186,6 +193,9 @@ def boundary_error(
     both = np.concatenate([da, db])
     mean = 0.5 * (float(da.mean()) + float(db.mean()))
     worst = float(both.max())
+    if bound:
+        spacing = max(float(closed_lengths(a).sum()), float(closed_lengths(b).sum())) / count
+        worst += 0.5 * spacing
     var = float(both.var())
     return BoundaryError(mean, worst, var, mean / radius, worst / radius, var / radius**2, radius)
 
