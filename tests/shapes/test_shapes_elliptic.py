@@ -207,7 +207,7 @@ def test_auto_choices_never_raise_the_error() -> None:
 
 
 def test_posed_elliptic_curve() -> None:
-    h = analyze_contour(FINGERS, 80, corner_weight=0.2)
+    h = analyze_contour(FINGERS, 80, corner_weight=0.02)
     flat = EllipticShape(h)
     pose = Pose(scale=2.0, rotation_rad=0.7, tilt_axis=(0.0, 1.0, 0.0), tilt_angle_rad=0.3)
     posed = flat.with_pose(pose)

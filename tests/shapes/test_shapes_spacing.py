@@ -22,7 +22,7 @@ from encircle.shapes.feasibility import (
 from encircle.shapes.geometry import interior_contains, offset_curve_ned
 from encircle.shapes.spacing import arc_slot_points_ned, bearing_slot_points_ned, check_spacing
 
-FINGER_SHAPE = EllipticShape(analyze_contour(FINGERS, 80, corner_weight=0.2))
+FINGER_SHAPE = EllipticShape(analyze_contour(FINGERS, 80, corner_weight=0.02))
 
 
 @settings(max_examples=15, deadline=None)
