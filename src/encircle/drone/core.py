@@ -56,7 +56,7 @@ from encircle.protocol import (
     encode,
 )
 from encircle.protocol.messages import ALLOCATION_KINDS
-from encircle.shapes import Pose, Shape
+from encircle.shapes import AnyShape, Pose
 from encircle.shapes.targets import slot_targets
 from encircle.vehicle.base import VehicleState
 
@@ -326,8 +326,8 @@ class DroneCore:
     ) -> None:
         self.config = config if config is not None else CoreConfig()
         self.mission = mission
-        self.base_shape: Shape = mission.shape
-        self.shape: Shape = mission.shape
+        self.base_shape: AnyShape = mission.shape
+        self.shape: AnyShape = mission.shape
         self.reference = mission.reference
         self.centre_ned: FloatArray = np.zeros(3)
         self.epoch = 0
