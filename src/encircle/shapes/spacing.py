@@ -72,17 +72,24 @@ def arc_slot_points_ned(
     slots (M,) and sizes (M,) (or a scalar size); ``start_m`` (m) moves every slot along
     the curve in the direction of increasing bearing (border following).
     """
-    return shape.arc_points_ned(arc_slot_fractions(shape, slots, sizes, start_m))
+    from encircle.shapes.targets import slot_targets
+
+    k, n = _slots_sizes(slots, sizes)
+    if not math.isfinite(start_m):
+        raise ShapeError("start_m must be finite")
+    phase = TWO_PI * float(start_m) / shape.length_m
+    return slot_targets(shape, k, n, offset_rad=phase, spacing=Spacing.ARC.value)
 
 
 def bearing_slot_points_ned(
     shape: PosedCurve, slots: ArrayLike, sizes: ArrayLike, start_rad: float = 0.0
 ) -> NDArray[np.float64]:
     """Targets (M, 3) m NED: slot k of N at bearing 2πk/N + start_rad (polar shapes)."""
+    from encircle.shapes.targets import slot_targets
+
     check_spacing(shape, Spacing.BEARING)
     k, n = _slots_sizes(slots, sizes)
-    beta = TWO_PI * k / n + float(start_rad)
-    return shape.points_ned(beta)
+    return slot_targets(shape, k, n, offset_rad=float(start_rad))
 
 
 def fleet_points_ned(

@@ -8,7 +8,10 @@ metrics and ``encircle targets``.  A target is the shape's point at the slot's b
     M_k = offset + M(β_k)  (m, NED relative to the original reference point C)
 
 optionally clamped so that it never lies below a floor (``max_down_m``: the largest NED
-down coordinate allowed, e.g. home altitude + a minimum height).
+down coordinate allowed, e.g. home altitude + a minimum height).  With arc spacing the
+same phase β_k/2π is a fraction of the curve's length from its start: slot k of N sits at
+arc length kL/N + φL/2π (``spacing = "arc"``, both shape kinds; see
+:mod:`encircle.shapes.spacing`).
 """
 
 from __future__ import annotations
@@ -23,10 +26,14 @@ FloatArray = NDArray[np.float64]
 
 
 class PointsShape(Protocol):
-    """Anything with posed target points at bearings (the polar :class:`Shape`)."""
+    """A posed shape: points at bearings and at arc fractions (both shape kinds)."""
 
     def points_ned(self, beta: ArrayLike) -> NDArray[np.float64]:
         """Points (M, 3) m NED relative to C at bearings ``beta`` (M,) rad."""
+        ...
+
+    def arc_points_ned(self, fractions: ArrayLike) -> NDArray[np.float64]:
+        """Points (M, 3) m NED at arc-length fractions (M,) in [0, 1) from the start."""
         ...
 
 
@@ -52,6 +59,7 @@ def slot_targets(
     offset_rad: ArrayLike = 0.0,
     centre_ned: ArrayLike | None = None,
     max_down_m: float | None = None,
+    spacing: str = "bearing",
 ) -> FloatArray:
     """Targets (M, 3) m NED of slots ``slots`` (M,) of fleets ``sizes`` (M,) on ``shape``.
 
@@ -68,6 +76,8 @@ def slot_targets(
         moved C); default the origin.
     max_down_m : float, optional
         Floor: the down coordinate of a target is at most this (NED, m).
+    spacing : {"bearing", "arc"}
+        Bearing 2πk/N + φ (polar shapes), or arc length (kL/N + φL/2π) along the curve.
 
     Returns
     -------
@@ -77,7 +87,13 @@ def slot_targets(
     out = np.full((len(beta), 3), np.nan)
     ok = ~np.isnan(beta)
     if np.any(ok):
-        out[ok] = shape.points_ned(beta[ok])
+        if spacing == "arc":
+            out[ok] = shape.arc_points_ned(np.mod(beta[ok] / (2.0 * math.pi), 1.0))
+        else:
+            from encircle.shapes.spacing import check_spacing
+
+            check_spacing(shape, spacing)  # type: ignore[arg-type]
+            out[ok] = shape.points_ned(beta[ok])
     if centre_ned is not None:
         out += np.asarray(centre_ned, dtype=np.float64)
     if max_down_m is not None:
