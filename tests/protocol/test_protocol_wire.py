@@ -23,7 +23,7 @@ from encircle.protocol import (
     encode,
 )
 
-HEADER = "ec01"
+HEADER = "ec02"
 
 
 def test_static_exact_bytes() -> None:
@@ -99,13 +99,15 @@ def test_beat_leave_exact_bytes() -> None:
 
 def test_state_and_pose_exact_bytes() -> None:
     state = StateMessage((1.0, -2.0, -30.0), (0.5, 0.0, 0.0), 4, 10)
-    expected = bytes.fromhex(HEADER + "10") + struct.pack(
-        ">6dii", 1.0, -2.0, -30.0, 0.5, 0.0, 0.0, 4, 10
-    )
+    expected = (
+        bytes.fromhex(HEADER + "10")
+        + struct.pack(">6dii", 1.0, -2.0, -30.0, 0.5, 0.0, 0.0, 4, 10)
+        + bytes.fromhex("00000000" + "00" + "00" + "ff")
+    )  # epoch 0, phase/failsafe 0, battery ?
     assert encode(state) == expected
     assert decode(expected) == state
     unknown = StateMessage((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, None)
-    assert encode(unknown)[-8:] == b"\xff" * 8  # -1, -1
+    assert encode(unknown)[-15:-7] == b"\xff" * 8  # -1, -1
     assert decode(encode(unknown)) == unknown
     pose = PoseMessage(3, 1.5, 0.25, (1.0, 0.0, 0.0), 0.1, 48.0, 2.0, 100.0)
     expected = bytes.fromhex(HEADER + "11") + struct.pack(
@@ -120,10 +122,10 @@ def test_state_and_pose_exact_bytes() -> None:
     [
         b"",
         b"\xec",
-        b"\xec\x01",
-        b"\xed\x01\x03" + bytes(18),  # bad magic
-        b"\xec\x02\x03" + bytes(18),  # unknown version
-        b"\xec\x01\x63",  # unknown kind
+        b"\xec\x02",
+        b"\xed\x02\x03" + bytes(18),  # bad magic
+        b"\xec\x01\x03" + bytes(18),  # version 1 (before the state fields grew)
+        b"\xec\x02\x63",  # unknown kind
         bytes.fromhex(HEADER + "01" + "0002" + "0009" + "0102030405060708" + "0d"),  # short
         bytes.fromhex(HEADER + "01" + "0002" + "0009" + "0102030405060708" + "0d03"),  # bit 9
         bytes.fromhex(HEADER + "01" + "0009" + "0009" + "0102030405060708" + "0d01"),  # pos>=N

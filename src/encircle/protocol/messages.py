@@ -4,7 +4,7 @@ Every datagram starts with a 3-byte header::
 
     offset  size  field
     0       1     magic 0xEC
-    1       1     version (WIRE_VERSION = 1)
+    1       1     version (WIRE_VERSION = 2)
     2       1     kind (see ``Kind``)
 
 followed by a kind-specific body.  All integers are big-endian (network order); floats
@@ -24,6 +24,12 @@ Kinds
 * ``LeaveMessage``    - gossip-rank: announced departure.
 * ``StateMessage``    - flight layer: position/velocity (NED) and slot, >= 5 Hz.
 * ``PoseMessage``     - flight layer: a new shape pose for the mission (highest epoch wins).
+* ``CommandMessage``  - operator: hold / land / return / resume / border-following speed.
+* ``MissionChunkMessage`` - operator: one chunk of a whole new mission (TOML), see
+  :mod:`encircle.protocol.commands` for the chunker and the reassembler.
+
+Version history: 1 - first layout; 2 - ``StateMessage`` carries mission epoch, flight
+phase, failsafe and battery; new kinds COMMAND (18) and MISSION_CHUNK (19).
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from typing import Final
 from encircle.errors import ProtocolError
 
 MAGIC: Final = 0xEC
-WIRE_VERSION: Final = 1
+WIRE_VERSION: Final = 2
 #: Largest fleet / array size a datagram can describe (u16 counts).
 MAX_FLEET: Final = 65535
 #: Beat value that marks a permanent tombstone (an announced LEAVE).
@@ -58,6 +64,8 @@ class Kind(IntEnum):
     LEAVE = 6
     STATE = 16
     POSE = 17
+    COMMAND = 18
+    MISSION_CHUNK = 19
 
 
 class DynamicType(IntEnum):
@@ -66,6 +74,52 @@ class DynamicType(IntEnum):
     JOIN = 1
     LEAVE = 2
     UPDATE = 3
+
+
+class FlightPhase(IntEnum):
+    """Flight phase a drone reports in its :class:`StateMessage` (one byte)."""
+
+    UNKNOWN = 0
+    STARTING = 1  # connecting to the autopilot, waiting for a fix
+    TAKEOFF = 2
+    FLYING = 3
+    HOLDING = 4
+    LANDING = 5
+    RETURNING = 6
+    LANDED = 7
+
+
+class Failsafe(IntEnum):
+    """Failsafe a drone reports in its :class:`StateMessage` (one byte; NONE = none)."""
+
+    NONE = 0
+    AUTOPILOT_LINK = 1  # no MAVLink from the autopilot
+    ISOLATED = 2  # all neighbours silent
+    BATTERY = 3
+    OPERATOR = 4  # holding / landing / returning on an operator command
+    OTHER = 255
+
+
+class CommandKind(IntEnum):
+    """What a :class:`CommandMessage` asks the whole fleet to do."""
+
+    HOLD = 1
+    LAND = 2
+    RETURN = 3
+    RESUME = 4
+    FOLLOW_SPEED = 5
+
+
+#: Battery value of a :class:`StateMessage` when the vehicle does not report one.
+BATTERY_UNKNOWN: Final = 255
+#: Bytes of mission text in every chunk but the last (keeps a sealed chunk < 1400 bytes).
+CHUNK_DATA: Final = 1200
+#: Largest mission text a chunked update may carry (bytes).
+MAX_MISSION_BYTES: Final = 256 * 1024
+#: Length of the SHA-256 digest of a whole mission update.
+DIGEST_SIZE: Final = 32
+#: Largest border-following rate a command may carry (rad/s of bearing).
+MAX_FOLLOW_RATE_RAD_S: Final = 1.0
 
 
 _TO_ASCII = bytes.maketrans(b"\x00\x01", b"01")
@@ -187,14 +241,20 @@ class StateMessage:
     """Flight layer state, broadcast >= 5 Hz for neighbours' collision avoidance.
 
     ``position_ned`` in m relative to the mission reference point C; ``velocity_ned`` in
-    m/s; ``slot``/``fleet_size`` None when unknown (-1 on the wire).  Allocation agents
-    ignore this kind.
+    m/s; ``slot``/``fleet_size`` None when unknown (-1 on the wire).  ``mission_epoch``
+    (u32): the epoch of the mission/pose the drone flies (0: the mission it started with);
+    ``phase`` and ``failsafe``: one byte each; ``battery_pct``: 0..100, None when the
+    vehicle does not report it (255 on the wire).  Allocation agents ignore this kind.
     """
 
     position_ned: tuple[float, float, float]
     velocity_ned: tuple[float, float, float]
     slot: int | None
     fleet_size: int | None
+    mission_epoch: int = 0
+    phase: FlightPhase = FlightPhase.UNKNOWN
+    failsafe: Failsafe = Failsafe.NONE
+    battery_pct: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,6 +276,40 @@ class PoseMessage:
     alt_m: float
 
 
+@dataclass(frozen=True, slots=True)
+class CommandMessage:
+    """Operator command to the whole fleet (the highest ``epoch`` wins).
+
+    ``epoch`` (u32) is drawn from the same counter as the station's pose and mission
+    epochs; ``kind`` says what to do; ``rate_rad_s`` is the border-following rate (rad/s
+    of bearing, FOLLOW_SPEED only, 0.0 for every other kind); ``issued_at_s`` is the
+    operator's wall clock (s since the Unix epoch, microsecond resolution on the wire).
+    """
+
+    epoch: int
+    kind: CommandKind
+    issued_at_s: float
+    rate_rad_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionChunkMessage:
+    """One chunk of a whole-mission update (mission TOML, UTF-8).
+
+    ``epoch`` (u32) of the update; ``index`` of this chunk in ``0..count-1``; ``total``
+    length in bytes of the whole text; ``digest``: SHA-256 of the whole text (32 bytes);
+    ``data``: bytes ``index * CHUNK_DATA`` onwards (``CHUNK_DATA`` bytes except in the
+    last chunk).
+    """
+
+    epoch: int
+    index: int
+    count: int
+    total: int
+    digest: bytes
+    data: bytes
+
+
 Message = (
     StaticMessage
     | DynamicMessage
@@ -225,6 +319,8 @@ Message = (
     | LeaveMessage
     | StateMessage
     | PoseMessage
+    | CommandMessage
+    | MissionChunkMessage
 )
 
 #: Message classes that protocol agents act on (the other kinds belong to the host).
@@ -247,10 +343,13 @@ _ENTRY = struct.Struct(">QII")
 _TOMB = struct.Struct(">QI")
 _BEAT = struct.Struct(">QIIHQHI")  # token, seq, beat, age, digest, count, max_seq; bitset
 _LEAVE = struct.Struct(">QII")
-_STATE = struct.Struct(">6dii")
+_STATE = struct.Struct(">6diiIBBB")
 _POSE = struct.Struct(">I9d")
+_COMMAND = struct.Struct(">IBdQ")  # epoch, kind, rate (rad/s), issued at (us since epoch)
+_CHUNK = struct.Struct(">IHHI32s")  # epoch, index, count, total, digest; then data
 
 _U64 = (1 << 64) - 1
+_MAX_ISSUED_S = float(1 << 53) / 1e6  # microseconds exact in a binary64
 _U32 = (1 << 32) - 1
 
 
@@ -271,13 +370,42 @@ def _check_array(positions: tuple[bool, ...], position: int) -> None:
     _check_uint(position, len(positions) - 1, "position")
 
 
+def _check_command(kind: CommandKind, rate_rad_s: float, issued_at_s: float) -> None:
+    if not isinstance(rate_rad_s, float) or not math.isfinite(rate_rad_s):
+        raise ProtocolError(f"command rate must be a finite float, got {rate_rad_s!r}")
+    if kind is not CommandKind.FOLLOW_SPEED and rate_rad_s != 0.0:
+        raise ProtocolError(f"a {kind.name} command carries rate 0.0, got {rate_rad_s!r}")
+    if abs(rate_rad_s) > MAX_FOLLOW_RATE_RAD_S:
+        raise ProtocolError(
+            f"border-following rate must be within ±{MAX_FOLLOW_RATE_RAD_S} rad/s, "
+            f"got {rate_rad_s!r}"
+        )
+    if not math.isfinite(issued_at_s) or not 0.0 <= issued_at_s <= _MAX_ISSUED_S:
+        raise ProtocolError(f"issued_at_s must be a time in [1970, 2255], got {issued_at_s!r}")
+
+
+def _check_chunk(index: int, count: int, total: int, digest_len: int, data_len: int) -> None:
+    _check_uint(total, MAX_MISSION_BYTES, "mission length")
+    if total < 1:
+        raise ProtocolError("a mission update is at least 1 byte long")
+    expected_count = -(-total // CHUNK_DATA)
+    if count != expected_count:
+        raise ProtocolError(f"{total} bytes travel in {expected_count} chunks, not {count}")
+    _check_uint(index, count - 1, "chunk index")
+    if digest_len != DIGEST_SIZE:
+        raise ProtocolError(f"mission digest must be {DIGEST_SIZE} bytes, got {digest_len}")
+    size = CHUNK_DATA if index < count - 1 else total - (count - 1) * CHUNK_DATA
+    if data_len != size:
+        raise ProtocolError(f"chunk {index} of {count} must carry {size} bytes, got {data_len}")
+
+
 def encode(msg: Message) -> bytes:
     """Encode ``msg`` into its datagram (pure; raises ProtocolError on unencodable values)."""
     try:
         return _encode(msg)
     except struct.error as exc:
         raise ProtocolError(f"cannot encode {type(msg).__name__}: {exc}") from None
-    except OverflowError as exc:
+    except (OverflowError, ValueError) as exc:
         raise ProtocolError(f"cannot encode {type(msg).__name__}: {exc}") from None
 
 
@@ -340,7 +468,22 @@ def _encode(msg: Message) -> bytes:
         size = -1 if msg.fleet_size is None else msg.fleet_size
         if slot < -1 or size < -1:
             raise ProtocolError("slot and fleet_size must be >= 0 or None")
-        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.STATE) + _STATE.pack(*values, slot, size)
+        _check_uint(msg.mission_epoch, _U32, "mission_epoch")
+        if msg.battery_pct is None:
+            battery = BATTERY_UNKNOWN
+        else:
+            _check_uint(msg.battery_pct, 100, "battery_pct")
+            battery = msg.battery_pct
+        body = _STATE.pack(
+            *values,
+            slot,
+            size,
+            msg.mission_epoch,
+            int(FlightPhase(msg.phase)),
+            int(Failsafe(msg.failsafe)),
+            battery,
+        )
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.STATE) + body
     if isinstance(msg, PoseMessage):
         pose = (
             msg.scale,
@@ -354,6 +497,18 @@ def _encode(msg: Message) -> bytes:
         if len(pose) != 9 or not all(math.isfinite(v) for v in pose):
             raise ProtocolError("pose fields must be finite floats (tilt_axis: 3 of them)")
         return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.POSE) + _POSE.pack(msg.epoch, *pose)
+    if isinstance(msg, CommandMessage):
+        _check_uint(msg.epoch, _U32, "epoch")
+        kind = CommandKind(msg.kind)
+        _check_command(kind, msg.rate_rad_s, msg.issued_at_s)
+        issued_us = round(msg.issued_at_s * 1e6)
+        body = _COMMAND.pack(msg.epoch, int(kind), msg.rate_rad_s, issued_us)
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.COMMAND) + body
+    if isinstance(msg, MissionChunkMessage):
+        _check_uint(msg.epoch, _U32, "epoch")
+        _check_chunk(msg.index, msg.count, msg.total, len(msg.digest), len(msg.data))
+        head = _CHUNK.pack(msg.epoch, msg.index, msg.count, msg.total, bytes(msg.digest))
+        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.MISSION_CHUNK) + head + bytes(msg.data)
     raise ProtocolError(f"cannot encode object of type {type(msg).__name__}")
 
 
@@ -435,11 +590,19 @@ def _decode_body(kind: int, body: bytes) -> Message:
             raise ProtocolError("state datagram carries non-finite numbers")
         if v[6] < -1 or v[7] < -1:
             raise ProtocolError("state slot/fleet_size below -1")
+        if v[9] not in _PHASES or v[10] not in _FAILSAFES:
+            raise ProtocolError(f"state carries unknown phase {v[9]} or failsafe {v[10]}")
+        if v[11] > 100 and v[11] != BATTERY_UNKNOWN:
+            raise ProtocolError(f"state battery {v[11]} % is not in 0..100 (255 = unknown)")
         return StateMessage(
             (v[0], v[1], v[2]),
             (v[3], v[4], v[5]),
             None if v[6] == -1 else v[6],
             None if v[7] == -1 else v[7],
+            v[8],
+            FlightPhase(v[9]),
+            Failsafe(v[10]),
+            None if v[11] == BATTERY_UNKNOWN else v[11],
         )
     if kind == Kind.POSE:
         _expect(body, _POSE.size, "pose")
@@ -447,7 +610,27 @@ def _decode_body(kind: int, body: bytes) -> Message:
         if not all(math.isfinite(x) for x in p[1:]):
             raise ProtocolError("pose datagram carries non-finite numbers")
         return PoseMessage(p[0], p[1], p[2], (p[3], p[4], p[5]), p[6], p[7], p[8], p[9])
+    if kind == Kind.COMMAND:
+        _expect(body, _COMMAND.size, "command")
+        epoch, ckind, rate, issued_us = _COMMAND.unpack(body)
+        if ckind not in _COMMAND_KINDS:
+            raise ProtocolError(f"unknown command kind {ckind}")
+        command = CommandKind(ckind)
+        _check_command(command, rate, issued_us / 1e6)
+        return CommandMessage(epoch, command, issued_us / 1e6, rate)
+    if kind == Kind.MISSION_CHUNK:
+        if len(body) < _CHUNK.size:
+            raise ProtocolError("mission chunk datagram too short")
+        epoch, index, count, total, digest = _CHUNK.unpack_from(body)
+        data = body[_CHUNK.size :]
+        _check_chunk(index, count, total, len(digest), len(data))
+        return MissionChunkMessage(epoch, index, count, total, digest, data)
     raise ProtocolError(f"unknown datagram kind {kind}")
+
+
+_PHASES = frozenset(int(p) for p in FlightPhase)
+_FAILSAFES = frozenset(int(f) for f in Failsafe)
+_COMMAND_KINDS = frozenset(int(k) for k in CommandKind)
 
 
 @lru_cache(maxsize=8192)
