@@ -111,11 +111,7 @@ def run(test: Callable[[Rig], Awaitable[None]], **config: Any) -> None:
 async def _drone_states(rig: Rig, count: int = 3, epoch: int = 0) -> None:
     for _ in range(count):
         rig.drone.send(
-            encode(
-                StateMessage(
-                    (8.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0, 1, epoch, FlightPhase.FLYING
-                )
-            )
+            encode(StateMessage((8.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0, 1, epoch, FlightPhase.FLYING))
         )
         await asyncio.sleep(0.05)
 
@@ -179,7 +175,11 @@ BAD_COMMANDS = [
     ({"kind": "pose", "tilt": {"axis": [0, 0, 0], "angle_deg": 10}}, 400, "tilt.axis"),
     # 80 degrees about north puts the 8 m circle 7.9 m below C: the ground is 10 m below,
     # so 90 degrees with a 12 m scale reaches 12 m below C - into the ground
-    ({"kind": "pose", "scale_m": 12.0, "tilt": {"axis": [1, 0, 0], "angle_deg": 90}}, 422, "ground"),
+    (
+        {"kind": "pose", "scale_m": 12.0, "tilt": {"axis": [1, 0, 0], "angle_deg": 90}},
+        422,
+        "ground",
+    ),
     ({"kind": "pose", "reference": {"lat": 48.0}}, 422, "move"),
     ({"kind": "pose"}, 400, "at least one"),
     ({"kind": "pose", "speed": 3}, 400, "unknown key"),
@@ -288,8 +288,7 @@ def test_mission_upload_is_chunked_and_reassembles() -> None:
         adopted = [
             out
             for m in rig.heard
-            if isinstance(m, MissionChunkMessage)
-            and (out := r.feed(m, 0.0)) is not None
+            if isinstance(m, MissionChunkMessage) and (out := r.feed(m, 0.0)) is not None
         ]
         assert [type(a) for a in adopted] == [MissionAdopted, MissionAdopted]
         assert isinstance(adopted[1], MissionAdopted)

@@ -150,7 +150,9 @@
       tr.className = d.health;
       return tr;
     }));
-    if (document.activeElement === document.body || !document.activeElement || !$("controls").contains(document.activeElement)) {
+    const focused = document.activeElement;
+    const editing = focused && /^(INPUT|SELECT|TEXTAREA)$/.test(focused.tagName) && $("controls").contains(focused);
+    if (!editing) {
       $("c-lat").value = reference.lat.toFixed(7);
       $("c-lon").value = reference.lon.toFixed(7);
       $("c-alt").value = reference.alt_m.toFixed(1);
