@@ -228,6 +228,8 @@ def load_replay(directory: str | Path) -> Replay:
     header, _, body = text.partition("\n")
     if tuple(h.strip() for h in header.split(",")) != CSV_COLUMNS:
         raise ReplayError(f"{traj}: header must be {','.join(CSV_COLUMNS)}")
+    if not body.strip():
+        raise ReplayError(f"{traj}: no samples")
     try:
         rows = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=np.float64)
     except ValueError as exc:

@@ -153,7 +153,6 @@ class Station:
             return self.config.replay.snapshot(0.0 if t is None else t)
         now = self._now()
         counters = self._transport_counters()
-        self.view.note_rejected(int(counters.get("rejected", 0)), now)
         doc = self.view.snapshot(now, time.time(), counters)
         doc["ground_alt_m"] = self.ground_alt_m
         doc["commands_sent"] = self.commands_sent

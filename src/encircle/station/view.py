@@ -384,6 +384,7 @@ class FleetView:
                 }
             )
         rejected = int(transport.get("rejected", 0)) + self.decode_errors
+        self.note_rejected(rejected, now)
         while self._rejects and now - self._rejects[0][0] > REJECT_WINDOW_S:
             self._rejects.popleft()
         rising = 0
