@@ -8,6 +8,7 @@ must send nothing and change nothing, an accepted one must reach the group signe
 from __future__ import annotations
 
 import asyncio
+import io
 import json
 import math
 from collections.abc import Awaitable, Callable
@@ -61,8 +62,9 @@ class Rig:
         self, doc: Any, headers: dict[str, str] | None = None, raw: str | None = None
     ) -> tuple[int, dict[str, Any]]:
         h = {"Content-Type": "application/json", **self.auth(), **(headers or {})}
-        body = raw if raw is not None else json.dumps(doc)
-        async with self.session.post(self.base + "/api/command", data=body, headers=h) as r:
+        body = (raw if raw is not None else json.dumps(doc)).encode()
+        data = io.BytesIO(body) if len(body) > 512 * 1024 else body  # aiohttp's advice
+        async with self.session.post(self.base + "/api/command", data=data, headers=h) as r:
             return r.status, json.loads(await r.text())
 
     async def state(self) -> dict[str, Any]:
@@ -207,6 +209,11 @@ def test_bad_inputs_get_4xx_and_change_nothing() -> None:
         assert code == 400 and "NaN" in body["error"]
         code, body = await rig.post(None, raw="{kind: pose")
         assert code == 400 and "not valid JSON" in body["error"]
+        # too large: the body (1 MiB) and an upload (512 KiB)
+        code, body = await rig.post({"kind": "mission", "csv": "x" * (1 << 20)})
+        assert code == 413 and "1 MiB" in body["error"]
+        code, body = await rig.post({"kind": "mission", "csv": "x" * (600 * 1024)})
+        assert code == 413 and "upload" in body["error"]
         # CSRF: a form post (wrong content type) or a foreign origin is refused
         code, body = await rig.post({"kind": "hold"}, {"Content-Type": "text/plain"})
         assert code == 415

@@ -329,7 +329,11 @@ class Station:
                 {"Retry-After": str(max(1, math.ceil(wait)))},
             )
         try:
-            doc = json.loads(await request.text(), parse_constant=_reject_constant)
+            text = await request.text()
+        except web.HTTPRequestEntityTooLarge:
+            raise _json_error(413, "the command is larger than 1 MiB") from None
+        try:
+            doc = json.loads(text, parse_constant=_reject_constant)
         except (ValueError, UnicodeDecodeError) as exc:
             raise _json_error(400, f"the body is not valid JSON ({exc})") from None
         try:
@@ -353,6 +357,7 @@ class Station:
     async def start(self) -> None:
         """Join the group (live), start the web server; sets ``url``."""
         self._loop = asyncio.get_running_loop()
+        self.view.changed_s = self._loop.time()  # the formation alarm counts from here
         if self.transport is not None:
             await self.transport.start()
         self.runner = web.AppRunner(self.app(), access_log=None, handle_signals=False)
