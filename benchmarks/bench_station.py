@@ -101,8 +101,13 @@ def main() -> int:
             out["all_drones_fresh_s"] = t_fresh
 
             before = state()["epoch"]
-            pose = {"kind": "pose", "rotation_deg": 45, "scale_m": 12.0,
-                    "reference": {"lat": REF.lat_deg + 30.0 / 111_200.0, "lon": REF.lon_deg}}  # fmt: skip
+            north = REF.offset(30.0, 0.0)  # C moved 30 m north
+            pose = {
+                "kind": "pose",
+                "rotation_deg": 45,
+                "scale_m": 12.0,
+                "reference": {"lat": north.lat_deg, "lon": north.lon_deg},
+            }
             out["no_token_status"] = request(base, "/api/command", None, pose)[0]
             out["wrong_token_status"] = request(base, "/api/command", "x" * 32, pose)[0]
             out["epoch_unchanged"] = state()["epoch"] == before
@@ -110,10 +115,10 @@ def main() -> int:
             t_formed = None
             while time.monotonic() - t0 < 100:
                 f = state()["fleet"]
-                if f["size"] == n and f["formation_rms_m"] is not None:
-                    if f["formation_rms_m"] < 1.0 and f["formation_max_m"] < 1.0:
-                        t_formed = time.monotonic() - t0
-                        break
+                rms, emax = f["formation_rms_m"], f["formation_max_m"]
+                if f["size"] == n and rms is not None and rms < 1.0 and emax < 1.0:
+                    t_formed = time.monotonic() - t0
+                    break
                 time.sleep(0.25)
             out["first_formation_s"] = t_formed
 
@@ -125,15 +130,17 @@ def main() -> int:
             while time.monotonic() - t_cmd < 60:
                 last = state()
                 live = [d for d in last["drones"] if d["health"] == "healthy"]
-                if t_epoch is None and len(live) == n and all(
-                    d["epoch"] == answer.get("epoch") for d in live
+                if (
+                    t_epoch is None
+                    and len(live) == n
+                    and all(d["epoch"] == answer.get("epoch") for d in live)
                 ):
                     t_epoch = time.monotonic() - t_cmd
                 f = last["fleet"]
-                if t_epoch is not None and f["formation_rms_m"] is not None:
-                    if f["formation_rms_m"] < 1.0:
-                        t_rms = time.monotonic() - t_cmd
-                        break
+                rms = f["formation_rms_m"]
+                if t_epoch is not None and rms is not None and rms < 1.0:
+                    t_rms = time.monotonic() - t_cmd
+                    break
                 time.sleep(0.25)
             out["all_adopted_after_s"] = t_epoch
             out["within_1m_rms_after_s"] = t_rms

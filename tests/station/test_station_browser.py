@@ -206,5 +206,5 @@ def test_page_shows_the_fleet_and_rotates_it(tmp_path: Path) -> None:
         fleet.cleanup()
         err = ""
         if station is not None:
-            out, err = station.communicate(timeout=5)
+            _, err = station.communicate(timeout=5)
     assert station is not None and station.returncode == 0, err

@@ -125,7 +125,7 @@ def test_view_positions_epochs_and_alarms() -> None:
     view.receive(b, encode(off), 0.0, 1_700_000_000.0)
     s = view.snapshot(0.5, 1_700_000_000.5, {"rejected": 0})
     by_slot = {d["slot"]: d for d in s["drones"]}
-    lat, lon, _ = ned_to_geodetic(np.array([8.0, 0.0, 0.0]), REF)
+    lat, _, _ = ned_to_geodetic(np.array([8.0, 0.0, 0.0]), REF)
     assert by_slot[0]["lat"] == pytest.approx(float(lat)) and by_slot[0]["error_m"] < 1e-6
     assert by_slot[0]["yaw_deg"] == pytest.approx(90.0) and by_slot[0]["phase"] == "flying"
     # slot 1 is at bearing 270 deg, 6 m from C: its target is at 180 deg, 8 m
