@@ -274,3 +274,21 @@ def test_pending_transfers_are_bounded_and_expire() -> None:
     assert r.pending == 1
     r.advance(4)  # a pose at epoch 4 was adopted: the update at 4 is void
     assert r.pending == 0 and r.epoch == 4
+
+
+def test_operator_epochs_obey_each_epoch_once_and_only_fresh_commands() -> None:
+    from encircle.protocol.commands import OperatorEpochs
+
+    gate = OperatorEpochs()
+    assert gate.accept_pose(2) and not gate.accept_pose(2) and not gate.accept_pose(1)
+    assert gate.accept_mission(3) and gate.mission_epoch == 3 and not gate.accept_pose(3)
+    wall = 1_700_000_000.0
+    land = CommandMessage(4, CommandKind.LAND, wall)
+    assert gate.accept_command(land, wall + 1.0)
+    assert not gate.accept_command(land, wall + 1.5)  # the resent copy: already obeyed
+    assert not gate.accept_command(CommandMessage(3, CommandKind.HOLD, wall), wall)  # older
+    late = CommandMessage(9, CommandKind.RETURN, wall)
+    assert not gate.accept_command(late, wall + 60.0)  # issued a minute ago: void
+    assert gate.command_epoch == 4 and gate.ignored == 6
+    # the two classes are independent: a command epoch does not void a later pose
+    assert gate.accept_pose(5)

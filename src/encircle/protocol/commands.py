@@ -17,9 +17,9 @@ agree on count, length and digest, an epoch not above the one adopted is refused
 Epochs: the station draws pose, mission and command epochs from one increasing counter.
 A drone keeps one *mission epoch* (the highest pose or mission update it adopted) and
 one *command epoch* (the highest command it obeyed); a message whose epoch is not above
-the drone's epoch of its class is ignored.  When the host adopts a pose it calls
-:meth:`MissionReassembler.advance` so that an older mission update arriving late is
-refused.
+the drone's epoch of its class is ignored (:class:`OperatorEpochs` keeps both).  When
+the host adopts a pose it calls :meth:`MissionReassembler.advance` so that an older
+mission update arriving late is refused.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from encircle.mission import Mission, dumps_mission, loads_mission
 from encircle.protocol.messages import (
     CHUNK_DATA,
     MAX_MISSION_BYTES,
+    CommandMessage,
     MissionChunkMessage,
 )
 
@@ -224,3 +225,48 @@ class MissionReassembler:
     def _expire(self, now: float) -> None:
         for e in [e for e, t in self._pending.items() if now - t.started_s > self.timeout_s]:
             del self._pending[e]
+
+
+#: A command issued longer ago than this (s, operator's clock vs drone's) is not obeyed.
+MAX_COMMAND_AGE_S = 10.0
+
+
+@dataclass
+class OperatorEpochs:
+    """The drone side's epoch bookkeeping for operator messages (sans-IO).
+
+    ``mission_epoch``: the highest pose or mission update adopted (0: the mission file);
+    ``command_epoch``: the highest command obeyed.  The envelope has already dropped
+    unsigned and replayed datagrams; these checks drop older epochs and stale commands.
+    """
+
+    mission_epoch: int = 0
+    command_epoch: int = 0
+    max_command_age_s: float = MAX_COMMAND_AGE_S
+    ignored: int = 0
+
+    def accept_pose(self, epoch: int) -> bool:
+        """True (and the epoch is taken) when a pose of ``epoch`` must be adopted."""
+        if epoch <= self.mission_epoch:
+            self.ignored += 1
+            return False
+        self.mission_epoch = epoch
+        return True
+
+    def accept_mission(self, epoch: int) -> bool:
+        """True (and the epoch is taken) when a complete mission update may be adopted."""
+        return self.accept_pose(epoch)
+
+    def accept_command(self, msg: CommandMessage, wall_s: float) -> bool:
+        """True (and the epoch is taken) when ``msg`` must be obeyed now.
+
+        ``wall_s``: the drone's wall clock (s since the Unix epoch).  A command is obeyed
+        once: its epoch must be above the last obeyed one and it must have been issued
+        within ``max_command_age_s`` (so a copy held back and sent much later is void).
+        """
+        fresh = abs(wall_s - msg.issued_at_s) <= self.max_command_age_s
+        if msg.epoch <= self.command_epoch or not (math.isfinite(wall_s) and fresh):
+            self.ignored += 1
+            return False
+        self.command_epoch = msg.epoch
+        return True
