@@ -38,7 +38,7 @@ from encircle.geo import geodetic_to_ned
 from encircle.mission import Mission, dumps_mission, mission_to_dict
 from encircle.protocol.messages import Message, encode
 from encircle.runtime.security import Authenticator, Opened
-from encircle.runtime.transport import MulticastConfig, MulticastTransport
+from encircle.runtime.transport import MulticastConfig, MulticastTransport, TransportError
 from encircle.shapes import BUILTIN_NAMES
 from encircle.station.control import CommandError, Plan, plan_command
 from encircle.station.replay import Replay
@@ -192,7 +192,7 @@ class Station:
         return plan
 
     def _send_later(self, messages: tuple[Message, ...]) -> None:
-        if self.transport is not None and self.transport._transport is not None:
+        with contextlib.suppress(TransportError):  # the station stopped meanwhile
             self._send(messages)
 
     # ------------------------------------------------------------------ recording
@@ -213,7 +213,7 @@ class Station:
             if d.position_ned is None:
                 continue
             idx = self._record_ids.setdefault(d.nonce, len(self._record_ids))
-            lat, lon, alt = self.view._geodetic(d)
+            lat, lon, alt = self.view.geodetic(d)
             n, e, dn = (float(v) for v in geodetic_to_ned(lat, lon, alt, ref).reshape(3))
             vn, ve, vd = d.velocity_ned
             yaw = math.degrees(math.atan2(ve, vn)) % 360.0
@@ -308,8 +308,8 @@ class Station:
                 doc = json.dumps(_finite(self.state()), allow_nan=False)
                 await resp.write(f"event: state\ndata: {doc}\n\n".encode())
                 await asyncio.sleep(self.config.stream_period_s)
-        except (ConnectionResetError, asyncio.CancelledError):
-            pass
+        except ConnectionResetError:
+            pass  # the page went away
         finally:
             self.streams -= 1
         return resp

@@ -218,7 +218,7 @@ class FleetView:
         rec.phase, rec.failsafe, rec.battery_pct = msg.phase, msg.failsafe, msg.battery_pct
         rec.departed = False
         if now - rec.trail_s >= TRAIL_PERIOD_S:
-            lat, lon, _ = self._geodetic(rec)
+            lat, lon, _ = self.geodetic(rec)
             rec.trail.append((lat, lon))
             rec.trail_s = now
 
@@ -235,7 +235,8 @@ class FleetView:
         lower = [k for k in self.missions if k <= epoch]
         return self.missions[max(lower)] if lower else self.mission
 
-    def _geodetic(self, rec: DroneRecord) -> tuple[float, float, float]:
+    def geodetic(self, rec: DroneRecord) -> tuple[float, float, float]:
+        """WGS84 (lat_deg, lon_deg, alt_m) of a drone's last position (in its epoch's frame)."""
         assert rec.position_ned is not None
         ref = self.mission_of(rec.epoch).reference
         lat, lon, alt = ned_to_geodetic(np.asarray(rec.position_ned, dtype=np.float64), ref)
@@ -286,7 +287,7 @@ class FleetView:
             if rec.position_ned is None:
                 continue
             age = now - rec.heard_s
-            lat, lon, alt = self._geodetic(rec)
+            lat, lon, alt = self.geodetic(rec)
             ned_c = geodetic_to_ned(lat, lon, alt, ref).reshape(3)
             mission = self.mission_of(rec.epoch)
             error = None
