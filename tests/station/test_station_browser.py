@@ -72,6 +72,16 @@ def _wait(page: Any, pred: Any, timeout_s: float, what: str) -> dict[str, Any]:
     )
 
 
+def _until(page: Any, expression: str, timeout_s: float) -> None:
+    """Poll a JS expression with page.evaluate (wait_for_function would need eval, which
+    the page's Content-Security-Policy forbids)."""
+    deadline = time.monotonic() + timeout_s
+    while not page.evaluate(expression):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{expression} still false after {timeout_s:g} s")
+        page.wait_for_timeout(100)
+
+
 def _formed(s: dict[str, Any], n: int, epoch: int) -> bool:
     d = s["drones"]
     healthy = [x for x in d if x["health"] == "healthy"]
@@ -104,7 +114,6 @@ def test_page_shows_the_fleet_and_rotates_it(tmp_path: Path) -> None:
     fleet = Fleet(cfg)
     station: subprocess.Popen[str] | None = None
     try:
-        fleet.start()
         station = subprocess.Popen(
             [
                 sys.executable,
@@ -148,9 +157,9 @@ def test_page_shows_the_fleet_and_rotates_it(tmp_path: Path) -> None:
             try:
                 page = ctx.new_page()
                 page.goto(url)
-                page.wait_for_function(
-                    "document.querySelectorAll('.drone-marker').length === 3", timeout=60_000
-                )
+                _until(page, "document.getElementById('mode').textContent === 'live'", 30.0)
+                fleet.start()  # now: the page sees the drones from the ground up
+                _until(page, "document.querySelectorAll('.drone-marker').length === 3", 60.0)
                 first = {d["id"]: (d["lat"], d["lon"]) for d in _state(page)["drones"]}
                 boxes = [page.locator(".drone-marker").nth(i).bounding_box() for i in range(3)]
                 formed = _wait(page, lambda s: _formed(s, 3, 0), 75.0, "first formation")
@@ -167,10 +176,7 @@ def test_page_shows_the_fleet_and_rotates_it(tmp_path: Path) -> None:
                 old_targets = {d["slot"]: d["target"] for d in formed["drones"]}
 
                 page.get_by_role("button", name="rotate 90°").click()
-                page.wait_for_function(
-                    "document.getElementById('result').textContent.includes('epoch')",
-                    timeout=10_000,
-                )
+                _until(page, "document.getElementById('result').textContent.includes('epoch')", 10)
                 assert "refused" not in page.locator("#result").inner_text()
                 re_formed = _wait(page, lambda s: _formed(s, 3, 1), 60.0, "re-formation")
                 assert re_formed["epoch"] == 1 and re_formed["fleet"]["adopted"] == 3
