@@ -214,3 +214,64 @@ def test_page_shows_the_fleet_and_rotates_it(tmp_path: Path) -> None:
         if station is not None:
             _, err = station.communicate(timeout=5)
     assert station is not None and station.returncode == 0, err
+
+
+def test_replay_page_has_a_working_time_slider(tmp_path: Path) -> None:
+    chromium = _chromium()
+    from playwright.sync_api import sync_playwright
+
+    from encircle.mission import dumps_mission
+    from encircle.sim.outputs import CSV_COLUMNS
+
+    ref = Reference(47.3977, 8.5456, 500.0)
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    rows = []
+    for k in range(21):  # two drones flying out from C to the 8 m circle in 10 s
+        t = 0.5 * k
+        for i, sign in ((0, 1.0), (1, -1.0)):
+            north = sign * 0.8 * t
+            p = ref.offset(north, 0.0)
+            rows.append(
+                f"{t:.2f},{i},{i},2,{north:.3f},0,0,{sign * 0.8},0,0,0,"
+                f"{p.lat_deg:.8f},{p.lon_deg:.8f},{ref.alt_m:.3f}"
+            )
+    (rec / "trajectory.csv").write_text(",".join(CSV_COLUMNS) + "\n" + "\n".join(rows) + "\n")
+    shape = builtin("circle", harmonics=8, pose=Pose(scale=8.0))
+    (rec / "mission.toml").write_text(dumps_mission(Mission(ref, shape, {"kind": "builtin"})))
+    station = subprocess.Popen(
+        [sys.executable, "-m", "encircle", "station", "--replay", str(rec),
+         "--http", "127.0.0.1:0", "--duration-s", "60", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert station.stdout is not None
+        url = json.loads(station.stdout.readline())["url"]
+        with sync_playwright() as pw:
+            ctx = pw.chromium.launch_persistent_context(
+                str(tmp_path / "profile"),
+                executable_path=chromium,
+                headless=True,
+                args=CHROMIUM_ARGS,
+            )
+            try:
+                page = ctx.new_page()
+                page.goto(url)
+                _until(page, "document.querySelectorAll('.drone-marker').length === 2", 30.0)
+                assert page.locator("#mode").inner_text() == "replay"
+                assert page.locator("#replay-t").is_visible()
+                assert not page.locator("#controls").is_visible()  # nothing to command
+                start = _state(page)
+                assert start["replay"]["t_s"] == 0.0
+                assert start["fleet"]["formation_rms_m"] == pytest.approx(8.0, abs=0.01)
+                page.locator("#replay-t").fill("10")  # the slider's end: fires input
+                end = _wait(page, lambda s: s.get("replay", {}).get("t_s") == 10.0, 10.0, "t=10")
+                assert end["fleet"]["formation_rms_m"] < 0.01  # on the circle at the end
+                _until(page, "document.getElementById('replay-label').textContent"
+                       ".startsWith('10.0 s')", 5.0)  # fmt: skip
+            finally:
+                ctx.close()
+    finally:
+        station.send_signal(signal.SIGTERM)
+        _, err = station.communicate(timeout=10)
+    assert station.returncode == 0, err
