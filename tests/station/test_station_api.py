@@ -183,6 +183,9 @@ BAD_COMMANDS = [
         "ground",
     ),
     ({"kind": "pose", "reference": {"lat": 48.0}}, 422, "move"),
+    ({"kind": "pose", "reference": {"alt_m": 1e308}}, 422, "move"),
+    ({"kind": "pose", "rotation_deg": 1e308}, 400, "rotation_deg"),
+    ({"kind": "pose", "tilt": {"angle_deg": 720}}, 400, "tilt.angle_deg"),
     ({"kind": "pose"}, 400, "at least one"),
     ({"kind": "pose", "speed": 3}, 400, "unknown key"),
     ({"kind": "land", "now": True}, 400, "unknown key"),
@@ -208,6 +211,8 @@ def test_bad_inputs_get_4xx_and_change_nothing() -> None:
         code, body = await rig.post(None, raw='{"kind": "pose", "scale_m": NaN}')
         assert code == 400 and "NaN" in body["error"]
         code, body = await rig.post(None, raw="{kind: pose")
+        assert code == 400 and "not valid JSON" in body["error"]
+        code, body = await rig.post(None, raw="[" * 100_000 + "]" * 100_000)
         assert code == 400 and "not valid JSON" in body["error"]
         # too large: the body (1 MiB) and an upload (512 KiB)
         code, body = await rig.post({"kind": "mission", "csv": "x" * (1 << 20)})

@@ -22,6 +22,7 @@ from encircle.protocol.messages import (
     StateMessage,
     encode,
 )
+from encircle.runtime.fleet import free_udp_port
 from encircle.runtime.security import write_key_file
 from encircle.shapes import Pose, builtin
 from encircle.station.replay import ReplayError, load_replay
@@ -74,8 +75,8 @@ def test_json_line_with_url_and_token(files: tuple[Path, Path], tmp_path: Path) 
     m, k = files
     proc = subprocess.run(
         [sys.executable, "-m", "encircle", "station", "--mission", str(m), "--key-file",
-         str(k), "--group", "239.255.42.99:14999", "--interface", "127.0.0.1", "--ttl", "0",
-         "--http", "127.0.0.1:0", "--json", "--duration-s", "1",
+         str(k), "--group", f"239.255.42.99:{free_udp_port()}", "--interface", "127.0.0.1",
+         "--ttl", "0", "--http", "127.0.0.1:0", "--json", "--duration-s", "1",
          "--record", str(tmp_path / "rec")],
         capture_output=True, text=True, timeout=60, check=False,
     )  # fmt: skip

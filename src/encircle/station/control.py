@@ -45,6 +45,8 @@ from encircle.shapes import Pose
 GROUND_CLEARANCE_M = 1.0
 #: Largest move of C in one command (m); a typo in lat/lon must not send the fleet away.
 MAX_MOVE_M = 5000.0
+#: Largest rotation a pose may carry (deg; more turns than this are a typo).
+MAX_ANGLE_DEG = 3600.0
 #: Largest text of a CSV or GeoJSON upload (bytes).
 MAX_UPLOAD_BYTES = 512 * 1024
 
@@ -125,7 +127,12 @@ def parse_pose(doc: Mapping[str, Any], current: Mission) -> tuple[Reference, Pos
             raise CommandError(f"scale_m must be in (0, {MAX_UPDATE_SCALE_M:g}] m, got {scale}")
     rotation = pose.rotation_rad
     if "rotation_deg" in doc:
-        rotation = math.radians(_number(doc, "rotation_deg", ""))
+        rotation_deg = _number(doc, "rotation_deg", "")
+        if abs(rotation_deg) > MAX_ANGLE_DEG:
+            raise CommandError(
+                f"rotation_deg must be within ±{MAX_ANGLE_DEG:g}, got {rotation_deg}"
+            )
+        rotation = math.radians(rotation_deg)
     axis, angle = pose.tilt_axis, pose.tilt_angle_rad
     if "tilt" in doc:
         t = _table(doc, "tilt", {"axis", "angle_deg"})
@@ -139,7 +146,10 @@ def parse_pose(doc: Mapping[str, Any], current: Mission) -> tuple[Reference, Pos
                 raise CommandError("tilt.axis must not be zero")
             axis = (vals[0] / norm, vals[1] / norm, vals[2] / norm)
         if "angle_deg" in t:
-            angle = math.radians(_number(t, "angle_deg", "tilt."))
+            angle_deg = _number(t, "angle_deg", "tilt.")
+            if abs(angle_deg) > 180.0:
+                raise CommandError(f"tilt.angle_deg must be within ±180, got {angle_deg}")
+            angle = math.radians(angle_deg)
     try:
         new_pose = Pose(scale, rotation, axis, angle)
     except (EncircleError, ValueError) as exc:
@@ -148,10 +158,13 @@ def parse_pose(doc: Mapping[str, Any], current: Mission) -> tuple[Reference, Pos
 
 
 def check_flyable(mission: Mission, current: Mission, ground_alt_m: float) -> None:
-    """Refuse a mission whose targets come within GROUND_CLEARANCE_M of the ground, or
-    whose C moved more than MAX_MOVE_M (422)."""
+    """Refuse a mission whose targets are not finite or come within GROUND_CLEARANCE_M of
+    the ground, or whose C moved more than MAX_MOVE_M (3D distance) (422)."""
     beta = np.linspace(0.0, 2.0 * math.pi, 720, endpoint=False)
-    lowest_down = float(np.max(mission.shape.points_ned(beta)[:, 2]))
+    points = mission.shape.points_ned(beta)
+    if not np.all(np.isfinite(points)):
+        raise CommandError("the shape's target points are not finite numbers", 422)
+    lowest_down = float(np.max(points[:, 2]))
     lowest_alt = mission.reference.alt_m - lowest_down
     if lowest_alt < ground_alt_m + GROUND_CLEARANCE_M:
         raise CommandError(
@@ -162,7 +175,9 @@ def check_flyable(mission: Mission, current: Mission, ground_alt_m: float) -> No
     from encircle.geo import haversine_m
 
     a, b = current.reference, mission.reference
-    moved = float(haversine_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg))
+    moved = math.hypot(
+        float(haversine_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg)), b.alt_m - a.alt_m
+    )
     if moved > MAX_MOVE_M:
         raise CommandError(
             f"the reference point would move {moved:.0f} m, more than {MAX_MOVE_M:g} m "

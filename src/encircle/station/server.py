@@ -334,7 +334,7 @@ class Station:
             raise _json_error(413, "the command is larger than 1 MiB") from None
         try:
             doc = json.loads(text, parse_constant=_reject_constant)
-        except (ValueError, UnicodeDecodeError) as exc:
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:
             raise _json_error(400, f"the body is not valid JSON ({exc})") from None
         try:
             plan = self.execute(doc)
