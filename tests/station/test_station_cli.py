@@ -155,6 +155,17 @@ def test_view_positions_epochs_and_alarms() -> None:
     kinds = sorted(x["kind"] for x in s["alarms"])
     assert kinds == ["drone_departed", "drone_lost", "rejected_rising"], kinds
     assert s["fleet"]["size"] == 0 and s["fleet"]["rejected"] == 5
+    # a whole mission update from another operator: learnt once complete and checked
+    from encircle.protocol.commands import mission_chunks
+
+    other = Mission(moved, builtin("pear", harmonics=40, pose=Pose(scale=9.0)), {"name": "p"})
+    chunks = mission_chunks(other, epoch=6)
+    for c in chunks[:-1]:
+        view.receive(b"C" * 8, encode(c), 6.5, 1_700_000_006.5)
+    assert view.epoch == 4
+    view.receive(b"C" * 8, encode(chunks[-1]), 6.5, 1_700_000_006.5)
+    assert view.epoch == 6 and view.mission.source == {"name": "p"}
+    assert b"C" * 8 not in view.drones  # an operator, not a drone
     # garbage payloads are counted, not fatal
     view.receive(a, b"\x00\x01", 7.0, 1_700_000_007.0)
     assert view.decode_errors == 1

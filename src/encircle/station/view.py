@@ -10,7 +10,8 @@ of the mission epoch it flies; the view converts it to WGS84 with the reference 
 epoch (:attr:`FleetView.missions`), then to NED relative to the station's current C.
 A drone's epoch is the higher of the ``mission_epoch`` of its state and the epochs of the
 poses it re-broadcasts (drones re-broadcast the latest pose they adopted), so the view
-works with drones that do not fill the state's epoch field.
+works with drones that do not fill the state's epoch field.  Poses and whole-mission
+updates sent by another operator are learnt too (the next command goes above them).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from numpy.typing import NDArray
 from encircle.errors import EncircleError, ProtocolError
 from encircle.geo import Reference, geodetic_to_ned, ned_to_geodetic
 from encircle.mission import Mission
+from encircle.protocol.commands import MissionAdopted, MissionReassembler
 from encircle.protocol.messages import (
     BeatMessage,
     ClaimMessage,
@@ -37,6 +39,7 @@ from encircle.protocol.messages import (
     FlightPhase,
     FullMessage,
     LeaveMessage,
+    MissionChunkMessage,
     PoseMessage,
     StateMessage,
     decode,
@@ -139,6 +142,7 @@ class FleetView:
     _arrivals: collections.deque[float] = field(
         default_factory=lambda: collections.deque(maxlen=20000)
     )
+    _reassembler: MissionReassembler = field(default_factory=MissionReassembler, repr=False)
     _rejects: collections.deque[tuple[float, int]] = field(
         default_factory=lambda: collections.deque(maxlen=256)
     )
@@ -155,6 +159,7 @@ class FleetView:
     def adopt(self, epoch: int, mission: Mission, now: float) -> None:
         """The station commands ``mission`` at ``epoch`` (a pose or a whole mission)."""
         self.missions[epoch] = mission
+        self._reassembler.advance(epoch)
         if epoch >= self.epoch:
             self.epoch = epoch
             self.mission = mission
@@ -170,6 +175,12 @@ class FleetView:
             msg = decode(payload)
         except ProtocolError:
             self.decode_errors += 1
+            return
+        if isinstance(msg, MissionChunkMessage):
+            # another operator's (or a drone's re-broadcast) mission update: learn it
+            out = self._reassembler.feed(msg, now)
+            if isinstance(out, MissionAdopted) and out.epoch > self.epoch:
+                self.adopt(out.epoch, out.mission, now)
             return
         rec = self.drones.get(nonce)
         is_drone_kind = isinstance(msg, _DRONE_KINDS)
