@@ -4,6 +4,7 @@ mission chunker / reassembler."""
 from __future__ import annotations
 
 import hashlib
+import math
 import random
 import struct
 
@@ -40,20 +41,28 @@ HEADER = "ec02"
 
 def test_state_with_new_fields_exact_bytes() -> None:
     msg = StateMessage(
-        (1.0, 2.0, -3.0), (0.0, 0.5, 0.0), 1, 3, 7, FlightPhase.HOLDING, Failsafe.ISOLATED, 64
+        (1.0, 2.0, -3.0),
+        (0.0, 0.5, 0.0),
+        1,
+        3,
+        7,
+        FlightPhase.HOLDING,
+        Failsafe.ISOLATED,
+        64,
+        math.radians(123.45),
     )
     expected = (
         bytes.fromhex(HEADER + "10")
         + struct.pack(">6dii", 1.0, 2.0, -3.0, 0.0, 0.5, 0.0, 1, 3)
-        + bytes.fromhex("00000007" + "04" + "02" + "40")
+        + bytes.fromhex("00000007" + "04" + "02" + "40" + "3039")  # yaw 12345 cdeg
     )
     assert encode(msg) == expected
     assert decode(expected) == msg
     # the old constructor call still works: the new fields have defaults
     old = StateMessage((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, None)
     assert old.mission_epoch == 0 and old.phase is FlightPhase.UNKNOWN
-    assert old.failsafe is Failsafe.NONE and old.battery_pct is None
-    assert encode(old)[-3:] == b"\x00\x00\xff"
+    assert old.failsafe is Failsafe.NONE and old.battery_pct is None and old.yaw_rad is None
+    assert encode(old)[-5:] == b"\x00\x00\xff\xff\xff"
 
 
 def test_command_exact_bytes() -> None:
@@ -80,11 +89,11 @@ def test_mission_chunk_exact_bytes() -> None:
     assert decode(expected) == msg
 
 
-def _state_body(phase: int = 0, failsafe: int = 0, battery: int = 255) -> bytes:
+def _state_body(phase: int = 0, failsafe: int = 0, battery: int = 255, yaw: int = 0) -> bytes:
     return (
         bytes.fromhex(HEADER + "10")
         + struct.pack(">6dii", 0, 0, 0, 0, 0, 0, 1, 2)
-        + struct.pack(">IBBB", 0, phase, failsafe, battery)
+        + struct.pack(">IBBBH", 0, phase, failsafe, battery, yaw)
     )
 
 
@@ -97,6 +106,7 @@ def _state_body(phase: int = 0, failsafe: int = 0, battery: int = 255) -> bytes:
         _state_body(phase=99),
         _state_body(failsafe=77),
         _state_body(battery=101),
+        _state_body(yaw=36000),
         bytes.fromhex(HEADER + "12" + "00000001" + "09") + struct.pack(">dQ", 0.0, 1),  # kind
         bytes.fromhex(HEADER + "12" + "00000001" + "02") + struct.pack(">dQ", 0.5, 1),  # rate
         bytes.fromhex(HEADER + "12" + "00000001" + "05") + struct.pack(">dQ", float("nan"), 1),
@@ -153,6 +163,7 @@ def operator_messages(draw: st.DrawFn) -> object:
             draw(st.sampled_from(list(FlightPhase))),
             draw(st.sampled_from(list(Failsafe))),
             draw(st.none() | st.integers(0, 100)),
+            draw(st.none() | st.integers(0, 35999).map(lambda cd: math.radians(cd / 100.0))),
         )
     if kind == "command":
         ck = draw(st.sampled_from(list(CommandKind)))

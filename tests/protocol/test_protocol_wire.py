@@ -102,12 +102,12 @@ def test_state_and_pose_exact_bytes() -> None:
     expected = (
         bytes.fromhex(HEADER + "10")
         + struct.pack(">6dii", 1.0, -2.0, -30.0, 0.5, 0.0, 0.0, 4, 10)
-        + bytes.fromhex("00000000" + "00" + "00" + "ff")
-    )  # epoch 0, phase/failsafe 0, battery ?
+        + bytes.fromhex("00000000" + "00" + "00" + "ff" + "ffff")
+    )  # epoch 0, phase/failsafe 0, battery and yaw unknown
     assert encode(state) == expected
     assert decode(expected) == state
     unknown = StateMessage((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, None)
-    assert encode(unknown)[-15:-7] == b"\xff" * 8  # -1, -1
+    assert encode(unknown)[-17:-9] == b"\xff" * 8  # -1, -1
     assert decode(encode(unknown)) == unknown
     pose = PoseMessage(3, 1.5, 0.25, (1.0, 0.0, 0.0), 0.1, 48.0, 2.0, 100.0)
     expected = bytes.fromhex(HEADER + "11") + struct.pack(

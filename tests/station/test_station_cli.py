@@ -122,13 +122,14 @@ def test_view_positions_epochs_and_alarms() -> None:
     state = StateMessage((8.0, 0.0, 0.0), (0.0, 2.0, 0.0), 0, 2, 0, FlightPhase.FLYING)
     view.receive(a, encode(state), 0.0, 1_700_000_000.0)
     off = StateMessage((0.0, -6.0, 0.0), (0.0, 0.0, 0.0), 1, 2, 0, FlightPhase.HOLDING,
-                       Failsafe.ISOLATED, 40)  # fmt: skip
+                       Failsafe.ISOLATED, 40, math.radians(270.0))  # fmt: skip
     view.receive(b, encode(off), 0.0, 1_700_000_000.0)
     s = view.snapshot(0.5, 1_700_000_000.5, {"rejected": 0})
     by_slot = {d["slot"]: d for d in s["drones"]}
     lat, _, _ = ned_to_geodetic(np.array([8.0, 0.0, 0.0]), REF)
     assert by_slot[0]["lat"] == pytest.approx(float(lat)) and by_slot[0]["error_m"] < 1e-6
-    assert by_slot[0]["yaw_deg"] == pytest.approx(90.0) and by_slot[0]["phase"] == "flying"
+    assert by_slot[0]["course_deg"] == pytest.approx(90.0) and by_slot[0]["yaw_deg"] is None
+    assert by_slot[0]["phase"] == "flying" and by_slot[1]["yaw_deg"] == pytest.approx(270.0)
     # slot 1 is at bearing 270 deg, 6 m from C: its target is at 180 deg, 8 m
     assert by_slot[1]["error_m"] == pytest.approx(math.hypot(8.0, 6.0), rel=1e-6)
     assert by_slot[1]["health"] == "failsafe" and by_slot[1]["battery_pct"] == 40

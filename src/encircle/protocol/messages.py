@@ -29,7 +29,7 @@ Kinds
   :mod:`encircle.protocol.commands` for the chunker and the reassembler.
 
 Version history: 1 - first layout; 2 - ``StateMessage`` carries mission epoch, flight
-phase, failsafe and battery; new kinds COMMAND (18) and MISSION_CHUNK (19).
+phase, failsafe, battery and yaw; new kinds COMMAND (18) and MISSION_CHUNK (19).
 """
 
 from __future__ import annotations
@@ -112,6 +112,8 @@ class CommandKind(IntEnum):
 
 #: Battery value of a :class:`StateMessage` when the vehicle does not report one.
 BATTERY_UNKNOWN: Final = 255
+#: Yaw value (centidegrees) of a :class:`StateMessage` when the heading is unknown.
+YAW_UNKNOWN: Final = 0xFFFF
 #: Bytes of mission text in every chunk but the last (keeps a sealed chunk < 1400 bytes).
 CHUNK_DATA: Final = 1200
 #: Largest mission text a chunked update may carry (bytes).
@@ -244,7 +246,9 @@ class StateMessage:
     m/s; ``slot``/``fleet_size`` None when unknown (-1 on the wire).  ``mission_epoch``
     (u32): the epoch of the mission/pose the drone flies (0: the mission it started with);
     ``phase`` and ``failsafe``: one byte each; ``battery_pct``: 0..100, None when the
-    vehicle does not report it (255 on the wire).  Allocation agents ignore this kind.
+    vehicle does not report it (255 on the wire); ``yaw_rad``: heading of the vehicle (rad
+    from north towards east, in [0, 2π); 0.01° steps on the wire, None = unknown).
+    Allocation agents ignore this kind.
     """
 
     position_ned: tuple[float, float, float]
@@ -255,6 +259,7 @@ class StateMessage:
     phase: FlightPhase = FlightPhase.UNKNOWN
     failsafe: Failsafe = Failsafe.NONE
     battery_pct: int | None = None
+    yaw_rad: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -343,7 +348,7 @@ _ENTRY = struct.Struct(">QII")
 _TOMB = struct.Struct(">QI")
 _BEAT = struct.Struct(">QIIHQHI")  # token, seq, beat, age, digest, count, max_seq; bitset
 _LEAVE = struct.Struct(">QII")
-_STATE = struct.Struct(">6diiIBBB")
+_STATE = struct.Struct(">6diiIBBBH")
 _POSE = struct.Struct(">I9d")
 _COMMAND = struct.Struct(">IBdQ")  # epoch, kind, rate (rad/s), issued at (us since epoch)
 _CHUNK = struct.Struct(">IHHI32s")  # epoch, index, count, total, digest; then data
@@ -474,6 +479,11 @@ def _encode(msg: Message) -> bytes:
         else:
             _check_uint(msg.battery_pct, 100, "battery_pct")
             battery = msg.battery_pct
+        yaw_cd = YAW_UNKNOWN
+        if msg.yaw_rad is not None:
+            if not math.isfinite(msg.yaw_rad):
+                raise ProtocolError(f"yaw_rad must be finite or None, got {msg.yaw_rad!r}")
+            yaw_cd = round(math.degrees(msg.yaw_rad) * 100.0) % 36000
         body = _STATE.pack(
             *values,
             slot,
@@ -482,6 +492,7 @@ def _encode(msg: Message) -> bytes:
             int(FlightPhase(msg.phase)),
             int(Failsafe(msg.failsafe)),
             battery,
+            yaw_cd,
         )
         return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.STATE) + body
     if isinstance(msg, PoseMessage):
@@ -594,6 +605,8 @@ def _decode_body(kind: int, body: bytes) -> Message:
             raise ProtocolError(f"state carries unknown phase {v[9]} or failsafe {v[10]}")
         if v[11] > 100 and v[11] != BATTERY_UNKNOWN:
             raise ProtocolError(f"state battery {v[11]} % is not in 0..100 (255 = unknown)")
+        if v[12] >= 36000 and v[12] != YAW_UNKNOWN:
+            raise ProtocolError(f"state yaw {v[12]} cdeg is not in 0..35999 (65535 = unknown)")
         return StateMessage(
             (v[0], v[1], v[2]),
             (v[3], v[4], v[5]),
@@ -603,6 +616,7 @@ def _decode_body(kind: int, body: bytes) -> Message:
             FlightPhase(v[9]),
             Failsafe(v[10]),
             None if v[11] == BATTERY_UNKNOWN else v[11],
+            None if v[12] == YAW_UNKNOWN else math.radians(v[12] / 100.0),
         )
     if kind == Kind.POSE:
         _expect(body, _POSE.size, "pose")

@@ -106,6 +106,9 @@ class Replay:
                     "velocity_ned_ms": [vn, ve, vd],
                     "speed_ms": math.sqrt(vn * vn + ve * ve + vd * vd),
                     "yaw_deg": float(row[cols["yaw_deg"]]) % 360.0,
+                    "course_deg": math.degrees(math.atan2(ve, vn)) % 360.0
+                    if math.hypot(vn, ve) > 0.2
+                    else None,
                     "target": target,
                     "error_m": err,
                     "epoch": 0,

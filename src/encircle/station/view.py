@@ -107,6 +107,7 @@ class DroneRecord:
     phase: FlightPhase = FlightPhase.UNKNOWN
     failsafe: Failsafe = Failsafe.NONE
     battery_pct: int | None = None
+    yaw_rad: float | None = None
     departed: bool = False
     trail: collections.deque[tuple[float, float]] = field(
         default_factory=lambda: collections.deque(maxlen=TRAIL_POINTS)
@@ -227,6 +228,7 @@ class FleetView:
         rec.slot, rec.fleet_size = msg.slot, msg.fleet_size
         rec.state_epoch = max(rec.state_epoch, msg.mission_epoch)
         rec.phase, rec.failsafe, rec.battery_pct = msg.phase, msg.failsafe, msg.battery_pct
+        rec.yaw_rad = msg.yaw_rad
         rec.departed = False
         if now - rec.trail_s >= TRAIL_PERIOD_S:
             lat, lon, _ = self.geodetic(rec)
@@ -332,7 +334,8 @@ class FleetView:
                     "ned_m": [float(v) for v in ned_c],
                     "velocity_ned_ms": [vn, ve, vd],
                     "speed_ms": math.sqrt(vn * vn + ve * ve + vd * vd),
-                    "yaw_deg": math.degrees(math.atan2(ve, vn)) % 360.0 if speed > 0.2 else None,
+                    "yaw_deg": None if rec.yaw_rad is None else math.degrees(rec.yaw_rad),
+                    "course_deg": math.degrees(math.atan2(ve, vn)) % 360.0 if speed > 0.2 else None,
                     "target": target,
                     "error_m": error,
                     "epoch": rec.epoch,

@@ -68,9 +68,15 @@
   }
   map.on("moveend zoomend resize", drawGrid);
 
+  function heading(d) {
+    // the vehicle's own heading when it reports one, else its course over ground
+    return d.yaw_deg !== null && d.yaw_deg !== undefined ? d.yaw_deg : d.course_deg;
+  }
+
   function droneIcon(d) {
-    const yaw = d.yaw_deg === null ? 0 : d.yaw_deg;
-    const arrow = d.yaw_deg === null
+    const h = heading(d);
+    const yaw = h === null ? 0 : h;
+    const arrow = h === null
       ? '<circle cx="11" cy="11" r="6" />'
       : '<path d="M11 1 L18 19 L11 15 L4 19 Z" transform="rotate(' + yaw.toFixed(0) + ' 11 11)" />';
     const body = arrow;
@@ -110,7 +116,8 @@
     const seen = new Set();
     for (const d of state.drones) {
       seen.add(d.id);
-      const key = d.health + "|" + (d.yaw_deg === null ? "x" : Math.round(d.yaw_deg / 5)) + "|" + d.slot;
+      const h = heading(d);
+      const key = d.health + "|" + (h === null ? "x" : Math.round(h / 5)) + "|" + d.slot;
       let m = markers.get(d.id);
       if (!m) {
         m = L.marker([d.lat, d.lon], { icon: droneIcon(d), keyboard: false }).addTo(droneLayer);
