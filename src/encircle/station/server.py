@@ -36,7 +36,7 @@ from encircle._io import atomic_write_text
 from encircle.errors import EncircleError
 from encircle.geo import geodetic_to_ned
 from encircle.mission import Mission, dumps_mission, mission_to_dict
-from encircle.protocol.messages import Message, encode
+from encircle.protocol.messages import encode
 from encircle.runtime.security import Authenticator, Opened
 from encircle.runtime.transport import MulticastConfig, MulticastTransport, TransportError
 from encircle.shapes import BUILTIN_NAMES
@@ -158,10 +158,10 @@ class Station:
         doc["commands_sent"] = self.commands_sent
         return doc
 
-    def _send(self, messages: tuple[Message, ...]) -> None:
+    def _send(self, payloads: tuple[bytes, ...]) -> None:
         assert self.transport is not None
-        for msg in messages:
-            self.transport.send(encode(msg))
+        for payload in payloads:
+            self.transport.send(payload)  # sealed with the fleet key
             self.commands_sent += 1
 
     def execute(self, doc: Any) -> Plan:
@@ -176,12 +176,16 @@ class Station:
             ground_alt_m=self.ground_alt_m,
             wall=time.time(),
         )
+        try:  # encode everything first: a command is sent whole or not at all
+            payloads = tuple(encode(m) for m in plan.messages)
+        except EncircleError as exc:
+            raise CommandError(f"cannot encode the command: {exc}", 422) from None
         loop = asyncio.get_running_loop()
         for delay in self.config.resend_s:
             if delay <= 0:
-                self._send(plan.messages)
+                self._send(payloads)
             else:
-                loop.call_later(delay, self._send_later, plan.messages)
+                loop.call_later(delay, self._send_later, payloads)
         now = self._now()
         if plan.mission is not None:
             self.view.adopt(plan.epoch, plan.mission, now)
@@ -191,9 +195,9 @@ class Station:
         self.view.last_command = plan.kind
         return plan
 
-    def _send_later(self, messages: tuple[Message, ...]) -> None:
+    def _send_later(self, payloads: tuple[bytes, ...]) -> None:
         with contextlib.suppress(TransportError):  # the station stopped meanwhile
-            self._send(messages)
+            self._send(payloads)
 
     # ------------------------------------------------------------------ recording
     async def _record_loop(self) -> None:
