@@ -47,14 +47,14 @@ def test_state_with_new_fields_exact_bytes() -> None:
         3,
         7,
         FlightPhase.HOLDING,
-        Failsafe.ISOLATED,
+        Failsafe.ALL_NEIGHBOURS_LOST,
         64,
         math.radians(123.45),
     )
     expected = (
         bytes.fromhex(HEADER + "10")
         + struct.pack(">6dii", 1.0, 2.0, -3.0, 0.0, 0.5, 0.0, 1, 3)
-        + bytes.fromhex("00000007" + "04" + "02" + "40" + "3039")  # yaw 12345 cdeg
+        + bytes.fromhex("00000007" + "05" + "03" + "40" + "3039")  # yaw 12345 cdeg
     )
     assert encode(msg) == expected
     assert decode(expected) == msg

@@ -113,7 +113,7 @@ def run(test: Callable[[Rig], Awaitable[None]], **config: Any) -> None:
 async def _drone_states(rig: Rig, count: int = 3, epoch: int = 0) -> None:
     for _ in range(count):
         rig.drone.send(
-            encode(StateMessage((8.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0, 1, epoch, FlightPhase.FLYING))
+            encode(StateMessage((8.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0, 1, epoch, FlightPhase.FORMING))
         )
         await asyncio.sleep(0.05)
 

@@ -119,17 +119,17 @@ def test_replay_of_a_simulate_output(tmp_path: Path) -> None:
 def test_view_positions_epochs_and_alarms() -> None:
     view = FleetView(_mission())
     a, b = b"A" * 8, b"B" * 8
-    state = StateMessage((8.0, 0.0, 0.0), (0.0, 2.0, 0.0), 0, 2, 0, FlightPhase.FLYING)
+    state = StateMessage((8.0, 0.0, 0.0), (0.0, 2.0, 0.0), 0, 2, 0, FlightPhase.FORMING)
     view.receive(a, encode(state), 0.0, 1_700_000_000.0)
     off = StateMessage((0.0, -6.0, 0.0), (0.0, 0.0, 0.0), 1, 2, 0, FlightPhase.HOLDING,
-                       Failsafe.ISOLATED, 40, math.radians(270.0))  # fmt: skip
+                       Failsafe.ALL_NEIGHBOURS_LOST, 40, math.radians(270.0))  # fmt: skip
     view.receive(b, encode(off), 0.0, 1_700_000_000.0)
     s = view.snapshot(0.5, 1_700_000_000.5, {"rejected": 0})
     by_slot = {d["slot"]: d for d in s["drones"]}
     lat, _, _ = ned_to_geodetic(np.array([8.0, 0.0, 0.0]), REF)
     assert by_slot[0]["lat"] == pytest.approx(float(lat)) and by_slot[0]["error_m"] < 1e-6
     assert by_slot[0]["course_deg"] == pytest.approx(90.0) and by_slot[0]["yaw_deg"] is None
-    assert by_slot[0]["phase"] == "flying" and by_slot[1]["yaw_deg"] == pytest.approx(270.0)
+    assert by_slot[0]["phase"] == "forming" and by_slot[1]["yaw_deg"] == pytest.approx(270.0)
     # slot 1 is at bearing 270 deg, 6 m from C: its target is at 180 deg, 8 m
     assert by_slot[1]["error_m"] == pytest.approx(math.hypot(8.0, 6.0), rel=1e-6)
     assert by_slot[1]["health"] == "failsafe" and by_slot[1]["battery_pct"] == 40
@@ -149,6 +149,13 @@ def test_view_positions_epochs_and_alarms() -> None:
     assert d0["ned_m"][0] == pytest.approx(8.0, abs=1e-3)
     assert d0["lat"] == pytest.approx(REF.offset(38.0, 0.0).lat_deg, abs=1e-8)
     assert s["fleet"]["adopted"] == 1
+    # a drone core fills the epoch and keeps the frame of epoch 0: 38 m north of the old C
+    core = StateMessage((38.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0, 2, 4, FlightPhase.FORMING)
+    view.receive(b"D" * 8, encode(core), 1.0, 1_700_000_001.0)
+    d = next(d for d in view.snapshot(1.1, 1_700_000_001.1, {})["drones"] if d["id"] == "44" * 8)
+    assert d["lat"] == pytest.approx(REF.offset(38.0, 0.0).lat_deg, abs=1e-8)
+    assert d["epoch"] == 4 and d["error_m"] < 1e-3  # on its slot-0 target of epoch 4
+    del view.drones[b"D" * 8]
 
     # LEAVE, silence, rising rejections
     view.receive(b, encode(LeaveMessage(1, 0, 9)), 2.0, 1_700_000_002.0)

@@ -77,26 +77,37 @@ class DynamicType(IntEnum):
 
 
 class FlightPhase(IntEnum):
-    """Flight phase a drone reports in its :class:`StateMessage` (one byte)."""
+    """Flight phase a drone reports in its :class:`StateMessage` (one byte).
 
-    UNKNOWN = 0
-    STARTING = 1  # connecting to the autopilot, waiting for a fix
+    The names, lower-cased, are the values of the drone core's ``Phase``.
+    """
+
+    UNKNOWN = 0  # not reported
+    GROUND = 1
     TAKEOFF = 2
-    FLYING = 3
-    HOLDING = 4
-    LANDING = 5
-    RETURNING = 6
-    LANDED = 7
+    FORMING = 3
+    FOLLOWING = 4
+    HOLDING = 5
+    FAILSAFE = 6
+    LANDING = 7
+    RETURNING = 8
+    LEFT = 9
 
 
 class Failsafe(IntEnum):
-    """Failsafe a drone reports in its :class:`StateMessage` (one byte; NONE = none)."""
+    """Failsafe a drone reports in its :class:`StateMessage` (one byte; NONE = none).
+
+    The names, lower-cased, are the drone core's failsafe and stop reasons.
+    """
 
     NONE = 0
-    AUTOPILOT_LINK = 1  # no MAVLink from the autopilot
-    ISOLATED = 2  # all neighbours silent
-    BATTERY = 3
-    OPERATOR = 4  # holding / landing / returning on an operator command
+    POSITION_STALE = 1
+    POSITION_IMPLAUSIBLE = 2
+    ALL_NEIGHBOURS_LOST = 3
+    AUTOPILOT_LINK_LOST = 4
+    CLOCK_SKEW = 5
+    FOREIGN_FLEET = 6
+    BATTERY_RESERVE = 7
     OTHER = 255
 
 

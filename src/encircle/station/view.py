@@ -6,8 +6,11 @@
 (monotonic seconds) and ``wall`` (seconds since the Unix epoch).
 
 Frames: a drone broadcasts its position in metres NED relative to the reference point C
-of the mission epoch it flies; the view converts it to WGS84 with the reference of that
-epoch (:attr:`FleetView.missions`), then to NED relative to the station's current C.
+of the mission it started with (epoch 0); the drone core keeps that frame when a pose
+moves C.  The agent before the drone core re-based its positions on the C of each pose it
+adopted; :meth:`FleetView.frame_reference` tells the two apart.  The view converts every
+position to WGS84, then to NED relative to the station's current C, and measures each
+drone's error against the target of its slot in the mission of its own epoch.
 A drone's epoch is the higher of the ``mission_epoch`` of its state and the epochs of the
 poses it re-broadcasts (drones re-broadcast the latest pose they adopted), so the view
 works with drones that do not fill the state's epoch field.  Poses and whole-mission
@@ -165,8 +168,8 @@ class FleetView:
             self.epoch = epoch
             self.mission = mission
             self.changed_s = now
-        while len(self.missions) > MAX_EPOCHS:
-            del self.missions[min(self.missions)]
+        while len(self.missions) > MAX_EPOCHS:  # epoch 0 (the frame) always stays
+            del self.missions[min(k for k in self.missions if k > 0)]
 
     def receive(self, nonce: bytes, payload: bytes, now: float, wall: float) -> None:
         """One authenticated payload of sender ``nonce`` (never raises on its content)."""
@@ -248,10 +251,22 @@ class FleetView:
         lower = [k for k in self.missions if k <= epoch]
         return self.missions[max(lower)] if lower else self.mission
 
+    def frame_reference(self, rec: DroneRecord) -> Reference:
+        """The point C that a drone's broadcast positions are relative to.
+
+        A drone that fills the state's ``mission_epoch`` (the drone core) keeps the frame
+        of the mission it started with (epoch 0) whatever the poses do; a drone whose epoch
+        is known only from its pose re-broadcasts (the agent before the drone core)
+        re-bases its positions on the C of the epoch it flies.  At epoch 0 both agree.
+        """
+        if rec.state_epoch > 0 or rec.epoch == 0:
+            return self.missions[0].reference
+        return self.mission_of(rec.epoch).reference
+
     def geodetic(self, rec: DroneRecord) -> tuple[float, float, float]:
-        """WGS84 (lat_deg, lon_deg, alt_m) of a drone's last position (in its epoch's frame)."""
+        """WGS84 (lat_deg, lon_deg, alt_m) of a drone's last position."""
         assert rec.position_ned is not None
-        ref = self.mission_of(rec.epoch).reference
+        ref = self.frame_reference(rec)
         lat, lon, alt = ned_to_geodetic(np.asarray(rec.position_ned, dtype=np.float64), ref)
         return float(lat), float(lon), float(alt)
 
@@ -307,7 +322,8 @@ class FleetView:
             target = None
             if rec.slot is not None and rec.fleet_size and 0 <= rec.slot < rec.fleet_size:
                 tgt = self.target_ned(mission, rec.slot, rec.fleet_size)
-                error = float(np.linalg.norm(np.asarray(rec.position_ned) - tgt))
+                here = geodetic_to_ned(lat, lon, alt, mission.reference).reshape(3)
+                error = float(np.linalg.norm(here - tgt))
                 tlat, tlon, talt = ned_to_geodetic(tgt, mission.reference)
                 target = {"lat": float(tlat), "lon": float(tlon), "alt_m": float(talt)}
             vn, ve, vd = rec.velocity_ned
