@@ -24,8 +24,9 @@ from numpy.typing import NDArray
 from encircle.errors import EncircleError
 from encircle.geo import geodetic_to_ned, ned_to_geodetic
 from encircle.mission import Mission, load_mission, mission_from_dict
+from encircle.shapes import slot_bearings
 from encircle.sim.outputs import CSV_COLUMNS
-from encircle.station.view import TRAIL_POINTS
+from encircle.station.view import TRAIL_POINTS, slot_target_ned
 
 FloatArray = NDArray[np.float64]
 
@@ -82,8 +83,7 @@ class Replay:
             err = None
             target = None
             if size > 0 and 0 <= slot < size:
-                beta = np.array([2.0 * math.pi * slot / size])
-                tgt = np.asarray(mission.shape.points_ned(beta), dtype=np.float64)[0]
+                tgt = slot_target_ned(mission, slot, size)
                 err = float(np.linalg.norm(ned - tgt))
                 errors.append(err)
                 tl, tn, ta = ned_to_geodetic(tgt, ref)
@@ -130,8 +130,7 @@ class Replay:
         n = len(drones)
         targets: list[dict[str, Any]] = []
         if n:
-            beta = 2.0 * math.pi * np.arange(n) / n
-            tl, tn, ta = ned_to_geodetic(mission.shape.points_ned(beta), ref)
+            tl, tn, ta = ned_to_geodetic(mission.shape.points_ned(slot_bearings(n)), ref)
             targets = [
                 {"slot": i, "lat": float(a), "lon": float(b), "alt_m": float(c)}
                 for i, (a, b, c) in enumerate(zip(tl, tn, ta, strict=True))

@@ -272,9 +272,7 @@ class FleetView:
 
     def target_ned(self, mission: Mission, slot: int, size: int) -> FloatArray:
         """Target (3,) m NED (relative to the mission's C) of ``slot`` in a fleet of ``size``."""
-        beta = np.array([2.0 * math.pi * slot / size])
-        out: FloatArray = np.asarray(mission.shape.points_ned(beta), dtype=np.float64)[0]
-        return out
+        return slot_target_ned(mission, slot, size)
 
     def curve(self, points: int = 180) -> list[list[float]]:
         """The current shape curve as ``points`` [lat, lon, alt] triples."""
@@ -476,6 +474,17 @@ class FleetView:
             "drones": drones,
             "alarms": alarms,
         }
+
+
+def slot_target_ned(mission: Mission, slot: int, size: int) -> FloatArray:
+    """Target (3,) m NED relative to the mission's C of ``slot`` in a fleet of ``size``.
+
+    The station's one place for slot targets (the shape's point at the slot's bearing
+    ``slot_bearings(size)[slot]``; no border-following offset, no height floor).
+    """
+    beta = slot_bearings(size)[slot : slot + 1]
+    out: FloatArray = np.asarray(mission.shape.points_ned(beta), dtype=np.float64)[0]
+    return out
 
 
 def _name(rec: DroneRecord) -> str:
