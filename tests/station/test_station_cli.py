@@ -174,6 +174,11 @@ def test_view_positions_epochs_and_alarms() -> None:
     view.receive(b"C" * 8, encode(chunks[-1]), 6.5, 1_700_000_006.5)
     assert view.epoch == 6 and view.mission.source == {"name": "p"}
     assert b"C" * 8 not in view.drones  # an operator, not a drone
+    # another operator's command: the station's next epoch goes above it
+    from encircle.protocol.messages import CommandKind, CommandMessage
+
+    view.receive(b"C" * 8, encode(CommandMessage(11, CommandKind.HOLD, 1.0)), 7.0, 1.0)
+    assert view.max_epoch_seen() == 11 and b"C" * 8 not in view.drones
     # garbage payloads are counted, not fatal
     view.receive(a, b"\x00\x01", 7.0, 1_700_000_007.0)
     assert view.decode_errors == 1

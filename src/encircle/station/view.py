@@ -36,6 +36,7 @@ from encircle.protocol.commands import MissionAdopted, MissionReassembler
 from encircle.protocol.messages import (
     BeatMessage,
     ClaimMessage,
+    CommandMessage,
     DynamicMessage,
     DynamicType,
     Failsafe,
@@ -63,6 +64,8 @@ FORMATION_TOLERANCE_M = 1.0
 FORMATION_TIMEOUT_S = 60.0
 #: Rejected datagrams counted over this window (s) for the "rising" alarm.
 REJECT_WINDOW_S = 10.0
+#: Senders remembered at most (the stalest is forgotten beyond it).
+MAX_DRONES = 4096
 #: Missions remembered by epoch (the drones may fly older epochs for a while).
 MAX_EPOCHS = 32
 
@@ -186,14 +189,19 @@ class FleetView:
             if isinstance(out, MissionAdopted) and out.epoch > self.epoch:
                 self.adopt(out.epoch, out.mission, now)
             return
+        if isinstance(msg, CommandMessage):  # another operator's: our next epoch goes above
+            self.command_epoch = max(self.command_epoch, int(msg.epoch))
+            return
         rec = self.drones.get(nonce)
         is_drone_kind = isinstance(msg, _DRONE_KINDS)
         if rec is None:
             if not is_drone_kind:
-                # another operator's pose or command: learn the epoch, not a drone
+                # another operator's pose: learn the epoch, not a drone
                 if isinstance(msg, PoseMessage):
                     self._learn_pose(msg, now)
                 return
+            if len(self.drones) >= MAX_DRONES:  # a flood of senders: forget the stalest
+                del self.drones[min(self.drones, key=lambda k: self.drones[k].heard_s)]
             rec = DroneRecord(nonce, now, now, wall)
             self.drones[nonce] = rec
         rec.heard_s, rec.heard_wall = now, wall
