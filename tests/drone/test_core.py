@@ -254,3 +254,42 @@ def test_another_fleet_is_reported_and_refuses_take_off() -> None:
     out = d.on_link_health(LinkHealth(foreign_fleets=("a1b2c3d4",)), 1.0)
     out += d.on_link_health(LinkHealth(foreign_fleets=("a1b2c3d4",)), 2.0)
     assert len(logs(out, "foreign_fleet")) == 1 and d.phase is Phase.FORMING
+
+
+def test_signed_operator_commands_and_a_chunked_mission_update() -> None:
+    from encircle.mission import dumps_mission
+    from encircle.protocol.commands import mission_chunks
+    from encircle.protocol.messages import CommandKind as Wire
+    from encircle.protocol.messages import CommandMessage, decode
+
+    c = core(protocol="paper-static", fleet_size=1)
+    airborne(c)
+    c.tick(1.0)
+    c.wall_offset_s = 1000.0  # the host's wall clock = now + 1000 s
+    hold = encode(CommandMessage(5, Wire.HOLD, issued_at_s=1001.0))
+    c.on_datagram(hold, b"op", 1.0)
+    assert c.phase is Phase.HOLDING
+    c.on_datagram(encode(CommandMessage(5, Wire.RESUME, 1001.5)), b"op", 1.5)
+    assert c.phase is Phase.HOLDING  # same epoch: not obeyed twice
+    c.on_datagram(encode(CommandMessage(6, Wire.RESUME, 900.0)), b"op", 2.0)
+    assert c.phase is Phase.HOLDING  # issued 102 s ago: a held-back copy, void
+    c.on_datagram(encode(CommandMessage(7, Wire.RESUME, 1002.0)), b"op", 2.0)
+    assert c.phase is Phase.FORMING
+    # a whole new mission, chunked: adopted once complete, in the same frame
+    new = Mission(REF.offset(0.0, 50.0), builtin("pear", harmonics=8, pose=Pose(scale=12.0)))
+    chunks = mission_chunks(dumps_mission(new), epoch=3)
+    for ch in reversed(chunks):  # any order
+        c.on_datagram(encode(ch), b"op", 3.0)
+    assert c.epoch == 3 and np.allclose(c.centre_ned, [0.0, 50.0, 0.0], atol=1e-3)
+    t = c.target_ned(3.0)
+    assert (
+        t is not None
+        and abs(
+            float(np.linalg.norm(t - c.centre_ned))
+            - 12.0 * float(new.shape.distance([0.0])[0]) / 12.0
+        )
+        < 1.0
+    )
+    # the state broadcast tells the station the epoch and the phase
+    st = decode(encode(c.state_message()))
+    assert st.mission_epoch == 3 and st.phase.name == "FORMING"  # type: ignore[union-attr]
