@@ -282,14 +282,8 @@ def test_signed_operator_commands_and_a_chunked_mission_update() -> None:
         c.on_datagram(encode(ch), b"op", 3.0)
     assert c.epoch == 3 and np.allclose(c.centre_ned, [0.0, 50.0, 0.0], atol=1e-3)
     t = c.target_ned(3.0)
-    assert (
-        t is not None
-        and abs(
-            float(np.linalg.norm(t - c.centre_ned))
-            - 12.0 * float(new.shape.distance([0.0])[0]) / 12.0
-        )
-        < 1.0
-    )
+    expected = float(new.shape.distance([0.0])[0])  # slot 0 of 1: bearing 0 of the new shape
+    assert t is not None and abs(float(np.linalg.norm(t - c.centre_ned)) - expected) < 1e-9
     # the state broadcast tells the station the epoch and the phase
     st = decode(encode(c.state_message()))
     assert st.mission_epoch == 3 and st.phase.name == "FORMING"  # type: ignore[union-attr]
