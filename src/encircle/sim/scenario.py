@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -102,9 +102,12 @@ class Event:
     ``kind`` is one of ``leave`` (``count`` drones, ``silent`` for a crash without LEAVE,
     optional explicit ``drones`` ids), ``join`` (``count`` new drones from the ground),
     ``obstacle`` (a vertical pole: ``position_m`` (3,) NED, the down component unused,
-    and ``radius_m``), ``pose`` (a new ``pose`` and/or
-    ``reference`` broadcast to the fleet) or ``follow`` (drone ``drone`` advances its
-    bearing at ``rate_deg_s``, Figs. 17–19).
+    and ``radius_m``), ``pose`` (new absolute values, as an operator sends them, of any of
+    ``reference = {lat, lon, alt_m}``, ``scale_m``, ``rotation_deg`` and
+    ``tilt = {axis, angle_deg}``; a key not given keeps the value in force at ``t_s``;
+    ``pose`` and ``reference`` hold the complete result, ``reference`` None while C has
+    never moved) or ``follow`` (drone ``drone`` advances its bearing at ``rate_deg_s``,
+    Figs. 17–19).
     """
 
     t_s: float
@@ -464,7 +467,8 @@ def _parse_reference(r: _Reader) -> Reference:
     return Reference(lat, lon, alt)
 
 
-def _parse_pose_table(r: _Reader, base: ShapeSpec) -> Pose:
+def _parse_pose_table(r: _Reader, base: ShapeSpec) -> ShapeSpec:
+    """The pose keys of a ``pose`` event: absolute values, a missing key keeps ``base``'s."""
     scale = r.number("scale_m", base.scale_m, low=0.0, strict_low=True)
     rot = r.number("rotation_deg", base.rotation_deg)
     axis = base.tilt_axis
@@ -478,7 +482,7 @@ def _parse_pose_table(r: _Reader, base: ShapeSpec) -> Pose:
         angle = tr.number("angle_deg", angle)
         tr.finish()
     r.finish()
-    return Pose(scale, math.radians(rot), axis, math.radians(angle))
+    return replace(base, scale_m=scale, rotation_deg=rot, tilt_axis=axis, tilt_angle_deg=angle)
 
 
 def _parse_event(r: _Reader, base: ShapeSpec, duration: float) -> Event:
@@ -521,7 +525,7 @@ def _parse_event(r: _Reader, base: ShapeSpec, duration: float) -> Event:
         ref: Reference | None = None
         if pr.has("reference"):
             ref = _parse_reference(pr.table_of("reference"))
-        pose = _parse_pose_table(pr, base)
+        pose = _parse_pose_table(pr, base).pose
         r.finish()
         return Event(t, "pose", pose=pose, reference=ref)
     fr = r.table_of("follow")
@@ -579,12 +583,12 @@ def parse_scenario(
     raw_events = doc.get("events", [])
     if not isinstance(raw_events, list):
         raise ScenarioError(f"{origin}: [[events]] must be an array of tables")
-    events = []
+    parsed = []
     for k, table in enumerate(raw_events):
-        events.append(
-            _parse_event(_Reader(table, f"events #{k + 1}", origin), shape_spec, duration)
-        )
-    events.sort(key=lambda e: e.t_s)
+        where = f"events #{k + 1}"
+        parsed.append((_parse_event(_Reader(table, where, origin), shape_spec, duration), k))
+    parsed.sort(key=lambda item: item[0].t_s)  # stable: equal times keep the file's order
+    events = _carry_pose_forward(parsed, raw_events, shape_spec, origin)
     # fleet-size bookkeeping: more leaves than drones is an error
     present = fleet.drones
     for k, ev in enumerate(events):
@@ -624,6 +628,35 @@ def parse_scenario(
         name,
         energy,
     )
+
+
+def _carry_pose_forward(
+    parsed: list[tuple[Event, int]],
+    raw_events: list[Any],
+    shape_spec: ShapeSpec,
+    origin: str,
+) -> list[Event]:
+    """The events in time order, each ``pose`` event completed from the one before it.
+
+    A ``pose`` event gives new *absolute* values (as an operator sends them); a key it
+    does not give keeps the value in force at that time (the previous pose event's, or
+    the ``[shape]``/``[reference]`` values), so two pose events compose as expected.
+    """
+    out: list[Event] = []
+    base = shape_spec
+    reference: Reference | None = None
+    for ev, k in parsed:
+        if ev.kind != "pose":
+            out.append(ev)
+            continue
+        r = _Reader(raw_events[k], f"events #{k + 1}", origin)
+        r.number("t_s", 0.0)
+        pr = r.table_of("pose")
+        if pr.has("reference"):
+            reference = _parse_reference(pr.table_of("reference"))
+        base = _parse_pose_table(pr, base)
+        out.append(replace(ev, pose=base.pose, reference=reference))
+    return out
 
 
 def _check_above_ground(shape: Shape, ground_below_m: float, origin: str, where: str) -> None:
