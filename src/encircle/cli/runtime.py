@@ -461,11 +461,18 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
 @click.option(
     "--mission",
     "mission",
-    required=True,
+    default=None,
     type=click.Path(dir_okay=False),
-    help="mission file (TOML)",
+    help="mission file (TOML); with --drones",
 )
-@click.option("--drones", type=click.IntRange(1, 64), required=True, help="fleet size")
+@click.option("--drones", type=click.IntRange(1, 64), default=None, help="fleet size")
+@click.option(
+    "--scenario",
+    "scenario_file",
+    default=None,
+    type=click.Path(dir_okay=False),
+    help="a scenario file (the one `encircle simulate` runs) instead of --mission/--drones",
+)
 @click.option(
     "--duration-s",
     type=float,
@@ -512,8 +519,9 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
 )
 @click.option("--json", "as_json", is_flag=True, help="print a JSON document")
 def fleet_cmd(
-    mission: str,
-    drones: int,
+    mission: str | None,
+    drones: int | None,
+    scenario_file: str | None,
     duration_s: float,
     until_formed: bool,
     group: str,
@@ -528,14 +536,30 @@ def fleet_cmd(
     The drones talk only over the signed multicast group (127.0.0.1, TTL 0).  At the end
     every process is stopped (LEAVE + land, then SIGKILL for stragglers) and the
     formation is measured on the copters' true positions.
+
+    With --scenario S.toml the fleet flies the scenario file of `encircle simulate`
+    for its [run] duration_s: shape and pose, [fleet] size and take-off layout, the
+    events leave, leave silent (SIGKILL of agent and copter), join, pose (signed
+    PoseMessage as an operator sends it), obstacles at t_s = 0 and follow; it prints
+    the same summary keys as `encircle simulate`.  A scenario with [network], [wind],
+    [gps] or [avoidance] settings, an obstacle after t_s = 0, two follow events for
+    one drone or a static protocol is refused (exit 2): the processes have no such
+    knob.  [run] dt_s and log_rate_hz are ignored.
     """
+    addr, port = _group(group)
+    if scenario_file is not None:
+        if mission is not None or drones is not None or until_formed:
+            raise click.UsageError("--scenario replaces --mission, --drones and --until-formed")
+        _fleet_scenario(scenario_file, addr, port, key_file, autopilot, workdir, as_json)
+        return
+    if mission is None or drones is None:
+        raise click.UsageError("give --mission and --drones, or --scenario")
     from encircle.mission import load_mission
     from encircle.runtime.fleet import Fleet, FleetConfig
 
     load_mission(mission)
     if not (math.isfinite(duration_s) and 0 < duration_s <= 3600):
         raise click.BadParameter("--duration-s must be in (0, 3600]")
-    addr, port = _group(group)
     cfg = FleetConfig(
         mission_path=mission,
         drones=drones,
@@ -568,6 +592,63 @@ def fleet_cmd(
     click.echo(f"datagrams: sent {d['sent']}, received {d['received']}, rejected {d['rejected']}")
     if result["formation_time_s"] is not None:
         click.echo(f"formation first reached after {result['formation_time_s']:.1f} s")
+
+
+def _fleet_scenario(
+    path: str,
+    group: str,
+    port: int,
+    key_file: str | None,
+    autopilot: str,
+    workdir: str | None,
+    as_json: bool,
+) -> None:
+    """``fleet --scenario``: run a scenario file on real processes, print its summary."""
+    from tqdm import tqdm
+
+    from encircle.cli.flight import SUMMARY_KEYS, human_summary
+    from encircle.errors import ScenarioError
+    from encircle.runtime.fleet_scenario import check_runnable, run_scenario
+    from encircle.sim.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(path)
+        check_runnable(scenario)
+    except ScenarioError as exc:
+        raise click.UsageError(str(exc)) from None
+    duration = scenario.run.duration_s
+    with tqdm(
+        total=round(duration),
+        desc=Path(path).name,
+        unit="s",
+        file=sys.stderr,
+        disable=not sys.stderr.isatty(),
+        leave=False,
+    ) as bar:
+
+        def tick(t: float) -> None:
+            bar.update(round(t) - bar.n)
+
+        run = run_scenario(
+            scenario,
+            workdir=workdir,
+            key_path=key_file,
+            group=group,
+            port=port,
+            autopilot=autopilot,
+            progress=tick,
+        )
+    summary = run.summary
+    if as_json:
+        print_json({k: summary[k] for k in SUMMARY_KEYS})
+        return
+    click.echo(f"{Path(path).name}: {duration:g} s flown by real processes")
+    for t, what in run.events:
+        click.echo(f"  t = {t:5.1f} s  {what}")
+    for line in human_summary(summary):
+        click.echo("  " + line)
+    if run.workdir is not None:
+        click.echo(f"  logs and samples.csv in {run.workdir}")
 
 
 def _fmt(value: Any) -> str:

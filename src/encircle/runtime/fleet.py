@@ -47,6 +47,7 @@ from encircle.mission import Mission, load_mission
 from encircle.runtime import proto
 from encircle.runtime.security import Authenticator, read_key_file, write_key_file
 from encircle.runtime.transport import MulticastConfig, open_multicast_socket
+from encircle.shapes.targets import slot_targets
 
 FloatArray = NDArray[np.float64]
 
@@ -64,6 +65,22 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child before e
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+
+
+def catches(pid: int, sig: int) -> bool:
+    """True when process ``pid`` has a handler for ``sig`` (Linux: /proc/PID/status).
+
+    A child still starting up would be killed by a signal it does not catch yet (SIGUSR1's
+    default action).  Elsewhere than Linux this cannot be known: True.
+    """
+    try:
+        text = Path(f"/proc/{pid}/status").read_text(encoding="ascii")
+    except OSError:
+        return sys.platform != "linux"
+    for line in text.splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    return False
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -123,6 +140,7 @@ class Drone:
     agent_log: Path
     sim_log: Path
     killed: bool = False
+    retired: bool = False  # the copter was stopped on purpose after its agent left
 
 
 @dataclass
@@ -177,6 +195,7 @@ class Fleet:
         self.observations: dict[bytes, Observation] = {}
         # the latest genuine datagrams seen (material for replay injection)
         self.captured: collections.deque[bytes] = collections.deque(maxlen=200)
+        self.datagrams_seen = 0  # genuine datagrams the observer received
         self.timeline: list[tuple[float, int, float, float]] = []  # t, n_ok, max_err, min_sep
         self.formation_time_s: float | None = None
         self.min_separation_m = math.inf
@@ -197,12 +216,14 @@ class Fleet:
         self.stop()
         self.cleanup()
 
-    def start(self) -> None:
-        """Open the observer socket and launch all drones."""
+    def start(self, *, launch: bool = True) -> None:
+        """Open the observer socket and launch all drones (none with ``launch=False``)."""
         mc = MulticastConfig(
             group=self.config.group, port=self.config.port, interface="127.0.0.1", ttl=0
         )
         self._sock = open_multicast_socket(mc)
+        if not launch:
+            return
         try:
             for _ in range(self.config.drones):
                 self.add_drone()
@@ -228,17 +249,31 @@ class Fleet:
                 env=self._child_env(),
             )
 
-    def add_drone(self, *, start_agent: bool = True) -> Drone:
-        """Launch one more copter + agent (a late joiner when the fleet is running)."""
+    def add_drone(
+        self,
+        *,
+        start_agent: bool = True,
+        spawn_ne: tuple[float, float] | None = None,
+        agent_args: tuple[str, ...] = (),
+    ) -> Drone:
+        """Launch one more copter + agent (a late joiner when the fleet is running).
+
+        ``spawn_ne``: the take-off point (north, east) m relative to C (default: the next
+        point of the launcher's grid); ``agent_args``: extra ``encircle agent`` options of
+        this drone only.
+        """
         cfg = self.config
         i = len(self.drones)
-        k = self._next_spawn
-        self._next_spawn += 1
-        if k < len(self.spawn_ned):
-            spawn = self.spawn_ned[k].copy()
-        else:  # late joiners: a row south of the initial grid
-            south = float(self.spawn_ned[:, 0].min()) - cfg.spacing_m
-            spawn = np.array([south, (k - len(self.spawn_ned)) * cfg.spacing_m, 0.0])
+        if spawn_ne is not None:
+            spawn = np.array([spawn_ne[0], spawn_ne[1], 0.0])
+        else:
+            k = self._next_spawn
+            self._next_spawn += 1
+            if k < len(self.spawn_ned):
+                spawn = self.spawn_ned[k].copy()
+            else:  # late joiners: a row south of the initial grid
+                south = float(self.spawn_ned[:, 0].min()) - cfg.spacing_m
+                spawn = np.array([south, (k - len(self.spawn_ned)) * cfg.spacing_m, 0.0])
         spawn[2] = cfg.flight_height_m  # the ground is flight_height_m below C
         lat, lon, alt = ned_to_geodetic(spawn, self.mission.reference)
         home = (float(lat), float(lon), float(alt))
@@ -267,11 +302,11 @@ class Fleet:
         drone = Drone(i, home, port, sim, None, sim_status, agent_status, agent_log, sim_log)
         self.drones.append(drone)
         if start_agent:
-            self.start_agent(drone)
+            self.start_agent(drone, agent_args)
         return drone
 
-    def start_agent(self, drone: Drone) -> None:
-        """Start the agent process of ``drone``."""
+    def start_agent(self, drone: Drone, agent_args: tuple[str, ...] = ()) -> None:
+        """Start the agent process of ``drone`` (``agent_args``: extra options)."""
         cfg = self.config
         drone.agent = self._popen(
             [
@@ -297,12 +332,20 @@ class Fleet:
                 "--state-hz",
                 str(cfg.state_hz),
                 *cfg.extra_agent_args,
+                *agent_args,
             ],
             drone.agent_log.with_suffix(".out"),
         )
 
-    def kill_agent(self, index: int, sig: int = signal.SIGKILL) -> None:
-        """Send ``sig`` (default SIGKILL: a silent failure) to one agent's process group."""
+    def kill_agent(
+        self, index: int, sig: int = signal.SIGKILL, *, with_vehicle: bool = False
+    ) -> None:
+        """Send ``sig`` (default SIGKILL: a silent failure) to one agent's process group.
+
+        SIGTERM is an announced departure (the agent broadcasts LEAVE and lands).  With
+        ``with_vehicle`` the copter's process group gets SIGKILL too: the drone is gone
+        at once, as after a crash (nothing of it stays in the air or on the network).
+        """
         drone = self.drones[index]
         if drone.agent is not None:
             with contextlib.suppress(ProcessLookupError):
@@ -310,6 +353,17 @@ class Fleet:
             drone.killed = sig == signal.SIGKILL
             if drone.killed:
                 drone.agent.wait(timeout=5)
+        if with_vehicle:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(drone.sim.pid, signal.SIGKILL)
+            drone.sim.wait(timeout=5)
+            drone.killed = True
+
+    def retire(self, index: int) -> None:
+        """Stop the copter of a drone whose agent has left (it has landed): SIGTERM."""
+        drone = self.drones[index]
+        drone.retired = True
+        _terminate([drone.sim], 3.0)
 
     def inject(self, datagrams: list[bytes]) -> int:
         """Send raw datagrams into the group (fault injection); returns how many were sent."""
@@ -354,7 +408,7 @@ class Fleet:
                 if formed and until_formed:
                     return
                 for dr in self.drones:
-                    if dr.sim.poll() is not None and not dr.killed:
+                    if dr.sim.poll() is not None and not (dr.killed or dr.retired):
                         raise FleetError(
                             f"vehicle-sim {dr.index} exited with {dr.sim.returncode}; "
                             f"see {dr.sim_log}"
@@ -371,6 +425,7 @@ class Fleet:
             opened = self.auth.open(data)
             if opened is None:
                 continue
+            self.datagrams_seen += 1
             try:
                 msg = proto.decode(opened.payload)
             except EncircleError:
@@ -381,10 +436,42 @@ class Fleet:
                 )
 
     def target_ned(self, slot: int, fleet_size: int) -> FloatArray:
-        """Target point (3,) m NED of ``slot`` in a fleet of ``fleet_size``."""
-        from encircle.shapes.targets import slot_targets
-
+        """Target point (3,) m NED of ``slot`` in a fleet of ``fleet_size`` (no floor)."""
         out: FloatArray = slot_targets(self.mission.shape, [slot], [fleet_size])[0]
+        return out
+
+    def sample_vehicles(self, timeout_s: float = 0.3) -> dict[int, dict[str, Any]]:
+        """The true state of every running copter now (SIGUSR1, then its status file).
+
+        Returns drone index -> the copter's status (``true_lat_deg``, ``true_lon_deg``,
+        ``true_alt_m``, ``in_air``, ...); a copter that does not answer within
+        ``timeout_s`` is missing from this sample.
+        """
+        asked = time.time()
+        running = [
+            d for d in self.drones if d.sim.poll() is None and catches(d.sim.pid, signal.SIGUSR1)
+        ]
+        for d in running:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(d.sim.pid, signal.SIGUSR1)
+        out: dict[int, dict[str, Any]] = {}
+        deadline = time.monotonic() + timeout_s
+        pending = list(running)
+        while pending:
+            time.sleep(0.01)
+            still = []
+            for d in pending:
+                data = None
+                with contextlib.suppress(OSError, ValueError):
+                    if d.sim_status.stat().st_mtime >= asked - 0.01:
+                        data = json.loads(d.sim_status.read_text(encoding="utf-8"))
+                if isinstance(data, dict):
+                    out[d.index] = data
+                else:
+                    still.append(d)
+            pending = still
+            if time.monotonic() > deadline:
+                break
         return out
 
     def _sample(self, now: float) -> bool:

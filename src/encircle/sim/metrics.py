@@ -70,3 +70,92 @@ def nearest_distances(positions_ned: FloatArray) -> FloatArray:
         return np.asarray(d.min(axis=1))
     dist, _ = cKDTree(p).query(p, k=2)
     return np.asarray(dist[:, 1])
+
+
+def close_pairs(positions_ned: FloatArray, ids: IntArray, radius_m: float) -> set[tuple[int, int]]:
+    """Pairs (a, b), a < b, of drone ids closer than ``radius_m`` (m, 3D).
+
+    ``positions_ned`` (N, 3) m, ``ids`` (N,) the drone ids of the rows.
+    """
+    p = np.asarray(positions_ned, dtype=np.float64)
+    if len(p) < 2:
+        return set()
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+    i, j = np.nonzero(np.triu(d < radius_m, k=1))
+    a, b = np.asarray(ids)[i], np.asarray(ids)[j]
+    return {(int(min(x, y)), int(max(x, y))) for x, y in zip(a.tolist(), b.tolist(), strict=True)}
+
+
+def slots_distinct(slots: IntArray, sizes: IntArray) -> bool:
+    """True when every drone has a slot, the slots are distinct and all agree on N = M.
+
+    ``slots``, ``sizes`` (M,) with -1 where unknown; True for an empty fleet.
+    """
+    s, n = np.asarray(slots), np.asarray(sizes)
+    m = len(s)
+    return bool(m == 0 or (np.all(s >= 0) and len(np.unique(s)) == m and np.all(n == m)))
+
+
+def distance_to_curve(points_ned: FloatArray, curve_ned: FloatArray) -> FloatArray:
+    """Distance (M,) m from each point (M, 3) to a densely sampled closed curve (K, 3).
+
+    The curve is taken as its polyline (segments between consecutive samples, closed).
+    """
+    p = np.asarray(points_ned, dtype=np.float64).reshape(-1, 3)
+    a = np.asarray(curve_ned, dtype=np.float64).reshape(-1, 3)
+    b = np.roll(a, -1, axis=0)
+    ab = b - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    out = np.empty(len(p))
+    for k in range(0, len(p), 256):  # bounded memory: (256, K, 3) at a time
+        chunk = p[k : k + 256]
+        ap = chunk[:, None, :] - a[None, :, :]
+        u = np.clip(np.einsum("mkj,kj->mk", ap, ab) / denom, 0.0, 1.0)
+        closest = a[None, :, :] + u[..., None] * ab[None, :, :]
+        out[k : k + 256] = np.min(np.linalg.norm(chunk[:, None, :] - closest, axis=2), axis=1)
+    return out
+
+
+class FormationWindow:
+    """Formation and spacing errors over the last ``horizon_s`` seconds of a run.
+
+    Both hosts summarise a run the same way: every sample adds the per-drone formation
+    errors (M,) m (inf for a drone without a target) and the angular spacing error (rad,
+    NaN when the allocation is not consistent); :meth:`summary` gives the RMS and maximum
+    error (inf if any sample in the window had an unknown target) and the maximum spacing
+    error in degrees (inf if any sample had no consistent allocation).
+    """
+
+    def __init__(self, horizon_s: float = 10.0) -> None:
+        self.horizon_s = horizon_s
+        self._samples: list[tuple[float, FloatArray, float]] = []
+
+    def add(self, time_s: float, errors_m: FloatArray, spacing_rad: float) -> None:
+        """Add the sample at ``time_s`` (s) and drop those older than the horizon."""
+        err = np.asarray(errors_m, dtype=np.float64)
+        self._samples.append((time_s, np.where(np.isnan(err), np.inf, err), spacing_rad))
+        horizon = time_s - self.horizon_s - 1e-9
+        while self._samples and self._samples[0][0] < horizon:
+            self._samples.pop(0)
+
+    def summary(self, drones: int) -> dict[str, dict[str, float]]:
+        """``{"formation_error_m": {"rms", "max"}, "spacing_error_deg": {"max"}}``.
+
+        ``drones`` is the fleet size at the end (an empty window gives inf when > 0).
+        """
+        errs = [e for _, e, _ in self._samples]
+        if errs and drones:
+            stack = np.concatenate(errs)
+            finite = np.isfinite(stack)
+            rms = float(np.sqrt(np.mean(stack[finite] ** 2))) if np.all(finite) else math.inf
+            mx = float(np.max(stack)) if len(stack) else math.inf
+        else:
+            rms = mx = math.inf if drones else 0.0
+        spac = [s for _, _, s in self._samples]
+        spacing_max = (
+            math.degrees(max(spac)) if spac and not any(math.isnan(s) for s in spac) else math.inf
+        )
+        return {
+            "formation_error_m": {"rms": rms, "max": mx},
+            "spacing_error_deg": {"max": spacing_max},
+        }
