@@ -193,6 +193,7 @@ class _Runner:
         self.obstacles = [e for e in scenario.events if e.kind == "obstacle" and e.t_s <= 0.0]
         self.window = FormationWindow(10.0)
         self.min_separation = math.inf
+        self.closest: tuple[float, int, int] | None = None  # (time s, drone, drone)
         self.collisions: set[tuple[int, int]] = set()
         self.formation_time: float | None = None
         self.samples: list[Sample] = []
@@ -356,7 +357,11 @@ class _Runner:
         if len(air_ids) >= 2:
             dd = np.linalg.norm(air_pos[:, None] - air_pos[None, :], axis=2)
             np.fill_diagonal(dd, np.inf)
-            self.min_separation = min(self.min_separation, float(dd.min()))
+            k = int(np.argmin(dd))
+            if dd.flat[k] < self.min_separation:
+                self.min_separation = float(dd.flat[k])
+                i, j = divmod(k, len(air_ids))
+                self.closest = (now_s, int(air_ids[i]), int(air_ids[j]))
             self.collisions |= close_pairs(air_pos, air_ids, self.sc.avoidance.safety_radius_m)
         members = sorted(d for d in self.in_fleet if d in pos)
         ids = np.array(members, dtype=np.int64)
@@ -399,6 +404,14 @@ class _Runner:
         s["messages"] = self.fleet.datagrams_seen
         s["realtime_factor"] = self.sc.run.duration_s / wall_s if wall_s > 0 else math.inf
         s["slots_distinct"] = bool(n == 0 or slots_distinct(slots, sizes))
+        s["extra"] = {
+            "min_separation_time_s": self.closest[0] if self.closest else None,
+            "min_separation_pair": list(self.closest[1:]) if self.closest else None,
+            "collision_pairs": sorted(list(pair) for pair in self.collisions),
+            "launched": len(self.fleet.drones),
+            "samples": len(self.samples),
+            "wall_s": wall_s,
+        }
         return s
 
 
