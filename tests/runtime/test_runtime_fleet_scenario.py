@@ -153,7 +153,8 @@ def test_cli_refuses_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
 
 
 class _NoFleet:
-    drones: list[object] = []
+    def __init__(self) -> None:
+        self.drones: list[object] = []
 
 
 def test_agent_arguments_carry_obstacles_follow_and_climb() -> None:

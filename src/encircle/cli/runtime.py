@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from encircle.cli._common import parse_floats, print_json
+from encircle.cli._common import out_dir_option, parse_floats, print_json
 from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
 
 if TYPE_CHECKING:
@@ -655,10 +655,60 @@ def _fmt(value: Any) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.2f}"
 
 
+@click.command("experiments")
+@out_dir_option("reproduce-experiments")
+@click.option("--json", "as_json", is_flag=True, help="print the figures as JSON")
+def reproduce_experiments_cmd(out_dir: Path, as_json: bool) -> None:
+    """The paper's real-drone experiments, Figs. 22-23, flown by real processes.
+
+    Simulated MAVLink copters and one agent per drone over signed multicast on loopback.
+    Fig. 22 (about 225 s): one drone follows a pear tilted 10°, 50 m, at 2°/s for a full
+    turn.  Fig. 23 (about 95 s): two drones shuttle between A and B around a pole at C.
+    Writes fig22.png, fig23.png and experiments.json; prints the path deviation and the
+    minimum distances beside what the paper reports.
+    """
+    from encircle._io import atomic_write_text, staged_output_dir
+    from encircle.reproduce.experiments import report_lines, reproduce_experiments
+
+    bars: dict[str, Any] = {}
+
+    def tick(name: str, t: float, duration: float) -> None:
+        from tqdm import tqdm
+
+        bar = bars.get(name)
+        if bar is None:
+            for old in bars.values():
+                old.close()
+            bar = bars[name] = tqdm(
+                total=round(duration),
+                desc=name,
+                unit="s",
+                file=sys.stderr,
+                disable=not sys.stderr.isatty(),
+                leave=False,
+            )
+        bar.update(round(t) - bar.n)
+
+    try:
+        with staged_output_dir(out_dir) as stage:
+            report = reproduce_experiments(stage, progress=tick)
+            atomic_write_text(stage / "experiments.json", json.dumps(report, indent=2) + "\n")
+    finally:
+        for bar in bars.values():
+            bar.close()
+    if as_json:
+        print_json(report)
+        return
+    for line in report_lines(report):
+        click.echo(line)
+    click.echo(f"figures in {out_dir}")
+
+
 def register(main: click.Group, reproduce: click.Group) -> None:
     """Add this module's commands to main and reproduce."""
     for cmd in (keygen_cmd, agent_cmd, vehicle_sim_cmd, fleet_cmd):
         main.add_command(cmd)
+    reproduce.add_command(reproduce_experiments_cmd)
 
 
 __all__ = ["register"]

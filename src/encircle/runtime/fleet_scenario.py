@@ -64,7 +64,7 @@ from encircle.geo import Reference, geodetic_to_ned
 from encircle.mission import Mission, save_mission
 from encircle.protocol import PROTOCOLS
 from encircle.runtime import proto
-from encircle.runtime.fleet import Fleet, FleetConfig
+from encircle.runtime.fleet import Fleet, FleetConfig, FleetError
 from encircle.shapes import Shape
 from encircle.shapes.targets import slot_targets
 from encircle.sim.metrics import (
@@ -198,6 +198,7 @@ class _Runner:
         self.formation_time: float | None = None
         self.samples: list[Sample] = []
         self.event_log: list[tuple[float, str]] = []
+        self.unexpected_exits: list[int] = []
         self.nonce_of: dict[bytes, int] = {}
         self.t0 = time.monotonic()
         self.floor_m = scenario.fleet.ground_below_m - AGENT_MIN_HEIGHT_M
@@ -292,6 +293,30 @@ class _Runner:
             if ev.drone in self.in_fleet:
                 self.following.add(ev.drone)
         # obstacles at t_s = 0 were given to the agents at launch
+
+    def check_agents(self, now_s: float) -> None:
+        """Notice agents still in the fleet that exited on their own.
+
+        Exit status 2 (the agent refused its command line, e.g. an option it does not
+        know) raises :class:`FleetError`: the scenario cannot run.  Any other exit (a
+        failsafe that ended the flight, a crash) takes the drone out of the fleet and is
+        listed in the events and in ``extra.unexpected_exits``.
+        """
+        for d in sorted(self.in_fleet):
+            agent = self.fleet.drones[d].agent
+            if agent is None or agent.poll() is None:
+                continue
+            out = self.fleet.drones[d].agent_log.with_suffix(".out")
+            last = ""
+            with contextlib.suppress(OSError):
+                lines = out.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+                last = f": {lines[-1].strip()}" if lines else ""
+            if agent.returncode == 2:
+                raise FleetError(f"agent {d} exited with status 2{last} (see {out})")
+            self.in_fleet.discard(d)
+            self.leaving.add(d)
+            self.unexpected_exits.append(d)
+            self.event_log.append((now_s, f"agent {d} exited by itself ({agent.returncode})"))
 
     # -- sampling ----------------------------------------------------------------
     def _slots(self, now_mono: float, pos: dict[int, FloatArray]) -> dict[int, tuple[int, int]]:
@@ -409,6 +434,7 @@ class _Runner:
             "min_separation_pair": list(self.closest[1:]) if self.closest else None,
             "collision_pairs": sorted(list(pair) for pair in self.collisions),
             "launched": len(self.fleet.drones),
+            "unexpected_exits": list(self.unexpected_exits),
             "samples": len(self.samples),
             "wall_s": wall_s,
         }
@@ -483,6 +509,7 @@ def run_scenario(
             if runner.pose_queue:
                 due.append(runner.pose_queue[0][0])
             fleet.observe(max(0.0, min(min(due) - now_s, 0.2)))
+            runner.check_agents(now_s)
         wall = time.monotonic() - started
         summary = runner.summary(wall)
     finally:

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from encircle.shapes import Pose
+from encircle.shapes import Pose, Shape
 from encircle.shapes.transforms import rotate_vectors
 
 FloatArray = NDArray[np.float64]
@@ -159,3 +159,20 @@ class FormationWindow:
             "formation_error_m": {"rms": rms, "max": mx},
             "spacing_error_deg": {"max": spacing_max},
         }
+
+
+def path_deviation(
+    positions_ned: FloatArray, shape: Shape, offset_ned: FloatArray | None = None
+) -> FloatArray:
+    """Relative deviation (M,) of a path from the shape: |p − M(θ_p)| / d(θ_p).
+
+    ``positions_ned`` (M, 3) m; ``shape`` the posed :class:`~encircle.shapes.Shape`;
+    θ_p is each point's planar bearing (:func:`planar_bearings`, tilt undone), so the
+    deviation is measured along the ray from C, as in the paper's Figs. 17-19 (× 100 for
+    percent).  ``offset_ned`` (3,): a moved C.
+    """
+    p = np.asarray(positions_ned, dtype=np.float64).reshape(-1, 3)
+    off = np.zeros(3) if offset_ned is None else np.asarray(offset_ned, dtype=np.float64)
+    theta = planar_bearings(p, shape.pose, off)
+    m = shape.points_ned(theta) + off
+    return np.asarray(np.linalg.norm(p - m, axis=1) / shape.distance(theta))
