@@ -138,6 +138,7 @@ def fig22_figures(run: ScenarioRun, scenario: Scenario) -> dict[str, Any]:
 def fig23_figures(run: ScenarioRun) -> dict[str, Any]:
     """Minimum distances (drones, pole) and deviation from the segment AB."""
     pole = FIG23_POLE_M
+    t_first = FIG23_SWAPS_S[0]
     pair: list[tuple[float, float]] = []
     to_pole = []
     off_ab = []
@@ -147,8 +148,8 @@ def fig23_figures(run: ScenarioRun) -> dict[str, Any]:
         airborne = s.positions_ned[:, 2] < 10.0 - 1.0  # more than 1 m above the ground
         h = np.hypot(s.positions_ned[airborne, 0], s.positions_ned[airborne, 1])
         to_pole.extend((h - pole).tolist())
-        off_ab.extend(np.abs(s.positions_ned[airborne, 1]).tolist())
-    t_first = FIG23_SWAPS_S[0]
+        if s.time_s >= t_first:  # shuttling (before: the way from the take-off points)
+            off_ab.extend(np.abs(s.positions_ned[airborne, 1]).tolist())
     return {
         "min_drone_distance_m": min((d for t, d in pair if t >= t_first), default=None),
         "min_drone_distance_all_m": min((d for _, d in pair), default=None),
@@ -176,7 +177,7 @@ def plot_fig22(run: ScenarioRun, scenario: Scenario, figures: dict[str, Any], pa
     from encircle.viz.flight import draw_shape
 
     shape = run.shape if run.shape is not None else scenario.shape
-    fig = Figure(figsize=(11, 5))
+    fig = Figure(figsize=(11, 5), layout="constrained")
     ax, ax2 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.2, 1]})
     draw_shape(ax, shape)
     t, p = _track(run, 0, 0.0)
@@ -185,7 +186,7 @@ def plot_fig22(run: ScenarioRun, scenario: Scenario, figures: dict[str, Any], pa
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.legend(loc="lower right", fontsize=8)
-    ax.set_title("Fig. 22: pear tilted 10°, 50 m, followed at 2°/s")
+    fig.suptitle("Fig. 22: one drone follows a pear tilted 10°, 50 m, at 2°/s (real processes)")
     sel = t >= FIG22_FOLLOW_AT_S + 10.0
     if np.any(sel):
         dev = path_deviation(p[sel], shape) * 100.0
@@ -207,8 +208,8 @@ def plot_fig23(run: ScenarioRun, figures: dict[str, Any], path: Path) -> None:
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
-    fig = Figure(figsize=(11, 5))
-    ax, ax2 = fig.subplots(1, 2)
+    fig = Figure(figsize=(11, 5.5), layout="constrained")
+    ax, ax2 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.4]})
     for d, colour in ((0, "gold"), (1, "tab:red")):
         _, p = _track(run, d, 0.0)
         ax.plot(p[:, 1], p[:, 0], ".", ms=2, color=colour, label=f"drone {d}")
@@ -217,10 +218,11 @@ def plot_fig23(run: ScenarioRun, figures: dict[str, Any], path: Path) -> None:
         ax.plot([0.0], [north], "k+", ms=12)
         ax.annotate(name, (0.6, north))
     ax.set_aspect("equal")
+    ax.set_xlim(-9.0, 9.0)
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.legend(loc="lower right", fontsize=8)
-    ax.set_title("Fig. 23: two drones shuttle between A and B around C")
+    fig.suptitle("Fig. 23: two drones shuttle between A and B around a pole at C (real processes)")
     t = [s.time_s for s in run.samples if len(s.drones) == 2]
     dd = [
         float(np.linalg.norm(s.positions_ned[0] - s.positions_ned[1]))
