@@ -512,8 +512,11 @@ def run_scenario(
             runner.check_agents(now_s)
         wall = time.monotonic() - started
         summary = runner.summary(wall)
-    finally:
+    except BaseException:
         fleet.stop()
+        fleet.cleanup()  # a temporary work directory goes; a --workdir keeps the logs
+        raise
+    fleet.stop()
     run = ScenarioRun(
         summary,
         runner.samples,
