@@ -143,6 +143,8 @@ def test_cli_refuses_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
     assert not (tmp_path / "w").exists()  # nothing launched, nothing written
     assert main(["fleet", "--scenario", str(path), "--drones", "3"]) == 2
     assert "replaces" in capsys.readouterr().err
+    assert main(["fleet", "--scenario", str(path), "--duration-s", "10"]) == 2
+    assert "--duration-s" in capsys.readouterr().err
     assert main(["fleet", "--drones", "3"]) == 2
     assert "--scenario" in capsys.readouterr().err
     assert main(["fleet", "--scenario", str(tmp_path / "missing.toml")]) == 2

@@ -548,8 +548,17 @@ def fleet_cmd(
     """
     addr, port = _group(group)
     if scenario_file is not None:
-        if mission is not None or drones is not None or until_formed:
-            raise click.UsageError("--scenario replaces --mission, --drones and --until-formed")
+        ctx = click.get_current_context()
+        given = [
+            name
+            for name in ("duration_s", "flight_height_m")
+            if ctx.get_parameter_source(name) is click.core.ParameterSource.COMMANDLINE
+        ]
+        if mission is not None or drones is not None or until_formed or given:
+            raise click.UsageError(
+                "--scenario replaces --mission, --drones, --until-formed, --duration-s and "
+                "--flight-height-m (the scenario's [fleet] and [run] give them)"
+            )
         _fleet_scenario(scenario_file, addr, port, key_file, autopilot, workdir, as_json)
         return
     if mission is None or drones is None:
