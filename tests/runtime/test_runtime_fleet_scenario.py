@@ -99,8 +99,7 @@ def test_pose_event_round_trips_and_flies_in_the_simulator() -> None:
     ("extra", "words"),
     [
         ("[network]\nloss = 0.1\n", "[network]"),
-        ("[wind]\nmean_ms = [2.0, 0.0]\n", "[wind]"),
-        ("[gps]\nnoise_m = 1.0\n", "[gps]"),
+        ("[battery]\ncapacity_wh = 50.0\n", "[battery]"),
         ("[avoidance]\nthreshold_m = 7.0\n", "[avoidance]"),
         (
             "[[events]]\nt_s = 5.0\nobstacle = {position_m = [1.0, 0.0, 0.0], radius_m = 1.0}\n",
@@ -135,11 +134,11 @@ def test_examples_are_runnable() -> None:
 
 
 def test_cli_refuses_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = tmp_path / "windy.toml"
-    path.write_text(BASE + "[wind]\nmean_ms = [2.0, 0.0]\n", encoding="utf-8")
+    path = tmp_path / "lossy.toml"
+    path.write_text(BASE + "[network]\nloss = 0.1\n", encoding="utf-8")
     assert main(["fleet", "--scenario", str(path), "--workdir", str(tmp_path / "w")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "[wind]" in err and "Traceback" not in err
+    assert err.count("\n") == 1 and "[network]" in err and "Traceback" not in err
     assert not (tmp_path / "w").exists()  # nothing launched, nothing written
     assert main(["fleet", "--scenario", str(path), "--drones", "3"]) == 2
     assert "replaces" in capsys.readouterr().err
@@ -186,6 +185,24 @@ def test_takeoff_layout_is_the_simulators() -> None:
         fl.takeoff, fl.drones, fl.spacing_m, origin_m=fl.origin_m, seed=s.run.seed
     )
     np.testing.assert_allclose(world.fleet.quad.position_ned[:, :2], pts)
+
+
+def test_copters_fly_in_the_scenarios_wind_and_gps(tmp_path: Path) -> None:
+    import tomllib
+
+    from encircle.runtime.fleet_scenario import write_air_file
+    from encircle.vehicle.air import parse_air
+
+    text = BASE + "[wind]\nmean_ms = [2.0, -1.0]\ngust_std_ms = 0.5\n[gps]\nnoise_m = 0.4\n"
+    path = tmp_path / "windy.toml"
+    path.write_text(text, encoding="utf-8")
+    s = load_scenario(path)
+    check_runnable(s)  # wind and GPS have a knob: the copters' --air file
+    for air_path in (path, write_air_file(s, tmp_path / "air.toml")):
+        air = parse_air(tomllib.loads(air_path.read_text(encoding="utf-8")), str(air_path))
+        assert air.wind == s.wind and air.gps == s.gps
+    r = _Runner(s, _NoFleet(), 5.0, str(path))  # type: ignore[arg-type]
+    assert r.sim_args == ("--air", str(path))
 
 
 def test_catches_reads_the_signal_mask() -> None:

@@ -255,12 +255,13 @@ class Fleet:
         start_agent: bool = True,
         spawn_ne: tuple[float, float] | None = None,
         agent_args: tuple[str, ...] = (),
+        sim_args: tuple[str, ...] = (),
     ) -> Drone:
         """Launch one more copter + agent (a late joiner when the fleet is running).
 
         ``spawn_ne``: the take-off point (north, east) m relative to C (default: the next
-        point of the launcher's grid); ``agent_args``: extra ``encircle agent`` options of
-        this drone only.
+        point of the launcher's grid); ``agent_args`` / ``sim_args``: extra ``encircle
+        agent`` / ``encircle vehicle-sim`` options of this drone only.
         """
         cfg = self.config
         i = len(self.drones)
@@ -296,6 +297,7 @@ class Fleet:
                 str(cfg.seed + i),
                 "--status-file",
                 str(sim_status),
+                *sim_args,
             ],
             sim_log,
         )

@@ -23,12 +23,17 @@ What a scenario becomes on real processes:
   ``--follow-at-s T --follow-rate-deg-s R`` of that drone's agent, ``T`` counted from the
   agent's take-off (the agents take their obstacles and following at launch).
 
+* ``[wind]`` and ``[gps]``: every copter's ``--air`` file (the scenario file itself when
+  given, else those tables written to ``air.toml``), read by the same reader as the
+  simulator's (:func:`encircle.vehicle.air.parse_air`).
+
 What cannot run on real processes is refused with one line (:func:`check_runnable`):
-network loss/delay/duplication/reordering (loopback multicast has its own), wind, GPS
-settings and avoidance settings (the copters and agents have no such knob), an obstacle
-appearing after ``t_s = 0``, two ``follow`` events for one drone, a protocol that needs
-the fleet size in advance, more than 64 drones.  ``[run] dt_s`` and ``log_rate_hz`` are
-simulator settings and are ignored.
+network loss/delay/duplication/reordering (loopback multicast has its own), avoidance
+settings (the agents have no such knob), ``[battery]``/``[spares]`` (no reserve option
+for the agents, no spare launching), an obstacle appearing after ``t_s = 0``, two
+``follow`` events for one drone, a protocol that needs the fleet size in advance, more
+than 64 drones.  ``[run] dt_s`` and ``log_rate_hz`` are simulator settings and are
+ignored.
 
 Metrics: the launcher samples every copter's *true* state (the model, no GPS noise) at
 ``sample_hz`` through its status file (SIGUSR1), and each drone's slot and fleet size
@@ -77,7 +82,6 @@ from encircle.sim.metrics import (
 )
 from encircle.sim.scenario import Event, NetworkSpec, Scenario
 from encircle.sim.takeoff import takeoff_positions
-from encircle.vehicle.model import GpsConfig, WindConfig
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -99,14 +103,10 @@ def check_runnable(scenario: Scenario) -> None:
             f"{name}: [network] loss/delay/duplicate/reorder cannot be applied to real "
             "processes (loopback multicast has its own); remove the [network] table"
         )
-    if scenario.wind != WindConfig(mean_ned=(0.0, 0.0, 0.0), gust_std_ms=0.0, gust_tau_s=2.0):
+    if scenario.energy is not None:
         raise ScenarioError(
-            f"{name}: [wind] is not modelled by the simulated MAVLink copters; remove it"
-        )
-    if scenario.gps != GpsConfig():
-        raise ScenarioError(
-            f"{name}: [gps] settings cannot be passed to the simulated MAVLink copters "
-            "(they use their own GPS model); remove the [gps] table"
+            f"{name}: [battery]/[spares]: the agents take no reserve setting and the fleet "
+            "launcher launches no spares; remove these tables"
         )
     from encircle.control.config import AvoidanceConfig
 
@@ -176,9 +176,12 @@ class ScenarioRun:
 
 
 class _Runner:
-    def __init__(self, scenario: Scenario, fleet: Fleet, sample_hz: float) -> None:
+    def __init__(
+        self, scenario: Scenario, fleet: Fleet, sample_hz: float, air_file: str | None = None
+    ) -> None:
         self.sc = scenario
         self.fleet = fleet
+        self.sim_args: tuple[str, ...] = ("--air", air_file) if air_file is not None else ()
         self.sample_dt = 1.0 / sample_hz
         self.rng = random.Random(scenario.run.seed)
         self.shape = scenario.shape
@@ -241,6 +244,7 @@ class _Runner:
             self.fleet.add_drone(
                 spawn_ne=(float(pts[k, 0]), float(pts[k, 1])),
                 agent_args=self.agent_args(d, now_s),
+                sim_args=self.sim_args,
             )
             self.launched_at[d] = now_s
             self.in_fleet.add(d)
@@ -451,10 +455,13 @@ def run_scenario(
     autopilot: str = "ardupilot",
     sample_hz: float = 5.0,
     progress: Callable[[float], None] | None = None,
+    air_file: str | None = None,
 ) -> ScenarioRun:
     """Fly ``scenario`` on real processes (see the module docstring); bounded in time.
 
-    ``progress`` is called with the scenario time (s) about once a second.  Raises
+    ``progress`` is called with the scenario time (s) about once a second.  ``air_file``:
+    the TOML file whose ``[wind]``/``[gps]`` the copters fly in (the scenario's own file;
+    default: those tables of ``scenario`` written to the work directory).  Raises
     :class:`ScenarioError` for what cannot run (:func:`check_runnable`) and
     :class:`~encircle.runtime.fleet.FleetError` if a process fails.
     """
@@ -477,7 +484,9 @@ def run_scenario(
     mission_path = fleet.workdir / "mission.toml"
     save_mission(mission, mission_path)
     fleet.config = replace(cfg, mission_path=str(mission_path))
-    runner = _Runner(scenario, fleet, sample_hz)
+    if air_file is None:
+        air_file = str(write_air_file(scenario, fleet.workdir / "air.toml"))
+    runner = _Runner(scenario, fleet, sample_hz, air_file)
     duration = scenario.run.duration_s
     events = [e for e in scenario.events if e.t_s < duration]
     started = time.monotonic()
@@ -529,6 +538,18 @@ def run_scenario(
         write_samples_csv(run, fleet.workdir / "samples.csv")
     fleet.cleanup()
     return run
+
+
+def write_air_file(scenario: Scenario, path: Path) -> Path:
+    """Write the scenario's ``[wind]`` and ``[gps]`` tables (the copters' ``--air``)."""
+    import tomli_w
+
+    from encircle._io import atomic_write_text
+    from encircle.sim.scenario import scenario_to_dict
+
+    doc = scenario_to_dict(scenario)
+    atomic_write_text(path, tomli_w.dumps({k: doc[k] for k in ("wind", "gps")}))
+    return path
 
 
 def write_samples_csv(run: ScenarioRun, path: Path) -> None:
