@@ -409,7 +409,10 @@ class _Runner:
             err[follow] = distance_to_curve(p[follow], curve)
         err = np.where(np.isnan(err), np.inf, err)
         n = len(members)
-        agreed = n > 0 and slots_distinct(slots, sizes) and len(members) == len(self.in_fleet)
+        self.samples.append(Sample(now_s, ids, p, slots, sizes, err, air_ids, air_pos))
+        if n != len(self.in_fleet):
+            return  # a copter did not answer (or is still starting): no formation sample
+        agreed = n > 0 and slots_distinct(slots, sizes)
         spacing = math.nan
         if agreed:
             mask = ~follow
@@ -421,7 +424,6 @@ class _Runner:
         tol = self.sc.run.formation_tolerance_m
         if agreed and bool(np.all(err < tol)) and self.formation_time is None:
             self.formation_time = now_s
-        self.samples.append(Sample(now_s, ids, p, slots, sizes, err, air_ids, air_pos))
         self._last = (slots, sizes, n)
 
     def summary(self, wall_s: float) -> dict[str, Any]:
