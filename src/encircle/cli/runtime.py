@@ -324,6 +324,20 @@ def agent_cmd(
     show_default=True,
     help="switch to LAND at or below this charge (%, 0: never)",
 )
+@click.option(
+    "--position-fault",
+    type=click.Choice(["none", "stop", "garbage"]),
+    default="none",
+    show_default=True,
+    help="fault injection for failsafe tests: stop sending GLOBAL_POSITION_INT, or send "
+    "it with latitude INT32_MAX",
+)
+@click.option(
+    "--position-fault-at-s",
+    type=click.FloatRange(0.0, 86400.0),
+    default=None,
+    help="when the position fault starts, s after boot",
+)
 @click.option("--duration-s", type=float, default=None, help="stop after this many seconds")
 @click.option(
     "--status-file",
@@ -350,6 +364,8 @@ def vehicle_sim_cmd(
     battery_wh: float | None,
     battery_pct: float,
     battery_failsafe_pct: float,
+    position_fault: str,
+    position_fault_at_s: float | None,
     duration_s: float | None,
     status_file: str | None,
 ) -> None:
@@ -392,6 +408,8 @@ def vehicle_sim_cmd(
         seed=seed,
         battery_soc=battery_pct / 100.0,
         battery_failsafe_pct=battery_failsafe_pct,
+        position_fault=position_fault,
+        position_fault_at_s=math.inf if position_fault_at_s is None else position_fault_at_s,
     )
     copter = SimCopter(cfg, params=params)
     stopping: list[int] = []

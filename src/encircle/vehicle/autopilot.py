@@ -101,6 +101,10 @@ class SimCopterConfig:
     airframe's :class:`~encircle.vehicle.model.BatteryConfig`); battery_soc: its charge
     at boot (fraction 0..1); battery_failsafe_pct: LAND at or below this charge (%, 0:
     never); battery_low_pct: the charge reported as LOW in BATTERY_STATUS (%).
+    position_fault / position_fault_at_s: fault injection for tests of the drones'
+    failsafes, from that many seconds after boot on: ``"stop"`` sends no more
+    GLOBAL_POSITION_INT (heartbeats go on), ``"garbage"`` sends it with a valid CRC and
+    latitude INT32_MAX (214.7°); ``"none"`` (default) never.
     """
 
     autopilot: Autopilot = Autopilot.ARDUPILOT
@@ -125,12 +129,18 @@ class SimCopterConfig:
     battery_soc: float = 1.0
     battery_failsafe_pct: float = 5.0
     battery_low_pct: float = 20.0
+    position_fault: str = "none"
+    position_fault_at_s: float = math.inf
 
     def __post_init__(self) -> None:
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise SimCopterError("a MAVLink 2 signing key has 32 bytes")
         if not self.physics_hz > 0:
             raise SimCopterError("physics_hz must be > 0")
+        if self.position_fault not in ("none", "stop", "garbage"):
+            raise SimCopterError(
+                f"position_fault must be none, stop or garbage, got {self.position_fault!r}"
+            )
         if self.battery_wh is not None and not (
             math.isfinite(self.battery_wh) and self.battery_wh > 0
         ):
@@ -662,7 +672,13 @@ class SimAutopilot:
         if mid == mav2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             if not fix:
                 return
+            faulty = self.now - self.boot >= self.config.position_fault_at_s
+            if faulty and self.config.position_fault == "stop":
+                return
             lat, lon, alt = ned_to_geodetic(pos, self.home)
+            if faulty and self.config.position_fault == "garbage":
+                # INT32_MAX on the wire (214.7°), with a valid CRC all the same
+                lat = np.asarray((2**31 - 1) * 1e-7, dtype=np.float64)
             yaw = float(self.state.attitude_rad[0, 2])
             hdg = round(math.degrees(yaw) % 360.0 * 100) % 36000
             self.mav.global_position_int_send(
