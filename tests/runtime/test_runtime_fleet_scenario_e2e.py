@@ -79,3 +79,17 @@ def test_rotation_leave_crash_join_on_real_processes(tmp_path: Path) -> None:
     sim = World(scenario, record=False).run().summary
     assert _verdict(sim) == real, sim
     assert sim["drones_final"] == s["drones_final"]
+
+
+@pytest.mark.timeout(200)
+def test_battery_swap_on_real_processes(tmp_path: Path) -> None:
+    """Small packs: drone 0 reaches its reserve, leaves and lands; the spare takes its
+    slot and the formation re-forms (the same file in the simulator: the same swap)."""
+    scenario = load_scenario(EXAMPLES / "fleet-battery-swap.toml")
+    run = run_scenario(scenario, workdir=str(tmp_path / "w"), port=free_udp_port())
+    s = run.summary
+    assert s["swaps"] == 1 and s["drones_final"] == 3, (s, run.events)
+    assert any("spare" in what for _, what in run.events)
+    assert all(_verdict(s).values()), s
+    sim = World(scenario, record=False).run().summary
+    assert sim["swaps"] == 1 and sim["drones_final"] == 3 and all(_verdict(sim).values())

@@ -25,6 +25,9 @@ SUMMARY_KEYS = (
     "messages",
     "realtime_factor",
     "slots_distinct",
+    "slot_gap_s",
+    "swaps",
+    "energy_used_wh",
 )
 
 

@@ -184,6 +184,14 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     help="border-following rate (deg/s of bearing)",
 )
 @click.option(
+    "--reserve-pct",
+    type=click.FloatRange(0.0, 99.0),
+    default=25.0,
+    show_default=True,
+    help="at or below this battery charge (%, as the autopilot reports it) leave the fleet, "
+    "return to launch and land",
+)
+@click.option(
     "--obstacle",
     "obstacles",
     multiple=True,
@@ -210,6 +218,7 @@ def agent_cmd(
     seed: int | None,
     follow_at_s: float | None,
     follow_rate_deg_s: float,
+    reserve_pct: float,
     obstacles: tuple[str, ...],
 ) -> None:
     """Fly one drone: join the fleet over signed multicast and drive the autopilot.
@@ -248,6 +257,7 @@ def agent_cmd(
         seed=seed,
         follow_at_s=follow_at_s,
         follow_rate_deg_s=follow_rate_deg_s,
+        reserve_pct=reserve_pct,
         obstacles=tuple(_obstacle(o) for o in obstacles),
     )
     code = run_agent(cfg)
@@ -472,7 +482,9 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
             if key == "gust_tau_s":
                 section.pop("scale_length_m", None)
             section[key] = value
-    return parse_air(doc, origin).params()
+    # a scenario's [battery] also holds the mission's keys (the drone's reserve, charges)
+    mission_keys = {"battery": ("reserve_pct", "start_pct", "start_spread_pct")}
+    return parse_air(doc, origin, ignore=mission_keys).params()
 
 
 @click.command("fleet")

@@ -219,7 +219,8 @@ class DroneProcess:
                     self.vehicle.hold()
             elif isinstance(a, (Land, ReturnHome)):
                 self.stop_reason = self.stop_reason or a.reason or "stop"
-                if self.core.stop_reason is not None and self.exit_code == 0:
+                planned = self.core.stop_reason in (None, "battery_reserve")
+                if not planned and self.exit_code == 0:
                     self.exit_code = 1  # a failsafe ended the flight
                 if self.stop_event is not None:
                     self.stop_event.set()

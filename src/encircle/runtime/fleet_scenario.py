@@ -23,14 +23,18 @@ What a scenario becomes on real processes:
   ``--follow-at-s T --follow-rate-deg-s R`` of that drone's agent, ``T`` counted from the
   agent's take-off (the agents take their obstacles and following at launch).
 
+* ``[battery]`` and ``[spares]``: every copter flies the scenario's pack (capacity and
+  charge, the first take-off's seeded spread included) and every agent its reserve
+  (``--reserve-pct``): at the reserve it leaves, returns and lands; a spare then takes off
+  into the vacated slot (a landed drone is not recharged here: each spare flies once;
+  ``swap_pct`` is not applied);
 * ``[wind]`` and ``[gps]``: every copter's ``--air`` file (the scenario file itself when
   given, else those tables written to ``air.toml``), read by the same reader as the
   simulator's (:func:`encircle.vehicle.air.parse_air`).
 
 What cannot run on real processes is refused with one line (:func:`check_runnable`):
 network loss/delay/duplication/reordering (loopback multicast has its own), avoidance
-settings (the agents have no such knob), ``[battery]``/``[spares]`` (no reserve option
-for the agents, no spare launching), an obstacle appearing after ``t_s = 0``, two
+settings (the agents have no such knob), an obstacle appearing after ``t_s = 0``, two
 ``follow`` events for one drone, a protocol that needs the fleet size in advance, more
 than 64 drones.  ``[run] dt_s`` and ``log_rate_hz`` are simulator settings and are
 ignored.
@@ -102,11 +106,6 @@ def check_runnable(scenario: Scenario) -> None:
         raise ScenarioError(
             f"{name}: [network] loss/delay/duplicate/reorder cannot be applied to real "
             "processes (loopback multicast has its own); remove the [network] table"
-        )
-    if scenario.energy is not None:
-        raise ScenarioError(
-            f"{name}: [battery]/[spares]: the agents take no reserve setting and the fleet "
-            "launcher launches no spares; remove these tables"
         )
     from encircle.control.config import AvoidanceConfig
 
@@ -205,6 +204,13 @@ class _Runner:
         self.nonce_of: dict[bytes, int] = {}
         self.t0 = time.monotonic()
         self.floor_m = scenario.fleet.ground_below_m - AGENT_MIN_HEIGHT_M
+        energy = scenario.energy
+        self.spares_left = energy.spares if energy is not None else 0
+        self.swaps = 0
+        self.slot_target = scenario.fleet.drones
+        self.slot_gap_s = 0.0
+        self._gap_since: float | None = None
+        self._charge_rng = np.random.default_rng(scenario.run.seed + 104729)
         empty = np.zeros(0, dtype=np.int64)
         self._last: tuple[IntArray, IntArray, int] = (empty, empty, 0)
 
@@ -217,6 +223,8 @@ class _Runner:
         for ob in self.obstacles:
             n, e, d = ob.position_m
             args += ["--obstacle", f"{n!r},{e!r},{d!r},{ob.radius_m!r}"]
+        if sc.energy is not None:
+            args += ["--reserve-pct", repr(sc.energy.reserve_pct)]
         fe = self.follow_events.get(drone)
         if fe is not None and fe.t_s < sc.run.duration_s:
             args += [
@@ -244,10 +252,35 @@ class _Runner:
             self.fleet.add_drone(
                 spawn_ne=(float(pts[k, 0]), float(pts[k, 1])),
                 agent_args=self.agent_args(d, now_s),
-                sim_args=self.sim_args,
+                sim_args=self.sim_args + self._battery_args(d),
             )
             self.launched_at[d] = now_s
             self.in_fleet.add(d)
+
+    def _battery_args(self, drone: int) -> tuple[str, ...]:
+        """The copter's pack: the scenario's capacity and charge (first take-off spread)."""
+        e = self.sc.energy
+        if e is None:
+            return ()
+        pct = e.start_pct
+        if drone < self.sc.fleet.drones and e.start_spread_pct > 0:
+            pct -= float(self._charge_rng.uniform()) * e.start_spread_pct
+        return (
+            "--battery-wh",
+            repr(e.battery.capacity_wh),
+            "--battery-pct",
+            repr(pct),
+        )
+
+    def launch_spare(self, now_s: float) -> None:
+        """A spare takes off into a vacated slot (each spare flies once here)."""
+        if self.spares_left <= 0 or len(self.in_fleet) >= self.slot_target:
+            return
+        self.spares_left -= 1
+        self.swaps += 1
+        first = len(self.fleet.drones)
+        self.launch(1, now_s)
+        self.event_log.append((now_s, f"spare {first} takes off"))
 
     # -- events ------------------------------------------------------------------
     def fire(self, ev: Event, now_s: float) -> None:
@@ -321,6 +354,7 @@ class _Runner:
             self.leaving.add(d)
             self.unexpected_exits.append(d)
             self.event_log.append((now_s, f"agent {d} exited by itself ({agent.returncode})"))
+            self.launch_spare(now_s)
 
     # -- sampling ----------------------------------------------------------------
     def _slots(self, now_mono: float, pos: dict[int, FloatArray]) -> dict[int, tuple[int, int]]:
@@ -424,6 +458,14 @@ class _Runner:
         tol = self.sc.run.formation_tolerance_m
         if agreed and bool(np.all(err < tol)) and self.formation_time is None:
             self.formation_time = now_s
+        if self.formation_time is not None:  # as World.slot_gap_s
+            placed = int(np.count_nonzero(err < tol)) if agreed else 0
+            if placed < self.slot_target:
+                if self._gap_since is None:
+                    self._gap_since = now_s
+                self.slot_gap_s = max(self.slot_gap_s, now_s - self._gap_since)
+            else:
+                self._gap_since = None
         self._last = (slots, sizes, n)
 
     def summary(self, wall_s: float) -> dict[str, Any]:
@@ -435,6 +477,9 @@ class _Runner:
         s["messages"] = self.fleet.datagrams_seen
         s["realtime_factor"] = self.sc.run.duration_s / wall_s if wall_s > 0 else math.inf
         s["slots_distinct"] = bool(n == 0 or slots_distinct(slots, sizes))
+        s["slot_gap_s"] = self.slot_gap_s
+        s["swaps"] = self.swaps
+        s["energy_used_wh"] = None  # not measured on real processes
         s["extra"] = {
             "min_separation_time_s": self.closest[0] if self.closest else None,
             "min_separation_pair": list(self.closest[1:]) if self.closest else None,

@@ -435,10 +435,9 @@ def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
     table = doc["battery"]
     if not isinstance(table, Mapping):
         raise ScenarioError(f"{origin}: [battery] must be a table")
-    battery = parse_battery(table, origin, ignore=("reserve_pct", "start_pct", "start_spread_pct"))
-    r = _Reader(
-        {k: table[k] for k in ("reserve_pct", "start_pct") if k in table}, "battery", origin
-    )
+    mine = ("reserve_pct", "start_pct", "start_spread_pct")
+    battery = parse_battery(table, origin, ignore=mine)
+    r = _Reader({k: table[k] for k in mine if k in table}, "battery", origin)
     reserve = r.number("reserve_pct", 25.0, low=0.0, high=99.0)
     start = r.number("start_pct", 100.0, low=1.0, high=100.0)
     spread = r.number("start_spread_pct", 0.0, low=0.0, high=99.0)
