@@ -28,6 +28,7 @@ SUMMARY_KEYS = (
     "slot_gap_s",
     "swaps",
     "energy_used_wh",
+    "interior_violations",
 )
 
 

@@ -4,6 +4,8 @@ Both hosts call :func:`formation_step`: the simulator once per control step for 
 drones (rows of (N, 3) arrays), a real drone's core once per control step with its own row
 first and its neighbour table after it.  The law, in order:
 
+0. with a keep-out, references that would lead across the shape's interior are routed
+   along an offset of its curve (:mod:`encircle.control.keepout`);
 1. avoidance (eq. 16–18) with look-ahead on the neighbours' velocities, target-aware
    priority and static obstacles (:func:`encircle.control.repulsion_velocity`);
 2. the outer position loop toward each drone's reference point, polar errors around the
@@ -27,6 +29,7 @@ from numpy.typing import NDArray
 from encircle.control.avoidance import PairArray, nearest_guard, repulsion_velocity
 from encircle.control.cascade import PositionLoopState, VelocityCommand, position_step
 from encircle.control.config import ControllerConfig
+from encircle.control.keepout import KeepOut, route_around
 
 FloatArray = NDArray[np.float64]
 
@@ -74,6 +77,7 @@ def formation_step(
     obstacles: Obstacles | None = None,
     pairs: PairArray | None = None,
     guard_pairs: PairArray | None = None,
+    keep_out: KeepOut | None = None,
 ) -> tuple[VelocityCommand, PositionLoopState]:
     """Velocity + yaw setpoints for the first K of M drones.
 
@@ -106,6 +110,9 @@ def formation_step(
         Verlet list); computed when omitted.
     guard_pairs : (Q, 2) int array, optional
         Candidate pairs covering the nearest guard's radius; computed when omitted.
+    keep_out : KeepOut, optional
+        A shape interior not to cross: references whose straight way crosses it are
+        replaced by a point along the offset curve (:func:`encircle.control.keepout.route_around`).
 
     Returns
     -------
@@ -130,6 +137,8 @@ def formation_step(
         velocities_ned=v,
     )
     own = p[:k]
+    if keep_out is not None:
+        ref = route_around(keep_out, own, ref)
     if centre_ned is not None:
         c = np.asarray(centre_ned, dtype=np.float64)
         own = own - c

@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from encircle.control import ControllerConfig, Obstacles, PositionLoopState, formation_step
+from encircle.control.keepout import KeepOut
 from encircle.drone.actions import Action, Broadcast, Hold, Land, Log, ReturnHome, Setpoint, Takeoff
 from encircle.drone.phase import Failsafe, Phase
 from encircle.drone.telemetry import fix_plausible
@@ -87,6 +88,9 @@ class CoreConfig:
     jumps beyond what this speed allows are refused.  obstacles: static obstacles (NED).
     reserve_pct: at or below this battery charge (%) the drone leaves the fleet and
     returns to its take-off point to land (None: batteries are not watched).
+    spacing: ``"bearing"`` or ``"arc"`` (see :func:`encircle.shapes.targets.slot_targets`).
+    keep_out_margin_m: keep out of the shape's interior less this margin (m), going round
+    along an offset of the curve (None: no keep-out).
     """
 
     protocol: str | None = None
@@ -104,6 +108,8 @@ class CoreConfig:
     link_hold_s: float = 5.0
     failsafe_land_s: float = 30.0
     reserve_pct: float | None = None
+    spacing: str = "bearing"
+    keep_out_margin_m: float | None = None
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     obstacles: Obstacles = field(default_factory=Obstacles.none)
 
@@ -375,6 +381,7 @@ class DroneCore:
         self.messages_in = 0
         self.messages_out = 0
         self._loop: PositionLoopState | None = None
+        self._keep_out: tuple[int, KeepOut] | None = None
         self._fresh = False
         self._next_state: float | None = None
         self._next_pose: float | None = None
@@ -448,6 +455,7 @@ class DroneCore:
             offset_rad=self.bearing_offset_rad(now),
             centre_ned=self.centre_ned,
             max_down_m=self.max_down_m,
+            spacing=self.config.spacing,
         )
         return np.asarray(out[0])
 
@@ -802,6 +810,7 @@ class DroneCore:
             centre_ned=self.centre_ned.reshape(1, 3),
             fresh=np.array([self._fresh]),
             obstacles=self.config.obstacles,
+            keep_out=self.keep_out(),
         )
         self._fresh = False
         return [Setpoint(cmd.velocity_ned[0].copy(), float(cmd.yaw_rad[0]))]
@@ -820,7 +829,19 @@ class DroneCore:
             sizes,
             centre_ned=self.centre_ned,
             max_down_m=self.max_down_m,
+            spacing=self.config.spacing,
         )
+
+    def keep_out(self) -> KeepOut | None:
+        """The keep-out of the current shape (None without one); cached per epoch."""
+        margin = self.config.keep_out_margin_m
+        if margin is None:
+            return None
+        cached = self._keep_out
+        if cached is None or cached[0] != self.epoch:
+            ko = KeepOut.around(self.shape, margin, centre_ned=self.centre_ned)
+            self._keep_out = cached = (self.epoch, ko)
+        return cached[1]
 
     def state_message(self) -> StateMessage:
         """This drone's state broadcast (position and velocity NED, slot, fleet size)."""

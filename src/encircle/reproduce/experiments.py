@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from encircle.runtime.fleet_scenario import ScenarioRun, run_scenario
+from encircle.shapes import Shape
 from encircle.sim.metrics import path_deviation
 from encircle.sim.scenario import Scenario, parse_scenario
 
@@ -118,6 +119,7 @@ def fig22_figures(run: ScenarioRun, scenario: Scenario) -> dict[str, Any]:
     t, p = _track(run, 0, FIG22_FOLLOW_AT_S + 10.0)
     if len(p) == 0:
         return {"samples": 0}
+    assert isinstance(shape, Shape)  # Fig. 22 flies the polar pear
     dev = path_deviation(p, shape)
     theta = np.unwrap(np.arctan2(p[:, 1], p[:, 0]))
     dist = dev * shape.distance(np.arctan2(p[:, 1], p[:, 0]))
@@ -177,6 +179,7 @@ def plot_fig22(run: ScenarioRun, scenario: Scenario, figures: dict[str, Any], pa
     from encircle.viz.flight import draw_shape
 
     shape = run.shape if run.shape is not None else scenario.shape
+    assert isinstance(shape, Shape)  # Fig. 22 flies the polar pear
     fig = Figure(figsize=(11, 5), layout="constrained")
     ax, ax2 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.2, 1]})
     draw_shape(ax, shape)

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from encircle.reproduce.paper import paper_results
+from encircle.shapes import Shape
 from encircle.shapes.signatures import evaluate
 from encircle.sim.library import avoidance_document, border_document, formation_document
 from encircle.sim.metrics import planar_bearings
@@ -103,6 +104,7 @@ def border_deviation(result: SimResult, kind: str, t_from: float) -> dict[str, f
     deviation of the approximated shape from the exact signature."""
     tr = result.trajectory
     shape = result.shape
+    assert isinstance(shape, Shape)  # the paper's figures fly polar shapes
     sel = tr.time_s >= t_from
     p = tr.position_ned[sel]
     theta = planar_bearings(p, shape.pose)

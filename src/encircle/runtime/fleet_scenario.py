@@ -74,7 +74,7 @@ from encircle.mission import Mission, save_mission
 from encircle.protocol import PROTOCOLS
 from encircle.runtime import proto
 from encircle.runtime.fleet import Fleet, FleetConfig, FleetError
-from encircle.shapes import Shape
+from encircle.shapes import AnyShape
 from encircle.shapes.targets import slot_targets
 from encircle.sim.metrics import (
     FormationWindow,
@@ -170,7 +170,7 @@ class ScenarioRun:
     samples: list[Sample] = field(default_factory=list)
     events: list[tuple[float, str]] = field(default_factory=list)
     workdir: Path | None = None
-    shape: Shape | None = None  # the final posed shape
+    shape: AnyShape | None = None  # the final posed shape
     centre_ned: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
@@ -480,6 +480,7 @@ class _Runner:
         s["slot_gap_s"] = self.slot_gap_s
         s["swaps"] = self.swaps
         s["energy_used_wh"] = None  # not measured on real processes
+        s["interior_violations"] = None  # keep-out is not checked on real processes
         s["extra"] = {
             "min_separation_time_s": self.closest[0] if self.closest else None,
             "min_separation_pair": list(self.closest[1:]) if self.closest else None,

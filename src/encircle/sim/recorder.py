@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from encircle.geo import Reference, ned_to_geodetic
-from encircle.shapes import Shape
+from encircle.shapes import AnyShape
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -50,8 +50,8 @@ class SimResult:
 
     summary: dict[str, Any]
     trajectory: Trajectory
-    shape: Shape
-    final_shape: Shape
+    shape: AnyShape
+    final_shape: AnyShape
     reference: Reference
     events: list[tuple[float, str]]
     obstacles: list[tuple[tuple[float, float, float], float]]

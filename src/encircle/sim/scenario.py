@@ -25,9 +25,7 @@ import tomli_w
 from encircle.control.config import AvoidanceConfig
 from encircle.errors import EncircleError, ScenarioError
 from encircle.geo import Reference
-from encircle.shapes import Pose, Shape
-from encircle.shapes.design import design_shape
-from encircle.shapes.samples import from_builtin, parse_samples_csv
+from encircle.shapes import AnyShape, Pose
 from encircle.shapes.shape import PAPER_SAMPLES
 from encircle.vehicle.air import parse_battery, parse_gps, parse_wind
 from encircle.vehicle.model import BatteryConfig, GpsConfig, WindConfig
@@ -54,6 +52,11 @@ class ShapeSpec:
     rotation_deg: float = 0.0
     tilt_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
     tilt_angle_deg: float = 0.0
+    polygon: str | None = None
+    shape_kind: str | None = None
+    spacing: str = "bearing"
+    keep_out: bool = False
+    keep_out_margin_m: float = 2.0
 
     @property
     def pose(self) -> Pose:
@@ -139,7 +142,7 @@ class Scenario:
     """A validated scenario; ``shape`` is built from ``shape_spec`` at load time."""
 
     shape_spec: ShapeSpec
-    shape: Shape
+    shape: AnyShape
     reference: Reference
     fleet: FleetSpec
     network: NetworkSpec
@@ -285,10 +288,18 @@ def _section(doc: Mapping[str, Any], name: str, origin: str) -> _Reader:
 def _parse_shape(r: _Reader) -> ShapeSpec:
     kind = r.string("kind", None)
     samples = r.string("samples", None)
-    if kind is not None and samples is not None:
-        raise r.fail("samples", "give either kind or samples, not both")
-    if kind is None and samples is None:
+    polygon = r.string("polygon", None)
+    if sum(v is not None for v in (kind, samples, polygon)) > 1:
+        raise r.fail("samples", "give one of kind, samples or polygon")
+    if kind is None and samples is None and polygon is None:
         kind = "pear"
+    shape_kind = r.string("shape_kind", None, ("polar", "elliptic"))
+    spacing = r.string("spacing", None, ("bearing", "arc"))
+    if spacing is None:
+        spacing = "arc" if shape_kind == "elliptic" or polygon is not None else "bearing"
+    # opt-in: the routing does not yet hold 0 interior violations (docs/flight.md)
+    keep_out = r.boolean("keep_out", False)
+    margin = r.number("keep_out_margin_m", 2.0, low=0.0, high=100.0)
     params: dict[str, float] = {}
     if r.has("params"):
         pr = r.table_of("params")
@@ -301,7 +312,8 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
     threshold = r.number("threshold", 0.0, low=0.0, strict_low=True) if r.has("threshold") else None
     if harmonics is not None and threshold is not None:
         raise r.fail("threshold", "give either harmonics or threshold, not both")
-    scale = r.number("scale_m", 20.0, low=0.0, strict_low=True)
+    # a polygon is in metres already: scale 1 unless the file says otherwise
+    scale = r.number("scale_m", 1.0 if polygon is not None else 20.0, low=0.0, strict_low=True)
     rotation = r.number("rotation_deg", 0.0)
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
     angle = 0.0
@@ -314,41 +326,110 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
         angle = tr.number("angle_deg", 0.0)
         tr.finish()
     r.finish()
-    return ShapeSpec(kind, params, samples, harmonics, threshold, scale, rotation, axis, angle)
+    return ShapeSpec(
+        kind,
+        params,
+        samples,
+        harmonics,
+        threshold,
+        scale,
+        rotation,
+        axis,
+        angle,
+        polygon,
+        shape_kind,
+        spacing,
+        keep_out,
+        margin,
+    )
 
 
-def build_shape(spec: ShapeSpec, base_dir: Path, origin: str) -> Shape:
-    """Build the :class:`Shape` of a spec with the shapes design pipeline.
+def build_shape(
+    spec: ShapeSpec, base_dir: Path, origin: str, reference: Reference | None = None
+) -> AnyShape:
+    """Build the shape of a spec with the shapes design pipeline (``encircle design``'s).
 
-    The same path as ``encircle design``: the signature (built-in, or a samples CSV with a
-    ``beta_deg``/``beta_rad`` and a ``distance_m`` column, resolved relative to
-    ``base_dir``) is sampled on 1000 bearings, analysed, pruned (``harmonics`` lowest, then
-    ``threshold`` on the unit-scale cosine amplitudes) and smoothed where that lowers the
-    retrieval error (``smooth="auto"``).
+    One reader for every source (:mod:`encircle.shapes.sources`): a built-in signature, a
+    samples CSV (``beta_deg``/``beta_rad`` and ``distance_m`` columns) or a GeoJSON /
+    CSV polygon (``polygon``, lat/lon around ``reference`` or local metres), resolved
+    relative to ``base_dir``; designed as ``shape_kind`` (default: polar where the source
+    is star-shaped from C, elliptic otherwise), pruned (``harmonics`` lowest, or
+    ``threshold``) and smoothed where that lowers the retrieval error.
     """
+    from encircle.shapes.sources import (
+        builtin_source,
+        design_source,
+        polygon_source,
+        samples_source,
+    )
+
     try:
-        if spec.samples is not None:
-            path = Path(spec.samples)
+        if spec.samples is not None or spec.polygon is not None:
+            name = spec.samples if spec.samples is not None else spec.polygon
+            assert name is not None
+            path = Path(name)
             if not path.is_absolute():
                 path = base_dir / path
+            key = "samples" if spec.samples is not None else "polygon"
             try:
-                text = path.read_text(encoding="utf-8")
+                text = read_capped_text(path)
             except OSError as exc:
+                why = exc.strerror or str(exc)
                 raise ScenarioError(
-                    f"{origin}: [shape] samples: {path}: cannot read ({exc.strerror})"
+                    f"{origin}: [shape] {key}: {path}: cannot read ({why})"
                 ) from None
-            signature = parse_samples_csv(text, str(path), PAPER_SAMPLES)
+            if spec.samples is not None:
+                source = samples_source(text, str(path), PAPER_SAMPLES)
+            else:
+                source = polygon_source(text, str(path), PAPER_SAMPLES, reference)
         else:
             assert spec.kind is not None
-            signature = from_builtin(spec.kind, dict(spec.params) or None, PAPER_SAMPLES)
-        design = design_shape(
-            signature, harmonics=spec.harmonics, threshold=spec.threshold, pose=spec.pose
+            source = builtin_source(spec.kind, dict(spec.params) or None, PAPER_SAMPLES)
+        design = design_source(
+            source,
+            spec.shape_kind,
+            harmonics=spec.harmonics,
+            threshold=spec.threshold,
+            pose=spec.pose,
         )
     except ScenarioError:
         raise
     except EncircleError as exc:
         raise ScenarioError(f"{origin}: [shape]: {exc}") from None
     return design.shape
+
+
+def _polygon_reference(spec: ShapeSpec, base_dir: Path, origin: str) -> Reference:
+    """The reference point of a lat/lon polygon without a [reference] table: its centroid
+    (as ``encircle design --polygon`` takes it)."""
+    from encircle.shapes.polygon import parse_polygon
+
+    assert spec.polygon is not None
+    path = Path(spec.polygon) if Path(spec.polygon).is_absolute() else base_dir / spec.polygon
+    try:
+        poly = parse_polygon(read_capped_text(path), str(path), None)
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        raise ScenarioError(f"{origin}: [shape] polygon: {path}: cannot read ({why})") from None
+    except EncircleError as exc:
+        raise ScenarioError(f"{origin}: [shape]: {exc}") from None
+    if poly.reference is None:
+        raise ScenarioError(
+            f"{origin}: [shape] polygon: {path} is in local metres: give a [reference] table"
+        )
+    return poly.reference
+
+
+def read_capped_text(path: Path, limit: int = 16 * 1024 * 1024) -> str:
+    """A UTF-8 text file of at most ``limit`` bytes (OSError when larger or unreadable)."""
+    with path.open("rb") as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise OSError(f"larger than {limit // (1024 * 1024)} MiB")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise OSError("not UTF-8 text") from None
 
 
 def _parse_fleet(r: _Reader) -> FleetSpec:
@@ -604,7 +685,9 @@ def parse_scenario(
             e.count for e in events[:k] if e.kind == "join"
         ):
             raise ScenarioError(f"{origin}: [events] follow.drone: no drone {ev.drone}")
-    shape = build_shape(shape_spec, base, origin)
+    if shape_spec.polygon is not None and "reference" not in doc:
+        reference = _polygon_reference(shape_spec, base, origin)
+    shape = build_shape(shape_spec, base, origin, reference)
     _check_above_ground(shape, fleet.ground_below_m, origin, "[shape] tilt")
     for k, ev in enumerate(events):
         if ev.kind == "pose" and ev.pose is not None:
@@ -658,7 +741,7 @@ def _carry_pose_forward(
     return out
 
 
-def _check_above_ground(shape: Shape, ground_below_m: float, origin: str, where: str) -> None:
+def _check_above_ground(shape: AnyShape, ground_below_m: float, origin: str, where: str) -> None:
     """Every target must be at least 1 m above the ground (targets are NED from C)."""
     beta = np.linspace(0.0, 2.0 * math.pi, 720, endpoint=False)
     lowest = float(np.max(shape.points_ned(beta)[:, 2]))
@@ -700,11 +783,18 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     shape: dict[str, Any] = {}
     if sp.samples is not None:
         shape["samples"] = sp.samples
+    elif sp.polygon is not None:
+        shape["polygon"] = sp.polygon
     else:
         assert sp.kind is not None
         shape["kind"] = sp.kind
         if sp.params:
             shape["params"] = dict(sp.params)
+    if sp.shape_kind is not None:
+        shape["shape_kind"] = sp.shape_kind
+    shape["spacing"] = sp.spacing
+    shape["keep_out"] = sp.keep_out
+    shape["keep_out_margin_m"] = sp.keep_out_margin_m
     if sp.harmonics is not None:
         shape["harmonics"] = sp.harmonics
     if sp.threshold is not None:

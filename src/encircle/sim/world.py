@@ -44,6 +44,7 @@ from encircle.control import (
     pair_offsets,
     velocity_step,
 )
+from encircle.control.keepout import KeepOut
 from encircle.control.smoothing import HoltState
 from encircle.drone import (
     Broadcast,
@@ -67,7 +68,7 @@ from encircle.protocol import (
     encode,
 )
 from encircle.protocol.messages import decode_cached
-from encircle.shapes import Pose, Shape
+from encircle.shapes import AnyShape, Pose
 from encircle.shapes.targets import slot_targets
 from encircle.sim.loop import ProtocolLoop
 from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_error
@@ -181,7 +182,7 @@ class World:
         self.base_shape = scenario.shape
         self.mission = Mission(scenario.reference, scenario.shape)
         self._epochs: list[tuple[Pose, FloatArray]] = [(scenario.shape.pose, np.zeros(3))]
-        self._shape_cache: dict[int, Shape] = {}
+        self._shape_cache: dict[int, AnyShape] = {}
         self.obstacles: list[tuple[tuple[float, float, float], float]] = []
         self._obstacles = Obstacles.none()
 
@@ -208,6 +209,10 @@ class World:
             neighbour_timeout_s=None,
             position_timeout_s=None,
             reserve_pct=self.energy.reserve_pct if self.energy is not None else None,
+            spacing=scenario.shape_spec.spacing,
+            keep_out_margin_m=(
+                scenario.shape_spec.keep_out_margin_m if scenario.shape_spec.keep_out else None
+            ),
             controller=self.config,
         )
         # batteries and spares (only with a [battery] table)
@@ -225,6 +230,10 @@ class World:
         #: one row a second: (t s, formation members, drones in place, RMS error m,
         #: nearest distance m, swaps so far)
         self.series: list[tuple[float, int, int, float, float, int]] = []
+        #: drones that entered the keep-out interior (less its margin) after their climb
+        self.interior_violations = 0
+        self._inside: set[int] = set()
+        self._keep_outs: dict[int, KeepOut] = {}
         if allocation == "protocol":
             self._setup_network(name)
         self._changed = False  # some core's decisions changed since the last refresh
@@ -529,7 +538,7 @@ class World:
 
     # ----------------------------------------------------------------- decisions -> rows
 
-    def _shape_for_epoch(self, epoch: int) -> Shape:
+    def _shape_for_epoch(self, epoch: int) -> AnyShape:
         cache = self._shape_cache
         if epoch not in cache:
             cache[epoch] = self.base_shape.with_pose(self._epochs[epoch][0])
@@ -582,6 +591,7 @@ class World:
                     self._sizes[sel],
                     offset_rad=offsets[sel],
                     centre_ned=self._epochs[int(e)][1],
+                    spacing=self.core_config.spacing,
                 )
         self.targets = targets
         refs, commanded, priority = references_for(
@@ -590,6 +600,37 @@ class World:
         self._references = refs
         self._commanded = commanded
         self._priority = priority
+
+    def _keep_out(self) -> KeepOut | None:
+        """The keep-out of the newest pose epoch any drone flies (None without one).
+
+        The simulator routes every drone around that epoch's shape (a drone core routes
+        around its own epoch's; they differ only while a pose update spreads).
+        """
+        if self.core_config.keep_out_margin_m is None or len(self._epoch_rows) == 0:
+            return None
+        e = int(np.max(self._epoch_rows))
+        ko = self._keep_outs.get(e)
+        if ko is None:
+            ko = KeepOut.around(
+                self._shape_for_epoch(e),
+                self.core_config.keep_out_margin_m,
+                centre_ned=self._epochs[e][1],
+            )
+            self._keep_outs[e] = ko
+        return ko
+
+    def _count_interior(self) -> None:
+        """Count drones entering the interior (true positions, after their climb)."""
+        ko = self._keep_out()
+        if ko is None:
+            return
+        f = self.fleet
+        airborne = self._phase != PHASE_CODES[Phase.TAKEOFF]
+        inside = ko.inside(f.quad.position_ned) & airborne
+        now_in = {int(d) for d in f.ids[inside]}
+        self.interior_violations += len(now_in - self._inside)
+        self._inside = now_in
 
     def _reset_loop_rows(self, rows: IntArray, epochs: IntArray) -> None:
         centres = np.array([self._epochs[int(epochs[r])][1] for r in rows]).reshape(-1, 3)
@@ -720,6 +761,7 @@ class World:
                 obstacles=self._obstacles,
                 pairs=pairs,
                 guard_pairs=guard_pairs,
+                keep_out=self._keep_out(),
             )
             vcmd = cmd.velocity_ned
             if self.taps:
@@ -874,6 +916,7 @@ class World:
                 self.min_separation, self.min_separation_time = m, self.time
         if due_metric:
             self._formation_metrics()
+            self._count_interior()
         if due_log and self.record and n:
             if nearest is None:
                 nearest = self._nearest(p)
@@ -954,7 +997,13 @@ class World:
         if np.count_nonzero(mask) < 2:
             return 0.0
         pose, offset = self._epochs[-1]
-        theta = planar_bearings(positions[mask], pose, offset)
+        if self.core_config.spacing == "arc":
+            # the slots' phases are arc fractions: gaps along the curve, 360° a lap
+            shape = self._shape_for_epoch(len(self._epochs) - 1)
+            frac = shape.nearest_arc_fractions(positions[mask] - offset)
+            theta = 2.0 * math.pi * np.asarray(frac, dtype=np.float64)
+        else:
+            theta = planar_bearings(positions[mask], pose, offset)
         return spacing_error(theta, slots[mask], int(sizes[0]))
 
     # ----------------------------------------------------------------- running
@@ -1021,6 +1070,7 @@ class World:
             "swaps": self.swaps,
             "energy_used_wh": self.energy_used_wh if self.energy is not None else None,
             "battery_depleted": self.depleted,
+            "interior_violations": self.interior_violations,
         }
 
     def result(self) -> SimResult:

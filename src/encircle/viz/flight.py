@@ -30,7 +30,7 @@ from matplotlib.patches import Circle
 from numpy.typing import NDArray
 
 from encircle._io import atomic_output_path
-from encircle.shapes import Shape
+from encircle.shapes import AnyShape, Shape
 from encircle.sim.world import SimResult
 
 FloatArray = NDArray[np.float64]
@@ -42,7 +42,7 @@ def _save(fig: Figure, path: str | Path, dpi: int = 120) -> None:
         fig.savefig(tmp, dpi=dpi, format=Path(path).suffix.lstrip(".") or "png")
 
 
-def shape_outline(shape: Shape, samples: int = 720) -> FloatArray:
+def shape_outline(shape: AnyShape, samples: int = 720) -> FloatArray:
     """The posed shape's closed outline (samples + 1, 3) m NED relative to C."""
     beta = np.linspace(0.0, 2.0 * math.pi, samples + 1)
     return np.asarray(shape.points_ned(beta))
@@ -50,7 +50,7 @@ def shape_outline(shape: Shape, samples: int = 720) -> FloatArray:
 
 def draw_shape(
     ax: Axes,
-    shape: Shape,
+    shape: AnyShape,
     *,
     label: str = "shape (Fourier)",
     color: str = "tab:red",
@@ -321,7 +321,7 @@ def save_gif(
     return len(frame_times)
 
 
-def signature_points(kind: str, shape: Shape, samples: int = 720) -> FloatArray:
+def signature_points(kind: str, shape: AnyShape, samples: int = 720) -> FloatArray:
     """The exact built-in signature ``kind`` under ``shape``'s pose, (samples + 1, 3) m NED."""
     from encircle.shapes.signatures import evaluate
     from encircle.shapes.transforms import bearing_directions, rotate_vectors

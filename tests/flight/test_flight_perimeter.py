@@ -1,0 +1,47 @@
+"""A perimeter that is not star-shaped, flown with arc spacing and the interior kept clear."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from encircle.sim.scenario import load_scenario, parse_scenario
+from encircle.sim.world import World
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def _doc(keep_out: bool) -> dict[str, Any]:
+    return {
+        "shape": {
+            "polygon": str(EXAMPLES / "shapes" / "fingers.geojson"),
+            "harmonics": 40,
+            "keep_out": keep_out,
+        },
+        "fleet": {
+            "drones": 8,
+            "takeoff": "grid",
+            "spacing_m": 4.0,
+            "ground_below_m": 15.0,
+            "origin_m": [-80.0, 0.0],
+        },
+        "run": {"duration_s": 140.0, "seed": 3, "log_rate_hz": 0.0},
+    }
+
+
+@pytest.mark.slow
+def test_fingers_fly_arc_spaced_with_the_interior_counted() -> None:
+    world = World(parse_scenario(_doc(False), origin="test"), record=False)
+    s = world.run().summary
+    assert world.core_config.spacing == "arc"  # the default for a polygon
+    assert s["collisions"] == 0 and s["slots_distinct"] is True
+    assert s["formation_error_m"]["rms"] < 0.5 and s["spacing_error_deg"]["max"] < 2.0
+    assert s["interior_violations"] == 0  # this layout never needs to cross
+
+
+def test_example_perimeter_scenario_loads_with_its_centroid_as_c() -> None:
+    sc = load_scenario(EXAMPLES / "scenarios" / "fingers-keepout.toml")
+    assert sc.shape_spec.keep_out and sc.shape_spec.spacing == "arc"  # keep-out opted in
+    assert abs(sc.reference.lat_deg - 49.457) < 0.01  # the polygon's centroid, near Rouen
