@@ -32,16 +32,20 @@ def _doc(keep_out: bool) -> dict[str, Any]:
 
 
 @pytest.mark.slow
-def test_fingers_fly_arc_spaced_with_the_interior_counted() -> None:
-    world = World(parse_scenario(_doc(False), origin="test"), record=False)
+def test_fingers_fly_arc_spaced_round_the_interior() -> None:
+    # staged inside the bay between the two fingers: the way to half the slots runs
+    # across a finger
+    doc = _doc(True)
+    doc["fleet"]["origin_m"] = [60.0, 0.0]
+    world = World(parse_scenario(doc, origin="test"), record=False)
     s = world.run().summary
     assert world.core_config.spacing == "arc"  # the default for a polygon
     assert s["collisions"] == 0 and s["slots_distinct"] is True
     assert s["formation_error_m"]["rms"] < 0.5 and s["spacing_error_deg"]["max"] < 2.0
-    assert s["interior_violations"] == 0  # this layout never needs to cross
+    assert s["interior_violations"] == 0, s
 
 
 def test_example_perimeter_scenario_loads_with_its_centroid_as_c() -> None:
     sc = load_scenario(EXAMPLES / "scenarios" / "fingers-keepout.toml")
-    assert sc.shape_spec.keep_out and sc.shape_spec.spacing == "arc"  # keep-out opted in
+    assert sc.shape_spec.keep_out and sc.shape_spec.spacing == "arc"  # polygon defaults
     assert abs(sc.reference.lat_deg - 49.457) < 0.01  # the polygon's centroid, near Rouen

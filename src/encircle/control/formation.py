@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from encircle.control.avoidance import PairArray, nearest_guard, repulsion_velocity
 from encircle.control.cascade import PositionLoopState, VelocityCommand, position_step
 from encircle.control.config import ControllerConfig
-from encircle.control.keepout import KeepOut, route_around
+from encircle.control.keepout import KeepOut, keep_out_push, route_around
 
 FloatArray = NDArray[np.float64]
 
@@ -139,6 +139,8 @@ def formation_step(
     own = p[:k]
     if keep_out is not None:
         ref = route_around(keep_out, own, ref)
+        rep = rep.copy()
+        rep[:k] += keep_out_push(keep_out, own, cfg.max_repulsion_ms)
     if centre_ned is not None:
         c = np.asarray(centre_ned, dtype=np.float64)
         own = own - c

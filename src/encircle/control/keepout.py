@@ -44,6 +44,7 @@ class KeepOut:
     offset_ned: FloatArray
     lookahead_m: float = 6.0
     centre_ned: FloatArray = field(default_factory=lambda: np.zeros(3))
+    clearance_m: float = 2.0
 
     @staticmethod
     def around(
@@ -59,7 +60,13 @@ class KeepOut:
 
         path = offset_curve_ned(shape, margin_m + clearance_m, count)
         c = np.zeros(3) if centre_ned is None else np.asarray(centre_ned, dtype=np.float64)
-        return KeepOut(shape, margin_m, np.asarray(path, dtype=np.float64), centre_ned=c)
+        return KeepOut(
+            shape,
+            margin_m,
+            np.asarray(path, dtype=np.float64),
+            centre_ned=c,
+            clearance_m=clearance_m,
+        )
 
     def inside(self, points_ned: NDArray[np.float64]) -> BoolArray:
         """Which points (M, 3) lie inside the interior less the margin."""
@@ -67,6 +74,68 @@ class KeepOut:
 
         p = np.asarray(points_ned, dtype=np.float64).reshape(-1, 3) - self.centre_ned
         return interior_contains(self.shape, p, self.margin_m)
+
+    def near(self, points_ned: NDArray[np.float64]) -> BoolArray:
+        """Which points (M, 3) lie within the offset curve (the interior grown by the
+        detour's clearance): a straight way through them passes too close."""
+        import shapely
+
+        region = self.__dict__.get("_grown")
+        if region is None:
+            region = shapely.Polygon(self.offset_ned[:, :2]).buffer(0)
+            shapely.prepare(region)
+            object.__setattr__(self, "_grown", region)
+        p = np.asarray(points_ned, dtype=np.float64).reshape(-1, 3) - self.centre_ned
+        flat = self.shape.flatten_ned(p)
+        out: BoolArray = np.asarray(shapely.contains_xy(region, flat[:, 0], flat[:, 1]))
+        return out
+
+
+def keep_out_push(
+    keep_out: KeepOut, positions_ned: NDArray[np.float64], speed_ms: float
+) -> FloatArray:
+    """An outward velocity (N, 3) m/s for drones inside the shape's curve.
+
+    Zero outside the curve and within half the margin inside it; deeper, toward the
+    nearest point of the curve, growing to ``speed_ms`` at the margin (and beyond): a wall
+    that avoidance's pushes cannot drive a drone through.  Planar (in the shape's plane).
+    """
+    import shapely
+
+    p = np.asarray(positions_ned, dtype=np.float64)
+    out = np.zeros((len(p), 3))
+    if len(p) == 0:
+        return out
+    from encircle.shapes.geometry import _region
+
+    region = _region(keep_out.shape, 0.0)
+    if region.is_empty:
+        return out
+    rel = p - keep_out.centre_ned
+    flat = keep_out.shape.flatten_ned(rel)
+    inside = np.asarray(shapely.contains_xy(region, flat[:, 0], flat[:, 1]), dtype=bool)
+    if not np.any(inside):
+        return out
+    rows = np.flatnonzero(inside)
+    boundary = region.exterior
+    pts = shapely.points(flat[rows, 0], flat[rows, 1])
+    along = shapely.line_locate_point(boundary, pts)
+    near = shapely.get_coordinates(shapely.line_interpolate_point(boundary, along))
+    away = near - flat[rows, :2]
+    depth = np.linalg.norm(away, axis=1)
+    unit = away / np.maximum(depth, 1e-9)[:, None]
+    # zero within half the margin (drones hold their targets on the curve), full at the
+    # margin, where the interior begins
+    half = 0.5 * max(keep_out.margin_m, 1e-3)
+    scale = speed_ms * np.clip((depth - half) / half, 0.0, 1.0)
+    planar = np.zeros((len(rows), 3))
+    planar[:, :2] = unit * scale[:, None]
+    # back into NED like the curve (the shape's plane, tilted)
+    lifted = keep_out.shape.lift_ned(planar[:, :2]) - keep_out.shape.lift_ned(
+        np.zeros((len(rows), 2))
+    )
+    out[rows] = lifted
+    return out
 
 
 def route_around(
@@ -88,7 +157,16 @@ def route_around(
     count = int(min(MAX_SAMPLES, max(SEGMENT_SAMPLES, np.ceil(longest / SAMPLE_SPACING_M) + 1)))
     t = np.linspace(0.0, 1.0, count)
     pts = p[:, None, :] + t[None, :, None] * (ref - p)[:, None, :]  # (N, S, 3)
-    hit = keep_out.inside(pts.reshape(-1, 3)).reshape(n, count)
+    flat_pts = pts.reshape(-1, 3)
+    inside = keep_out.inside(flat_pts).reshape(n, count)
+    # blocked: the way passes inside the offset curve (too close to the interior), away
+    # from its two ends (the drone may sit on the curve; the reference is on it)
+    near = keep_out.near(flat_pts).reshape(n, count)
+    free_end = keep_out.margin_m + keep_out.clearance_m + 1.0
+    to_ref = np.linalg.norm((pts - ref[:, None, :])[:, :, :2], axis=2)
+    from_start = np.linalg.norm((pts - p[:, None, :])[:, :, :2], axis=2)
+    hit = inside | (near & (to_ref > free_end) & (from_start > free_end))
+    hit[:, 0] = inside[:, 0]
     s = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
     blocked = np.any(hit, axis=1)
     if not np.any(blocked):

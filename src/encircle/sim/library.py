@@ -15,11 +15,18 @@ from encircle.sim.scenario import Scenario, parse_scenario
 def demo_document() -> dict[str, Any]:
     """The demo: the paper's 20 drones on the pear over a lossy network (10 % loss);
     4 leave announced and 4 crash silently at 45 s, 4 new drones join from the ground at
-    70 s."""
+    70 s.  Over a fire: the drones take off from a staging area outside the shape and
+    never cross its interior (keep-out)."""
     return {
-        "shape": {"kind": "pear", "harmonics": 250, "scale_m": 20.0, "rotation_deg": 0.0},
+        "shape": {
+            "kind": "pear",
+            "harmonics": 250,
+            "scale_m": 20.0,
+            "rotation_deg": 0.0,
+            "keep_out": True,
+        },
         "reference": {"lat": 49.443, "lon": 1.099, "alt_m": 60.0},
-        "fleet": {"drones": 20, "takeoff": "line", "spacing_m": 3.0},
+        "fleet": {"drones": 20, "takeoff": "grid", "spacing_m": 3.0, "origin_m": [-40.0, 0.0]},
         "network": {"loss": 0.10, "delay_ms": [1.0, 20.0]},
         "avoidance": {"threshold_m": 6.0, "safety_radius_m": 1.0},
         "wind": {"mean_ms": [1.0, 0.5], "gust_std_ms": 0.5},
@@ -28,7 +35,7 @@ def demo_document() -> dict[str, Any]:
             {"t_s": 45.0, "leave": 4, "silent": True},
             {"t_s": 70.0, "join": 4},
         ],
-        "run": {"duration_s": 120.0, "dt_s": 0.02, "seed": 1},
+        "run": {"duration_s": 150.0, "dt_s": 0.02, "seed": 1},
     }
 
 

@@ -297,8 +297,8 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
     spacing = r.string("spacing", None, ("bearing", "arc"))
     if spacing is None:
         spacing = "arc" if shape_kind == "elliptic" or polygon is not None else "bearing"
-    # opt-in: the routing does not yet hold 0 interior violations (docs/flight.md)
-    keep_out = r.boolean("keep_out", False)
+    # a perimeter from a polygon is a real place: its interior is kept clear by default
+    keep_out = r.boolean("keep_out", polygon is not None)
     margin = r.number("keep_out_margin_m", 2.0, low=0.0, high=100.0)
     params: dict[str, float] = {}
     if r.has("params"):
