@@ -23,6 +23,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "encircle.cli.allocate",
     "encircle.cli.flight",
     "encircle.cli.runtime",
+    "encircle.cli.sweep",
 )
 
 CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"], "max_content_width": 100}

@@ -84,6 +84,8 @@ class PositionLoopConfig:
     norm of the final horizontal velocity setpoint (attraction + repulsion, eq. 16) and
     ``max_avoid_vz_ms`` its vertical part; the attraction alone is bounded by the cruise
     speed ``min(V̄x, V̄y)`` horizontally (the polar axes would otherwise add up to √2·V̄).
+    Both may be ``math.inf``: no cap and no avoidance priority, the repulsion is simply
+    added to the attraction as in eq. (16) (the paper's configuration).
     """
 
     max_vx_ms: float = 5.0
@@ -105,12 +107,16 @@ class PositionLoopConfig:
             "lim_dx_m",
             "lim_dy_m",
             "lim_dz_m",
-            "max_speed_ms",
-            "max_avoid_vz_ms",
         ):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
                 raise ValueError(f"PositionLoopConfig.{name} must be finite and > 0, got {value!r}")
+        for name in ("max_speed_ms", "max_avoid_vz_ms"):
+            value = getattr(self, name)
+            if math.isnan(value) or value <= 0.0:
+                raise ValueError(
+                    f"PositionLoopConfig.{name} must be > 0 (inf: no cap), got {value!r}"
+                )
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ import heapq
 import math
 import random
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -49,6 +49,7 @@ class AllocationHost:
         seed: int = 0,
         fleet_size: int | None = None,
         agent_options: dict[str, Any] | None = None,
+        serial_leaves: bool = False,
     ) -> None:
         if protocol not in PROTOCOLS:
             raise ScenarioError(f"unknown protocol {protocol!r}")
@@ -72,6 +73,11 @@ class AllocationHost:
         self.first_consensus: float | None = None
         self.consensus_log: list[float] = []
         self.on_consensus: Callable[[float], None] | None = None
+        # The paper's dynamic protocol assumes one change at a time (§3.2): with
+        # ``serial_leaves`` a LEAVE requested while another change is in progress waits
+        # (the drone stays in the fleet) until every live drone agrees and is settled.
+        self.serial_leaves = serial_leaves
+        self._leave_queue: list[int] = []
 
     # ------------------------------------------------------------------ membership
     def add_drone(self, now: float) -> int:
@@ -91,8 +97,33 @@ class AllocationHost:
         return node
 
     def leave(self, node: int, now: float) -> None:
-        """Announced departure of ``node`` at ``now``."""
+        """Announced departure of ``node`` at ``now``.
+
+        With ``serial_leaves`` the departure is queued while another one is pending or
+        the fleet does not agree yet, and happens as soon as it does (joins are
+        serialised the same way by their hosts).
+        """
         self.advance(now)
+        if self.serial_leaves:
+            if node not in self._leave_queue:
+                self._leave_queue.append(node)
+            self._release_leave()
+            return
+        self._do_leave(node, now)
+
+    @property
+    def pending_leaves(self) -> int:
+        """Departures queued by ``serial_leaves`` and not yet announced."""
+        return len(self._leave_queue)
+
+    def _release_leave(self) -> None:
+        """Announce the next queued departure if the fleet agrees and is settled."""
+        n = len(self.live)
+        agreed = n > 0 and self._good == n and len(self._slot_count) == n
+        if self._leave_queue and agreed and self.all_settled:
+            self._do_leave(self._leave_queue.pop(0), self.now)
+
+    def _do_leave(self, node: int, now: float) -> None:
         out = self.agents[node].leave(now)
         self._send(node, out, now)
         self.medium.remove_node(node)
@@ -153,9 +184,10 @@ class AllocationHost:
 
     @property
     def in_consensus(self) -> bool:
-        """True when the live drones' slots are a bijection on 0..N-1 they all agree on."""
+        """True when the live drones' slots are a bijection on 0..N-1 they all agree on
+        (and no queued departure is still to come)."""
         n = len(self.live)
-        return n > 0 and self._good == n and len(self._slot_count) == n
+        return n > 0 and self._good == n and len(self._slot_count) == n and not self._leave_queue
 
     @property
     def all_settled(self) -> bool:
@@ -227,6 +259,8 @@ class AllocationHost:
     def advance(self, until: float) -> None:
         """Process every event due at or before ``until`` (s); then ``now = until``."""
         while True:
+            if self._leave_queue:
+                self._release_leave()
             t = self.next_event_time()
             if t is None or t > until:
                 break
@@ -249,6 +283,8 @@ class AllocationHost:
         resched = self._reschedule
         observe = self._observe
         while True:
+            if self._leave_queue:
+                self._release_leave()
             while heap and (heap[0][1] not in live or sched[heap[0][1]] != heap[0][0]):
                 heapq.heappop(heap)
             while mheap and not mlive[mheap[0][2]]:
@@ -303,6 +339,9 @@ class Scenario:
     horizon_s: float = 120.0
     event_window_s: float = 10.0
     agent_options: tuple[tuple[str, float], ...] = ()
+    simultaneous_leaves: bool = False
+    timing: str = "network"
+    quantum_s: float = 0.001
 
     def validate(self) -> None:
         """Raise ScenarioError on an impossible scenario."""
@@ -327,11 +366,32 @@ class Scenario:
             )
         if not (math.isfinite(self.partition_s) and self.partition_s >= 0):
             raise ScenarioError("--partition-s must be >= 0")
+        if self.timing not in TIMINGS:
+            raise ScenarioError(f"timing must be one of {', '.join(TIMINGS)}, got {self.timing!r}")
+        if self.timing == "threaded":
+            if self.joins or self.leaves or self.crashes or self.partition_s:
+                raise ScenarioError(
+                    "the threaded timing model covers the initial allocation only "
+                    "(no joins, leaves, crashes or partition)"
+                )
+            if not (math.isfinite(self.quantum_s) and self.quantum_s > 0):
+                raise ScenarioError(f"quantum_s must be > 0, got {self.quantum_s}")
+
+
+#: Timing models of the allocation simulator: ``network`` (the seeded medium, one-way
+#: delays) and ``threaded`` (the paper's multi-threaded simulation, see
+#: :func:`run_threaded`).
+TIMINGS = ("network", "threaded")
 
 
 @dataclass
 class RunResult:
-    """Outcome of one run (times in s)."""
+    """Outcome of one run (times in s).
+
+    ``broadcasts_to_settled``: broadcasts from t = 0 until every drone of the initial
+    fleet first agreed *and* was settled (its loop finished: the paper's end of a run),
+    None when that never happened before the first change.
+    """
 
     seed: int
     initial_drones: int
@@ -349,6 +409,7 @@ class RunResult:
     movement_checks: int = 0
     movement_violations: int = 0
     events: list[tuple[float, str]] = field(default_factory=list)
+    broadcasts_to_settled: int | None = None
 
 
 def _change_plan(scenario: Scenario, rng: random.Random) -> list[str]:
@@ -368,6 +429,8 @@ def _change_plan(scenario: Scenario, rng: random.Random) -> list[str]:
 def run_allocation(scenario: Scenario, seed: int) -> RunResult:
     """Play ``scenario`` once with ``seed``; deterministic for (scenario, seed)."""
     scenario.validate()
+    if scenario.timing == "threaded":
+        return run_threaded(scenario, seed)
     info = PROTOCOLS[scenario.protocol]
     rng = random.Random(seed * 1_000_003 + 17)
     cfg = NetworkConfig(
@@ -385,6 +448,7 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
         seed=seed,
         fleet_size=n0 if info.needs_fleet_size else None,
         agent_options=dict(scenario.agent_options),
+        serial_leaves=info.assumes_total_order,
     )
     if info.dynamic and not info.handles_faults:
         # The paper's dynamic protocol assumes "enough time between two events": its
@@ -420,9 +484,11 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
             movement_checks=checks,
             movement_violations=violations,
             events=events,
+            broadcasts_to_settled=settled_at,
         )
 
     checks = violations = 0
+    settled_at: int | None = None
     events: list[tuple[float, str]] = []
     reached = host.run_until(lambda: host.in_consensus, scenario.horizon_s)
     snap = (host.broadcasts, host.bytes_sent, Counter(host.sent_by_kind))
@@ -433,28 +499,41 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
         ok = host.run_until(
             lambda: host.in_consensus and host.all_settled, host.now + scenario.horizon_s
         )
+        settled_at = host.broadcasts if ok else None
         return result(ok, "" if ok else "not settled", snap)
 
     sequential = not info.handles_faults
     # Faults start once the fleet has settled (joiners then see a settled fleet).
-    host.run_until(lambda: host.in_consensus and host.all_settled, host.now + scenario.horizon_s)
+    if host.run_until(
+        lambda: host.in_consensus and host.all_settled, host.now + scenario.horizon_s
+    ):
+        settled_at = host.broadcasts
     t0 = host.now
+    if scenario.simultaneous_leaves:
+        # every leave at one instant (the host serialises them for the paper's dynamic
+        # protocol, as its §3.2 assumes); the other changes come before, one by one
+        plan = [k for k in plan if k != "leave"] + [k for k in plan if k == "leave"]
     if sequential:
         times: list[float] = []
     else:
         times = sorted(rng.uniform(t0, t0 + scenario.event_window_s) for _ in plan)
+    leave_at: float | None = None
     partition_at = t0 + rng.uniform(0.0, scenario.event_window_s)
     partition_end = partition_at + scenario.partition_s
     partition_done = scenario.partition_s <= 0
     last_end = t0
     for k, kind in enumerate(plan):
-        if sequential:
+        if kind == "leave" and scenario.simultaneous_leaves and leave_at is not None:
+            t = leave_at
+        elif sequential:
             host.run_until(
                 lambda: host.in_consensus and host.all_settled, host.now + scenario.horizon_s
             )
             t = host.now + rng.uniform(0.05, 0.5)
         else:
             t = times[k]
+        if kind == "leave" and scenario.simultaneous_leaves and leave_at is None:
+            leave_at = t
         if not partition_done and partition_at <= t:
             _start_partition(host, rng, partition_at, partition_end)
             partition_done = True
@@ -464,14 +543,16 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
         if kind == "join":
             subject = host.add_drone(t)
         else:
-            candidates = sorted(host.live)
+            candidates = sorted(host.live - set(host._leave_queue))
             subject = rng.choice(candidates)
             if kind == "leave":
                 host.leave(subject, t)
             else:
                 host.crash(subject, t)
         events.append((t, kind))
-        if sequential and before is not None and scenario.loss == 0.0:
+        if kind == "leave" and scenario.simultaneous_leaves:
+            pass  # the other leaves follow at the same instant; no movement check
+        elif sequential and before is not None and scenario.loss == 0.0:
             host.run_until(lambda: host.in_consensus, host.now + scenario.horizon_s)
             if host.in_consensus:
                 checks += 1
@@ -486,6 +567,111 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
         lambda: host.in_consensus and host.all_settled, last_end + scenario.horizon_s
     )
     return result(ok, "" if ok else "no final consensus", snap)
+
+
+def run_threaded(scenario: Scenario, seed: int) -> RunResult:
+    """The initial allocation under the timing of the paper's multi-threaded simulation.
+
+    §3.1: "Each drone was assigned to an independent thread that executed the algorithm."
+    Model: one thread per drone on one core, started in creation order and scheduled
+    round robin; a thread that runs gets a time slice of ``quantum_s`` (default 1 ms) in
+    which it reads its whole mailbox and runs every loop iteration due in the slice (the
+    agent's own ``tick``), then yields.  A broadcast is appended at once to every other
+    thread's mailbox (shared memory: no delay, one global order; each copy lost with
+    probability ``loss``); a receiving thread only sees it when it next runs.  A thread
+    with nothing to do yields at once (no time passes); when no thread has anything to do,
+    time jumps to the next timer.  Consensus is checked after every slice.
+    Deterministic for ``(scenario, seed)``.
+    """
+    from collections import deque
+
+    info = PROTOCOLS[scenario.protocol]
+    n = scenario.drones
+    rng = random.Random(seed * 1_000_003 + 29)
+    agents: list[Agent] = [
+        create_agent(
+            scenario.protocol,
+            rng=random.Random(f"agent:{seed}:{k}"),
+            fleet_size=n if info.needs_fleet_size else None,
+            now=0.0,
+            **dict(scenario.agent_options),
+        )
+        for k in range(n)
+    ]
+    inbox: list[deque[bytes]] = [deque() for _ in range(n)]
+    by_kind: Counter[str] = Counter()
+    sent = [0, 0]  # broadcasts, bytes
+
+    def send(me: int, out: Sequence[Message]) -> None:
+        for msg in out:
+            payload = encode(msg)
+            sent[0] += 1
+            sent[1] += len(payload)
+            by_kind[type(msg).__name__] += 1
+            for j in range(n):
+                if j != me and not (scenario.loss and rng.random() < scenario.loss):
+                    inbox[j].append(payload)
+
+    def agreed() -> bool:
+        sizes = {a.fleet_size for a in agents}
+        slots = {a.slot for a in agents}
+        return sizes == {n} and slots == set(range(n))
+
+    now = 0.0
+    first: float | None = None
+    snap = (0, 0, Counter[str]())
+    settled_at: int | None = None
+    q = scenario.quantum_s
+    while now <= scenario.horizon_s:
+        busy = False
+        for i, agent in enumerate(agents):
+            end = now + q
+            worked = False
+            box = inbox[i]
+            while box:
+                send(i, agent.receive(box.popleft(), now))
+                worked = True
+            while True:
+                d = agent.next_deadline
+                if d is None or d >= end:
+                    break
+                send(i, agent.tick(max(d, now)))
+                worked = True
+                if agent.next_deadline == d:  # pragma: no cover - an agent bug guard
+                    break
+            if not worked:
+                continue
+            busy = True
+            now = end
+            if first is None and agreed():
+                first = now
+                snap = (sent[0], sent[1], Counter(by_kind))
+            if first is not None and all(a.settled for a in agents) and agreed():
+                settled_at = sent[0]
+                break
+        if settled_at is not None:
+            break
+        if not busy:
+            deadlines = [d for a in agents if (d := a.next_deadline) is not None]
+            if (not deadlines or any(inbox)) and not deadlines:
+                break
+            now = max(now, min(deadlines))
+    return RunResult(
+        seed=seed,
+        initial_drones=n,
+        success=settled_at is not None,
+        first_consensus_s=first,
+        broadcasts_to_consensus=snap[0],
+        bytes_to_consensus=snap[1],
+        broadcasts_total=sent[0],
+        bytes_total=sent[1],
+        by_kind_to_consensus=dict(snap[2]),
+        by_kind_total=dict(by_kind),
+        end_s=now,
+        final_drones=n,
+        reason="" if settled_at is not None else "not settled (threaded)",
+        broadcasts_to_settled=settled_at,
+    )
 
 
 def _start_partition(host: AllocationHost, rng: random.Random, at: float, until: float) -> None:
@@ -591,3 +777,157 @@ def run_many(
         if progress is not None:
             it = progress(it, len(tasks))
         return list(it)
+
+
+# ====================================================================== documents
+
+#: Keys of an allocation scenario document (TOML), by table.
+ALLOCATION_KEYS: dict[str, tuple[str, ...]] = {
+    "allocation": (
+        "protocol",
+        "drones",
+        "joins",
+        "leaves",
+        "crashes",
+        "partition_s",
+        "horizon_s",
+        "event_window_s",
+        "simultaneous_leaves",
+        "timing",
+        "quantum_s",
+        "options",
+    ),
+    "network": ("loss", "delay_ms", "duplicate", "reorder"),
+    "run": ("seed",),
+}
+
+
+def allocation_scenario(
+    doc: Mapping[str, Any], *, origin: str = "allocation"
+) -> tuple[Scenario, int]:
+    """An allocation :class:`Scenario` and its seed from a TOML-shaped document::
+
+        [allocation]
+        protocol = "paper-static"      # required
+        drones = 10                    # required
+        joins = 0                      # leaves, crashes, partition_s, horizon_s, ...
+        timing = "network"             # or "threaded" (quantum_s = 0.001)
+        simultaneous_leaves = false
+        options = { loop_s = 0.05 }    # protocol parameters
+        [network]                      # as in a flight scenario
+        loss = 0.0
+        delay_ms = [1.0, 20.0]
+        duplicate = 0.0
+        reorder = false
+        [run]
+        seed = 0
+
+    Raises ScenarioError naming the table and key of the first problem.
+    """
+    for table in doc:
+        if table not in ALLOCATION_KEYS:
+            known = ", ".join(ALLOCATION_KEYS)
+            raise ScenarioError(f"{origin}: [{table}]: unknown table (known: {known})")
+    tables: dict[str, Mapping[str, Any]] = {}
+    for table, keys in ALLOCATION_KEYS.items():
+        t = doc.get(table, {})
+        if not isinstance(t, Mapping):
+            raise ScenarioError(f"{origin}: [{table}] must be a table")
+        for key in t:
+            if key not in keys:
+                raise ScenarioError(f"{origin}: [{table}] {key}: unknown key")
+        tables[table] = t
+    a, net, run = tables["allocation"], tables["network"], tables["run"]
+
+    def num(t: Mapping[str, Any], table: str, key: str, default: float) -> float:
+        v = t.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ScenarioError(f"{origin}: [{table}] {key}: must be a finite number, got {v!r}")
+        return float(v)
+
+    def integer(t: Mapping[str, Any], table: str, key: str, default: int | None) -> int:
+        v = t.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ScenarioError(f"{origin}: [{table}] {key}: must be an integer, got {v!r}")
+        return int(v)
+
+    def flag(t: Mapping[str, Any], table: str, key: str) -> bool:
+        v = t.get(key, False)
+        if not isinstance(v, bool):
+            raise ScenarioError(f"{origin}: [{table}] {key}: must be true or false, got {v!r}")
+        return v
+
+    protocol = a.get("protocol")
+    if not isinstance(protocol, str):
+        raise ScenarioError(f"{origin}: [allocation] protocol: is required (a name)")
+    if "drones" not in a:
+        raise ScenarioError(f"{origin}: [allocation] drones: is required")
+    delay = net.get("delay_ms", [1.0, 20.0])
+    if (
+        not isinstance(delay, list)
+        or len(delay) != 2
+        or not all(isinstance(d, (int, float)) and not isinstance(d, bool) for d in delay)
+        or not 0 <= delay[0] <= delay[1]
+    ):
+        raise ScenarioError(f"{origin}: [network] delay_ms: must be [low, high], 0 <= low <= high")
+    options = a.get("options", {})
+    if not isinstance(options, Mapping) or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in options.values()
+    ):
+        raise ScenarioError(f"{origin}: [allocation] options: must be a table of numbers")
+    timing = a.get("timing", "network")
+    scenario = Scenario(
+        protocol=protocol,
+        drones=integer(a, "allocation", "drones", None),
+        loss=num(net, "network", "loss", 0.0),
+        dup=num(net, "network", "duplicate", 0.0),
+        reorder=flag(net, "network", "reorder"),
+        joins=integer(a, "allocation", "joins", 0),
+        leaves=integer(a, "allocation", "leaves", 0),
+        crashes=integer(a, "allocation", "crashes", 0),
+        partition_s=num(a, "allocation", "partition_s", 0.0),
+        delay_s=(float(delay[0]) / 1000.0, float(delay[1]) / 1000.0),
+        horizon_s=num(a, "allocation", "horizon_s", 120.0),
+        event_window_s=num(a, "allocation", "event_window_s", 10.0),
+        agent_options=tuple(sorted((str(k), float(v)) for k, v in options.items())),
+        simultaneous_leaves=flag(a, "allocation", "simultaneous_leaves"),
+        timing=str(timing),
+        quantum_s=num(a, "allocation", "quantum_s", 0.001),
+    )
+    try:
+        scenario.validate()
+    except ScenarioError as exc:
+        raise ScenarioError(f"{origin}: [allocation] {exc}") from None
+    seed = integer(run, "run", "seed", 0)
+    if seed < 0:
+        raise ScenarioError(f"{origin}: [run] seed: must be >= 0, got {seed}")
+    return scenario, seed
+
+
+def allocation_document(scenario: Scenario, seed: int) -> dict[str, Any]:
+    """The document of ``scenario`` and ``seed`` (:func:`allocation_scenario` inverts it)."""
+    alloc: dict[str, Any] = {
+        "protocol": scenario.protocol,
+        "drones": scenario.drones,
+        "joins": scenario.joins,
+        "leaves": scenario.leaves,
+        "crashes": scenario.crashes,
+        "partition_s": scenario.partition_s,
+        "horizon_s": scenario.horizon_s,
+        "event_window_s": scenario.event_window_s,
+        "simultaneous_leaves": scenario.simultaneous_leaves,
+        "timing": scenario.timing,
+        "quantum_s": scenario.quantum_s,
+    }
+    if scenario.agent_options:
+        alloc["options"] = dict(scenario.agent_options)
+    return {
+        "allocation": alloc,
+        "network": {
+            "loss": scenario.loss,
+            "delay_ms": [scenario.delay_s[0] * 1000.0, scenario.delay_s[1] * 1000.0],
+            "duplicate": scenario.dup,
+            "reorder": scenario.reorder,
+        },
+        "run": {"seed": seed},
+    }

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from encircle.control.config import AvoidanceConfig
+from encircle.control.config import AvoidanceConfig, ControllerConfig, PositionLoopConfig
 from encircle.errors import EncircleError, ScenarioError
 from encircle.geo import Reference
 from encircle.shapes import Pose, Shape
@@ -131,6 +131,35 @@ class RunSpec:
 
 
 @dataclass(frozen=True)
+class PaperSpec:
+    """``[paper] reproduction = true``: the paper's own configuration instead of ours.
+
+    * shapes: eq. (3) read literally (``method = "paper"``), no Lanczos smoothing;
+    * avoidance: the plain eq. (16–18): no look-ahead, no nearest guard, no target-aware
+      threshold, no swirl (:data:`PAPER_AVOIDANCE`), and no speed cap or avoidance
+      priority in the position loop (:func:`controller_config`);
+    * protocols: ``paper-dynamic`` (A2/A3) when the scenario has joins or leaves,
+      ``paper-static`` (A1 + timeout) otherwise.
+    """
+
+    reproduction: bool = False
+
+
+#: AvoidanceConfig fields that ``[paper] reproduction = true`` sets (the plain law).
+PAPER_AVOIDANCE: Mapping[str, Any] = {
+    "swirl": 0.0,
+    "target_aware": False,
+    "lookahead_s": 0.0,
+    "guard_radius_m": 0.0,
+}
+
+#: Minimum time (s) between two leaves under ``paper-dynamic`` in the flight simulator
+#: (§3.2: "enough time between two events"; one leave re-forms in well under a second
+#: on the totally ordered medium).
+PAPER_DYNAMIC_LEAVE_GAP_S = 2.0
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario; ``shape`` is built from ``shape_spec`` at load time."""
 
@@ -146,6 +175,27 @@ class Scenario:
     run: RunSpec
     base_dir: Path = field(default=Path("."), compare=False)
     name: str = field(default="scenario", compare=False)
+    paper: PaperSpec = field(default_factory=PaperSpec)
+
+
+def controller_config(scenario: Scenario) -> ControllerConfig:
+    """The controller a host should fly ``scenario`` with (avoidance from the scenario).
+
+    Ours by default; with ``[paper] reproduction = true`` the position loop adds the
+    repulsion to the attraction as eq. (16) does, with no speed cap and no avoidance
+    priority (``max_speed_ms`` and ``max_avoid_vz_ms`` infinite).
+    """
+    base = ControllerConfig(avoidance=scenario.avoidance)
+    if not scenario.paper.reproduction:
+        return base
+    position = PositionLoopConfig(max_speed_ms=math.inf, max_avoid_vz_ms=math.inf)
+    return ControllerConfig(
+        velocity=base.velocity,
+        position=position,
+        smoothing=base.smoothing,
+        avoidance=scenario.avoidance,
+        gravity_ms2=base.gravity_ms2,
+    )
 
 
 # --------------------------------------------------------------------------- parsing
@@ -288,14 +338,14 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
     return ShapeSpec(kind, params, samples, harmonics, threshold, scale, rotation, axis, angle)
 
 
-def build_shape(spec: ShapeSpec, base_dir: Path, origin: str) -> Shape:
+def build_shape(spec: ShapeSpec, base_dir: Path, origin: str, *, paper: bool = False) -> Shape:
     """Build the :class:`Shape` of a spec with the shapes design pipeline.
 
     The same path as ``encircle design``: the signature (built-in, or a samples CSV with a
     ``beta_deg``/``beta_rad`` and a ``distance_m`` column, resolved relative to
     ``base_dir``) is sampled on 1000 bearings, analysed, pruned (``harmonics`` lowest, then
     ``threshold`` on the unit-scale cosine amplitudes) and smoothed where that lowers the
-    retrieval error (``smooth="auto"``).
+    retrieval error (``smooth="auto"``).  ``paper``: eq. (3) literally and no smoothing.
     """
     try:
         if spec.samples is not None:
@@ -313,7 +363,12 @@ def build_shape(spec: ShapeSpec, base_dir: Path, origin: str) -> Shape:
             assert spec.kind is not None
             signature = from_builtin(spec.kind, dict(spec.params) or None, PAPER_SAMPLES)
         design = design_shape(
-            signature, harmonics=spec.harmonics, threshold=spec.threshold, pose=spec.pose
+            signature,
+            harmonics=spec.harmonics,
+            threshold=spec.threshold,
+            pose=spec.pose,
+            method="paper" if paper else "exact",
+            smooth=False if paper else "auto",
         )
     except ScenarioError:
         raise
@@ -394,6 +449,77 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
         target_aware=aware,
         min_threshold_m=min(min_thr, thr),
     )
+
+
+def _parse_paper(r: _Reader) -> PaperSpec:
+    on = r.boolean("reproduction", False)
+    r.finish()
+    return PaperSpec(reproduction=on)
+
+
+def _apply_paper(
+    doc: Mapping[str, Any],
+    origin: str,
+    avoidance: AvoidanceConfig,
+    fleet: FleetSpec,
+    events: Sequence[Event],
+) -> tuple[AvoidanceConfig, FleetSpec]:
+    """The avoidance and fleet specs of ``[paper] reproduction = true``."""
+    given = doc.get("avoidance", {})
+    if given.get("swirl", 0.0) != 0.0:
+        raise ScenarioError(f"{origin}: [avoidance] swirl: the paper's law has none ([paper])")
+    if given.get("target_aware", False):
+        raise ScenarioError(
+            f"{origin}: [avoidance] target_aware: the paper's law has no target-aware "
+            "threshold ([paper])"
+        )
+    from dataclasses import replace
+
+    plain = replace(avoidance, **PAPER_AVOIDANCE)
+    changes = any(ev.kind in ("join", "leave") for ev in events)
+    protocol = "paper-dynamic" if changes else "paper-static"
+    if fleet.protocol is not None and fleet.protocol not in ("paper-static", "paper-dynamic"):
+        raise ScenarioError(
+            f"{origin}: [fleet] protocol: {fleet.protocol!r} is not one of the paper's "
+            "protocols ([paper] reproduction = true selects them)"
+        )
+    chosen = fleet.protocol or protocol
+    return plain, replace(fleet, protocol=chosen)
+
+
+def _check_paper_dynamic(origin: str, fleet: FleetSpec, events: Sequence[Event]) -> None:
+    """``paper-dynamic`` in the flight simulator: refuse what it cannot survive.
+
+    The protocol assumes one change at a time on a reliable, totally ordered medium
+    (§3.2).  The flight simulator serialises joins for it, not leaves: several drones
+    leaving at once (or within :data:`PAPER_DYNAMIC_LEAVE_GAP_S`) or a silent crash
+    never re-form, so such a scenario is refused here.
+    """
+    if fleet.protocol != "paper-dynamic":
+        return
+    last: float | None = None
+    for ev in events:
+        if ev.kind != "leave":
+            continue
+        if ev.silent:
+            raise ScenarioError(
+                f"{origin}: [events] leave at t_s = {ev.t_s:g}: paper-dynamic has no crash "
+                "detection, a silent leave never re-forms; use gossip-rank"
+            )
+        if ev.count > 1:
+            raise ScenarioError(
+                f"{origin}: [events] leave at t_s = {ev.t_s:g}: {ev.count} simultaneous "
+                "leaves never re-form under paper-dynamic (it assumes one change at a "
+                f"time); leave one drone per event, >= {PAPER_DYNAMIC_LEAVE_GAP_S:g} s apart, "
+                "or use gossip-rank"
+            )
+        if last is not None and ev.t_s - last < PAPER_DYNAMIC_LEAVE_GAP_S:
+            raise ScenarioError(
+                f"{origin}: [events] leaves at t_s = {last:g} and {ev.t_s:g}: paper-dynamic "
+                f"needs >= {PAPER_DYNAMIC_LEAVE_GAP_S:g} s between two leaves (one change "
+                "at a time); space them or use gossip-rank"
+            )
+        last = ev.t_s
 
 
 def _parse_wind(r: _Reader) -> WindConfig:
@@ -502,7 +628,18 @@ def parse_scenario(
     """
     if not isinstance(doc, Mapping):
         raise ScenarioError(f"{origin}: a scenario must be a TOML table")
-    known = ("shape", "reference", "fleet", "network", "avoidance", "wind", "gps", "events", "run")
+    known = (
+        "shape",
+        "reference",
+        "fleet",
+        "network",
+        "avoidance",
+        "wind",
+        "gps",
+        "events",
+        "run",
+        "paper",
+    )
     for key in doc:
         if key not in known:
             raise ScenarioError(f"{origin}: [{key}]: unknown table (known: {', '.join(known)})")
@@ -548,7 +685,11 @@ def parse_scenario(
             e.count for e in events[:k] if e.kind == "join"
         ):
             raise ScenarioError(f"{origin}: [events] follow.drone: no drone {ev.drone}")
-    shape = build_shape(shape_spec, base, origin)
+    paper = _parse_paper(_section(doc, "paper", origin))
+    if paper.reproduction:
+        avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events)
+    _check_paper_dynamic(origin, fleet, events)
+    shape = build_shape(shape_spec, base, origin, paper=paper.reproduction)
     _check_above_ground(shape, fleet.ground_below_m, origin, "[shape] tilt")
     for k, ev in enumerate(events):
         if ev.kind == "pose" and ev.pose is not None:
@@ -569,6 +710,7 @@ def parse_scenario(
         run,
         base,
         name,
+        paper,
     )
 
 
@@ -708,6 +850,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     }
     if events:
         doc["events"] = events
+    if s.paper.reproduction:
+        doc["paper"] = {"reproduction": True}
     return doc
 
 
