@@ -151,15 +151,28 @@ def allocate_cmd(
 @out_dir_option("reproduce-allocation")
 @click.option("--runs", type=int, default=100, show_default=True, help="Runs per point.")
 @click.option("--quick", is_flag=True, help="Fewer points and runs (a smoke test).")
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="tcp://HOST:PORT",
+    help="Run on an existing Dask cluster [default: a LocalCluster, one process per core].",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
-def reproduce_allocation_cmd(out_dir: Path, runs: int, quick: bool, as_json: bool) -> None:
+def reproduce_allocation_cmd(
+    out_dir: Path, runs: int, quick: bool, scheduler: str | None, as_json: bool
+) -> None:
     """Regenerate the paper's Figures 3-6 (allocation messages) beside its values."""
     from encircle.reproduce.allocation import reproduce_allocation
 
     if runs < 1:
         raise click.BadParameter(f"must be >= 1, got {runs}", param_hint="--runs")
     doc = reproduce_allocation(
-        out_dir, runs=runs, quick=quick, workers=_workers(), progress=progress
+        out_dir,
+        runs=runs,
+        quick=quick,
+        workers=1 if quick else _workers(),
+        scheduler=scheduler,
+        progress=progress,
     )
     if as_json:
         print_json(doc)

@@ -76,9 +76,10 @@ def run_and_write(
 ) -> tuple[dict[str, Any], list[str]]:
     """Run ``scenario`` and, when ``out`` is given, write its outputs (staged)."""
     from encircle.sim.outputs import write_outputs
+    from encircle.sim.scenario import controller_config
     from encircle.sim.world import World
 
-    world = World(scenario)
+    world = World(scenario, controller=controller_config(scenario))
     result = world.run(steps=_steps(desc))
     names: list[str] = []
     if out is not None:
@@ -101,7 +102,15 @@ def register(main: click.Group, reproduce: click.Group) -> None:
     )
     @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
     @click.option("--gif", is_flag=True, help="Also write an animated GIF (slower).")
-    def simulate(scenario_file: Path, out_dir: Path | None, as_json: bool, gif: bool) -> None:
+    @click.option(
+        "--paper",
+        is_flag=True,
+        help="The paper's own configuration, as [paper] reproduction = true: eq. (3) "
+        "shapes, the plain eq. (16-18) avoidance, the paper's protocols.",
+    )
+    def simulate(
+        scenario_file: Path, out_dir: Path | None, as_json: bool, gif: bool, paper: bool
+    ) -> None:
         """Fly a scenario (TOML) in the multi-drone simulator.
 
         Writes trajectory.csv (one row per drone per 0.1 s: time, drone, slot, NED position
@@ -110,7 +119,7 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         """
         from encircle.sim.scenario import load_scenario
 
-        scenario = load_scenario(scenario_file)
+        scenario = load_scenario(scenario_file, paper=paper)
         if scenario.run.log_rate_hz <= 0.0:
             raise click.UsageError(
                 f"{scenario_file}: [run] log_rate_hz = 0 logs nothing to write or plot; "
@@ -259,4 +268,7 @@ def report_lines(report: dict[str, Any]) -> list[str]:
         f"{_fmt(f20['min_separation_m'], ' m')} (paper {f20['paper_min_m']:g} m), "
         f"collisions {f20['collisions']}"
     )
+    from encircle.reproduce.flight import comparison_lines
+
+    lines.extend(comparison_lines(report))
     return lines

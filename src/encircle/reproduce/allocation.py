@@ -1,7 +1,10 @@
 """Regenerate the paper's allocation Figures 3-6 with every protocol as its own curve.
 
 * Figure 3 - broadcasts per drone to consensus without loss vs N (paper: ≈ 2.5);
-  ``paper-dynamic`` (formed one join at a time, O(N³) deliveries) up to N = 30.
+  ``paper-dynamic`` (formed one join at a time, O(N³) deliveries) up to N = 30; and the
+  static protocols again under the *threaded* timing model of the paper's
+  multi-threaded simulation (:func:`encircle.sim.allocation.run_threaded`), counted both
+  to the first consensus and until every drone's loop has ended (all settled).
 * Figure 4 - the same at 10-50 % loss (paper: always reaches consensus; extra messages
   grow linearly, "factor close to 4.5" at 50 %, read here as ≈ 2.5 + 4.5 per drone).
 * Figure 5 - total (non-heartbeat) broadcasts of a run with 0 / 5 / 10 changes (half
@@ -10,6 +13,9 @@
 
 Every point is ``runs`` seeded runs (default 100); seeds are a stable hash of the point
 and the run index, so the output is deterministic and independent of the worker count.
+The runs are tasks of the sweep engine (:func:`encircle.sweep.run_tasks`): a Dask
+``LocalCluster`` with ``workers`` processes, an existing cluster with ``scheduler``, or
+this process alone with ``workers = 1``.
 """
 
 from __future__ import annotations
@@ -18,14 +24,14 @@ import json
 import time
 import zlib
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 
 from encircle._io import atomic_write_text, staged_output_dir
-from encircle.sim.allocation import RunResult, Scenario, run_allocation
+from encircle.sim.allocation import Scenario, allocation_document
+from encircle.sweep import Task, run_tasks
 
 T = TypeVar("T")
 Progress = Callable[..., Iterator[Any]]
@@ -62,9 +68,14 @@ def _seed(tag: str, run: int) -> int:
     return (zlib.crc32(tag.encode()) << 12) + run
 
 
-def _task(args: tuple[str, Scenario, int]) -> tuple[str, RunResult]:
-    key, scenario, seed = args
-    return key, run_allocation(scenario, seed)
+#: Metrics of the sweep engine's allocation rows used by the figures.
+METRICS = (
+    "success",
+    "broadcasts_per_drone",
+    "broadcasts_to_settled_per_drone",
+    "non_heartbeat_total",
+)
+Row = dict[str, Any]
 
 
 def _tasks(runs: int, quick: bool) -> list[tuple[str, Scenario, int]]:
@@ -83,6 +94,9 @@ def _tasks(runs: int, quick: bool) -> list[tuple[str, Scenario, int]]:
     for n in p["fig3_n"]:
         if n <= p["fig3_dynamic_max_n"]:
             add(f"fig3|paper-dynamic|{n}|0.0", Scenario("paper-dynamic", n))
+    for proto in STATIC_PROTOCOLS:
+        for n in p["fig3_n"]:
+            add(f"fig3t|{proto}|{n}|0.0", Scenario(proto, n, timing="threaded"))
     for proto in DYNAMIC_PROTOCOLS:
         for c in p["fig5_changes"]:
             for n in p["fig5_n"]:
@@ -98,23 +112,26 @@ def _tasks(runs: int, quick: bool) -> list[tuple[str, Scenario, int]]:
     return tasks
 
 
-def _point(results: list[RunResult], metric: str) -> dict[str, Any]:
+def _point(results: list[Row], metric: str) -> dict[str, Any]:
+    if results and any(r["status"] != "ok" for r in results):
+        bad = next(r for r in results if r["status"] != "ok")
+        raise RuntimeError(f"allocation run {bad['point']} seed {bad['seed']}: {bad['error']}")
     if metric == "per_drone":
+        vals = [r["broadcasts_per_drone"] for r in results if r["broadcasts_per_drone"] is not None]
+    elif metric == "to_settled":
         vals = [
-            r.broadcasts_to_consensus / r.initial_drones
+            r["broadcasts_to_settled_per_drone"]
             for r in results
-            if r.first_consensus_s is not None
+            if r["broadcasts_to_settled_per_drone"] is not None
         ]
     else:
-        vals = [
-            float(sum(v for k, v in r.by_kind_total.items() if k != "BeatMessage")) for r in results
-        ]
+        vals = [float(r["non_heartbeat_total"]) for r in results]
     a = np.asarray(vals, dtype=float)
     return {
         "mean": float(a.mean()) if a.size else None,
         "std": float(a.std()) if a.size else None,
         "runs": len(results),
-        "success_rate": sum(r.success for r in results) / len(results) if results else 0.0,
+        "success_rate": sum(bool(r["success"]) for r in results) / len(results) if results else 0.0,
     }
 
 
@@ -124,32 +141,48 @@ def reproduce_allocation(
     runs: int = 100,
     quick: bool = False,
     workers: int = 1,
+    scheduler: str | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """Run every point, write the PNGs and ``allocation.json`` into ``out_dir``."""
+    """Run every point, write the PNGs and ``allocation.json`` into ``out_dir``.
+
+    ``workers`` > 1: a Dask ``LocalCluster`` of that many processes; ``scheduler``: an
+    existing Dask cluster; otherwise the runs go one by one in this process.
+    """
     from encircle.reproduce.paper import paper_results
     from encircle.viz.allocation import plot_figure3, plot_figure4, plot_figure5, plot_figure6
 
     start = time.perf_counter()
-    tasks = _tasks(runs, quick)
-    grouped: dict[str, list[RunResult]] = {}
-    it: Iterable[tuple[str, RunResult]]
-    if workers > 1:
-        pool = ProcessPoolExecutor(max_workers=workers)
-        it = pool.map(_task, tasks, chunksize=max(1, min(16, len(tasks) // (16 * workers))))
-    else:
-        pool = None
-        it = map(_task, tasks)
-    try:
-        if progress is not None:
-            it = progress(it, total=len(tasks), desc="reproduce allocation")
-        for key, res in it:
-            grouped.setdefault(key, []).append(res)
-    finally:
-        if pool is not None:
-            pool.shutdown()
+    tasks = [
+        Task.make(
+            "allocation",
+            allocation_document(sc, seed),
+            {"point": key, "seed": seed},
+            METRICS,
+            index=k,
+        )
+        for k, (key, sc, seed) in enumerate(_tasks(runs, quick))
+    ]
+
+    def bar(it: Iterable[Any], total: int, desc: str) -> Iterator[Any]:
+        assert progress is not None
+        return progress(it, total=total, desc=desc)
+
+    engine = "dask" if workers > 1 or scheduler is not None else "local"
+    done = run_tasks(
+        tasks,
+        None,
+        engine=engine,
+        scheduler=scheduler,
+        workers=workers if scheduler is None else None,
+        progress=bar if progress is not None else None,
+        desc="reproduce allocation",
+    )
+    grouped: dict[str, list[Row]] = {}
+    for row in done.rows:
+        grouped.setdefault(str(row["point"]), []).append(row)
     for v in grouped.values():
-        v.sort(key=lambda r: r.seed)
+        v.sort(key=lambda r: int(r["seed"]))
 
     p = _points(quick)
     figs: dict[str, Any] = {"figure_3": {}, "figure_4": {}, "figure_5": {}, "figure_6": {}}
@@ -168,6 +201,18 @@ def reproduce_allocation(
         str(n): _point(grouped[f"fig3|paper-dynamic|{n}|0.0"], "per_drone")
         for n in p["fig3_n"]
         if n <= p["fig3_dynamic_max_n"]
+    }
+    timing: dict[str, Any] = {}
+    timing["figure_3_threaded"] = {
+        proto: {str(n): _point(grouped[f"fig3t|{proto}|{n}|0.0"], "per_drone") for n in p["fig3_n"]}
+        for proto in STATIC_PROTOCOLS
+    }
+    timing["figure_3_to_settled"] = {
+        model: {
+            str(n): _point(grouped[f"{tag}|paper-static|{n}|0.0"], "to_settled")
+            for n in p["fig3_n"]
+        }
+        for model, tag in (("network", "fig3"), ("threaded", "fig3t"))
     }
     for proto in DYNAMIC_PROTOCOLS:
         figs["figure_5"][proto] = {
@@ -190,11 +235,17 @@ def reproduce_allocation(
         "quick": quick,
         "points": p,
         "paper": paper,
+        "engine": done.engine,
         "metric_notes": {
             "figure_3_4": "broadcasts (all kinds) until the first consensus / initial N",
+            "figure_3_threaded": "the same under the threaded timing model (one thread per "
+            "drone, round robin, 1 ms slices, shared mailboxes)",
+            "figure_3_to_settled": "paper-static: broadcasts until every drone has agreed and "
+            "ended its loop (settled) / N, network and threaded timing",
             "figure_5_6": "all broadcasts of the run except gossip-rank heartbeats (BEAT)",
         },
         "figures": figs,
+        "timing_models": timing,
     }
     summary = []
     for proto in STATIC_PROTOCOLS:
@@ -202,6 +253,12 @@ def reproduce_allocation(
         last = str(p["fig3_n"][-1])
         summary.append(
             f"figure 3, {proto}: {f3[last]['mean']:.2f} broadcasts/drone at N={last} (paper ≈ 2.5)"
+        )
+        f3t = timing["figure_3_threaded"][proto]
+        summary.append(
+            f"figure 3, {proto}, threaded timing: "
+            + ", ".join(f"{f3t[str(n)]['mean']:.2f}" for n in p["fig3_n"])
+            + f" broadcasts/drone at N = {', '.join(str(n) for n in p['fig3_n'])}"
         )
         f4 = figs["figure_4"][proto][str(p["fig4_loss"][-1])]
         last4 = str(p["fig4_n"][-1])

@@ -11,6 +11,14 @@
   d(θ_p), θ_p the drone's planar bearing.
 * Fig. 20: five drones, avoidance threshold 6 m; the paper's worst-case distance was
   4.22 m, ours is printed beside it.
+
+Every figure is flown twice: with our design (the default) and with the paper's own
+configuration (``[paper] reproduction = true``: eq. (3) shapes, the plain eq. (16–18)
+avoidance without look-ahead, guard, target-aware threshold, swirl or speed cap, and the
+paper's protocols), so that a reader sees what each departure buys.  Under the paper's
+configuration the 8 drones of Fig. 16 leave one at a time,
+:data:`~encircle.sim.scenario.PAPER_DYNAMIC_LEAVE_GAP_S` apart: ``paper-dynamic``
+assumes one change at a time (§3.2) and never re-forms after simultaneous leaves.
 """
 
 from __future__ import annotations
@@ -26,7 +34,12 @@ from encircle.reproduce.paper import paper_results
 from encircle.shapes.signatures import evaluate
 from encircle.sim.library import avoidance_document, border_document, formation_document
 from encircle.sim.metrics import planar_bearings
-from encircle.sim.scenario import parse_scenario
+from encircle.sim.scenario import (
+    PAPER_DYNAMIC_LEAVE_GAP_S,
+    Scenario,
+    controller_config,
+    parse_scenario,
+)
 from encircle.sim.world import SimResult, World
 
 StepsWrapper = Callable[[str], Callable[[range], Iterable[int]]] | None
@@ -43,16 +56,45 @@ def _wrap(steps: StepsWrapper, desc: str) -> Callable[[range], Iterable[int]] | 
     return steps(desc) if steps is not None else None
 
 
+def _world(doc: dict[str, Any], origin: str, paper: bool) -> tuple[Scenario, World]:
+    """The scenario of ``doc`` (with ``[paper] reproduction`` when ``paper``) and its world."""
+    if paper:
+        doc = {**doc, "paper": {"reproduction": True}}
+    scenario = parse_scenario(doc, origin=origin)
+    return scenario, World(scenario, controller=controller_config(scenario))
+
+
+def _suffix(paper: bool) -> str:
+    return "_paper" if paper else ""
+
+
+def _serial_leaves(doc: dict[str, Any]) -> dict[str, Any]:
+    """``doc`` with each leave event split into single leaves ``PAPER_DYNAMIC_LEAVE_GAP_S``
+    apart (paper-dynamic's one change at a time)."""
+    events: list[dict[str, Any]] = []
+    for ev in doc.get("events", []):
+        if "leave" in ev and ev["leave"] > 1:
+            events.extend(
+                {**ev, "leave": 1, "t_s": ev["t_s"] + k * PAPER_DYNAMIC_LEAVE_GAP_S}
+                for k in range(ev["leave"])
+            )
+        else:
+            events.append(ev)
+    return {**doc, "events": events}
+
+
 #: When the 8 drones are removed: the shell reaches out to 8.3 × 20 m, its drones need longer.
 LEAVE_AT_S = {"astroid": 45.0, "pear": 45.0, "shell": 80.0}
 
 
 def figures_15_16(
-    out: Path, steps: StepsWrapper = None, *, after_s: float = 45.0
+    out: Path, steps: StepsWrapper = None, *, after_s: float = 45.0, paper: bool = False
 ) -> list[dict[str, Any]]:
     """Run the three formations; write ``fig15_16.png``; return one row per shape.
 
-    8 of the 20 drones leave at :data:`LEAVE_AT_S` and the run goes on for ``after_s``.
+    8 of the 20 drones leave at :data:`LEAVE_AT_S` and the run goes on for ``after_s``
+    (with ``paper``: one at a time, see the module docstring, and the run goes on for
+    ``after_s`` after the last one; written to ``fig15_16_paper.png``).
     """
     from encircle.viz.flight import plot_formation_panels
 
@@ -61,15 +103,25 @@ def figures_15_16(
     for kind in FIG15_SHAPES:
         leave_at_s = LEAVE_AT_S[kind]
         doc = formation_document(kind, leave_at_s=leave_at_s, duration_s=leave_at_s + after_s)
-        world = World(parse_scenario(doc, origin=f"fig15-{kind}"))
+        if paper:
+            doc = _serial_leaves(doc)
+            last = max(ev["t_s"] for ev in doc["events"])
+            doc["run"] = {**doc["run"], "duration_s": last + after_s}
+        _, world = _world(doc, f"fig15-{kind}", paper)
         world.run(steps=_wrap(steps, f"fig 15 {kind}"), until_s=leave_at_s - 0.02)
         before = world.summary()
         result = world.run(steps=_wrap(steps, f"fig 16 {kind}"))
         after = result.summary
         reform = [r["reformed_after_s"] for r in world.reformation]
+        if paper:
+            # re-formed after the last of the single leaves, timed from the first one
+            last_t = max(ev["t_s"] for ev in doc["events"])
+            final = [r for r in world.reformation if r["event_t_s"] >= last_t - 0.1]
+            reform = [r["event_t_s"] + r["reformed_after_s"] - leave_at_s for r in final[:1]]
         rows.append(
             {
                 "shape": kind,
+                "protocol": world.scenario.fleet.protocol or "gossip-rank",
                 "removed_at_s": leave_at_s,
                 "before": {
                     "drones": before["drones_final"],
@@ -92,8 +144,11 @@ def figures_15_16(
             }
         )
         runs.append((kind, result, leave_at_s))
+    what = "the paper's configuration" if paper else "our design"
     plot_formation_panels(
-        runs, out / "fig15_16.png", title="Figs. 15-16: 20 drones, then 8 removed and 12 re-space"
+        runs,
+        out / f"fig15_16{_suffix(paper)}.png",
+        title=f"Figs. 15-16 ({what}): 20 drones, then 8 removed and 12 re-space",
     )
     return rows
 
@@ -124,9 +179,15 @@ def border_deviation(result: SimResult, kind: str, t_from: float) -> dict[str, f
 
 
 def figures_17_19(
-    out: Path, steps: StepsWrapper = None, *, rate_deg_s: float = 0.5, turn_deg: float = 360.0
+    out: Path,
+    steps: StepsWrapper = None,
+    *,
+    rate_deg_s: float = 0.5,
+    turn_deg: float = 360.0,
+    paper: bool = False,
 ) -> list[dict[str, Any]]:
-    """One drone around the pear, the astroid and a rotated, tilted pear."""
+    """One drone around the pear, the astroid and a rotated, tilted pear (``paper``: the
+    paper's configuration, written to ``fig17_paper.png`` ...)."""
     from encircle.viz.flight import plot_border
 
     start = 20.0
@@ -152,16 +213,17 @@ def figures_17_19(
             tilt_deg=tilt,
             start_s=start,
         )
-        world = World(parse_scenario(doc, origin=f"{fig}-{kind}"))
+        _, world = _world(doc, f"{fig}-{kind}", paper)
         result = world.run(steps=_wrap(steps, f"{fig} {kind}"))
         # settle for 5 s after the start of the turn before measuring
         dev = border_deviation(result, kind, start + 5.0)
         plot_border(
             result,
             kind,
-            out / f"{fig}.png",
+            out / f"{fig}{_suffix(paper)}.png",
             t_from=start,
-            title=f"{title} at +{rate_deg_s:g}°/s\npath deviation mean "
+            title=f"{title}{' (paper config.)' if paper else ''} at +{rate_deg_s:g}°/s\n"
+            "path deviation mean "
             f"{dev['deviation_mean_pct']:.2f} %, max {dev['deviation_max_pct']:.2f} %",
         )
         rows.append(
@@ -177,23 +239,26 @@ def figures_17_19(
     return rows
 
 
-def figure_20(out: Path, steps: StepsWrapper = None) -> dict[str, Any]:
-    """Five drones with a 6 m threshold: minimum distance beside the paper's 4.22 m."""
+def figure_20(
+    out: Path, steps: StepsWrapper = None, *, paper: bool = False, seed: int = 1
+) -> dict[str, Any]:
+    """Five drones with a 6 m threshold: minimum distance beside the paper's 4.22 m
+    (``paper``: the plain eq. (16–18) law, written to ``fig20_paper.png``)."""
     from encircle.viz.flight import plot_min_distance
 
-    doc = avoidance_document(threshold_m=6.0)
-    scenario = parse_scenario(doc, origin="fig20")
-    world = World(scenario)
+    doc = avoidance_document(threshold_m=6.0, seed=seed)
+    scenario, world = _world(doc, "fig20", paper)
     result = world.run(steps=_wrap(steps, "fig 20"))
     airborne = result.trajectory.position_ned[:, 2] < scenario.fleet.ground_below_m - 0.5
     nearest = result.trajectory.nearest_m[airborne]
     plot_min_distance(
         result,
-        out / "fig20.png",
+        out / f"fig20{_suffix(paper)}.png",
         threshold_m=6.0,
         safety_radius_m=1.0,
         paper_min_m=PAPER_MIN_DISTANCE_M,
-        title=f"Fig. 20: 5 drones, threshold 6 m: minimum "
+        title=f"Fig. 20{' (paper configuration)' if paper else ''}: 5 drones, "
+        "threshold 6 m: minimum "
         f"{result.summary['min_separation_m']:.2f} m "
         f"(paper {PAPER_MIN_DISTANCE_M} m)",
     )
@@ -205,23 +270,90 @@ def figure_20(out: Path, steps: StepsWrapper = None) -> dict[str, Any]:
         "paper_min_m": PAPER_MIN_DISTANCE_M,
         "collisions": result.summary["collisions"],
         "takeoff_spacing_m": scenario.fleet.spacing_m,
+        "seed": seed,
     }
 
 
+def figure_20_seeds(seeds: Iterable[int] = (1, 2, 3)) -> list[dict[str, Any]]:
+    """Fig. 20's minimum distance over several seeds, our design beside the paper's law
+    (no plots; the seeds of the issue: 1, 2, 3)."""
+    rows = []
+    for seed in seeds:
+        row: dict[str, Any] = {"seed": seed}
+        for paper in (False, True):
+            doc = avoidance_document(threshold_m=6.0, seed=seed)
+            _, world = _world(doc, "fig20", paper)
+            s = world.run().summary
+            row["paper" if paper else "default"] = _finite(s["min_separation_m"])
+        rows.append(row)
+    return rows
+
+
+FIGURE_FILES = ("fig15_16.png", "fig17.png", "fig18.png", "fig19.png", "fig20.png")
+
+
 def reproduce_all(out: Path, steps: StepsWrapper = None) -> dict[str, Any]:
-    """All flight figures into ``out``; returns the JSON report (ours beside the paper's)."""
+    """All flight figures into ``out``, with our design and with the paper's own
+    configuration; returns the JSON report (both beside the paper's numbers)."""
     paper = paper_results().get("flight", {})
     return {
         "figures_15_16": figures_15_16(out, steps),
         "figures_17_19": figures_17_19(out, steps),
         "figure_20": figure_20(out, steps),
+        "paper_configuration": {
+            "figures_15_16": figures_15_16(out, steps, paper=True),
+            "figures_17_19": figures_17_19(out, steps, paper=True),
+            "figure_20": figure_20(out, steps, paper=True),
+        },
+        "figure_20_seeds": figure_20_seeds(),
         "paper": paper,
         "files": [
-            "fig15_16.png",
-            "fig17.png",
-            "fig18.png",
-            "fig19.png",
-            "fig20.png",
+            *FIGURE_FILES,
+            *(f.replace(".png", "_paper.png") for f in FIGURE_FILES),
             "flight.json",
         ],
     }
+
+
+def comparison_lines(report: dict[str, Any]) -> list[str]:
+    """Our design and the paper's configuration side by side (``reproduce flight``)."""
+    pc = report.get("paper_configuration")
+    if not pc:
+        return []
+
+    def f(v: float | None, unit: str = "", digits: int = 2) -> str:
+        return "never" if v is None else f"{v:.{digits}f}{unit}"
+
+    lines = [
+        "Paper's configuration beside ours ([paper] reproduction = true: eq. (3) shapes, "
+        "plain eq. (16-18) avoidance, the paper's protocols)",
+        f"  {'figure':26s} {'ours':>24s}   {'paper configuration':>24s}",
+    ]
+    for ours, theirs in zip(report["figures_15_16"], pc["figures_15_16"], strict=True):
+        lines.append(
+            f"  {'Fig. 16 ' + ours['shape'] + ' re-spaced in':26s} "
+            f"{f(ours['after']['reformed_after_s'], ' s', 1):>24s}   "
+            f"{f(theirs['after']['reformed_after_s'], ' s', 1):>24s}"
+        )
+        lines.append(
+            f"  {'  12 drones RMS / collisions':26s} "
+            f"{f(ours['after']['rms_m'], ' m') + ' / ' + str(ours['collisions']):>24s}   "
+            f"{f(theirs['after']['rms_m'], ' m') + ' / ' + str(theirs['collisions']):>24s}"
+        )
+    for ours, theirs in zip(report["figures_17_19"], pc["figures_17_19"], strict=True):
+        lines.append(
+            f"  {ours['figure'] + ' ' + ours['shape'] + ' deviation max':26s} "
+            f"{f(ours['deviation_max_pct'], ' %'):>24s}   "
+            f"{f(theirs['deviation_max_pct'], ' %'):>24s}"
+        )
+    a, b = report["figure_20"], pc["figure_20"]
+    lines.append(
+        f"  {'Fig. 20 minimum distance':26s} {f(a['min_separation_m'], ' m'):>24s}   "
+        f"{f(b['min_separation_m'], ' m'):>24s}   (paper {a['paper_min_m']:g} m)"
+    )
+    for row in report.get("figure_20_seeds", []):
+        lines.append(
+            f"  {'  seed ' + str(row['seed']):26s} {f(row['default'], ' m'):>24s}   "
+            f"{f(row['paper'], ' m'):>24s}"
+        )
+    return lines

@@ -725,8 +725,11 @@ def _check_above_ground(shape: Shape, ground_below_m: float, origin: str, where:
         )
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file (errors name the file and the key)."""
+def load_scenario(path: str | Path, *, paper: bool = False) -> Scenario:
+    """Read and validate a scenario TOML file (errors name the file and the key).
+
+    ``paper`` forces ``[paper] reproduction = true`` (``encircle simulate --paper``).
+    """
     p = Path(path)
     try:
         data = p.read_bytes()
@@ -736,6 +739,11 @@ def load_scenario(path: str | Path) -> Scenario:
         doc = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
+    if paper:
+        table = doc.setdefault("paper", {})
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{p}: [paper] must be a table")
+        table["reproduction"] = True
     return parse_scenario(doc, origin=str(p), base_dir=p.parent)
 
 

@@ -36,6 +36,8 @@ def plot_figure3(doc: dict[str, Any], path: Path) -> None:
     ax = fig.add_subplot()
     for proto, pts in doc["figures"]["figure_3"].items():
         _curve(ax, pts, proto, **_STYLE[proto])
+    for proto, pts in doc.get("timing_models", {}).get("figure_3_threaded", {}).items():
+        _curve(ax, pts, f"{proto}, threaded timing", ls="--", mfc="none", **_STYLE[proto])
     ax.axhline(2.5, color="k", ls="--", lw=1, label="paper (Fig. 3): ≈ 2.5 per drone")
     ax.axhline(1.0, color="grey", ls=":", lw=1, label="floor: 1 per drone")
     ax.set_xlabel("number of drones N")
