@@ -3,7 +3,9 @@
 Run: ``python benchmarks/bench_sim.py [--quick]``; prints one JSON document with the
 measured figures and a ``pass`` boolean per target:
 
-* safety (in 2 processes by default, ``--workers``): 0 collisions and minimum separation
+* safety (a Dask LocalCluster of 2 worker processes by default, ``--workers``, or an
+  existing cluster with ``--scheduler tcp://HOST:PORT``; the sweep engine of
+  ``encircle sweep``): 0 collisions and minimum separation
   >= the safety radius (1 m) over 100 seeded scenarios: 20-50 drones, packet loss
   0-30 %, announced and silent leaves and joins
   (each 30 s long, so that the sweep completes in a few minutes; the leaves and joins
@@ -25,10 +27,12 @@ import math
 import random
 import sys
 import time
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
+from encircle.sweep import Task, run_tasks
 
 SHAPES = ("pear", "astroid", "peanut", "circle", "ellipse", "cardioid")
 
@@ -69,39 +73,44 @@ def safety_document(seed: int) -> dict[str, Any]:
     }
 
 
-def safety_run(seed: int) -> dict[str, Any]:
-    """One scenario of the sweep -> its seed, size, loss, minimum separation, collisions."""
-    doc = safety_document(seed)
-    w = World(parse_scenario(doc, origin=f"safety-{seed}"), record=False)
-    s = w.run().summary
-    return {
-        "seed": seed,
-        "drones": doc["fleet"]["drones"],
-        "loss": doc["network"]["loss"],
-        "min_separation_m": s["min_separation_m"],
-        "collisions": s["collisions"],
-        "drones_final": s["drones_final"],
-        "slots_distinct": s["slots_distinct"],
-    }
+SAFETY_METRICS = ("min_separation_m", "collisions", "drones_final", "slots_distinct")
 
 
-def safety(count: int, workers: int) -> dict[str, Any]:
-    """The sweep in ``workers`` processes (each scenario is seeded and single-threaded,
-    so the figures do not depend on the number of workers)."""
-    from concurrent.futures import ProcessPoolExecutor
+def safety_tasks(count: int) -> list[Task]:
+    """The sweep's tasks: scenario ``seed`` for seed = 0 .. count - 1."""
+    tasks = []
+    for seed in range(count):
+        doc = safety_document(seed)
+        params = {"seed": seed, "drones": doc["fleet"]["drones"], "loss": doc["network"]["loss"]}
+        tasks.append(Task.make("flight", doc, params, SAFETY_METRICS, index=seed))
+    return tasks
 
-    worst = math.inf
-    worst_seed = None
-    collisions = 0
-    rows: list[dict[str, Any]] = []
+
+def safety(count: int, workers: int, scheduler: str | None = None) -> dict[str, Any]:
+    """The sweep on the sweep engine (each scenario is seeded and single-threaded, so the
+    figures do not depend on the number of workers)."""
+
+    def log(it: Iterable[dict[str, Any]], total: int, desc: str) -> Iterator[dict[str, Any]]:
+        for k, row in enumerate(it, 1):
+            print(f"{desc} {k}/{total}: seed {row['seed']} {row['status']}", file=sys.stderr)
+            yield row
+
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        for row in pool.map(safety_run, range(count)):
-            rows.append(row)
-            collisions += row["collisions"]
-            if row["min_separation_m"] < worst:
-                worst, worst_seed = row["min_separation_m"], row["seed"]
-            print(f"safety {len(rows)}/{count}: {row}", file=sys.stderr)
+    done = run_tasks(
+        safety_tasks(count),
+        engine="dask",
+        workers=None if scheduler else workers,
+        scheduler=scheduler,
+        progress=log,
+        desc="safety",
+    )
+    rows = done.rows
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        raise RuntimeError(f"safety scenario {failed[0]['seed']} failed: {failed[0]['error']}")
+    collisions = sum(int(r["collisions"]) for r in rows)
+    worst_row = min(rows, key=lambda r: float(r["min_separation_m"]))
+    worst, worst_seed = float(worst_row["min_separation_m"]), worst_row["seed"]
     return {
         "scenarios": count,
         "collisions": collisions,
@@ -109,7 +118,8 @@ def safety(count: int, workers: int) -> dict[str, Any]:
         "worst_seed": worst_seed,
         "safety_radius_m": 1.0,
         "slots_distinct_all": all(r["slots_distinct"] for r in rows),
-        "workers": workers,
+        "workers": done.workers,
+        "engine": done.engine,
         "wall_s": time.perf_counter() - start,
         "pass": collisions == 0 and worst >= 1.0,
     }
@@ -169,9 +179,16 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="10 safety scenarios, short speed runs")
     ap.add_argument("--safety", type=int, default=None, help="number of safety scenarios")
     ap.add_argument("--workers", type=int, default=2, help="processes for the safety sweep")
+    ap.add_argument("--scheduler", default=None, help="Dask scheduler tcp://HOST:PORT")
+    ap.add_argument("--safety-only", action="store_true", help="only the safety sweep")
     args = ap.parse_args()
     n_safety = args.safety if args.safety is not None else (10 if args.quick else 100)
     result: dict[str, Any] = {}
+    if args.safety_only:
+        result["safety"] = safety(n_safety, max(1, args.workers), args.scheduler)
+        result["pass"] = bool(result["safety"]["pass"])
+        print(json.dumps(result, indent=2, allow_nan=False, default=float))
+        return 0
     s1000 = speed(1000, 5.0 if args.quick else 20.0, "direct")
     s1000["pass"] = s1000["realtime_factor"] >= 10.0
     s10k = speed(10_000, 2.0 if args.quick else 10.0, "direct")
@@ -179,7 +196,7 @@ def main() -> int:
     s50 = speed(50, 20.0, "protocol")
     result["speed"] = {"1000": s1000, "10000": s10k, "50_with_protocol": s50}
     result["accuracy"] = accuracy()
-    result["safety"] = safety(n_safety, max(1, args.workers))
+    result["safety"] = safety(n_safety, max(1, args.workers), args.scheduler)
     result["pass"] = bool(
         result["safety"]["pass"] and result["accuracy"]["pass"] and s1000["pass"] and s10k["pass"]
     )

@@ -96,7 +96,9 @@ def sweep(
     )
     cells = summarize_cells(result.rows, spec.varied, spec.metrics)
     summary_json, summary_csv = write_summary(out_path, cells, spec.metrics)
-    names = plot_metrics(out_path, cells, spec.varied, spec.metrics) if plots else []
+    names = (
+        plot_metrics(out_path, cells, spec.varied, spec.metrics, name=spec.name) if plots else []
+    )
     errors = sorted({str(r["error"]) for r in result.rows if r.get("status") != "ok"})
     return {
         "runs": len(result.rows),

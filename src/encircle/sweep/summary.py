@@ -128,7 +128,7 @@ def plot_metrics(
     metrics: Sequence[str],
     *,
     x: str | None = None,
-    title: str = "",
+    name: str = "",
 ) -> list[str]:
     """One PNG per metric: the cell means against ``x`` (default: the first numeric
     varied parameter), one line per combination of the other varied parameters, with
@@ -171,7 +171,9 @@ def plot_metrics(
             ax.fill_between(xs, mean - ci, mean + ci, color=line.get_color(), alpha=0.2)
         ax.set_xlabel(xkey)
         ax.set_ylabel(m)
-        ax.set_title(title or f"{m}: mean and 95 % confidence band")
+        runs = sum(int(c["runs"]) for c in cells) // max(1, len(cells))
+        head = f"{name}: " if name else ""
+        ax.set_title(f"{head}{m}, mean of {runs} runs per point, 95 % band", fontsize=10)
         ax.grid(True, alpha=0.3)
         if others:
             ax.legend(fontsize=8)
