@@ -111,7 +111,7 @@ class _Executor:
                 n_workers=n,
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                dashboard_address="127.0.0.1:0",  # never the fixed port 8787
                 silence_logs=logging.ERROR,
             )
             self.client = Client(self.cluster)
