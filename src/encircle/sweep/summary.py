@@ -178,9 +178,9 @@ def plot_metrics(
         if others:
             ax.legend(fontsize=8)
         fig.tight_layout()
-        name = f"plot_{m.replace('.', '_')}.png"
-        with atomic_output_path(out / name) as tmp:
+        fname = f"plot_{m.replace('.', '_')}.png"
+        with atomic_output_path(out / fname) as tmp:
             fig.savefig(tmp, dpi=110)
         plt.close(fig)
-        names.append(name)
+        names.append(fname)
     return names
