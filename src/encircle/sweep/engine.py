@@ -103,7 +103,14 @@ class _Executor:
                     f"cannot reach the Dask scheduler {self.scheduler}: {exc}"
                 ) from None
             if self.workers is not None:
-                self.client.wait_for_workers(self.workers, timeout=60)
+                try:
+                    self.client.wait_for_workers(self.workers, timeout=60)
+                except TimeoutError:
+                    self.client.close()
+                    raise SweepError(
+                        f"fewer than {self.workers} workers connected to {self.scheduler} "
+                        "within 60 s"
+                    ) from None
             self.nworkers = max(1, len(self.client.scheduler_info().get("workers", {})))
         else:
             n = self.workers if self.workers is not None else cores()
@@ -181,7 +188,6 @@ def run_tasks(
             queued.add(t.key)
             todo.append(t)
     skipped = sum(1 for t in tasks if t.key in done)
-    journal = Journal(out_path / JOURNAL) if out_path is not None else None
     ran = 0
 
     def assemble() -> list[dict[str, Any]]:
@@ -192,9 +198,11 @@ def run_tasks(
             rows = assemble()
             write_tables(out_path, rows, _order_columns(tasks, rows))
 
-    executor = _Executor(engine, scheduler, workers)
-    try:
-        with executor:
+    # nothing to run: no cluster to start; the executor connects before anything is written
+    executor = _Executor(engine if todo else "local", scheduler, workers)
+    with executor:
+        journal = Journal(out_path / JOURNAL) if out_path is not None else None
+        try:
             it: Iterable[dict[str, Any]] = executor.rows(todo) if todo else iter(())
             if progress is not None:
                 it = progress(it, len(todo), desc)
@@ -207,10 +215,10 @@ def run_tasks(
                 if time.perf_counter() - last_save > save_every_s:
                     save()
                     last_save = time.perf_counter()
-    finally:
-        if journal is not None:
-            journal.close()
-        save()
+        finally:
+            if journal is not None:
+                journal.close()
+            save()
     rows = assemble()
     result = SweepRun(
         rows=rows,
