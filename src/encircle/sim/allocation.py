@@ -651,9 +651,9 @@ def run_threaded(scenario: Scenario, seed: int) -> RunResult:
                 break
         if settled_at is not None:
             break
-        if not busy:
+        if not busy:  # every mailbox is empty: jump to the next timer, or stop
             deadlines = [d for a in agents if (d := a.next_deadline) is not None]
-            if (not deadlines or any(inbox)) and not deadlines:
+            if not deadlines:
                 break
             now = max(now, min(deadlines))
     return RunResult(
