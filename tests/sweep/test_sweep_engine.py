@@ -128,3 +128,15 @@ def test_allocation_sweep_in_process(tmp_path: Path) -> None:
     rows = pq.read_table(report["table"]).to_pylist()
     assert all(r["success"] for r in rows)
     assert all(r["broadcasts_per_drone"] > 0 for r in rows)
+
+
+@pytest.mark.slow
+def test_run_many_on_the_engine_keeps_the_seed_order() -> None:
+    from encircle.sim.allocation import LOCAL_BELOW, Scenario, run_many
+
+    sc = Scenario("paper-static", 4)
+    seeds = list(range(LOCAL_BELOW))
+    on_cluster = run_many(sc, seeds, workers=2)
+    in_process = run_many(sc, seeds, workers=1)
+    assert on_cluster == in_process
+    assert [r.seed for r in on_cluster] == seeds

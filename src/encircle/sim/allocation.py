@@ -24,7 +24,7 @@ import heapq
 import math
 import random
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -761,22 +761,34 @@ def run_many(
     seeds: Iterable[int],
     *,
     workers: int = 1,
+    scheduler: str | None = None,
     progress: Callable[[Iterable[RunResult], int], Iterable[RunResult]] | None = None,
 ) -> list[RunResult]:
-    """Run ``scenario`` for every seed (in order); ``workers`` > 1 uses processes."""
-    tasks = [(scenario, s) for s in seeds]
-    if workers <= 1 or len(tasks) <= 1:
-        it: Iterable[RunResult] = map(_run_task, tasks)
-        if progress is not None:
-            it = progress(it, len(tasks))
-        return list(it)
-    from concurrent.futures import ProcessPoolExecutor
+    """Run ``scenario`` for every seed (in order) on the sweep engine: a Dask
+    ``LocalCluster`` of ``workers`` processes (or the cluster at ``scheduler``); in this
+    process when ``workers`` <= 1 or there are fewer than :data:`LOCAL_BELOW` runs."""
+    from encircle.sweep.engine import map_ordered
 
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        it = pool.map(_run_task, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
-        if progress is not None:
-            it = progress(it, len(tasks))
-        return list(it)
+    tasks = [(scenario, s) for s in seeds]
+    local = scheduler is None and (workers <= 1 or len(tasks) < LOCAL_BELOW)
+
+    def bar(it: Iterable[Any], total: int, desc: str) -> Iterator[Any]:
+        assert progress is not None
+        return iter(progress(it, total))  # it yields (index, result) pairs
+
+    return map_ordered(
+        _run_task,
+        tasks,
+        engine="local" if local else "dask",
+        scheduler=scheduler,
+        workers=None if scheduler is not None else workers,
+        progress=bar if progress is not None else None,
+        desc=scenario.protocol,
+    )
+
+
+#: ``run_many`` runs in process below this many runs (a cluster costs seconds to start).
+LOCAL_BELOW = 8
 
 
 # ====================================================================== documents

@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from encircle.errors import EncircleError
 from encircle.sweep.runner import RUN_INFO_COLUMNS, STATUS_COLUMNS, run_task
@@ -26,6 +26,8 @@ from encircle.sweep.spec import Task
 from encircle.sweep.table import JOURNAL, Journal, columns_of, existing_rows, write_tables
 
 Progress = Callable[[Iterable[Any], int, str], Iterator[Any]]
+T = TypeVar("T")
+R = TypeVar("R")
 ENGINES = ("dask", "local")
 
 
@@ -138,6 +140,22 @@ class _Executor:
             return f"dask scheduler {self.scheduler} ({self.nworkers} workers)"
         return f"dask LocalCluster ({self.nworkers} worker processes)"
 
+    def imap(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[tuple[int, R]]:
+        """``(k, fn(items[k]))`` as the calls finish (any order)."""
+        if self.engine == "local":
+            for k, item in enumerate(items):
+                yield k, fn(item)
+            return
+        from distributed import as_completed
+
+        futures = self.client.map(fn, list(items), pure=False)
+        index = {f.key: k for k, f in enumerate(futures)}
+        try:
+            for fut in as_completed(futures):
+                yield index[fut.key], fut.result()
+        finally:
+            self.client.cancel(futures)
+
     def rows(self, todo: Sequence[Task]) -> Iterator[dict[str, Any]]:
         if self.engine == "local":
             for task in todo:
@@ -153,6 +171,31 @@ class _Executor:
                 yield fut.result()
         finally:
             self.client.cancel(futures)
+
+
+def map_ordered(
+    fn: Callable[[T], R],
+    items: Sequence[T],
+    *,
+    engine: str = "dask",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    progress: Progress | None = None,
+    desc: str = "",
+) -> list[R]:
+    """``[fn(x) for x in items]`` as tasks of the engine, in item order.
+
+    For multi-run commands whose results are not table rows (``encircle allocate``):
+    ``fn`` must be importable by the workers and must not depend on process state.
+    """
+    out: dict[int, R] = {}
+    with _Executor(engine if items else "local", scheduler, workers) as ex:
+        it: Iterable[tuple[int, R]] = ex.imap(fn, items)
+        if progress is not None:
+            it = progress(it, len(items), desc)
+        for k, value in it:
+            out[k] = value
+    return [out[k] for k in range(len(items))]
 
 
 def run_tasks(
