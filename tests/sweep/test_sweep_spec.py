@@ -147,7 +147,7 @@ def test_load_spec_reads_the_base_relative_to_the_spec(tmp_path: Path) -> None:
     )
     spec = load_spec(tmp_path / "s.toml")
     assert spec.base == {"fleet": {"drones": 3}}
-    assert spec.base_dir == tmp_path / "sub"
+    assert spec.base_dir == (tmp_path / "sub").absolute()
     assert spec.name == "s"
     (tmp_path / "bad.toml").write_text('base = "missing.toml"\n', encoding="utf-8")
     with pytest.raises(ScenarioError, match="cannot read"):

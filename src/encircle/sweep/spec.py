@@ -327,7 +327,7 @@ def parse_spec(
     if kind not in KINDS:
         raise ScenarioError(f"{origin}: kind: must be one of {', '.join(KINDS)}, got {kind!r}")
     base_raw = doc.get("base", {})
-    scenario_dir = here
+    scenario_dir = here.absolute()
     if isinstance(base_raw, str):
         path = Path(base_raw)
         if not path.is_absolute():
@@ -338,7 +338,7 @@ def parse_spec(
             raise ScenarioError(f"{origin}: base: {path}: cannot read ({exc.strerror})") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ScenarioError(f"{origin}: base: {path}: not valid TOML ({exc})") from None
-        scenario_dir = path.parent
+        scenario_dir = path.parent.absolute()
     elif isinstance(base_raw, Mapping):
         base = dict(base_raw)
     else:
