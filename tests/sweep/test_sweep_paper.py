@@ -171,3 +171,24 @@ def test_allocation_documents_round_trip() -> None:
         allocation_scenario({"allocation": {"protocol": "x", "drones": 2}, "network": {"los": 0}})
     with pytest.raises(ScenarioError, match="unknown protocol"):
         allocation_scenario({"allocation": {"protocol": "x", "drones": 2}})
+
+
+def test_uncapped_position_loop_adds_the_repulsion() -> None:
+    import numpy as np
+
+    from encircle.control.cascade import PositionLoopState, position_step
+
+    p = np.array([[0.0, 5.0, -10.0]])
+    target = np.array([[30.0, 0.0, -10.0]])
+    rep = np.array([[0.0, 12.0, 0.0]])
+    for doc, capped in ((SMALL, True), ({**SMALL, "paper": {"reproduction": True}}, False)):
+        cfg = controller_config(parse_scenario(doc))
+        state = PositionLoopState.start(p)
+        with_rep, _ = position_step(state, p, target, 0.02, cfg, repulsion_ned=rep)
+        alone, _ = position_step(state, p, target, 0.02, cfg)
+        speed = float(np.hypot(*with_rep.velocity_ned[0, :2]))
+        if capped:
+            assert speed <= cfg.position.max_speed_ms + 1e-9
+        else:
+            assert np.allclose(with_rep.velocity_ned, alone.velocity_ned + rep)
+            assert speed > 8.0
