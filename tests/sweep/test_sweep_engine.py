@@ -140,3 +140,14 @@ def test_run_many_on_the_engine_keeps_the_seed_order() -> None:
     in_process = run_many(sc, seeds, workers=1)
     assert on_cluster == in_process
     assert [r.seed for r in on_cluster] == seeds
+
+
+def test_failed_row_of_a_task_that_never_ran() -> None:
+    from encircle.sweep.runner import failed_row
+
+    task = parse_spec(tiny_spec(seeds=1)).tasks()[0]
+    row = failed_row(task, ModuleNotFoundError("No module named 'encircle'"), "w9")
+    assert row["status"] == "failed" and row["key"] == task.key
+    assert row["error"] == "ModuleNotFoundError: No module named 'encircle'"
+    assert all(row[m] is None for m in METRICS) and row["worker"] == "w9"
+    assert row["fleet.drones"] == task.params["fleet.drones"]

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from encircle.errors import EncircleError
-from encircle.sweep.runner import RUN_INFO_COLUMNS, STATUS_COLUMNS, run_task
+from encircle.sweep.runner import RUN_INFO_COLUMNS, STATUS_COLUMNS, failed_row, run_task
 from encircle.sweep.spec import Task
 from encircle.sweep.table import JOURNAL, Journal, columns_of, existing_rows, write_tables
 
@@ -166,9 +166,13 @@ class _Executor:
         futures = self.client.map(
             run_task, list(todo), key=[f"encircle-run-{t.key}" for t in todo], pure=False
         )
+        by_key = {f.key: t for f, t in zip(futures, todo, strict=True)}
         try:
             for fut in as_completed(futures):
-                yield fut.result()
+                try:
+                    yield fut.result()
+                except Exception as exc:  # the worker could not run the task at all
+                    yield failed_row(by_key[fut.key], exc)
         finally:
             self.client.cancel(futures)
 

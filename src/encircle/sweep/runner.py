@@ -106,6 +106,22 @@ def _clean(v: Any) -> Any:
     return v
 
 
+def failed_row(task: Task, exc: BaseException, worker: str = "") -> dict[str, Any]:
+    """The row of ``task`` when it could not run (e.g. a worker without encircle)."""
+    row: dict[str, Any] = {
+        "key": task.key,
+        "cell": task.cell,
+        "index": task.index,
+        "status": "failed",
+        "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}",
+    }
+    row.update({k: _clean(v) for k, v in task.params.items()})
+    row.update(dict.fromkeys(task.metrics))
+    row["wall_s"] = 0.0
+    row["worker"] = worker
+    return row
+
+
 def run_task(task: Task) -> dict[str, Any]:
     """Run ``task`` and return its row: status columns, parameters, metrics, run info."""
     start = time.perf_counter()
