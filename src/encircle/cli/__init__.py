@@ -23,6 +23,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "encircle.cli.allocate",
     "encircle.cli.flight",
     "encircle.cli.runtime",
+    "encircle.cli.station",
     "encircle.cli.sweep",
 )
 

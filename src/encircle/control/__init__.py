@@ -20,7 +20,6 @@ from encircle.control.avoidance import (
     obstacle_repulsion,
     pair_offsets,
     pair_thresholds,
-    repulsion_from_neighbours,
     repulsion_speed,
     repulsion_velocity,
     search_radius,
@@ -34,7 +33,6 @@ from encircle.control.cascade import (
     polar_errors,
     position_step,
     velocity_step,
-    yaw_toward_center,
 )
 from encircle.control.config import (
     GRAVITY,
@@ -45,6 +43,7 @@ from encircle.control.config import (
     SmoothingConfig,
     VelocityLoopConfig,
 )
+from encircle.control.formation import Obstacles, formation_step
 from encircle.control.saturation import in_linear_region, saturate
 from encircle.control.smoothing import DoubleExponentialSmoother, HoltState, wrap_angle
 
@@ -55,6 +54,7 @@ __all__ = [
     "ControllerConfig",
     "DoubleExponentialSmoother",
     "HoltState",
+    "Obstacles",
     "PIDState",
     "PIDWeights",
     "PositionLoopConfig",
@@ -63,6 +63,7 @@ __all__ = [
     "VelocityCommand",
     "VelocityLoopConfig",
     "candidate_pairs",
+    "formation_step",
     "in_linear_region",
     "nearest_guard",
     "obstacle_repulsion",
@@ -70,7 +71,6 @@ __all__ = [
     "pair_thresholds",
     "polar_errors",
     "position_step",
-    "repulsion_from_neighbours",
     "repulsion_speed",
     "repulsion_velocity",
     "saturate",
@@ -78,5 +78,4 @@ __all__ = [
     "shrunk_thresholds",
     "velocity_step",
     "wrap_angle",
-    "yaw_toward_center",
 ]

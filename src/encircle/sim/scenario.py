@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,8 @@ from encircle.shapes import Pose, Shape
 from encircle.shapes.design import design_shape
 from encircle.shapes.samples import from_builtin, parse_samples_csv
 from encircle.shapes.shape import PAPER_SAMPLES
-from encircle.vehicle.model import GpsConfig, WindConfig
+from encircle.vehicle.air import parse_battery, parse_gps, parse_wind
+from encircle.vehicle.model import BatteryConfig, GpsConfig, WindConfig
 
 TAKEOFF_PATTERNS = ("line", "grid", "random", "explicit")
 EVENT_KINDS = ("leave", "join", "obstacle", "pose", "follow")
@@ -101,9 +102,12 @@ class Event:
     ``kind`` is one of ``leave`` (``count`` drones, ``silent`` for a crash without LEAVE,
     optional explicit ``drones`` ids), ``join`` (``count`` new drones from the ground),
     ``obstacle`` (a vertical pole: ``position_m`` (3,) NED, the down component unused,
-    and ``radius_m``), ``pose`` (a new ``pose`` and/or
-    ``reference`` broadcast to the fleet) or ``follow`` (drone ``drone`` advances its
-    bearing at ``rate_deg_s``, Figs. 17–19).
+    and ``radius_m``), ``pose`` (new absolute values, as an operator sends them, of any of
+    ``reference = {lat, lon, alt_m}``, ``scale_m``, ``rotation_deg`` and
+    ``tilt = {axis, angle_deg}``; a key not given keeps the value in force at ``t_s``;
+    ``pose`` and ``reference`` hold the complete result, ``reference`` None while C has
+    never moved) or ``follow`` (drone ``drone`` advances its bearing at ``rate_deg_s``,
+    Figs. 17–19).
     """
 
     t_s: float
@@ -175,6 +179,7 @@ class Scenario:
     run: RunSpec
     base_dir: Path = field(default=Path("."), compare=False)
     name: str = field(default="scenario", compare=False)
+    energy: EnergySpec | None = None
     paper: PaperSpec = field(default_factory=PaperSpec)
 
 
@@ -196,6 +201,30 @@ def controller_config(scenario: Scenario) -> ControllerConfig:
         avoidance=scenario.avoidance,
         gravity_ms2=base.gravity_ms2,
     )
+
+
+@dataclass(frozen=True)
+class EnergySpec:
+    """Batteries and spares (present only when the scenario has a ``[battery]`` table).
+
+    ``battery``: the pack and its drain model; ``reserve_pct``: at or below this state of
+    charge a drone announces its LEAVE, flies back to its staging point and lands;
+    ``start_pct``: charge at take-off, less a seeded uniform draw in [0,
+    ``start_spread_pct``] per drone of the first take-off (so the fleet does not reach its
+    reserve all at once); ``spares``: charged drones waiting at the staging
+    area, one of which takes off when a slot is vacated or a drone reaches its reserve;
+    ``recharge_s``: a drone that landed is a charged spare again after this long;
+    ``swap_pct``: at or below this charge (above the reserve) a spare already takes off to
+    relieve the drone, which leaves at its reserve (None: spares only fill vacated slots).
+    """
+
+    battery: BatteryConfig
+    reserve_pct: float = 25.0
+    start_pct: float = 100.0
+    start_spread_pct: float = 0.0
+    spares: int = 0
+    recharge_s: float = 600.0
+    swap_pct: float | None = None
 
 
 # --------------------------------------------------------------------------- parsing
@@ -473,8 +502,6 @@ def _apply_paper(
             f"{origin}: [avoidance] target_aware: the paper's law has no target-aware "
             "threshold ([paper])"
         )
-    from dataclasses import replace
-
     plain = replace(avoidance, **PAPER_AVOIDANCE)
     changes = any(ev.kind in ("join", "leave") for ev in events)
     protocol = "paper-dynamic" if changes else "paper-static"
@@ -522,24 +549,37 @@ def _check_paper_dynamic(origin: str, fleet: FleetSpec, events: Sequence[Event])
         last = ev.t_s
 
 
-def _parse_wind(r: _Reader) -> WindConfig:
-    mean = r.vector("mean_ms", (0.0, 0.0), 2)
-    gust = r.number("gust_std_ms", 0.0, low=0.0, high=20.0)
-    tau = r.number("gust_tau_s", 2.0, low=0.0, strict_low=True)
+def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
+    """``[battery]`` (the pack, via :func:`encircle.vehicle.air.parse_battery`, plus
+    ``reserve_pct`` and ``start_pct``) and ``[spares]`` (``count``, ``recharge_s``)."""
+    if "battery" not in doc:
+        if "spares" in doc:
+            raise ScenarioError(f"{origin}: [spares]: needs a [battery] table")
+        return None
+    table = doc["battery"]
+    if not isinstance(table, Mapping):
+        raise ScenarioError(f"{origin}: [battery] must be a table")
+    mine = ("reserve_pct", "start_pct", "start_spread_pct")
+    battery = parse_battery(table, origin, ignore=mine)
+    r = _Reader({k: table[k] for k in mine if k in table}, "battery", origin)
+    reserve = r.number("reserve_pct", 25.0, low=0.0, high=99.0)
+    start = r.number("start_pct", 100.0, low=1.0, high=100.0)
+    spread = r.number("start_spread_pct", 0.0, low=0.0, high=99.0)
+    if start - spread <= reserve:
+        raise r.fail(
+            "start_pct",
+            f"less start_spread_pct must be above reserve_pct ({reserve:g}), "
+            f"got {start - spread:g}",
+        )
     r.finish()
-    return WindConfig(mean_ned=(mean[0], mean[1], 0.0), gust_std_ms=gust, gust_tau_s=tau)
-
-
-def _parse_gps(r: _Reader) -> GpsConfig:
-    d = GpsConfig()
-    rate = r.number("rate_hz", d.rate_hz, low=0.0, strict_low=True, high=100.0)
-    noise = r.number("noise_m", d.noise_horizontal_m, low=0.0, high=50.0)
-    noise_v = r.number("noise_vertical_m", d.noise_vertical_m, low=0.0, high=50.0)
-    bias = r.number("bias_m", d.bias_std_m, low=0.0, high=50.0)
-    r.finish()
-    return GpsConfig(
-        rate_hz=rate, noise_horizontal_m=noise, noise_vertical_m=noise_v, bias_std_m=bias
-    )
+    sp = _section(doc, "spares", origin)
+    spares = sp.integer("count", 0, low=0)
+    recharge = sp.number("recharge_s", 600.0, low=0.0, high=86400.0)
+    swap: float | None = None
+    if sp.has("swap_pct"):
+        swap = sp.number("swap_pct", reserve, low=reserve, high=100.0)
+    sp.finish()
+    return EnergySpec(battery, reserve, start, spread, spares, recharge, swap)
 
 
 def _parse_reference(r: _Reader) -> Reference:
@@ -550,7 +590,8 @@ def _parse_reference(r: _Reader) -> Reference:
     return Reference(lat, lon, alt)
 
 
-def _parse_pose_table(r: _Reader, base: ShapeSpec) -> Pose:
+def _parse_pose_table(r: _Reader, base: ShapeSpec) -> ShapeSpec:
+    """The pose keys of a ``pose`` event: absolute values, a missing key keeps ``base``'s."""
     scale = r.number("scale_m", base.scale_m, low=0.0, strict_low=True)
     rot = r.number("rotation_deg", base.rotation_deg)
     axis = base.tilt_axis
@@ -564,7 +605,7 @@ def _parse_pose_table(r: _Reader, base: ShapeSpec) -> Pose:
         angle = tr.number("angle_deg", angle)
         tr.finish()
     r.finish()
-    return Pose(scale, math.radians(rot), axis, math.radians(angle))
+    return replace(base, scale_m=scale, rotation_deg=rot, tilt_axis=axis, tilt_angle_deg=angle)
 
 
 def _parse_event(r: _Reader, base: ShapeSpec, duration: float) -> Event:
@@ -607,7 +648,7 @@ def _parse_event(r: _Reader, base: ShapeSpec, duration: float) -> Event:
         ref: Reference | None = None
         if pr.has("reference"):
             ref = _parse_reference(pr.table_of("reference"))
-        pose = _parse_pose_table(pr, base)
+        pose = _parse_pose_table(pr, base).pose
         r.finish()
         return Event(t, "pose", pose=pose, reference=ref)
     fr = r.table_of("follow")
@@ -636,6 +677,8 @@ def parse_scenario(
         "avoidance",
         "wind",
         "gps",
+        "battery",
+        "spares",
         "events",
         "run",
         "paper",
@@ -649,8 +692,9 @@ def parse_scenario(
     fleet = _parse_fleet(_section(doc, "fleet", origin))
     network = _parse_network(_section(doc, "network", origin))
     avoidance = _parse_avoidance(_section(doc, "avoidance", origin))
-    wind = _parse_wind(_section(doc, "wind", origin))
-    gps = _parse_gps(_section(doc, "gps", origin))
+    wind = parse_wind(_section(doc, "wind", origin).table, origin)
+    gps = parse_gps(_section(doc, "gps", origin).table, origin)
+    energy = _parse_energy(doc, origin)
     rr = _section(doc, "run", origin)
     duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=86400.0)
     dt = rr.number("dt_s", 0.02, low=0.0, strict_low=True, high=0.1)
@@ -663,12 +707,12 @@ def parse_scenario(
     raw_events = doc.get("events", [])
     if not isinstance(raw_events, list):
         raise ScenarioError(f"{origin}: [[events]] must be an array of tables")
-    events = []
+    parsed = []
     for k, table in enumerate(raw_events):
-        events.append(
-            _parse_event(_Reader(table, f"events #{k + 1}", origin), shape_spec, duration)
-        )
-    events.sort(key=lambda e: e.t_s)
+        where = f"events #{k + 1}"
+        parsed.append((_parse_event(_Reader(table, where, origin), shape_spec, duration), k))
+    parsed.sort(key=lambda item: item[0].t_s)  # stable: equal times keep the file's order
+    events = _carry_pose_forward(parsed, raw_events, shape_spec, origin)
     # fleet-size bookkeeping: more leaves than drones is an error
     present = fleet.drones
     for k, ev in enumerate(events):
@@ -710,8 +754,38 @@ def parse_scenario(
         run,
         base,
         name,
+        energy,
         paper,
     )
+
+
+def _carry_pose_forward(
+    parsed: list[tuple[Event, int]],
+    raw_events: list[Any],
+    shape_spec: ShapeSpec,
+    origin: str,
+) -> list[Event]:
+    """The events in time order, each ``pose`` event completed from the one before it.
+
+    A ``pose`` event gives new *absolute* values (as an operator sends them); a key it
+    does not give keeps the value in force at that time (the previous pose event's, or
+    the ``[shape]``/``[reference]`` values), so two pose events compose as expected.
+    """
+    out: list[Event] = []
+    base = shape_spec
+    reference: Reference | None = None
+    for ev, k in parsed:
+        if ev.kind != "pose":
+            out.append(ev)
+            continue
+        r = _Reader(raw_events[k], f"events #{k + 1}", origin)
+        r.number("t_s", 0.0)
+        pr = r.table_of("pose")
+        if pr.has("reference"):
+            reference = _parse_reference(pr.table_of("reference"))
+        base = _parse_pose_table(pr, base)
+        out.append(replace(ev, pose=base.pose, reference=reference))
+    return out
 
 
 def _check_above_ground(shape: Shape, ground_below_m: float, origin: str, where: str) -> None:
@@ -841,12 +915,17 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "mean_ms": list(s.wind.mean_ned[:2]),
             "gust_std_ms": s.wind.gust_std_ms,
             "gust_tau_s": s.wind.gust_tau_s,
+            "vertical_fraction": s.wind.vertical_fraction,
         },
         "gps": {
             "rate_hz": s.gps.rate_hz,
             "noise_m": s.gps.noise_horizontal_m,
             "noise_vertical_m": s.gps.noise_vertical_m,
             "bias_m": s.gps.bias_std_m,
+            "bias_tau_s": s.gps.bias_tau_s,
+            "velocity_noise_ms": s.gps.velocity_noise_ms,
+            "dropout_rate_hz": s.gps.dropout_rate_hz,
+            "dropout_duration_s": s.gps.dropout_duration_s,
         },
         "run": {
             "duration_s": s.run.duration_s,
@@ -856,6 +935,23 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "formation_tolerance_m": s.run.formation_tolerance_m,
         },
     }
+    if s.energy is not None:
+        b = s.energy.battery
+        doc["battery"] = {
+            "capacity_wh": b.capacity_wh,
+            "hover_power_w": b.hover_power_w,
+            "speed_power_w_per_ms2": b.speed_power_w_per_ms2,
+            "avionics_power_w": b.avionics_power_w,
+            "cells": b.cells,
+            "cell_full_v": b.cell_full_v,
+            "cell_empty_v": b.cell_empty_v,
+            "reserve_pct": s.energy.reserve_pct,
+            "start_pct": s.energy.start_pct,
+            "start_spread_pct": s.energy.start_spread_pct,
+        }
+        doc["spares"] = {"count": s.energy.spares, "recharge_s": s.energy.recharge_s}
+        if s.energy.swap_pct is not None:
+            doc["spares"]["swap_pct"] = s.energy.swap_pct
     if events:
         doc["events"] = events
     if s.paper.reproduction:
