@@ -148,6 +148,18 @@ def test_failed_row_of_a_task_that_never_ran() -> None:
     task = parse_spec(tiny_spec(seeds=1)).tasks()[0]
     row = failed_row(task, ModuleNotFoundError("No module named 'encircle'"), "w9")
     assert row["status"] == "failed" and row["key"] == task.key
-    assert row["error"] == "ModuleNotFoundError: No module named 'encircle'"
+    assert row["error"] == "engine: ModuleNotFoundError: No module named 'encircle'"
     assert all(row[m] is None for m in METRICS) and row["worker"] == "w9"
     assert row["fleet.drones"] == task.params["fleet.drones"]
+
+
+def test_engine_failures_are_run_again_when_resuming(tmp_path: Path) -> None:
+    from encircle.sweep.runner import failed_row
+    from encircle.sweep.table import Journal
+
+    tasks = parse_spec(tiny_spec(seeds=1)).tasks()[:2]
+    journal = Journal(tmp_path / JOURNAL)
+    journal.append(failed_row(tasks[0], ConnectionError("worker lost")))
+    journal.close()
+    res = run_tasks(tasks, tmp_path, engine="local")
+    assert (res.ran, res.skipped, res.failed) == (2, 0, 0)

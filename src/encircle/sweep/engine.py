@@ -21,7 +21,13 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from encircle.errors import EncircleError
-from encircle.sweep.runner import RUN_INFO_COLUMNS, STATUS_COLUMNS, failed_row, run_task
+from encircle.sweep.runner import (
+    ENGINE_ERROR,
+    RUN_INFO_COLUMNS,
+    STATUS_COLUMNS,
+    failed_row,
+    run_task,
+)
 from encircle.sweep.spec import Task
 from encircle.sweep.table import JOURNAL, Journal, columns_of, existing_rows, write_tables
 
@@ -169,10 +175,15 @@ class _Executor:
         by_key = {f.key: t for f, t in zip(futures, todo, strict=True)}
         try:
             for fut in as_completed(futures):
-                try:
+                if fut.status == "error":  # the worker could not run the task at all
+                    yield failed_row(by_key[fut.key], fut.exception())
+                elif fut.status != "finished":  # cancelled: interrupted, or no cluster
+                    raise SweepError(
+                        "the sweep was interrupted (its tasks were cancelled); rerun it "
+                        "with the same --out to resume"
+                    )
+                else:
                     yield fut.result()
-                except Exception as exc:  # the worker could not run the task at all
-                    yield failed_row(by_key[fut.key], exc)
         finally:
             self.client.cancel(futures)
 
@@ -226,7 +237,10 @@ def run_tasks(
     done: dict[str, dict[str, Any]] = {}
     for t in tasks:
         row = stored.get(t.key)
-        if row is not None and (row.get("status") == "ok" or not retry_failed):
+        if row is None:
+            continue
+        engine_error = str(row.get("error", "")).startswith(ENGINE_ERROR)
+        if row.get("status") == "ok" or not (retry_failed or engine_error):
             done[t.key] = row
     todo: list[Task] = []
     queued: set[str] = set()

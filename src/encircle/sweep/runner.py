@@ -106,14 +106,20 @@ def _clean(v: Any) -> Any:
     return v
 
 
-def failed_row(task: Task, exc: BaseException, worker: str = "") -> dict[str, Any]:
-    """The row of ``task`` when it could not run (e.g. a worker without encircle)."""
+#: Error prefix of a run the engine could not run at all (a worker failed, not the
+#: simulation); such runs are run again when a sweep resumes.
+ENGINE_ERROR = "engine: "
+
+
+def failed_row(task: Task, exc: BaseException | None, worker: str = "") -> dict[str, Any]:
+    """The row of ``task`` when a worker could not run it at all (e.g. a worker without
+    encircle); its error starts with :data:`ENGINE_ERROR`."""
     row: dict[str, Any] = {
         "key": task.key,
         "cell": task.cell,
         "index": task.index,
         "status": "failed",
-        "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}",
+        "error": f"{ENGINE_ERROR}{type(exc).__name__}: {' '.join(str(exc).split())}",
     }
     row.update({k: _clean(v) for k, v in task.params.items()})
     row.update(dict.fromkeys(task.metrics))
