@@ -24,6 +24,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "encircle.cli.flight",
     "encircle.cli.runtime",
     "encircle.cli.station",
+    "encircle.cli.sweep",
 )
 
 CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"], "max_content_width": 100}

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from encircle.control.config import AvoidanceConfig
+from encircle.control.config import AvoidanceConfig, ControllerConfig, PositionLoopConfig
 from encircle.errors import EncircleError, ScenarioError
 from encircle.geo import Reference
 from encircle.shapes import AnyShape, Pose
@@ -138,6 +138,35 @@ class RunSpec:
 
 
 @dataclass(frozen=True)
+class PaperSpec:
+    """``[paper] reproduction = true``: the paper's own configuration instead of ours.
+
+    * shapes: eq. (3) read literally (``method = "paper"``), no Lanczos smoothing;
+    * avoidance: the plain eq. (16–18): no look-ahead, no nearest guard, no target-aware
+      threshold, no swirl (:data:`PAPER_AVOIDANCE`), and no speed cap or avoidance
+      priority in the position loop (:func:`controller_config`);
+    * protocols: ``paper-dynamic`` (A2/A3) when the scenario has joins or leaves,
+      ``paper-static`` (A1 + timeout) otherwise.
+    """
+
+    reproduction: bool = False
+
+
+#: AvoidanceConfig fields that ``[paper] reproduction = true`` sets (the plain law).
+PAPER_AVOIDANCE: Mapping[str, Any] = {
+    "swirl": 0.0,
+    "target_aware": False,
+    "lookahead_s": 0.0,
+    "guard_radius_m": 0.0,
+}
+
+#: Minimum time (s) between two leaves under ``paper-dynamic`` in the flight simulator
+#: (§3.2: "enough time between two events"; one leave re-forms in well under a second
+#: on the totally ordered medium).
+PAPER_DYNAMIC_LEAVE_GAP_S = 2.0
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario; ``shape`` is built from ``shape_spec`` at load time."""
 
@@ -154,6 +183,27 @@ class Scenario:
     base_dir: Path = field(default=Path("."), compare=False)
     name: str = field(default="scenario", compare=False)
     energy: EnergySpec | None = None
+    paper: PaperSpec = field(default_factory=PaperSpec)
+
+
+def controller_config(scenario: Scenario) -> ControllerConfig:
+    """The controller a host should fly ``scenario`` with (avoidance from the scenario).
+
+    Ours by default; with ``[paper] reproduction = true`` the position loop adds the
+    repulsion to the attraction as eq. (16) does, with no speed cap and no avoidance
+    priority (``max_speed_ms`` and ``max_avoid_vz_ms`` infinite).
+    """
+    base = ControllerConfig(avoidance=scenario.avoidance)
+    if not scenario.paper.reproduction:
+        return base
+    position = PositionLoopConfig(max_speed_ms=math.inf, max_avoid_vz_ms=math.inf)
+    return ControllerConfig(
+        velocity=base.velocity,
+        position=position,
+        smoothing=base.smoothing,
+        avoidance=scenario.avoidance,
+        gravity_ms2=base.gravity_ms2,
+    )
 
 
 @dataclass(frozen=True)
@@ -345,7 +395,12 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
 
 
 def build_shape(
-    spec: ShapeSpec, base_dir: Path, origin: str, reference: Reference | None = None
+    spec: ShapeSpec,
+    base_dir: Path,
+    origin: str,
+    reference: Reference | None = None,
+    *,
+    paper: bool = False,
 ) -> AnyShape:
     """Build the shape of a spec with the shapes design pipeline (``encircle design``'s).
 
@@ -354,7 +409,8 @@ def build_shape(
     CSV polygon (``polygon``, lat/lon around ``reference`` or local metres), resolved
     relative to ``base_dir``; designed as ``shape_kind`` (default: polar where the source
     is star-shaped from C, elliptic otherwise), pruned (``harmonics`` lowest, or
-    ``threshold``) and smoothed where that lowers the retrieval error.
+    ``threshold``) and smoothed where that lowers the retrieval error.  ``paper``:
+    eq. (3) literally and no smoothing.
     """
     from encircle.shapes.sources import (
         builtin_source,
@@ -391,6 +447,8 @@ def build_shape(
             harmonics=spec.harmonics,
             threshold=spec.threshold,
             pose=spec.pose,
+            method="paper" if paper else "exact",
+            smooth=False if paper else "auto",
         )
     except ScenarioError:
         raise
@@ -504,6 +562,75 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
         target_aware=aware,
         min_threshold_m=min(min_thr, thr),
     )
+
+
+def _parse_paper(r: _Reader) -> PaperSpec:
+    on = r.boolean("reproduction", False)
+    r.finish()
+    return PaperSpec(reproduction=on)
+
+
+def _apply_paper(
+    doc: Mapping[str, Any],
+    origin: str,
+    avoidance: AvoidanceConfig,
+    fleet: FleetSpec,
+    events: Sequence[Event],
+) -> tuple[AvoidanceConfig, FleetSpec]:
+    """The avoidance and fleet specs of ``[paper] reproduction = true``."""
+    given = doc.get("avoidance", {})
+    if given.get("swirl", 0.0) != 0.0:
+        raise ScenarioError(f"{origin}: [avoidance] swirl: the paper's law has none ([paper])")
+    if given.get("target_aware", False):
+        raise ScenarioError(
+            f"{origin}: [avoidance] target_aware: the paper's law has no target-aware "
+            "threshold ([paper])"
+        )
+    plain = replace(avoidance, **PAPER_AVOIDANCE)
+    changes = any(ev.kind in ("join", "leave") for ev in events)
+    protocol = "paper-dynamic" if changes else "paper-static"
+    if fleet.protocol is not None and fleet.protocol not in ("paper-static", "paper-dynamic"):
+        raise ScenarioError(
+            f"{origin}: [fleet] protocol: {fleet.protocol!r} is not one of the paper's "
+            "protocols ([paper] reproduction = true selects them)"
+        )
+    chosen = fleet.protocol or protocol
+    return plain, replace(fleet, protocol=chosen)
+
+
+def _check_paper_dynamic(origin: str, fleet: FleetSpec, events: Sequence[Event]) -> None:
+    """``paper-dynamic`` in the flight simulator: refuse what it cannot survive.
+
+    The protocol assumes one change at a time on a reliable, totally ordered medium
+    (§3.2).  The flight simulator serialises joins for it, not leaves: several drones
+    leaving at once (or within :data:`PAPER_DYNAMIC_LEAVE_GAP_S`) or a silent crash
+    never re-form, so such a scenario is refused here.
+    """
+    if fleet.protocol != "paper-dynamic":
+        return
+    last: float | None = None
+    for ev in events:
+        if ev.kind != "leave":
+            continue
+        if ev.silent:
+            raise ScenarioError(
+                f"{origin}: [events] leave at t_s = {ev.t_s:g}: paper-dynamic has no crash "
+                "detection, a silent leave never re-forms; use gossip-rank"
+            )
+        if ev.count > 1:
+            raise ScenarioError(
+                f"{origin}: [events] leave at t_s = {ev.t_s:g}: {ev.count} simultaneous "
+                "leaves never re-form under paper-dynamic (it assumes one change at a "
+                f"time); leave one drone per event, >= {PAPER_DYNAMIC_LEAVE_GAP_S:g} s apart, "
+                "or use gossip-rank"
+            )
+        if last is not None and ev.t_s - last < PAPER_DYNAMIC_LEAVE_GAP_S:
+            raise ScenarioError(
+                f"{origin}: [events] leaves at t_s = {last:g} and {ev.t_s:g}: paper-dynamic "
+                f"needs >= {PAPER_DYNAMIC_LEAVE_GAP_S:g} s between two leaves (one change "
+                "at a time); space them or use gossip-rank"
+            )
+        last = ev.t_s
 
 
 def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
@@ -638,6 +765,7 @@ def parse_scenario(
         "spares",
         "events",
         "run",
+        "paper",
     )
     for key in doc:
         if key not in known:
@@ -685,9 +813,13 @@ def parse_scenario(
             e.count for e in events[:k] if e.kind == "join"
         ):
             raise ScenarioError(f"{origin}: [events] follow.drone: no drone {ev.drone}")
+    paper = _parse_paper(_section(doc, "paper", origin))
+    if paper.reproduction:
+        avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events)
+    _check_paper_dynamic(origin, fleet, events)
     if shape_spec.polygon is not None and "reference" not in doc:
         reference = _polygon_reference(shape_spec, base, origin)
-    shape = build_shape(shape_spec, base, origin, reference)
+    shape = build_shape(shape_spec, base, origin, reference, paper=paper.reproduction)
     _check_above_ground(shape, fleet.ground_below_m, origin, "[shape] tilt")
     for k, ev in enumerate(events):
         if ev.kind == "pose" and ev.pose is not None:
@@ -709,6 +841,7 @@ def parse_scenario(
         base,
         name,
         energy,
+        paper,
     )
 
 
@@ -752,8 +885,11 @@ def _check_above_ground(shape: AnyShape, ground_below_m: float, origin: str, whe
         )
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file (errors name the file and the key)."""
+def load_scenario(path: str | Path, *, paper: bool = False) -> Scenario:
+    """Read and validate a scenario TOML file (errors name the file and the key).
+
+    ``paper`` forces ``[paper] reproduction = true`` (``encircle simulate --paper``).
+    """
     p = Path(path)
     try:
         data = p.read_bytes()
@@ -763,6 +899,11 @@ def load_scenario(path: str | Path) -> Scenario:
         doc = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
+    if paper:
+        table = doc.setdefault("paper", {})
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{p}: [paper] must be a table")
+        table["reproduction"] = True
     return parse_scenario(doc, origin=str(p), base_dir=p.parent)
 
 
@@ -906,6 +1047,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             doc["spares"]["swap_pct"] = s.energy.swap_pct
     if events:
         doc["events"] = events
+    if s.paper.reproduction:
+        doc["paper"] = {"reproduction": True}
     return doc
 
 

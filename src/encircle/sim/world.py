@@ -75,7 +75,7 @@ from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_err
 from encircle.sim.neighbours import VerletList
 from encircle.sim.network import BroadcastMedium, Delivery, NetworkConfig
 from encircle.sim.recorder import SimResult, Trajectory
-from encircle.sim.scenario import Event, Scenario
+from encircle.sim.scenario import Event, Scenario, controller_config
 from encircle.sim.takeoff import takeoff_positions
 from encircle.vehicle.base import VehicleState
 from encircle.vehicle.model import (
@@ -152,7 +152,8 @@ class World:
         if allocation not in ("protocol", "direct"):
             raise ValueError(f"allocation must be 'protocol' or 'direct', got {allocation!r}")
         self.scenario = scenario
-        base = controller if controller is not None else ControllerConfig()
+        # the scenario's own controller ([paper] reproduction: the paper's position loop)
+        base = controller if controller is not None else controller_config(scenario)
         self.config = replace(base, avoidance=scenario.avoidance)
         self.allocation = allocation
         self.record = record
