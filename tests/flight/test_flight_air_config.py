@@ -30,7 +30,8 @@ def test_scenario_files_read_the_same_wind_and_gps(path: Path) -> None:
     scenario = load_scenario(path)
     air = load_air(path)
     assert air.wind == scenario.wind and air.gps == scenario.gps
-    assert air.battery == BatteryConfig()
+    pack = scenario.energy.battery if scenario.energy is not None else BatteryConfig()
+    assert air.battery == pack
 
 
 def test_defaults_and_params() -> None:

@@ -483,8 +483,9 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
                 section.pop("scale_length_m", None)
             section[key] = value
     # a scenario's [battery] also holds the mission's keys (the drone's reserve, charges)
-    mission_keys = {"battery": ("reserve_pct", "start_pct", "start_spread_pct")}
-    return parse_air(doc, origin, ignore=mission_keys).params()
+    from encircle.vehicle.air import MISSION_BATTERY_KEYS
+
+    return parse_air(doc, origin, ignore={"battery": MISSION_BATTERY_KEYS}).params()
 
 
 @click.command("fleet")

@@ -643,7 +643,8 @@ def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
     table = doc["battery"]
     if not isinstance(table, Mapping):
         raise ScenarioError(f"{origin}: [battery] must be a table")
-    mine = ("reserve_pct", "start_pct", "start_spread_pct")
+    from encircle.vehicle.air import MISSION_BATTERY_KEYS as mine
+
     battery = parse_battery(table, origin, ignore=mine)
     r = _Reader({k: table[k] for k in mine if k in table}, "battery", origin)
     reserve = r.number("reserve_pct", 25.0, low=0.0, high=99.0)

@@ -48,6 +48,7 @@ from encircle.vehicle.model import BatteryConfig, GpsConfig, QuadrotorParams, Wi
 
 __all__ = [
     "AIR_TABLES",
+    "MISSION_BATTERY_KEYS",
     "AirConfig",
     "load_air",
     "parse_air",
@@ -58,6 +59,9 @@ __all__ = [
 
 #: The tables this module reads.
 AIR_TABLES: tuple[str, ...] = ("wind", "gps", "battery")
+#: Keys of a scenario's ``[battery]`` that are the mission's, not the pack's (the drone
+#: core's reserve, the charges at take-off): left to the scenario loader.
+MISSION_BATTERY_KEYS: tuple[str, ...] = ("reserve_pct", "start_pct", "start_spread_pct")
 
 
 @dataclass(frozen=True)
@@ -240,4 +244,4 @@ def load_air(path: str | Path) -> AirConfig:
         raise ScenarioError(f"{p}: cannot read ({exc.strerror})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
-    return parse_air(doc, str(p))
+    return parse_air(doc, str(p), ignore={"battery": MISSION_BATTERY_KEYS})
