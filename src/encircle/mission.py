@@ -46,9 +46,10 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from encircle._io import atomic_write_text
+from encircle._io import atomic_write_text, read_input_bytes
 from encircle.errors import EncircleError, MissionError
 from encircle.geo import Reference
+from encircle.limits import MAX_ALT_M, MAX_ANGLE_DEG, MAX_SCALE_M, MIN_ALT_M
 from encircle.shapes import METHODS, Harmonics, Pose, Shape
 
 FORMAT_NAME = "encircle-mission"
@@ -204,6 +205,8 @@ def mission_from_dict(doc: Mapping[str, Any], where: str = "<mission>") -> Missi
         raise f.fail("reference.lat_deg", f"must be in [-90, 90], got {lat}")
     if not -180.0 <= lon <= 180.0:
         raise f.fail("reference.lon_deg", f"must be in [-180, 180], got {lon}")
+    if not MIN_ALT_M <= alt <= MAX_ALT_M:
+        raise f.fail("reference.alt_m", f"must be in [{MIN_ALT_M:g}, {MAX_ALT_M:g}], got {alt}")
     reference = Reference(lat, lon, alt)
 
     shape_t = f.table(doc, "shape", {"method"})
@@ -236,15 +239,19 @@ def mission_from_dict(doc: Mapping[str, Any], where: str = "<mission>") -> Missi
 
     pose_t = f.table(doc, "pose", {"scale", "rotation_rad", "tilt_axis", "tilt_angle_rad"})
     scale = f.number(pose_t, "pose", "scale")
-    if not scale > 0:
-        raise f.fail("pose.scale", f"must be > 0, got {scale}")
+    if not 0 < scale <= MAX_SCALE_M:
+        raise f.fail("pose.scale", f"must be in (0, {MAX_SCALE_M:g}] m, got {scale}")
     rotation = f.number(pose_t, "pose", "rotation_rad")
+    if abs(rotation) > math.radians(MAX_ANGLE_DEG):
+        raise f.fail("pose.rotation_rad", f"must be within ±{math.radians(MAX_ANGLE_DEG):g}")
     axis = f.numbers(pose_t, "pose", "tilt_axis")
     if len(axis) != 3:
         raise f.fail("pose.tilt_axis", f"must have 3 numbers, got {len(axis)}")
     if math.hypot(*(float(a) for a in axis)) < 1e-12:
         raise f.fail("pose.tilt_axis", "must be non-zero")
     angle = f.number(pose_t, "pose", "tilt_angle_rad")
+    if abs(angle) > math.radians(MAX_ANGLE_DEG):
+        raise f.fail("pose.tilt_angle_rad", f"must be within ±{math.radians(MAX_ANGLE_DEG):g}")
     pose = Pose(scale, rotation, (float(axis[0]), float(axis[1]), float(axis[2])), angle)
 
     source = doc.get("source", {})
@@ -265,10 +272,7 @@ def loads_mission(text: str, where: str = "<mission>") -> Mission:
 def load_mission(path: str | os.PathLike[str]) -> Mission:
     """Read and validate a mission file; MissionError names the file and the field."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise MissionError(f"{p}: cannot read mission file: {exc.strerror or exc}") from None
+    raw = read_input_bytes(p, "mission file", error=MissionError)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

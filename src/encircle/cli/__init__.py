@@ -3,7 +3,9 @@
 Each area of the package registers its commands from its own module (see
 ``_COMMAND_MODULES``); this module owns the top-level group, the ``reproduce`` group and
 the error policy: success exits 0; bad input exits 2 with exactly one line on stderr
-(``encircle: error: ...``) and no traceback; an interrupted run exits 130.
+(``encircle: error: ...``) and no traceback; an interrupted run exits 130; a command
+that ends otherwise returns its own status (``agent``: 1 start-up failure, 3 failsafe
+end; see docs/runtime.md).
 """
 
 from __future__ import annotations
@@ -54,11 +56,30 @@ def _fail(message: str, code: int = 2) -> int:
     return code
 
 
+def _quiet_numpy() -> None:
+    """Keep numpy's floating-point warnings off the terminal (results are checked)."""
+    import warnings
+
+    import numpy as np
+
+    np.seterr(all="ignore")
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"numpy(\..*)?")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI and return its exit status (the console-script entry point)."""
+    """Run the CLI and return its exit status (the console-script entry point).
+
+    The status is the command's own (``agent`` returns non-zero on a failsafe end or a
+    start-up failure; see docs/runtime.md), 2 for bad input with one line on stderr,
+    130 when interrupted, 0 only for a clean end.
+    """
+    from encircle._io import created_directories, reset_created
+
     args = list(sys.argv[1:] if argv is None else argv)
+    _quiet_numpy()
+    reset_created()
     try:
-        cli.main(args=args, prog_name="encircle", standalone_mode=False)
+        status = cli.main(args=args, prog_name="encircle", standalone_mode=False)
     except click.exceptions.Exit as exc:
         return int(exc.exit_code)
     except click.exceptions.Abort:
@@ -71,4 +92,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail("interrupted", 130)
     except BrokenPipeError:
         return 0
-    return 0
+    except RecursionError:
+        return _fail("input nested too deeply to parse")
+    except MemoryError:
+        return _fail("out of memory: the input asks for more than this machine has")
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        return _fail(f"{where}{exc.strerror or exc}")
+    for directory in created_directories():
+        click.echo(f"encircle: created directory {directory}", err=True)
+    # click returns the command's return value, or the code of a ctx.exit(code)
+    return status if isinstance(status, int) and not isinstance(status, bool) else 0

@@ -1,4 +1,10 @@
-"""Helpers shared by the command modules: JSON output, progress bars, option parsing."""
+"""Helpers shared by the command modules: option types and decorators, JSON, progress.
+
+Every numeric option uses one of the bounded types here (:class:`Finite`,
+:func:`bounded_int`), so that NaN, infinities and out-of-range values are refused by
+click with one line and exit status 2, and ``--help`` states each range.  The limits
+themselves live in :mod:`encircle.limits`.
+"""
 
 from __future__ import annotations
 
@@ -13,9 +19,55 @@ import click
 from tqdm import tqdm
 
 from encircle._io import jsonable
+from encircle.limits import MAX_SEED
 
 T = TypeVar("T")
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+class Finite(click.FloatRange):
+    """A finite float in ``[min, max]`` (either bound open with ``min_open``/``max_open``).
+
+    Unlike :class:`click.FloatRange`, NaN and infinities are refused even without bounds,
+    and the message names the option and its range: ``--scale must be in (0, 50000],
+    got 1e+308``.
+    """
+
+    name = "float"
+
+    def _interval(self) -> str:
+        low = "-inf" if self.min is None else f"{self.min:g}"
+        high = "inf" if self.max is None else f"{self.max:g}"
+        left = "(" if self.min is None or self.min_open else "["
+        right = ")" if self.max is None or self.max_open else "]"
+        return f"{left}{low}, {high}{right}"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        name = param.opts[0] if param is not None and param.opts else "value"
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{name} must be a number, got {value!r}", None, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{name} must be a finite number, got {value!r}", None, ctx)
+        lo_bad = self.min is not None and (
+            number < self.min or (self.min_open and number == self.min)
+        )
+        hi_bad = self.max is not None and (
+            number > self.max or (self.max_open and number == self.max)
+        )
+        if lo_bad or hi_bad:
+            self.fail(f"{name} must be in {self._interval()}, got {value!r}", None, ctx)
+        return number
+
+
+def bounded_int(low: int, high: int) -> click.IntRange:
+    """An integer in ``[low, high]`` (both inclusive; shown in ``--help``)."""
+    return click.IntRange(low, high)
+
+
+#: A seed of numpy's generators.
+SEED = bounded_int(0, MAX_SEED)
 
 
 def print_json(obj: Any) -> None:
@@ -36,17 +88,104 @@ def progress(iterable: Iterable[T], *, total: int | None = None, desc: str = "")
     )
 
 
-def out_dir_option(default: str) -> Callable[[F], F]:
+# --------------------------------------------------------------------------- options
+
+
+def json_option(help_text: str = "Print one JSON document.") -> Callable[[F], F]:
+    """The ``--json`` flag (as ``as_json``)."""
+    return click.option("--json", "as_json", is_flag=True, help=help_text)
+
+
+def seed_option(
+    default: int | None = 0, help_text: str = "Seed of the random generator."
+) -> Callable[[F], F]:
+    """``--seed N``: a non-negative integer (as ``seed``)."""
+    return click.option(
+        "--seed",
+        type=SEED,
+        default=default,
+        show_default=default is not None,
+        help=help_text,
+    )
+
+
+def out_dir_option(default: str | None, help_text: str = "Output directory.") -> Callable[[F], F]:
     """The ``--out DIR`` option of commands that write a directory of outputs (as a
     ``Path`` named ``out_dir``, default ``default``)."""
     return click.option(
         "--out",
         "out_dir",
-        type=click.Path(file_okay=False, path_type=Path),
-        default=Path(default),
-        show_default=True,
-        help="Output directory.",
+        type=click.Path(path_type=Path),
+        default=Path(default) if default is not None else None,
+        show_default=default is not None,
+        metavar="DIR",
+        help=help_text,
     )
+
+
+def output_file_option(metavar: str, help_text: str) -> Callable[[F], F]:
+    """``-o/--output FILE`` (as ``output``; ``None`` when not given)."""
+    return click.option("-o", "--output", "output", metavar=metavar, default=None, help=help_text)
+
+
+def key_file_option(required: bool, help_text: str) -> Callable[[F], F]:
+    """``--key-file FILE``, also from ``$ENCIRCLE_KEY_FILE`` (as ``key_file``)."""
+    return click.option(
+        "--key-file",
+        "key_file",
+        required=required,
+        default=None,
+        envvar="ENCIRCLE_KEY_FILE",
+        show_envvar=True,
+        metavar="FILE",
+        help=help_text,
+    )
+
+
+def mavlink_key_file_option() -> Callable[[F], F]:
+    """``--mavlink-key-file FILE``: the MAVLink 2 signing key."""
+    return click.option(
+        "--mavlink-key-file",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key file (encircle keygen format); unsigned link if omitted",
+    )
+
+
+def group_option() -> Callable[[F], F]:
+    """``--group ADDR:PORT``: the fleet's multicast group (as ``group``)."""
+    from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
+
+    return click.option(
+        "--group",
+        "group",
+        default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
+        show_default=True,
+        metavar="ADDR:PORT",
+        help="multicast group of the fleet",
+    )
+
+
+def mission_option() -> Callable[[F], F]:
+    """``--mission FILE``, required (as ``mission``)."""
+    return click.option(
+        "--mission", "mission", required=True, metavar="FILE", help="mission file (TOML)"
+    )
+
+
+def exit_codes_epilog(rows: Iterable[tuple[int, str]]) -> str:
+    """An ``Exit status`` paragraph for a command's ``--help`` (kept verbatim)."""
+    lines = ["\b", "Exit status:"]
+    lines += [f"  {code:<4d}{text}" for code, text in rows]
+    return "\n".join(lines)
+
+
+#: Exit statuses every command shares.
+COMMON_EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (0, "success"),
+    (2, "bad input or unusable file (one line on stderr)"),
+    (130, "interrupted (Ctrl-C)"),
+)
 
 
 def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
@@ -61,3 +200,19 @@ def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
     if not all(math.isfinite(v) for v in values):
         raise click.BadParameter(f"{what} must be finite, got {text!r}")
     return values
+
+
+def parse_position(text: str, what: str) -> tuple[float, float, float]:
+    """Parse ``"LAT,LON,ALT"`` (deg, deg, m) with the ranges of :mod:`encircle.limits`."""
+    from encircle.limits import MAX_ALT_M, MIN_ALT_M
+
+    lat, lon, alt = parse_floats(text, 3, what)
+    if not -90.0 <= lat <= 90.0:
+        raise click.BadParameter(f"{what}: latitude must be in [-90, 90], got {lat:g}")
+    if not -180.0 <= lon <= 180.0:
+        raise click.BadParameter(f"{what}: longitude must be in [-180, 180], got {lon:g}")
+    if not MIN_ALT_M <= alt <= MAX_ALT_M:
+        raise click.BadParameter(
+            f"{what}: altitude must be in [{MIN_ALT_M:g}, {MAX_ALT_M:g}] m, got {alt:g}"
+        )
+    return lat, lon, alt

@@ -8,8 +8,23 @@ from pathlib import Path
 
 import click
 
-from encircle.cli._common import out_dir_option, print_json, progress
+from encircle._io import Output, check_outputs
+from encircle.cli._common import (
+    Finite,
+    bounded_int,
+    json_option,
+    out_dir_option,
+    print_json,
+    progress,
+    seed_option,
+)
 from encircle.errors import ScenarioError
+from encircle.limits import (
+    MAX_ALLOCATION_DRONES,
+    MAX_FLEET_EVENTS,
+    MAX_PARTITION_S,
+    MAX_RUNS,
+)
 
 
 def _workers() -> int:
@@ -19,26 +34,59 @@ def _workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _probability(name: str, value: float) -> float:
-    if not 0.0 <= value <= 1.0:
-        raise click.BadParameter(f"must be in [0, 1], got {value}", param_hint=f"--{name}")
-    return value
-
-
 @click.command("allocate")
 @click.option("--protocol", default=None, help="Protocol name (default: the best one).")
-@click.option("--drones", type=int, default=None, help="Initial fleet size N (>= 1).")
-@click.option("--runs", type=int, default=1, show_default=True, help="Seeded runs.")
-@click.option("--loss", type=float, default=0.0, show_default=True, help="Loss probability.")
-@click.option("--dup", type=float, default=0.0, show_default=True, help="Duplication prob.")
+@click.option(
+    "--drones",
+    type=bounded_int(1, MAX_ALLOCATION_DRONES),
+    default=None,
+    help="Initial fleet size N.",
+)
+@click.option(
+    "--runs", type=bounded_int(1, MAX_RUNS), default=1, show_default=True, help="Seeded runs."
+)
+@click.option(
+    "--loss",
+    type=Finite(0.0, 1.0, max_open=True),
+    default=0.0,
+    show_default=True,
+    help="Loss probability.",
+)
+@click.option(
+    "--dup", type=Finite(0.0, 1.0), default=0.0, show_default=True, help="Duplication prob."
+)
 @click.option("--reorder", is_flag=True, help="Reorder deliveries.")
-@click.option("--joins", type=int, default=0, show_default=True, help="Drones joining later.")
-@click.option("--leaves", type=int, default=0, show_default=True, help="Announced leaves.")
-@click.option("--crashes", type=int, default=0, show_default=True, help="Silent crashes.")
-@click.option("--partition-s", type=float, default=0.0, show_default=True, help="Split (s).")
-@click.option("--seed", type=int, default=0, show_default=True, help="First seed.")
+@click.option(
+    "--joins",
+    type=bounded_int(0, MAX_FLEET_EVENTS),
+    default=0,
+    show_default=True,
+    help="Drones joining later.",
+)
+@click.option(
+    "--leaves",
+    type=bounded_int(0, MAX_FLEET_EVENTS),
+    default=0,
+    show_default=True,
+    help="Announced leaves.",
+)
+@click.option(
+    "--crashes",
+    type=bounded_int(0, MAX_FLEET_EVENTS),
+    default=0,
+    show_default=True,
+    help="Silent crashes.",
+)
+@click.option(
+    "--partition-s",
+    type=Finite(0.0, MAX_PARTITION_S),
+    default=0.0,
+    show_default=True,
+    help="Split (s).",
+)
+@seed_option(0, "First seed.")
 @click.option("--list", "list_", is_flag=True, help="List the protocols and exit.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@json_option()
 def allocate_cmd(
     protocol: str | None,
     drones: int | None,
@@ -92,19 +140,6 @@ def allocate_cmd(
         )
     if drones is None:
         raise click.UsageError("--drones is required")
-    if drones < 1:
-        raise click.BadParameter(f"must be >= 1, got {drones}", param_hint="--drones")
-    if runs < 1:
-        raise click.BadParameter(f"must be >= 1, got {runs}", param_hint="--runs")
-    _probability("loss", loss)
-    _probability("dup", dup)
-    if loss >= 1.0:
-        raise click.BadParameter("must be < 1 (nothing would arrive)", param_hint="--loss")
-    for opt, v in (("joins", joins), ("leaves", leaves), ("crashes", crashes)):
-        if v < 0:
-            raise click.BadParameter(f"must be >= 0, got {v}", param_hint=f"--{opt}")
-    if partition_s < 0:
-        raise click.BadParameter(f"must be >= 0, got {partition_s}", param_hint="--partition-s")
     scenario = Scenario(
         protocol=name,
         drones=drones,
@@ -149,15 +184,20 @@ def allocate_cmd(
 
 @click.command("allocation")
 @out_dir_option("reproduce-allocation")
-@click.option("--runs", type=int, default=100, show_default=True, help="Runs per point.")
+@click.option(
+    "--runs",
+    type=bounded_int(1, MAX_RUNS),
+    default=100,
+    show_default=True,
+    help="Runs per point.",
+)
 @click.option("--quick", is_flag=True, help="Fewer points and runs (a smoke test).")
-@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+@json_option("Print the results as JSON.")
 def reproduce_allocation_cmd(out_dir: Path, runs: int, quick: bool, as_json: bool) -> None:
     """Regenerate the paper's Figures 3-6 (allocation messages) beside its values."""
     from encircle.reproduce.allocation import reproduce_allocation
 
-    if runs < 1:
-        raise click.BadParameter(f"must be >= 1, got {runs}", param_hint="--runs")
+    check_outputs([Output("--out", out_dir, "dir", ("allocation.json",))])
     doc = reproduce_allocation(
         out_dir, runs=runs, quick=quick, workers=_workers(), progress=progress
     )

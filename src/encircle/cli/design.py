@@ -10,10 +10,33 @@ from typing import Any, Literal
 import click
 import numpy as np
 
-from encircle._io import atomic_write_bytes, atomic_write_text, staged_output_dir
-from encircle.cli._common import parse_floats, print_json
+from encircle._io import (
+    Output,
+    atomic_write_bytes,
+    atomic_write_text,
+    check_outputs,
+    read_input_bytes,
+    staged_output_dir,
+)
+from encircle.cli._common import (
+    Finite,
+    bounded_int,
+    json_option,
+    out_dir_option,
+    output_file_option,
+    parse_floats,
+    parse_position,
+    print_json,
+)
 from encircle.errors import ShapeError
 from encircle.geo import Reference, ned_to_geodetic
+from encircle.limits import (
+    MAX_ANGLE_DEG,
+    MAX_HARMONICS,
+    MAX_SAMPLES_COUNT,
+    MAX_SCALE_M,
+    MAX_SIM_DRONES,
+)
 from encircle.mission import Mission, dumps_mission, load_mission
 from encircle.shapes import METHODS, Pose, canonical_name, resolve_params, slot_bearings
 from encircle.shapes.design import Design, design_shape
@@ -25,10 +48,7 @@ _DEFAULT_REFERENCE = Reference(0.0, 0.0, 0.0)
 
 def _read_text(path: str, what: str) -> tuple[str, str]:
     """Text of a user file and its sha256; ShapeError naming the file if unreadable."""
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise ShapeError(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
+    raw = read_input_bytes(path, what, error=ShapeError)
     try:
         return raw.decode("utf-8-sig"), hashlib.sha256(raw).hexdigest()
     except UnicodeDecodeError:
@@ -42,11 +62,14 @@ def _parse_params(items: tuple[str, ...]) -> dict[str, float]:
         if not sep or not key.strip():
             raise click.BadParameter(f"--param needs NAME=VALUE, got {item!r}")
         try:
-            params[key.strip()] = float(value)
+            number = float(value)
         except ValueError:
             raise click.BadParameter(
                 f"--param {key.strip()} must be a number, got {value!r}"
             ) from None
+        if not math.isfinite(number):
+            raise click.BadParameter(f"--param {key.strip()} must be finite, got {value!r}")
+        params[key.strip()] = number
     return params
 
 
@@ -89,26 +112,26 @@ def _g(v: float, digits: int = 5) -> str:
 )
 @click.option(
     "--samples-count",
-    type=click.IntRange(min=3),
+    type=bounded_int(3, MAX_SAMPLES_COUNT),
     default=1000,
     show_default=True,
     help="Points of the uniform analysis grid.",
 )
 @click.option(
     "--harmonics",
-    type=int,
+    type=bounded_int(1, MAX_HARMONICS),
     default=None,
     help="Keep the H lowest harmonics n = 0..H-1 [default: min(250, samples/2)].",
 )
 @click.option(
     "--threshold",
-    type=float,
+    type=Finite(min=0.0),
     default=None,
     help="Drop harmonics whose cosine amplitude is below T (unit-scale signature).",
 )
 @click.option(
     "--max-error",
-    type=float,
+    type=Finite(min=0.0, max=1000.0, min_open=True),
     default=None,
     help="Fewest harmonics with mean relative error <= E (e.g. 0.01).",
 )
@@ -126,10 +149,16 @@ def _g(v: float, digits: int = 5) -> str:
     show_default=True,
     help="Lanczos σ smoothing: auto = only when it lowers the retrieval error (shapes with jumps).",
 )
-@click.option("--scale", type=float, default=1.0, show_default=True, help="m per signature unit.")
+@click.option(
+    "--scale",
+    type=Finite(min=0.0, max=MAX_SCALE_M, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="m per signature unit.",
+)
 @click.option(
     "--rotation-deg",
-    type=float,
+    type=Finite(-MAX_ANGLE_DEG, MAX_ANGLE_DEG),
     default=0.0,
     show_default=True,
     help="Planar rotation, from north towards east.",
@@ -139,7 +168,7 @@ def _g(v: float, digits: int = 5) -> str:
 )
 @click.option(
     "--tilt-angle-deg",
-    type=float,
+    type=Finite(-MAX_ANGLE_DEG, MAX_ANGLE_DEG),
     default=0.0,
     show_default=True,
     help="3D tilt angle about the axis.",
@@ -149,11 +178,10 @@ def _g(v: float, digits: int = 5) -> str:
     "reference_text",
     metavar="LAT,LON,ALT",
     default=None,
-    help="Reference point C (deg, deg, m) [default: 0,0,0; GeoJSON: its centroid].",
+    help="Reference point C (deg in [-90, 90], deg in [-180, 180], m in [-1000, 20000]) "
+    "[default: 0,0,0; GeoJSON: its centroid].",
 )
-@click.option(
-    "-o", "--output", "output", metavar="MISSION.toml", default=None, help="Write the mission file."
-)
+@output_file_option("MISSION.toml", "Write the mission file (its directory must exist).")
 @click.option(
     "--plot",
     "plot_file",
@@ -161,7 +189,7 @@ def _g(v: float, digits: int = 5) -> str:
     default=None,
     help="Write signature, retrieved shape and spectrum in one figure.",
 )
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@json_option()
 def design_cmd(
     shape_name: str | None,
     params: tuple[str, ...],
@@ -200,19 +228,16 @@ def design_cmd(
         raise click.UsageError("--param only applies to --shape")
     if threshold is not None and max_error is not None:
         raise click.UsageError("--threshold and --max-error are exclusive")
-    for name, value in (
-        ("--scale", scale),
-        ("--rotation-deg", rotation_deg),
-        ("--tilt-angle-deg", tilt_angle_deg),
-    ):
-        if not math.isfinite(value):
-            raise click.BadParameter(f"{name} must be finite")
-    if harmonics is not None and harmonics < 1:
-        raise click.BadParameter(f"--harmonics must be >= 1, got {harmonics}")
+    check_outputs(
+        [Output("-o/--output", output), Output("--plot", plot_file)],
+        [("--samples", samples_file), ("--polygon", polygon_file)],
+    )
     axis = parse_floats(tilt_axis, 3, "--tilt-axis")
+    if max(abs(a) for a in axis) > 1e6:
+        raise click.BadParameter(f"--tilt-axis components must be within ±1e6, got {tilt_axis}")
     reference = None
     if reference_text is not None:
-        lat, lon, alt = parse_floats(reference_text, 3, "--reference")
+        lat, lon, alt = parse_position(reference_text, "--reference")
         reference = Reference(lat, lon, alt)
     pose = Pose(
         scale=scale,
@@ -282,16 +307,16 @@ def design_cmd(
     )
     source["lanczos"] = result.smoothed
     mission = Mission(reference or _DEFAULT_REFERENCE, result.shape, source)
-    mission_text = dumps_mission(mission) if output else None
+    mission_text = dumps_mission(mission) if output is not None else None
     png = None
-    if plot_file:
+    if plot_file is not None:
         from encircle.viz.shapes import figure_png, plot_design
 
         png = figure_png(plot_design(result, title=describe))
     # everything computed: only now write (each atomically)
-    if png is not None and plot_file:
+    if png is not None and plot_file is not None:
         atomic_write_bytes(plot_file, png)
-    if mission_text is not None and output:
+    if mission_text is not None and output is not None:
         atomic_write_text(output, mission_text)
 
     err = _metres(result)
@@ -370,12 +395,15 @@ def _print_design(
 
 @click.command("targets")
 @click.argument("mission_file", metavar="MISSION")
-@click.option("--drones", type=int, required=True, help="Fleet size N (slots 0..N-1).")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@click.option(
+    "--drones",
+    type=bounded_int(1, MAX_SIM_DRONES),
+    required=True,
+    help="Fleet size N (slots 0..N-1).",
+)
+@json_option()
 def targets_cmd(mission_file: str, drones: int, as_json: bool) -> None:
     """Where each slot's drone goes: bearing 2πk/N, target M relative to C, lat/lon/alt."""
-    if drones < 1:
-        raise click.BadParameter(f"--drones must be >= 1, got {drones}")
     mission = load_mission(mission_file)
     targets = compute_targets(mission, drones)
     if as_json:
@@ -440,17 +468,13 @@ def compute_targets(mission: Mission, drones: int) -> list[dict[str, Any]]:
 
 
 @click.command("shapes")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-@click.option(
-    "--out",
-    "out_dir",
-    default=None,
-    metavar="DIR",
-    help="Write tables (JSON) and Figs. 12, 13, A3, 14 (PNG) to DIR.",
-)
-def reproduce_shapes_cmd(as_json: bool, out_dir: str | None) -> None:
+@json_option()
+@out_dir_option(None, "Write tables (JSON) and Figs. 12, 13, A3, 14 (PNG) to DIR.")
+def reproduce_shapes_cmd(as_json: bool, out_dir: Path | None) -> None:
     """Tables A1, A2, A3 and 1 with both methods beside the published numbers."""
     from encircle.reproduce.shapes import reproduce_shapes, write_figures
+
+    check_outputs([Output("--out", out_dir, "dir", ("shapes_tables.json",))])
 
     result = reproduce_shapes()
     written: list[str] = []
@@ -460,7 +484,7 @@ def reproduce_shapes_cmd(as_json: bool, out_dir: str | None) -> None:
         with staged_output_dir(out_dir) as stage:
             atomic_write_text(stage / "shapes_tables.json", json.dumps(result, indent=2) + "\n")
             names = [p.name for p in write_figures(result, stage)]
-        written = [str(Path(out_dir) / n) for n in ["shapes_tables.json", *names]]
+        written = [str(out_dir / n) for n in ["shapes_tables.json", *names]]
     if as_json:
         print_json({**result, "written": written})
         return

@@ -11,8 +11,16 @@ from typing import Any
 
 import click
 
-from encircle._io import atomic_write_text, staged_output_dir
-from encircle.cli._common import out_dir_option, print_json, progress
+from encircle._io import Output, atomic_write_text, check_outputs, staged_output_dir
+from encircle.cli._common import (
+    Finite,
+    bounded_int,
+    json_option,
+    out_dir_option,
+    print_json,
+    progress,
+)
+from encircle.limits import MAX_SIM_DRONES
 
 #: Keys printed by ``simulate --json`` (the issue's contract), in order.
 SUMMARY_KEYS = (
@@ -25,6 +33,26 @@ SUMMARY_KEYS = (
     "messages",
     "realtime_factor",
     "slots_distinct",
+)
+
+#: Files ``simulate`` and ``demo`` write into their output directory.
+SIM_OUTPUT_NAMES = (
+    "trajectory.csv",
+    "summary.json",
+    "scenario.toml",
+    "paths.png",
+    "min_distance.png",
+    "formation.png",
+    "flight.gif",
+)
+#: Files ``reproduce flight`` writes.
+FLIGHT_FIGURE_NAMES = (
+    "fig15_16.png",
+    "fig17.png",
+    "fig18.png",
+    "fig19.png",
+    "fig20.png",
+    "flight.json",
 )
 
 
@@ -91,15 +119,9 @@ def register(main: click.Group, reproduce: click.Group) -> None:
     """Add ``simulate``, ``demo``, ``bench sim`` and ``reproduce flight``."""
 
     @main.command("simulate")
-    @click.argument("scenario_file", type=click.Path(dir_okay=False, path_type=Path))
-    @click.option(
-        "--out",
-        "out_dir",
-        type=click.Path(file_okay=False, path_type=Path),
-        default=None,
-        help="Output directory [default: <scenario name>-output].",
-    )
-    @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+    @click.argument("scenario_file", type=click.Path(path_type=Path))
+    @out_dir_option(None, "Output directory [default: <scenario name>-output].")
+    @json_option("Print the summary as JSON.")
     @click.option("--gif", is_flag=True, help="Also write an animated GIF (slower).")
     def simulate(scenario_file: Path, out_dir: Path | None, as_json: bool, gif: bool) -> None:
         """Fly a scenario (TOML) in the multi-drone simulator.
@@ -110,13 +132,19 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         """
         from encircle.sim.scenario import load_scenario
 
+        out = out_dir if out_dir is not None else Path(f"{scenario_file.stem}-output")
+        inputs: list[tuple[str, Path | str | None]] = [("SCENARIO", scenario_file)]
+        check_outputs([Output("--out", out, "dir", SIM_OUTPUT_NAMES)], inputs)
         scenario = load_scenario(scenario_file)
+        if scenario.shape_spec.samples is not None:
+            samples = Path(scenario.shape_spec.samples)
+            inputs.append(("[shape] samples", scenario.base_dir / samples))
+            check_outputs([Output("--out", out, "dir", SIM_OUTPUT_NAMES)], inputs)
         if scenario.run.log_rate_hz <= 0.0:
             raise click.UsageError(
                 f"{scenario_file}: [run] log_rate_hz = 0 logs nothing to write or plot; "
                 "use a positive rate"
             )
-        out = out_dir if out_dir is not None else Path(f"{scenario_file.stem}-output")
         summary, names = run_and_write(scenario, out, gif=gif, desc=scenario_file.name)
         if as_json:
             print_json(_contract(summary))
@@ -128,12 +156,13 @@ def register(main: click.Group, reproduce: click.Group) -> None:
 
     @main.command("demo")
     @out_dir_option("demo-output")
-    @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+    @json_option("Print the summary as JSON.")
     @click.option("--no-gif", is_flag=True, help="Skip the animated GIF.")
     def demo(out_dir: Path, as_json: bool, no_gif: bool) -> None:
         """The paper's 20 drones on the pear: 8 leave (4 crash), 4 join, 10 % packet loss."""
         from encircle.sim.library import demo_scenario
 
+        check_outputs([Output("--out", out_dir, "dir", SIM_OUTPUT_NAMES)])
         started = time.perf_counter()
         scenario = demo_scenario()
         summary, names = run_and_write(scenario, out_dir, gif=not no_gif, desc="demo")
@@ -156,9 +185,19 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         """Speed benchmarks."""
 
     @bench.command("sim")
-    @click.option("--drones", type=click.IntRange(1, 100_000), default=1000, show_default=True)
     @click.option(
-        "--duration-s", type=click.FloatRange(0.1, 3600.0), default=10.0, show_default=True
+        "--drones",
+        type=bounded_int(1, MAX_SIM_DRONES),
+        default=1000,
+        show_default=True,
+        help="Fleet size.",
+    )
+    @click.option(
+        "--duration-s",
+        type=Finite(0.1, 3600.0),
+        default=10.0,
+        show_default=True,
+        help="Simulated time (s).",
     )
     @click.option(
         "--allocation",
@@ -167,7 +206,7 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         show_default=True,
         help="auto: the protocol agents up to 100 drones, direct slots above.",
     )
-    @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+    @json_option("Print JSON.")
     def bench_sim(drones: int, duration_s: float, allocation: str, as_json: bool) -> None:
         """Time the whole simulation loop (dt = 0.02 s, avoidance included, one core).
 
@@ -187,7 +226,7 @@ def register(main: click.Group, reproduce: click.Group) -> None:
 
     @reproduce.command("flight")
     @out_dir_option("reproduce-flight")
-    @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+    @json_option("Print the figures as JSON.")
     def reproduce_flight(out_dir: Path, as_json: bool) -> None:
         """The paper's flight figures 15-20 (formations, border following, avoidance).
 
@@ -196,6 +235,7 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         """
         from encircle.reproduce.flight import reproduce_all
 
+        check_outputs([Output("--out", out_dir, "dir", FLIGHT_FIGURE_NAMES)])
         with staged_output_dir(out_dir) as stage:
             report = reproduce_all(stage, steps=_steps)
             atomic_write_text(stage / "flight.json", json.dumps(report, indent=2) + "\n")

@@ -4,19 +4,68 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 import signal
+import stat
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import click
 
-from encircle.cli._common import parse_floats, print_json
-from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
+from encircle._io import Output, check_outputs
+from encircle.cli._common import (
+    COMMON_EXIT_CODES,
+    Finite,
+    bounded_int,
+    exit_codes_epilog,
+    group_option,
+    json_option,
+    key_file_option,
+    mavlink_key_file_option,
+    mission_option,
+    parse_position,
+    print_json,
+    seed_option,
+)
+from encircle.exit_status import ExitStatus
+from encircle.limits import (
+    MAX_CONTROL_HZ,
+    MAX_FLEET_DURATION_S,
+    MAX_FLIGHT_HEIGHT_M,
+    MAX_STATE_HZ,
+    MAX_TAKEOFF_M,
+    MAX_VEHICLE_SIM_S,
+    MIN_CONTROL_HZ,
+    MIN_FLIGHT_HEIGHT_M,
+    MIN_STATE_HZ,
+    MIN_TAKEOFF_M,
+)
 
 _SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is reached
-_GROUP_HELP = "multicast group ADDR:PORT"
+
+#: ``--help`` text of the agent's exit statuses (the table in docs/runtime.md).
+AGENT_EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (int(ExitStatus.OK), "clean stop (SIGINT/SIGTERM): LEAVE sent, LAND/RTL accepted"),
+    (
+        int(ExitStatus.STARTUP_FAILED),
+        "start-up failed (no heartbeat, no fix, arming/take-off refused) or LAND/RTL not confirmed",
+    ),
+    (int(ExitStatus.USAGE), "bad option or file (one line on stderr, nothing started)"),
+    (int(ExitStatus.FAILSAFE), "a failsafe ended the flight (see docs/runtime.md)"),
+    (int(ExitStatus.REFUSED), "take-off refused: another fleet on the group, or clock skew"),
+)
+FLEET_EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (0, "the run finished and was measured"),
+    (1, "a process of the fleet failed (the work directory is kept; its path is printed)"),
+    *COMMON_EXIT_CODES[1:],
+)
+
+#: pymavlink connection schemes the agent accepts, and whether port 0 is allowed.
+_MAVLINK_SCHEMES = {"udpin:": True, "udpout:": False, "udp:": True, "tcp:": False, "tcpin:": True}
 
 
 def _parse_hostport(text: str, what: str) -> tuple[str, int]:
@@ -41,14 +90,14 @@ def _group(text: str) -> tuple[str, int]:
         raise click.BadParameter(str(exc)) from None
 
 
-@click.command("keygen")
+@click.command("keygen", epilog=exit_codes_epilog(COMMON_EXIT_CODES))
 @click.option(
     "-o",
     "--output",
     "output",
     required=True,
-    type=click.Path(dir_okay=False),
-    help="key file to write (mode 0600, written atomically)",
+    metavar="FILE",
+    help="key file to write (mode 0600, written atomically; its directory must exist)",
 )
 @click.option("--force", is_flag=True, help="overwrite an existing key file")
 @click.option(
@@ -57,7 +106,7 @@ def _group(text: str) -> tuple[str, int]:
     help="derive the key as SHA-256 of a passphrase read from stdin (MAVProxy's "
     "'signing setup' derivation, for a MAVLink 2 signing key file)",
 )
-@click.option("--json", "as_json", is_flag=True, help="print a JSON document")
+@json_option("print a JSON document")
 def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) -> None:
     """Generate a fleet key (32 random bytes) for the drones' datagram authentication.
 
@@ -70,8 +119,9 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
 
     from encircle.runtime.security import write_key_file
 
-    if Path(output).exists() and not force:
+    if output not in ("", "-") and Path(output).exists() and not force:
         raise click.UsageError(f"{output} exists; pass --force to overwrite it")
+    check_outputs([Output("-o/--output", output)])
     key = None
     if passphrase_stdin:
         phrase = sys.stdin.readline().rstrip("\r\n")
@@ -85,21 +135,22 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
         click.echo(f"wrote fleet key {output} (256 bits, mode 0600)")
 
 
-@click.command("agent")
-@click.option(
-    "--mission",
-    "mission",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="mission file (TOML)",
-)
+@click.command("agent", epilog=exit_codes_epilog(AGENT_EXIT_CODES))
+@mission_option()
 @click.option(
     "--mavlink",
     "mavlink_url",
     required=True,
-    help="pymavlink connection string, e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, /dev/ttyACM0",
+    help="autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, udp:, tcp:HOST:PORT, tcpin:, "
+    "or a serial device such as /dev/ttyACM0",
 )
-@click.option("--baud", default=57600, show_default=True, help="serial baud rate")
+@click.option(
+    "--baud",
+    type=bounded_int(1200, 4_000_000),
+    default=57600,
+    show_default=True,
+    help="serial baud rate",
+)
 @click.option(
     "--mavlink-sysid",
     default=245,
@@ -107,13 +158,7 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     type=click.IntRange(1, 255),
     help="our MAVLink system id (component 191, onboard computer)",
 )
-@click.option(
-    "--group",
-    "group",
-    default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
-    show_default=True,
-    help=_GROUP_HELP,
-)
+@group_option()
 @click.option(
     "--interface",
     default="0.0.0.0",
@@ -127,32 +172,19 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     type=click.IntRange(0, 255),
     help="multicast TTL (0: this host only)",
 )
-@click.option(
-    "--key-file",
-    "key_file",
-    required=True,
-    envvar="ENCIRCLE_KEY_FILE",
-    show_envvar=True,
-    type=click.Path(dir_okay=False),
-    help="fleet key file (encircle keygen); there is no unauthenticated mode",
-)
-@click.option(
-    "--mavlink-key-file",
-    type=click.Path(dir_okay=False),
-    default=None,
-    help="MAVLink 2 signing key file (same format); unsigned link if omitted",
-)
+@key_file_option(True, "fleet key file (encircle keygen); there is no unauthenticated mode")
+@mavlink_key_file_option()
 @click.option(
     "--log",
     "log_path",
-    type=click.Path(dir_okay=False),
     default=None,
-    help="JSON-lines log file (appended) [default: stderr]",
+    metavar="FILE",
+    help="JSON-lines log file (appended; a device or FIFO is fine) [default: stderr]",
 )
 @click.option(
     "--status-file",
-    type=click.Path(dir_okay=False),
     default=None,
+    metavar="FILE",
     help="JSON status file, rewritten every second and at exit",
 )
 @click.option("--protocol", default=None, help="allocation protocol [default: the default one]")
@@ -163,10 +195,28 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     show_default=True,
     help="what the drone does when stopped",
 )
-@click.option("--takeoff-m", default=5.0, show_default=True, help="take-off height (m)")
-@click.option("--control-hz", default=10.0, show_default=True, help="setpoint rate (Hz)")
-@click.option("--state-hz", default=10.0, show_default=True, help="state broadcast rate (Hz)")
-@click.option("--seed", type=int, default=None, help="seed of the protocol agent")
+@click.option(
+    "--takeoff-m",
+    type=Finite(MIN_TAKEOFF_M, MAX_TAKEOFF_M),
+    default=5.0,
+    show_default=True,
+    help="take-off height (m)",
+)
+@click.option(
+    "--control-hz",
+    type=Finite(MIN_CONTROL_HZ, MAX_CONTROL_HZ),
+    default=10.0,
+    show_default=True,
+    help="setpoint rate (Hz; the autopilots need >= 10)",
+)
+@click.option(
+    "--state-hz",
+    type=Finite(MIN_STATE_HZ, MAX_STATE_HZ),
+    default=10.0,
+    show_default=True,
+    help="state broadcast rate (Hz)",
+)
+@seed_option(None, "seed of the protocol agent [default: from the OS]")
 def agent_cmd(
     mission: str,
     mavlink_url: str,
@@ -189,20 +239,33 @@ def agent_cmd(
     """Fly one drone: join the fleet over signed multicast and drive the autopilot.
 
     Runs until SIGINT/SIGTERM (then broadcasts LEAVE and lands, or RTL with
-    --on-exit rtl) or until a failsafe ends the flight.  Exit status 0 on a clean stop.
+    --on-exit rtl) or until a failsafe ends the flight.  Exit status 0 only on a clean
+    stop (the statuses are listed below).  Every option, file and the autopilot link are
+    checked before anything is started.
     """
     from encircle.mission import load_mission
+    from encircle.protocol import PROTOCOLS
     from encircle.runtime.agent import AgentConfig, run_agent
     from encircle.runtime.security import read_key_file
     from encircle.runtime.transport import MulticastConfig
     from encircle.vehicle.mavlink import MavlinkConfig
 
+    if protocol is not None and protocol not in PROTOCOLS:
+        raise click.BadParameter(
+            f"unknown protocol {protocol!r} (known: {', '.join(sorted(PROTOCOLS))})",
+            param_hint="--protocol",
+        )
+    _check_mavlink_url(mavlink_url)
+    check_outputs(
+        [Output("--log", log_path, "append"), Output("--status-file", status_file)],
+        [
+            ("--mission", mission),
+            ("--key-file", key_file),
+            ("--mavlink-key-file", mavlink_key_file),
+        ],
+    )
     load_mission(mission)  # fail early, with the file and field named
     addr, port = _group(group)
-    if control_hz < 10.0:
-        raise click.BadParameter("--control-hz must be >= 10 (the autopilots need >= 10 Hz)")
-    if state_hz < 5.0:
-        raise click.BadParameter("--state-hz must be >= 5")
     key = read_key_file(key_file)
     mkey = read_key_file(mavlink_key_file) if mavlink_key_file else None
     cfg = AgentConfig(
@@ -221,12 +284,19 @@ def agent_cmd(
         log_path=log_path,
         seed=seed,
     )
+    if log_path is not None:
+        # the JSON log goes to the file: say on the terminal what the agent waits for
+        click.echo(
+            f"encircle agent: connecting to {mavlink_url}; up to {cfg.startup_timeout_s:g} s "
+            f"for its heartbeat and GPS fix, events in {log_path}",
+            err=True,
+        )
     code = run_agent(cfg)
     if code:
-        raise click.exceptions.Exit(code)
+        raise click.exceptions.Exit(int(code))
 
 
-@click.command("vehicle-sim")
+@click.command("vehicle-sim", epilog=exit_codes_epilog(COMMON_EXIT_CODES))
 @click.option(
     "--autopilot",
     type=click.Choice(["ardupilot", "px4"]),
@@ -238,7 +308,8 @@ def agent_cmd(
     "--home",
     default="47.397742,8.545594,488.0",
     show_default=True,
-    help="LAT,LON,ALT of the take-off point (deg, deg, m AMSL)",
+    help="LAT,LON,ALT of the take-off point (deg in [-90, 90], deg in [-180, 180], "
+    "m AMSL in [-1000, 20000])",
 )
 @click.option(
     "--target",
@@ -256,18 +327,18 @@ def agent_cmd(
 @click.option(
     "--sysid", default=1, show_default=True, type=click.IntRange(1, 255), help="MAVLink system id"
 )
+@mavlink_key_file_option()
+@seed_option(0, "GPS noise seed")
 @click.option(
-    "--mavlink-key-file",
-    type=click.Path(dir_okay=False),
+    "--duration-s",
+    type=Finite(0.0, MAX_VEHICLE_SIM_S, min_open=True),
     default=None,
-    help="MAVLink 2 signing key file; unsigned if omitted",
+    help="stop after this many seconds [default: run until stopped]",
 )
-@click.option("--seed", default=0, show_default=True, help="GPS noise seed")
-@click.option("--duration-s", type=float, default=None, help="stop after this many seconds")
 @click.option(
     "--status-file",
-    type=click.Path(dir_okay=False),
     default=None,
+    metavar="FILE",
     help="JSON file with the true state, written on SIGUSR1 and at exit",
 )
 def vehicle_sim_cmd(
@@ -292,15 +363,18 @@ def vehicle_sim_cmd(
     from encircle.vehicle.mavlink import Autopilot
     from encircle.vehicle.mavsim import SimCopter, SimCopterConfig
 
-    lat, lon, alt = parse_floats(home, 3, "--home")
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise click.BadParameter(f"--home latitude/longitude out of range: {home!r}")
+    lat, lon, alt = parse_position(home, "--home")
+    target_addr = _parse_hostport(target, "--target")
+    bind_addr = _parse_hostport(bind, "--bind")
+    check_outputs(
+        [Output("--status-file", status_file)], [("--mavlink-key-file", mavlink_key_file)]
+    )
     key = read_key_file(mavlink_key_file) if mavlink_key_file else None
     cfg = SimCopterConfig(
         autopilot=Autopilot(autopilot),
         home=(lat, lon, alt),
-        target=_parse_hostport(target, "--target"),
-        bind=_parse_hostport(bind, "--bind"),
+        target=target_addr,
+        bind=bind_addr,
         system_id=sysid,
         signing_key=key,
         seed=seed,
@@ -337,18 +411,12 @@ def vehicle_sim_cmd(
             signal.signal(sig, handler)
 
 
-@click.command("fleet")
-@click.option(
-    "--mission",
-    "mission",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="mission file (TOML)",
-)
-@click.option("--drones", type=click.IntRange(1, 64), required=True, help="fleet size")
+@click.command("fleet", epilog=exit_codes_epilog(FLEET_EXIT_CODES))
+@mission_option()
+@click.option("--drones", type=bounded_int(1, 64), required=True, help="fleet size")
 @click.option(
     "--duration-s",
-    type=float,
+    type=Finite(0.0, MAX_FLEET_DURATION_S, min_open=True),
     default=60.0,
     show_default=True,
     help="how long to fly before measuring and stopping (s)",
@@ -358,19 +426,8 @@ def vehicle_sim_cmd(
     is_flag=True,
     help="stop 5 s after the formation is first reached (at most --duration-s)",
 )
-@click.option(
-    "--group",
-    "group",
-    default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
-    show_default=True,
-    help=_GROUP_HELP,
-)
-@click.option(
-    "--key-file",
-    type=click.Path(dir_okay=False),
-    default=None,
-    help="fleet key file [default: a freshly generated key]",
-)
+@group_option()
+@key_file_option(False, "fleet key file [default: a freshly generated key]")
 @click.option(
     "--autopilot",
     type=click.Choice(["ardupilot", "px4"]),
@@ -380,17 +437,19 @@ def vehicle_sim_cmd(
 )
 @click.option(
     "--flight-height-m",
+    type=Finite(MIN_FLIGHT_HEIGHT_M, MAX_FLIGHT_HEIGHT_M),
     default=10.0,
     show_default=True,
     help="height of the reference point C above the take-off ground (m)",
 )
 @click.option(
     "--workdir",
-    type=click.Path(file_okay=False),
     default=None,
-    help="keep logs and status files here [default: a temporary directory]",
+    metavar="DIR",
+    help="keep logs and status files here (created if missing, its parent must exist) "
+    "[default: a temporary directory, removed after a successful run]",
 )
-@click.option("--json", "as_json", is_flag=True, help="print a JSON document")
+@json_option("print a JSON document")
 def fleet_cmd(
     mission: str,
     drones: int,
@@ -409,32 +468,48 @@ def fleet_cmd(
     every process is stopped (LEAVE + land, then SIGKILL for stragglers) and the
     formation is measured on the copters' true positions.
     """
+    from encircle.errors import EncircleError
     from encircle.mission import load_mission
     from encircle.runtime.fleet import Fleet, FleetConfig
+    from encircle.runtime.security import read_key_file
 
+    check_outputs(
+        [Output("--workdir", workdir, "dir")], [("--mission", mission), ("--key-file", key_file)]
+    )
     load_mission(mission)
-    if not (math.isfinite(duration_s) and 0 < duration_s <= 3600):
-        raise click.BadParameter("--duration-s must be in (0, 3600]")
     addr, port = _group(group)
+    if key_file is not None:
+        read_key_file(key_file)  # fail before any process starts
+    # our own temporary directory, so that it can be kept (and named) when the run fails
+    run_dir = workdir if workdir is not None else tempfile.mkdtemp(prefix="encircle-fleet-")
     cfg = FleetConfig(
         mission_path=mission,
         drones=drones,
         group=addr,
         port=port,
         key_path=key_file,
-        workdir=workdir,
-        keep_workdir=workdir is not None,
+        workdir=run_dir,
+        keep_workdir=True,
         autopilot=autopilot,
         flight_height_m=flight_height_m,
     )
-    with Fleet(cfg) as fleet:
-        start = time.monotonic()
-        fleet.observe(duration_s, until_formed=until_formed)
-        if until_formed and fleet.formation_time_s is not None:
-            # formed per the (noisy) broadcasts: let it settle before measuring truth
-            left = duration_s - (time.monotonic() - start)
-            fleet.observe(max(0.0, min(_SETTLE_S, left)))
-        result = fleet.result()
+    try:
+        with Fleet(cfg) as fleet:
+            start = time.monotonic()
+            fleet.observe(duration_s, until_formed=until_formed)
+            if until_formed and fleet.formation_time_s is not None:
+                # formed per the (noisy) broadcasts: let it settle before measuring truth
+                left = duration_s - (time.monotonic() - start)
+                fleet.observe(max(0.0, min(_SETTLE_S, left)))
+            result = fleet.result()
+    except EncircleError as exc:
+        raise _FleetFailed(f"{exc} (logs kept in {run_dir})") from None
+    except BaseException:
+        if workdir is None:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    if workdir is None:
+        shutil.rmtree(run_dir, ignore_errors=True)
     if as_json:
         print_json(result)
         return
@@ -448,6 +523,46 @@ def fleet_cmd(
     click.echo(f"datagrams: sent {d['sent']}, received {d['received']}, rejected {d['rejected']}")
     if result["formation_time_s"] is not None:
         click.echo(f"formation first reached after {result['formation_time_s']:.1f} s")
+
+
+class _FleetFailed(click.ClickException):
+    """A process of the fleet failed: exit status 1, one line naming the kept logs."""
+
+    exit_code = int(ExitStatus.STARTUP_FAILED)
+
+
+def _check_mavlink_url(url: str) -> None:
+    """Refuse a MAVLink connection string that cannot work, before connecting.
+
+    Network links need a HOST:PORT with the port in 1..65535 (0 only where we listen);
+    anything else is a serial device, which must exist as a character device, and needs
+    pyserial.
+    """
+    for scheme, port_zero_ok in _MAVLINK_SCHEMES.items():
+        if url.startswith(scheme):
+            _host, port = _parse_hostport(url[len(scheme) :], "--mavlink")
+            if port == 0 and not port_zero_ok:
+                raise click.BadParameter(f"--mavlink {url}: port 0 is not a port to connect to")
+            return
+    head = url.split("/", 1)[0]
+    if ":" in head or not url:
+        known = ", ".join(s.rstrip(":") for s in _MAVLINK_SCHEMES)
+        raise click.BadParameter(
+            f"--mavlink {url!r}: unknown connection type (use {known}, or a serial device)"
+        )
+    device = url.split(",", 1)[0]
+    try:
+        mode = os.stat(device).st_mode
+    except OSError as exc:
+        raise click.BadParameter(
+            f"--mavlink {device}: no such serial device ({exc.strerror})"
+        ) from None
+    if not stat.S_ISCHR(mode):
+        raise click.BadParameter(f"--mavlink {device}: not a serial (character) device")
+    import importlib.util
+
+    if importlib.util.find_spec("serial") is None:  # pragma: no cover - a dependency
+        raise click.BadParameter("--mavlink: serial links need pyserial (pip install pyserial)")
 
 
 def _fmt(value: Any) -> str:

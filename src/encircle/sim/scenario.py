@@ -22,9 +22,21 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from encircle._io import read_input_bytes, read_input_text
 from encircle.control.config import AvoidanceConfig
 from encircle.errors import EncircleError, ScenarioError
 from encircle.geo import Reference
+from encircle.limits import (
+    MAX_ALT_M,
+    MAX_ANGLE_DEG,
+    MAX_DURATION_S,
+    MAX_SCALE_M,
+    MAX_SIM_DRONES,
+    MAX_SIM_STEPS,
+    MAX_TRAJECTORY_ROWS,
+    MIN_ALT_M,
+    MIN_DT_S,
+)
 from encircle.shapes import Pose, Shape
 from encircle.shapes.design import design_shape
 from encircle.shapes.samples import from_builtin, parse_samples_csv
@@ -272,8 +284,8 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
     threshold = r.number("threshold", 0.0, low=0.0, strict_low=True) if r.has("threshold") else None
     if harmonics is not None and threshold is not None:
         raise r.fail("threshold", "give either harmonics or threshold, not both")
-    scale = r.number("scale_m", 20.0, low=0.0, strict_low=True)
-    rotation = r.number("rotation_deg", 0.0)
+    scale = r.number("scale_m", 20.0, low=0.0, strict_low=True, high=MAX_SCALE_M)
+    rotation = r.number("rotation_deg", 0.0, low=-MAX_ANGLE_DEG, high=MAX_ANGLE_DEG)
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
     angle = 0.0
     if r.has("tilt"):
@@ -282,7 +294,7 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
         axis = (ax[0], ax[1], ax[2])
         if math.hypot(*axis) < 1e-12:
             raise tr.fail("axis", "must not be the zero vector")
-        angle = tr.number("angle_deg", 0.0)
+        angle = tr.number("angle_deg", 0.0, low=-MAX_ANGLE_DEG, high=MAX_ANGLE_DEG)
         tr.finish()
     r.finish()
     return ShapeSpec(kind, params, samples, harmonics, threshold, scale, rotation, axis, angle)
@@ -302,12 +314,9 @@ def build_shape(spec: ShapeSpec, base_dir: Path, origin: str) -> Shape:
             path = Path(spec.samples)
             if not path.is_absolute():
                 path = base_dir / path
-            try:
-                text = path.read_text(encoding="utf-8")
-            except OSError as exc:
-                raise ScenarioError(
-                    f"{origin}: [shape] samples: {path}: cannot read ({exc.strerror})"
-                ) from None
+            text = read_input_text(
+                path, f"samples file of {origin} [shape] samples", error=ScenarioError
+            )
             signature = parse_samples_csv(text, str(path), PAPER_SAMPLES)
         else:
             assert spec.kind is not None
@@ -324,6 +333,8 @@ def build_shape(spec: ShapeSpec, base_dir: Path, origin: str) -> Shape:
 
 def _parse_fleet(r: _Reader) -> FleetSpec:
     drones = r.integer("drones", 20, low=1)
+    if drones > MAX_SIM_DRONES:
+        raise r.fail("drones", f"must be <= {MAX_SIM_DRONES}, got {drones}")
     takeoff = r.string("takeoff", "line", TAKEOFF_PATTERNS)
     assert takeoff is not None
     spacing = r.number("spacing_m", 3.0, low=0.0, strict_low=True)
@@ -419,14 +430,14 @@ def _parse_gps(r: _Reader) -> GpsConfig:
 def _parse_reference(r: _Reader) -> Reference:
     lat = r.number("lat", 49.443, low=-90.0, high=90.0)
     lon = r.number("lon", 1.099, low=-180.0, high=180.0)
-    alt = r.number("alt_m", 60.0)
+    alt = r.number("alt_m", 60.0, low=MIN_ALT_M, high=MAX_ALT_M)
     r.finish()
     return Reference(lat, lon, alt)
 
 
 def _parse_pose_table(r: _Reader, base: ShapeSpec) -> Pose:
-    scale = r.number("scale_m", base.scale_m, low=0.0, strict_low=True)
-    rot = r.number("rotation_deg", base.rotation_deg)
+    scale = r.number("scale_m", base.scale_m, low=0.0, strict_low=True, high=MAX_SCALE_M)
+    rot = r.number("rotation_deg", base.rotation_deg, low=-MAX_ANGLE_DEG, high=MAX_ANGLE_DEG)
     axis = base.tilt_axis
     angle = base.tilt_angle_deg
     if r.has("tilt"):
@@ -435,7 +446,7 @@ def _parse_pose_table(r: _Reader, base: ShapeSpec) -> Pose:
         axis = (ax[0], ax[1], ax[2])
         if math.hypot(*axis) < 1e-12:
             raise tr.fail("axis", "must not be the zero vector")
-        angle = tr.number("angle_deg", angle)
+        angle = tr.number("angle_deg", angle, low=-MAX_ANGLE_DEG, high=MAX_ANGLE_DEG)
         tr.finish()
     r.finish()
     return Pose(scale, math.radians(rot), axis, math.radians(angle))
@@ -515,10 +526,14 @@ def parse_scenario(
     wind = _parse_wind(_section(doc, "wind", origin))
     gps = _parse_gps(_section(doc, "gps", origin))
     rr = _section(doc, "run", origin)
-    duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=86400.0)
-    dt = rr.number("dt_s", 0.02, low=0.0, strict_low=True, high=0.1)
+    duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=MAX_DURATION_S)
+    dt = rr.number("dt_s", 0.02, low=MIN_DT_S, high=0.1)
     seed = rr.integer("seed", 1, low=0)
     log_rate = rr.number("log_rate_hz", 10.0, low=0.0, high=100.0)
+    if duration / dt > MAX_SIM_STEPS:
+        raise rr.fail(
+            "dt_s", f"duration_s / dt_s = {duration / dt:.3g} steps; at most {MAX_SIM_STEPS:g}"
+        )
     tol = rr.number("formation_tolerance_m", 1.0, low=0.0, strict_low=True)
     rr.finish()
     run = RunSpec(duration, dt, seed, log_rate, tol)
@@ -532,6 +547,17 @@ def parse_scenario(
             _parse_event(_Reader(table, f"events #{k + 1}", origin), shape_spec, duration)
         )
     events.sort(key=lambda e: e.t_s)
+    most = fleet.drones + sum(e.count for e in events if e.kind == "join")
+    if most > MAX_SIM_DRONES:
+        raise ScenarioError(
+            f"{origin}: [fleet] drones + joins = {most}; at most {MAX_SIM_DRONES} drones"
+        )
+    if most * duration * log_rate > MAX_TRAJECTORY_ROWS:
+        raise ScenarioError(
+            f"{origin}: [run] drones x duration_s x log_rate_hz = "
+            f"{most * duration * log_rate:.3g} trajectory rows; at most {MAX_TRAJECTORY_ROWS:g} "
+            "(lower log_rate_hz or duration_s)"
+        )
     # fleet-size bookkeeping: more leaves than drones is an error
     present = fleet.drones
     for k, ev in enumerate(events):
@@ -586,10 +612,7 @@ def _check_above_ground(shape: Shape, ground_below_m: float, origin: str, where:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file (errors name the file and the key)."""
     p = Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read scenario ({exc.strerror})") from None
+    data = read_input_bytes(p, "scenario", error=ScenarioError)
     try:
         doc = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
