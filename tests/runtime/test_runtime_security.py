@@ -1,4 +1,5 @@
-"""Datagram authentication: exact bytes, tampering, replay window, key files."""
+"""Datagram authentication: exact bytes, tampering, replay window, key files, key ids,
+oversize datagrams and clock-skew measurement."""
 
 from __future__ import annotations
 
@@ -14,11 +15,15 @@ from hypothesis import strategies as st
 
 from encircle.runtime.security import (
     HEADER_SIZE,
+    MAX_DATAGRAM,
+    MAX_FOREIGN_FLEETS,
+    MAX_PAYLOAD,
     OVERHEAD,
     TAG_SIZE,
     WINDOW,
     Authenticator,
     KeyFileError,
+    derive_key_id,
     parse_key,
     read_key_file,
     write_key_file,
@@ -47,10 +52,13 @@ def test_exact_bytes() -> None:
     a = Authenticator(KEY, clock=clock, nonce=NONCE_A)
     data = a.seal(b"hi")
     mac_key = hmac.new(KEY, b"encircle datagram v1", hashlib.sha256).digest()
-    head = b"\xe5\xc1\x01\x00" + NONCE_A + struct.pack(">QIH", 1_700_000_000_250_000, 1, 2)
+    key_id = hmac.new(KEY, b"encircle key id v1", hashlib.sha256).digest()[:4]
+    assert key_id == derive_key_id(KEY) == a.key_id
+    head = b"\xe5\xc1\x02\x00" + key_id + NONCE_A + struct.pack(">QIH", 1_700_000_000_250_000, 1, 2)
     body = head + b"hi"
     assert data == body + hmac.new(mac_key, body, hashlib.sha256).digest()[:16]
-    assert len(data) == OVERHEAD + 2 and TAG_SIZE * 8 >= 128 and HEADER_SIZE == 26
+    assert len(data) == OVERHEAD + 2 and TAG_SIZE * 8 >= 128 and HEADER_SIZE == 30
+    assert OVERHEAD == 46 and MAX_PAYLOAD + OVERHEAD == MAX_DATAGRAM == 1400
 
 
 def test_roundtrip_and_echo() -> None:
@@ -102,11 +110,106 @@ def test_replay_after_stream_expiry_is_stale() -> None:
     assert b.open(d) is None and b.rejected["stale"] == 1
 
 
-def test_wrong_key_rejected() -> None:
+def test_another_fleet_is_recognised_not_a_bad_tag() -> None:
     c = Clock()
-    a = Authenticator(bytes(32), clock=c, nonce=NONCE_A)
+    other = Authenticator(bytes(32), clock=c, nonce=NONCE_A)
     b = Authenticator(KEY, clock=c, nonce=NONCE_B)
-    assert b.open(a.seal(b"x")) is None and b.rejected["bad_tag"] == 1
+    assert other.key_id != b.key_id
+    assert b.open(other.seal(b"x")) is None
+    c.t += 2.0
+    assert b.open(other.seal(b"y")) is None
+    assert b.rejected["foreign_fleet"] == 2 and b.rejected["bad_tag"] == 0
+    (heard,) = b.foreign_fleets()
+    assert heard.key_id == other.key_id and heard.datagrams == 2
+    assert heard.first_heard_s == 1_700_000_000.0 and heard.last_heard_s == 1_700_000_002.0
+    c.t += 10.0
+    assert b.foreign_fleets(within_s=5.0) == [] and len(b.foreign_fleets(within_s=20.0)) == 1
+
+
+def test_forgery_with_our_key_id_is_a_bad_tag() -> None:
+    """An attacker copies our key id but has not got the key: bad_tag, no foreign fleet."""
+    c = Clock()
+    b = Authenticator(KEY, clock=c, nonce=NONCE_B)
+    forged = bytearray(Authenticator(bytes(32), clock=c, nonce=NONCE_A).seal(b"x"))
+    forged[4:8] = b.key_id
+    assert b.open(bytes(forged)) is None
+    assert b.rejected["bad_tag"] == 1 and b.rejected["foreign_fleet"] == 0
+    assert b.foreign_fleets() == []
+
+
+def test_foreign_key_ids_are_bounded() -> None:
+    c = Clock()
+    b = Authenticator(KEY, clock=c, nonce=NONCE_B)
+    for i in range(MAX_FOREIGN_FLEETS + 10):
+        c.t += 0.001
+        b.open(Authenticator(i.to_bytes(32, "big"), clock=c, nonce=NONCE_A).seal(b"x"))
+    assert len(b.foreign_fleets()) == MAX_FOREIGN_FLEETS
+    assert b.rejected["foreign_fleet"] == MAX_FOREIGN_FLEETS + 10
+
+
+def test_oversize_rejected_before_any_crypto(monkeypatch: pytest.MonkeyPatch) -> None:
+    a, b, _ = pair()
+    calls: list[int] = []
+    real = hmac.digest
+
+    def counting(key: bytes, msg: bytes, digest: str) -> bytes:
+        calls.append(len(msg))
+        return real(key, msg, digest)
+
+    monkeypatch.setattr(hmac, "digest", counting)
+    assert b.open(a.seal(b"p" * MAX_PAYLOAD)) is not None  # the largest valid one passes
+    huge = a.seal(b"z") + b"\x00" * (65_000)
+    calls.clear()
+    assert b.open(huge) is None and b.open(b"\x00" * (MAX_DATAGRAM + 1)) is None
+    assert b.rejected["oversize"] == 2 and calls == []
+
+
+def test_clock_offset_measured_on_stale_datagrams() -> None:
+    """Our clock is 30 s ahead of three peers: every datagram is stale, and the
+    Authenticator measures -30 s with the three peers agreeing."""
+    peers = Clock()
+    ours = Clock(peers.t + 30.0)
+    me = Authenticator(KEY, clock=ours, nonce=b"MEMEMEME")
+    senders = [Authenticator(KEY, clock=peers, nonce=bytes([65 + i]) * 8) for i in range(3)]
+    for _ in range(2):
+        for s in senders:
+            assert me.open(s.seal(b"x")) is None
+        peers.t += 0.1
+        ours.t += 0.1
+    assert me.rejected["stale"] == 6 and me.accepted == 0
+    est = me.clock_offset()
+    assert est.peers == 3 and est.agreeing == 3 and est.skewed
+    assert est.offset_s == pytest.approx(-30.0, abs=1e-6)
+
+
+def test_clock_offset_one_skewed_peer_is_outvoted() -> None:
+    """A peer 30 s ahead does not make us believe our clock is off."""
+    c = Clock()
+    ahead = Clock(c.t + 30.0)
+    me = Authenticator(KEY, clock=c, nonce=b"MEMEMEME")
+    good = [Authenticator(KEY, clock=c, nonce=bytes([65 + i]) * 8) for i in range(2)]
+    bad = Authenticator(KEY, clock=ahead, nonce=b"ZZZZZZZZ")
+    for s in [*good, bad]:
+        me.open(s.seal(b"x"))
+    est = me.clock_offset()
+    assert est.peers == 3 and est.agreeing == 2 and est.offset_s == 0.0 and not est.skewed
+    assert me.accepted == 2 and me.rejected["stale"] == 1
+
+
+def test_clock_offset_ignores_replays_and_forgets_old_peers() -> None:
+    peer_clock = Clock()
+    ours = Clock(peer_clock.t)
+    me = Authenticator(KEY, clock=ours, nonce=b"MEMEMEME", clock_horizon_s=30.0)
+    peer = Authenticator(KEY, clock=peer_clock, nonce=NONCE_A)
+    old = peer.seal(b"old")
+    peer_clock.t += 1.0
+    ours.t += 1.0
+    assert me.open(peer.seal(b"new")) is not None
+    ours.t += 10.0  # the old datagram, replayed later: stale, but it must not move the offset
+    assert me.open(old) is None
+    assert me.clock_offset().offset_s == pytest.approx(0.0, abs=1e-6)
+    ours.t += 31.0
+    assert me.clock_offset().peers == 0 and not me.clock_offset().skewed
 
 
 def test_truncated_and_garbage() -> None:
@@ -127,6 +230,7 @@ def test_any_single_bit_flip_rejected(index: int, bit: int) -> None:
     d[index] ^= 1 << bit
     assert b.open(bytes(d)) is None
     assert b.rejected_total == 1 and b.accepted == 0
+    assert b.clock_offset().peers == 0  # nothing measured on a rejected datagram
 
 
 @given(st.binary(max_size=200))

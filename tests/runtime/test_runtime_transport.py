@@ -73,9 +73,11 @@ def test_loopback_delivery_echo_and_rejection() -> None:
     for t in (a, b):
         c = t.counters()
         assert c["rejected_by_reason"] == {
+            "oversize": 0,
             "truncated": 1,
             "malformed": 1,
-            "bad_tag": 1,
+            "foreign_fleet": 1,  # sealed under another key: another fleet's key id
+            "bad_tag": 0,
             "stale": 0,
             "replay": 1,
         }

@@ -5,24 +5,42 @@ payload (the bytes of :func:`encircle.protocol.encode`).  The envelope is authen
 with HMAC-SHA256 under a fleet-wide key, in the spirit of MAVLink 2 signing: a
 timestamp bounds how old a datagram may be, a per-sender counter with a sliding replay
 window makes every datagram acceptable at most once, and a random per-boot nonce lets a
-drone recognise its own echoes without giving drones identities.
+drone recognise its own echoes without giving drones identities.  A key identifier
+(derived from the fleet key, not the key) tells another fleet's traffic apart from
+forgeries.
 
-Wire layout (all integers big-endian, 42 bytes of overhead)::
+Wire layout (all integers big-endian, 46 bytes of overhead)::
 
     offset size field
     0      2    magic        b"\\xe5\\xc1"
-    2      1    version      1
+    2      1    version      2
     3      1    flags        0 (reserved; a datagram with any flag set is rejected)
-    4      8    nonce        random per boot of the sender (anonymous, not an identity)
-    12     8    timestamp_us sender wall clock, microseconds since the Unix epoch
-    20     4    counter      per-boot datagram counter, starts at 1, never repeats
-    24     2    length       payload length in bytes
-    26     n    payload      protocol wire format
-    26+n   16   tag          HMAC-SHA256(k_dgram, bytes[0 : 26+n]) truncated to 128 bits
+    4      4    key_id       HMAC-SHA256(fleet_key, b"encircle key id v1")[:4]
+    8      8    nonce        random per boot of the sender (anonymous, not an identity)
+    16     8    timestamp_us sender wall clock, microseconds since the Unix epoch
+    24     4    counter      per-boot datagram counter, starts at 1, never repeats
+    28     2    length       payload length in bytes
+    30     n    payload      protocol wire format
+    30+n   16   tag          HMAC-SHA256(k_dgram, bytes[0 : 30+n]) truncated to 128 bits
 
 The MAC key is derived from the fleet key, ``k_dgram = HMAC-SHA256(fleet_key,
-b"encircle datagram v1")``, so that the same key file can later serve other purposes
-without cross-protocol reuse.  Key files hold 32 random bytes as 64 hex digits.
+b"encircle datagram v1")``, and so is the key identifier (another label), so that the
+same key file serves both without cross-use.  Key files hold 32 random bytes as 64 hex
+digits.
+
+Checks, in order, each counted in :attr:`Authenticator.rejected`: longer than
+:data:`MAX_DATAGRAM` (``oversize``, before any parsing or crypto); shorter than the
+header or than the announced length (``truncated``); bad magic, version, flags, zero
+counter or trailing bytes (``malformed``); another key identifier (``foreign_fleet``:
+recorded per key id, no HMAC computed); wrong tag (``bad_tag``); our own nonce (an echo,
+counted apart); timestamp outside the window (``stale``, and the clock offset is
+recorded); counter already seen (``replay``).
+
+Clock skew.  For every datagram whose tag is valid, accepted or stale, the receiver
+records ``offset = sender timestamp - own clock`` for the sender's nonce (only when its
+counter moved forward, so replays cannot move it).  :meth:`Authenticator.clock_offset`
+returns the median over the peers heard recently and how many peers agree with it: a
+drone whose clock is off sees every peer offset by the same amount.
 """
 
 from __future__ import annotations
@@ -33,6 +51,7 @@ import hmac
 import os
 import secrets
 import stat
+import statistics
 import struct
 import time
 from collections import OrderedDict
@@ -40,20 +59,27 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from encircle._io import atomic_write_text
+from encircle._io import atomic_write_text, read_input_text
 from encircle.errors import EncircleError
+from encircle.limits import MAX_KEY_FILE_BYTES
 
 MAGIC = b"\xe5\xc1"
-VERSION = 1
-HEADER = struct.Struct(">2sBB8sQIH")
-HEADER_SIZE = HEADER.size  # 26
+VERSION = 2
+HEADER = struct.Struct(">2sBB4s8sQIH")
+HEADER_SIZE = HEADER.size  # 30
+KEY_ID_OFFSET = 4
+KEY_ID_SIZE = 4
 TAG_SIZE = 16  # 128-bit truncated HMAC-SHA256 tag
-OVERHEAD = HEADER_SIZE + TAG_SIZE
-MAX_PAYLOAD = 1400 - OVERHEAD  # stay below a typical MTU without fragmentation
+OVERHEAD = HEADER_SIZE + TAG_SIZE  # 46
+MAX_DATAGRAM = 1400  # stay below a typical MTU without fragmentation
+MAX_PAYLOAD = MAX_DATAGRAM - OVERHEAD
 KEY_SIZE = 32
 NONCE_SIZE = 8
 WINDOW = 64  # replay window, in counter values
 _KEY_LABEL = b"encircle datagram v1"
+_KEY_ID_LABEL = b"encircle key id v1"
+#: Foreign key ids remembered at most (the least recently heard is forgotten first).
+MAX_FOREIGN_FLEETS = 64
 
 
 class KeyFileError(EncircleError, ValueError):
@@ -63,8 +89,10 @@ class KeyFileError(EncircleError, ValueError):
 class Rejection(enum.Enum):
     """Why an incoming datagram was dropped (the keys of :attr:`Authenticator.rejected`)."""
 
+    OVERSIZE = "oversize"
     TRUNCATED = "truncated"
     MALFORMED = "malformed"
+    FOREIGN_FLEET = "foreign_fleet"
     BAD_TAG = "bad_tag"
     STALE = "stale"
     REPLAY = "replay"
@@ -109,11 +137,9 @@ def read_key_file(path: str | os.PathLike[str], *, check_mode: bool = True) -> b
     p = Path(path)
     try:
         st = p.stat()
-        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise KeyFileError(f"{p}: cannot read key file ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise KeyFileError(f"{p}: the key file is not text") from None
+    text = read_input_text(p, "key file", limit=MAX_KEY_FILE_BYTES, error=KeyFileError)
     if check_mode and st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
         raise KeyFileError(
             f"{p}: key file permissions {stat.S_IMODE(st.st_mode):04o} are too open; "
@@ -125,6 +151,68 @@ def read_key_file(path: str | os.PathLike[str], *, check_mode: bool = True) -> b
 def derive_datagram_key(fleet_key: bytes) -> bytes:
     """The MAC key of the datagram envelope, derived from the fleet key."""
     return hmac.new(fleet_key, _KEY_LABEL, hashlib.sha256).digest()
+
+
+def derive_key_id(fleet_key: bytes) -> bytes:
+    """The public 4-byte identifier of a fleet key (reveals nothing usable of the key)."""
+    return hmac.new(fleet_key, _KEY_ID_LABEL, hashlib.sha256).digest()[:KEY_ID_SIZE]
+
+
+def seal_envelope(
+    mac_key: bytes, key_id: bytes, nonce: bytes, timestamp_us: int, counter: int, payload: bytes
+) -> bytes:
+    """One envelope (header, payload, tag) with explicit fields; see the module doc."""
+    head = HEADER.pack(MAGIC, VERSION, 0, key_id, nonce, timestamp_us, counter, len(payload))
+    body = head + payload
+    return body + hmac.digest(mac_key, body, "sha256")[:TAG_SIZE]
+
+
+@dataclass(frozen=True)
+class ForeignFleet:
+    """Traffic heard under another key id on our group.
+
+    key_id: the 4-byte identifier; datagrams: how many were heard; first_heard_s and
+    last_heard_s: wall-clock times (s since the Unix epoch, our clock).
+    """
+
+    key_id: bytes
+    datagrams: int
+    first_heard_s: float
+    last_heard_s: float
+
+
+@dataclass(frozen=True)
+class ClockOffset:
+    """How far our clock is from the peers', measured on authenticated datagrams.
+
+    offset_s: median over the recent peers of (peer timestamp - our clock), s; add it to
+    our clock to agree with them (0.0 with no peer).  peers: peers (sender nonces) in the
+    estimate.  agreeing: peers whose offset is within ``tolerance_s`` of the median.
+    tolerance_s: the window used (the Authenticator's ``max_skew_s``).
+    """
+
+    offset_s: float
+    peers: int
+    agreeing: int
+    tolerance_s: float
+
+    @property
+    def skewed(self) -> bool:
+        """True when a majority of the peers puts our clock outside the window."""
+        return (
+            self.peers > 0
+            and abs(self.offset_s) > self.tolerance_s
+            and 2 * self.agreeing > self.peers
+        )
+
+
+@dataclass
+class _PeerClock:
+    """Last clock offset measured for one sender boot."""
+
+    offset_s: float
+    counter: int
+    heard_s: float
 
 
 @dataclass
@@ -162,6 +250,15 @@ class Authenticator:
         Wall-clock source in seconds since the Unix epoch (injectable for tests).
     nonce:
         This sender's per-boot nonce (random by default).
+    max_streams:
+        Sender boots remembered at most (replay windows and clock offsets).
+    clock_horizon_s:
+        A peer's clock offset counts in :meth:`clock_offset` for this long (s) after its
+        last authenticated datagram.
+
+    Accessors for the drone core and the station: :attr:`key_id`,
+    :meth:`foreign_fleets` (other fleets heard, with counts and last-heard times) and
+    :meth:`clock_offset` (median offset of our clock from the peers').
 
     Replay guarantee: a sender's stream is remembered for at least ``2 * max_skew_s``
     after its last accepted datagram, and every datagram older than ``max_skew_s`` is
@@ -174,12 +271,16 @@ class Authenticator:
     clock: Callable[[], float] = time.time
     nonce: bytes = field(default_factory=lambda: secrets.token_bytes(NONCE_SIZE))
     max_streams: int = 4096
+    clock_horizon_s: float = 30.0
     counter: int = 0
     rejected: dict[str, int] = field(default_factory=lambda: {r.value: 0 for r in Rejection})
     accepted: int = 0
     echoes: int = 0
     _mac_key: bytes = field(init=False, repr=False)
+    key_id: bytes = field(init=False)
     _streams: OrderedDict[bytes, _Stream] = field(init=False, repr=False)
+    _foreign: OrderedDict[bytes, ForeignFleet] = field(init=False, repr=False)
+    _clocks: OrderedDict[bytes, _PeerClock] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if len(self.fleet_key) != KEY_SIZE:
@@ -187,7 +288,10 @@ class Authenticator:
         if len(self.nonce) != NONCE_SIZE:
             raise ValueError(f"nonce must have {NONCE_SIZE} bytes")
         self._mac_key = derive_datagram_key(self.fleet_key)
+        self.key_id = derive_key_id(self.fleet_key)
         self._streams = OrderedDict()
+        self._foreign = OrderedDict()
+        self._clocks = OrderedDict()
 
     @property
     def rejected_total(self) -> int:
@@ -205,9 +309,7 @@ class Authenticator:
         if self.counter >= 2**32:
             raise EncircleError("datagram counter exhausted; restart with a new nonce")
         ts_us = int(self.clock() * 1e6)
-        head = HEADER.pack(MAGIC, VERSION, 0, self.nonce, ts_us, self.counter, len(payload))
-        body = head + payload
-        return body + self._tag(body)
+        return seal_envelope(self._mac_key, self.key_id, self.nonce, ts_us, self.counter, payload)
 
     def _reject(self, why: Rejection) -> None:
         self.rejected[why.value] += 1
@@ -218,10 +320,13 @@ class Authenticator:
         Own echoes (our nonce) return ``None`` and count in :attr:`echoes`, not as
         rejections.  Never raises on any input.
         """
+        if len(datagram) > MAX_DATAGRAM:
+            self._reject(Rejection.OVERSIZE)
+            return None
         if len(datagram) < OVERHEAD:
             self._reject(Rejection.TRUNCATED)
             return None
-        magic, version, flags, nonce, ts_us, counter, length = HEADER.unpack_from(datagram)
+        magic, version, flags, key_id, nonce, ts_us, counter, length = HEADER.unpack_from(datagram)
         if magic != MAGIC or version != VERSION or flags != 0 or counter == 0:
             self._reject(Rejection.MALFORMED)
             return None
@@ -229,6 +334,10 @@ class Authenticator:
             self._reject(
                 Rejection.TRUNCATED if len(datagram) < OVERHEAD + length else Rejection.MALFORMED
             )
+            return None
+        if key_id != self.key_id:
+            self._reject(Rejection.FOREIGN_FLEET)
+            self._heard_foreign(bytes(key_id))
             return None
         body = datagram[: HEADER_SIZE + length]
         if not hmac.compare_digest(self._tag(body), datagram[HEADER_SIZE + length :]):
@@ -239,6 +348,7 @@ class Authenticator:
             return None
         now = self.clock()
         ts = ts_us / 1e6
+        self._measure_clock(bytes(nonce), ts - now, counter, now)
         if abs(now - ts) > self.max_skew_s:
             self._reject(Rejection.STALE)
             return None
@@ -281,6 +391,49 @@ class Authenticator:
             if st.last_seen >= horizon:
                 break
             del self._streams[nonce]
+
+    def _heard_foreign(self, key_id: bytes) -> None:
+        now = self.clock()
+        known = self._foreign.pop(key_id, None)
+        if known is None:
+            if len(self._foreign) >= MAX_FOREIGN_FLEETS:
+                self._foreign.popitem(last=False)
+            known = ForeignFleet(key_id, 0, now, now)
+        self._foreign[key_id] = ForeignFleet(key_id, known.datagrams + 1, known.first_heard_s, now)
+
+    def _measure_clock(self, nonce: bytes, offset_s: float, counter: int, now: float) -> None:
+        peer = self._clocks.get(nonce)
+        if peer is not None and counter <= peer.counter:
+            return  # not newer than what this sender already told us (a replay or reorder)
+        if peer is None and len(self._clocks) >= self.max_streams:
+            self._clocks.popitem(last=False)
+        self._clocks[nonce] = _PeerClock(offset_s, counter, now)
+        self._clocks.move_to_end(nonce)
+
+    def foreign_fleets(self, within_s: float | None = None) -> list[ForeignFleet]:
+        """Other fleets heard on the group (one entry per key id), least recently heard
+        first; ``within_s``: only those heard in the last ``within_s`` s (our clock)."""
+        fleets = list(self._foreign.values())
+        if within_s is None:
+            return fleets
+        horizon = self.clock() - within_s
+        return [f for f in fleets if f.last_heard_s >= horizon]
+
+    def clock_offset(self) -> ClockOffset:
+        """The robust estimate of our clock's offset from the peers heard in the last
+        :attr:`clock_horizon_s` seconds (see :class:`ClockOffset`)."""
+        horizon = self.clock() - self.clock_horizon_s
+        while self._clocks:
+            nonce, peer = next(iter(self._clocks.items()))
+            if peer.heard_s >= horizon:
+                break
+            del self._clocks[nonce]
+        offsets = [p.offset_s for p in self._clocks.values()]
+        if not offsets:
+            return ClockOffset(0.0, 0, 0, self.max_skew_s)
+        median = statistics.median(offsets)
+        agreeing = sum(1 for o in offsets if abs(o - median) <= self.max_skew_s)
+        return ClockOffset(float(median), len(offsets), agreeing, self.max_skew_s)
 
     @property
     def active_streams(self) -> int:
