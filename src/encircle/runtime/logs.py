@@ -8,25 +8,12 @@ lines it wrote), so it is the one output of the runtime that is not written atom
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time
 from typing import IO, Any
 
-
-def _clean(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if hasattr(value, "tolist"):
-        return _clean(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, bytes):
-        return value.hex()
-    return value
+from encircle._io import jsonable
 
 
 class JsonLinesLog:
@@ -44,7 +31,7 @@ class JsonLinesLog:
         """Write one record (never raises on an unwritable stream)."""
         record = {"t": round(time.time(), 3), "event": event, **fields}
         try:
-            self._fh.write(json.dumps(_clean(record), allow_nan=False) + "\n")
+            self._fh.write(json.dumps(jsonable(record), allow_nan=False) + "\n")
         except (OSError, ValueError):
             return
         self.records += 1

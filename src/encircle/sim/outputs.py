@@ -8,13 +8,11 @@ from __future__ import annotations
 
 import io
 import json
-import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from encircle._io import atomic_write_text
+from encircle._io import atomic_write_text, jsonable
 from encircle.sim.scenario import Scenario, dump_scenario
 from encircle.sim.world import SimResult
 
@@ -82,19 +80,6 @@ def trajectory_csv(result: SimResult) -> str:
     return buf.getvalue()
 
 
-def json_safe(obj: Any) -> Any:
-    """Replace non-finite floats by None, recursively (for JSON files)."""
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if hasattr(obj, "item"):
-        return json_safe(obj.item())
-    return obj
-
-
 def write_outputs(
     result: SimResult,
     scenario: Scenario,
@@ -114,7 +99,7 @@ def write_outputs(
     names.append("trajectory.csv")
     atomic_write_text(
         out / "summary.json",
-        json.dumps(json_safe(result.summary), indent=2, allow_nan=False) + "\n",
+        json.dumps(jsonable(result.summary), indent=2, allow_nan=False) + "\n",
     )
     names.append("summary.json")
     atomic_write_text(out / "scenario.toml", dump_scenario(scenario))
