@@ -352,14 +352,17 @@ def _existing_kind(target: Path) -> Literal["none", "regular", "stream"]:
 
 def _write_stream(target: Path, data: bytes) -> None:
     """Write ``data`` to an existing character device or FIFO (no create, no replace)."""
-    fd = os.open(target, os.O_WRONLY | os.O_NOCTTY)
     try:
-        view = memoryview(data)
-        while view:
-            n = os.write(fd, view)
-            view = view[n:]
-    finally:
-        os.close(fd)
+        fd = os.open(target, os.O_WRONLY | os.O_NOCTTY)
+        try:
+            view = memoryview(data)
+            while view:
+                n = os.write(fd, view)
+                view = view[n:]
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise FileCheckError(f"{target}: cannot write: {exc.strerror or exc}") from None
 
 
 def atomic_write_bytes(path: PathLike, data: bytes, mode: int | None = None) -> None:
@@ -422,6 +425,8 @@ def atomic_output_path(path: PathLike) -> Iterator[Path]:
 
 def _check_moves(stage: Path, target: Path) -> list[tuple[Path, Path]]:
     """The (source, destination) file moves of a staged directory, all checked first."""
+    if target.exists() and not target.is_dir():
+        raise FileCheckError(f"{target}: exists and is not a directory")
     moves: list[tuple[Path, Path]] = []
     for src in sorted(stage.rglob("*")):
         dst = target / src.relative_to(stage)

@@ -10,9 +10,11 @@ end; see docs/runtime.md).
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 
 import click
 
@@ -56,14 +58,15 @@ def _fail(message: str, code: int = 2) -> int:
     return code
 
 
-def _quiet_numpy() -> None:
-    """Keep numpy's floating-point warnings off the terminal (results are checked)."""
-    import warnings
-
+@contextlib.contextmanager
+def _quiet_numpy() -> Iterator[None]:
+    """Keep numpy's floating-point warnings off the terminal while a command runs (the
+    results are checked where it matters; a warning would be a multi-line message)."""
     import numpy as np
 
-    np.seterr(all="ignore")
-    warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"numpy(\..*)?")
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"numpy(\..*)?")
+        yield
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -76,10 +79,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from encircle._io import created_directories, reset_created
 
     args = list(sys.argv[1:] if argv is None else argv)
-    _quiet_numpy()
     reset_created()
     try:
-        status = cli.main(args=args, prog_name="encircle", standalone_mode=False)
+        with _quiet_numpy():
+            status = cli.main(args=args, prog_name="encircle", standalone_mode=False)
     except click.exceptions.Exit as exc:
         return int(exc.exit_code)
     except click.exceptions.Abort:
