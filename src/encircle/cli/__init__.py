@@ -19,6 +19,7 @@ from collections.abc import Iterator, Sequence
 import click
 
 from encircle import __version__
+from encircle.cli._common import CommandFailed
 from encircle.errors import EncircleError
 
 #: Modules that add commands; each defines ``register(main, reproduce)``.
@@ -87,6 +88,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.exit_code)
     except click.exceptions.Abort:
         return _fail("interrupted", 130)
+    except CommandFailed as exc:
+        return _fail(exc.format_message(), exc.status)
     except click.ClickException as exc:
         return _fail(exc.format_message(), 2 if exc.exit_code in (1, 2) else exc.exit_code)
     except EncircleError as exc:

@@ -61,6 +61,14 @@ class Finite(click.FloatRange):
         return number
 
 
+class CommandFailed(click.ClickException):
+    """The command ran and failed (not bad input): one line, and its own exit status."""
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.status = exit_code
+
+
 def bounded_int(low: int, high: int) -> click.IntRange:
     """An integer in ``[low, high]`` (both inclusive; shown in ``--help``)."""
     return click.IntRange(low, high)

@@ -19,6 +19,7 @@ import click
 from encircle._io import Output, check_outputs
 from encircle.cli._common import (
     COMMON_EXIT_CODES,
+    CommandFailed,
     Finite,
     bounded_int,
     exit_codes_epilog,
@@ -503,7 +504,9 @@ def fleet_cmd(
                 fleet.observe(max(0.0, min(_SETTLE_S, left)))
             result = fleet.result()
     except EncircleError as exc:
-        raise _FleetFailed(f"{exc} (logs kept in {run_dir})") from None
+        raise CommandFailed(
+            f"{exc} (logs kept in {run_dir})", int(ExitStatus.STARTUP_FAILED)
+        ) from None
     except BaseException:
         if workdir is None:
             shutil.rmtree(run_dir, ignore_errors=True)
@@ -523,12 +526,6 @@ def fleet_cmd(
     click.echo(f"datagrams: sent {d['sent']}, received {d['received']}, rejected {d['rejected']}")
     if result["formation_time_s"] is not None:
         click.echo(f"formation first reached after {result['formation_time_s']:.1f} s")
-
-
-class _FleetFailed(click.ClickException):
-    """A process of the fleet failed: exit status 1, one line naming the kept logs."""
-
-    exit_code = int(ExitStatus.STARTUP_FAILED)
 
 
 def _check_mavlink_url(url: str) -> None:
