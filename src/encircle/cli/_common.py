@@ -69,6 +69,24 @@ class CommandFailed(click.ClickException):
         self.status = exit_code
 
 
+class OutPath(click.ParamType):
+    """An output path (file or directory) as a :class:`~pathlib.Path`; an empty path and
+    ``-`` are refused here, since ``Path("")`` would silently mean the current
+    directory.  Everything else is checked by :func:`encircle._io.check_outputs`."""
+
+    name = "path"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, Path):
+            return value
+        text = str(value)
+        if text == "":
+            self.fail("the path is empty", param, ctx)
+        if text == "-":
+            self.fail("'-' (stdout) is not supported; give a path", param, ctx)
+        return Path(text)
+
+
 def bounded_int(low: int, high: int) -> click.IntRange:
     """An integer in ``[low, high]`` (both inclusive; shown in ``--help``)."""
     return click.IntRange(low, high)
@@ -123,7 +141,7 @@ def out_dir_option(default: str | None, help_text: str = "Output directory.") ->
     return click.option(
         "--out",
         "out_dir",
-        type=click.Path(path_type=Path),
+        type=OutPath(),
         default=Path(default) if default is not None else None,
         show_default=default is not None,
         metavar="DIR",

@@ -132,7 +132,7 @@ def allocate_cmd(
         return
     from encircle.sim.allocation import Scenario, run_many, summarize
 
-    name = protocol or DEFAULT_PROTOCOL
+    name = protocol if protocol is not None else DEFAULT_PROTOCOL
     if name not in PROTOCOLS:
         known = ", ".join(sorted(PROTOCOLS))
         raise click.BadParameter(

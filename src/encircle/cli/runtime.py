@@ -268,7 +268,7 @@ def agent_cmd(
     load_mission(mission)  # fail early, with the file and field named
     addr, port = _group(group)
     key = read_key_file(key_file)
-    mkey = read_key_file(mavlink_key_file) if mavlink_key_file else None
+    mkey = read_key_file(mavlink_key_file) if mavlink_key_file is not None else None
     cfg = AgentConfig(
         mission_path=mission,
         mavlink=MavlinkConfig(
@@ -370,7 +370,7 @@ def vehicle_sim_cmd(
     check_outputs(
         [Output("--status-file", status_file)], [("--mavlink-key-file", mavlink_key_file)]
     )
-    key = read_key_file(mavlink_key_file) if mavlink_key_file else None
+    key = read_key_file(mavlink_key_file) if mavlink_key_file is not None else None
     cfg = SimCopterConfig(
         autopilot=Autopilot(autopilot),
         home=(lat, lon, alt),
