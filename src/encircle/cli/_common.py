@@ -69,22 +69,21 @@ class CommandFailed(click.ClickException):
         self.status = exit_code
 
 
-class OutPath(click.ParamType):
+class OutPath(click.Path):
     """An output path (file or directory) as a :class:`~pathlib.Path`; an empty path and
     ``-`` are refused here, since ``Path("")`` would silently mean the current
     directory.  Everything else is checked by :func:`encircle._io.check_outputs`."""
 
-    name = "path"
+    def __init__(self) -> None:
+        super().__init__(path_type=Path)
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        if isinstance(value, Path):
-            return value
-        text = str(value)
+        text = value if isinstance(value, str) else None
         if text == "":
             self.fail("the path is empty", param, ctx)
         if text == "-":
             self.fail("'-' (stdout) is not supported; give a path", param, ctx)
-        return Path(text)
+        return super().convert(value, param, ctx)
 
 
 def bounded_int(low: int, high: int) -> click.IntRange:
