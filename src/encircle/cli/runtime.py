@@ -59,6 +59,10 @@ AGENT_EXIT_CODES: tuple[tuple[int, str], ...] = (
     (int(ExitStatus.FAILSAFE), "a failsafe ended the flight (see docs/runtime.md)"),
     (int(ExitStatus.REFUSED), "take-off refused: another fleet on the group, or clock skew"),
 )
+VEHICLE_SIM_EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (0, "stopped by SIGINT/SIGTERM, or --duration-s elapsed"),
+    (2, "bad option or file (one line on stderr, nothing started)"),
+)
 FLEET_EXIT_CODES: tuple[tuple[int, str], ...] = (
     (0, "the run finished and was measured"),
     (1, "a process of the fleet failed (the work directory is kept; its path is printed)"),
@@ -297,7 +301,7 @@ def agent_cmd(
         raise click.exceptions.Exit(int(code))
 
 
-@click.command("vehicle-sim", epilog=exit_codes_epilog(COMMON_EXIT_CODES))
+@click.command("vehicle-sim", epilog=exit_codes_epilog(VEHICLE_SIM_EXIT_CODES))
 @click.option(
     "--autopilot",
     type=click.Choice(["ardupilot", "px4"]),
