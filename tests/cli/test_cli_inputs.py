@@ -313,3 +313,39 @@ def test_subprocess_one_line_exit_2(ws: Workspace, args: list[str]) -> None:
     )
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("encircle: error: ")
+
+
+def test_startup_progress_lines(tmp_path: Path) -> None:
+    """The 90 s GPS-fix wait is not silent: a line every 10 s, then the fix."""
+    from encircle.cli.runtime import _StartupProgress
+
+    log = tmp_path / "agent.jsonl"
+    log.write_text('{"event": "old"}\n')
+    now = [0.0]
+    lines: list[str] = []
+    p = _StartupProgress(log, lines.append, every_s=10.0, clock=lambda: now[0])
+    with log.open("a") as fh:
+        fh.write('{"t": 1, "event": "start"}\n')
+        fh.flush()
+        now[0] = 2.0
+        p.poll()
+        assert lines == []
+        fh.write('{"t": 2, "event": "autopilot"}\n{"t": 3, "ev')  # a line being written
+        fh.flush()
+        p.poll()
+        assert lines == ["encircle agent: autopilot found after 2 s"]
+        for t in (5.0, 12.5, 13.0, 22.5):
+            now[0] = t
+            p.poll()
+        assert lines[1:] == [
+            "encircle agent: waiting for a GPS fix (10 s)",
+            "encircle agent: waiting for a GPS fix (20 s)",
+        ]
+        fh.write('ent": "fix"}\n')
+        fh.flush()
+        now[0] = 30.0
+        p.poll()
+        assert lines[-1] == "encircle agent: GPS fix after 28 s" and p.done
+        now[0] = 60.0
+        p.poll()
+        assert len(lines) == 4

@@ -10,7 +10,9 @@ import signal
 import stat
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -289,6 +291,7 @@ def agent_cmd(
         log_path=log_path,
         seed=seed,
     )
+    progress: _StartupProgress | None = None
     if log_path is not None:
         # the JSON log goes to the file: say on the terminal what the agent waits for
         click.echo(
@@ -296,9 +299,101 @@ def agent_cmd(
             f"for its heartbeat and GPS fix, events in {log_path}",
             err=True,
         )
-    code = run_agent(cfg)
+        progress = _StartupProgress(Path(log_path), lambda line: click.echo(line, err=True))
+        progress.start()
+    try:
+        code = run_agent(cfg)
+    finally:
+        if progress is not None:
+            progress.stop()
     if code:
         raise click.exceptions.Exit(int(code))
+
+
+class _StartupProgress:
+    """Follow the agent's JSON-lines log file during start-up and print a progress line
+    every ``every_s`` while it waits for the autopilot's heartbeat or a GPS fix.
+
+    Only for a regular log file (``--log FILE``); the lines it prints go to stderr, which
+    then carries no JSON.  :meth:`poll` is the whole logic (testable with a fake clock);
+    :meth:`start` runs it once a second in a daemon thread until the fix, the end of the
+    start-up or :meth:`stop`.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        echo: Callable[[str], None],
+        every_s: float = 10.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.path = path
+        self.echo = echo
+        self.every_s = every_s
+        self.clock = clock
+        try:
+            self.offset = path.stat().st_size if path.is_file() else -1
+        except OSError:
+            self.offset = 0
+        self.waiting = "the autopilot's heartbeat"
+        self.since = clock()
+        self.next_line = self.since + every_s
+        self.done = self.offset < 0
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+
+    def _events(self) -> list[str]:
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset)
+                data = fh.read(1 << 20)
+        except OSError:
+            return []
+        cut = data.rfind(b"\n") + 1
+        self.offset += cut
+        names = []
+        for line in data[:cut].splitlines():
+            try:
+                names.append(str(json.loads(line).get("event", "")))
+            except (ValueError, AttributeError):
+                continue
+        return names
+
+    def poll(self) -> None:
+        """Read new events and print a line when the agent has waited ``every_s`` more."""
+        if self.done:
+            return
+        now = self.clock()
+        for name in self._events():
+            if name == "autopilot":
+                self.echo(f"encircle agent: autopilot found after {now - self.since:.0f} s")
+                self.waiting = "a GPS fix"
+                self.since = now
+                self.next_line = now + self.every_s
+            elif name == "fix":
+                self.echo(f"encircle agent: GPS fix after {now - self.since:.0f} s")
+                self.done = True
+                return
+            elif name in ("startup_failed", "stopping", "exit"):
+                self.done = True
+                return
+        if now >= self.next_line:
+            self.echo(f"encircle agent: waiting for {self.waiting} ({now - self.since:.0f} s)")
+            self.next_line = now + self.every_s
+
+    def start(self) -> None:
+        def loop() -> None:
+            while not self._stopping and not self.done:
+                self.poll()
+                time.sleep(1.0)
+
+        self._thread = threading.Thread(target=loop, name="startup-progress", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stopping = True
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
 
 
 @click.command("vehicle-sim", epilog=exit_codes_epilog(VEHICLE_SIM_EXIT_CODES))
