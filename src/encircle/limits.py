@@ -6,9 +6,10 @@ so that ``--help``, the files and the docs state the same limits.  The sizes are
 so that the largest accepted run fits a 24 GiB, 2-core machine with room to spare:
 
 * fleets: at most :data:`MAX_SIM_DRONES` simulated drones (the simulator's Verlet list
-  keeps memory linear in N; 10 000 drones run at about 1x real time on one core) and
-  :data:`MAX_ALLOCATION_DRONES` in the allocation simulator (its message fan-out is
-  quadratic in N);
+  keeps memory linear in N; 10 000 drones fly at >= 1x real time on one core, see
+  docs/flight.md) and :data:`MAX_ALLOCATION_DRONES` in the allocation simulator (every
+  broadcast reaches every drone: one run of 1000 drones took 65 s and 290 MB, 2000
+  drones did not finish in 300 s);
 * a simulation records at most :data:`MAX_TRAJECTORY_ROWS` trajectory rows
   (drones x duration x log rate; 14 float64 columns, about 2.2 GB at the limit) and runs
   at most :data:`MAX_SIM_STEPS` physics steps (duration / dt);
@@ -26,11 +27,11 @@ MAX_KEY_FILE_BYTES = 64 * 1024
 #: Simulated fleet size (``simulate``, ``bench sim``, ``targets``).
 MAX_SIM_DRONES = 10_000
 #: Fleet size of the allocation simulator (``allocate``).
-MAX_ALLOCATION_DRONES = 2_000
+MAX_ALLOCATION_DRONES = 1_000
 #: Seeded runs of ``allocate`` and ``reproduce allocation``.
 MAX_RUNS = 10_000
 #: Joins, leaves or crashes of one ``allocate`` run.
-MAX_FLEET_EVENTS = 1_000
+MAX_FLEET_EVENTS = 100
 #: Longest network partition of ``allocate`` (s).
 MAX_PARTITION_S = 600.0
 #: Analysis grid of ``design --samples-count``.

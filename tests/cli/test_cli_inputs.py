@@ -218,7 +218,7 @@ def test_help_states_ranges_and_exit_statuses() -> None:
     for cmd, needles in (
         (["agent"], ["10.0<=x<=50.0", "Exit status:", "3   a failsafe", "4   take-off refused"]),
         (["fleet"], ["1<=x<=64", "Exit status:"]),
-        (["allocate"], ["1<=x<=2000", "0.0<=x<=600.0"]),
+        (["allocate"], ["1<=x<=1000", "0.0<=x<=600.0"]),
         (["vehicle-sim"], ["0<x<=86400", "Exit status:"]),
         (["design"], ["0<x<=50000", "3<=x<=1000000"]),
     ):

@@ -311,13 +311,13 @@ COMMANDS: dict[str, Command] = {
     "allocate": Command(
         lambda ws: ["allocate", "--drones", "3"],
         {
-            "--drones": bad_int(1, 2000),
+            "--drones": bad_int(1, 1000),
             "--runs": bad_int(1, 10_000),
             "--loss": bad_float(0.0, 1.0) | st.just("1.0"),
             "--dup": bad_float(0.0, 1.0),
-            "--joins": bad_int(0, 1000),
-            "--leaves": bad_int(0, 1000),
-            "--crashes": bad_int(0, 1000),
+            "--joins": bad_int(0, 100),
+            "--leaves": bad_int(0, 100),
+            "--crashes": bad_int(0, 100),
             "--partition-s": bad_float(0.0, 600.0),
             "--seed": bad_int(0, MAX_SEED),
             "--protocol": bad_choice({"gossip-rank", "paper-static", "paper-dynamic"}),
