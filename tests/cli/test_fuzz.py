@@ -37,6 +37,7 @@ WORK = (
     "encircle.reproduce.flight.reproduce_all",
     "encircle.reproduce.shapes.reproduce_shapes",
     "encircle.reproduce.allocation.reproduce_allocation",
+    "encircle.reproduce.endurance.run_endurance",
     "encircle.sim.allocation.run_many",
     "encircle.runtime.agent.run_agent",
     "encircle.runtime.fleet.Fleet",
@@ -253,6 +254,18 @@ BAD_SCENARIO: Any = st.one_of(
 )
 
 
+BAD_AIR: Any = st.one_of(
+    st.sampled_from(
+        ["/dev/zero", "", lambda ws: str(ws.root / "missing.toml"), lambda ws: str(ws.subdir)]
+    ),
+    st.just(_nested),
+    st.binary(max_size=300).filter(_not_toml).map(_garbage),
+    st.sampled_from(["-1.0", "1e9", "nan", "inf", '"x"']).map(
+        lambda v: _scenario_with("wind", "gust_std_ms", v)
+    ),
+)
+
+
 # ------------------------------------------------------------------- the commands
 
 
@@ -294,6 +307,11 @@ COMMANDS: dict[str, Command] = {
             "--smoothing": bad_choice({"auto", "none", "lanczos"}),
             "-o": BAD_FILE_OUTPUT,
             "--plot": BAD_FILE_OUTPUT,
+            "--kind": bad_choice({"polar", "elliptic"}),
+            "--smoothing-criterion": bad_choice({"mean", "max"}),
+            "--drones": bad_int(1, 10_000),
+            "--spacing": bad_choice({"bearing", "arc"}),
+            "--safety-distance-m": bad_float(0.0, 1000.0, low_open=True),
         },
     ),
     "design-samples": Command(
@@ -306,7 +324,12 @@ COMMANDS: dict[str, Command] = {
     ),
     "targets": Command(
         lambda ws: ["targets", str(ws.mission), "--drones", "3"],
-        {"#1": BAD_MISSION, "--drones": bad_int(1, 10_000)},
+        {
+            "#1": BAD_MISSION,
+            "--drones": bad_int(1, 10_000),
+            "--spacing": bad_choice({"bearing", "arc"}),
+            "--safety-distance-m": bad_float(0.0, 1000.0, low_open=True),
+        },
     ),
     "allocate": Command(
         lambda ws: ["allocate", "--drones", "3"],
@@ -350,6 +373,16 @@ COMMANDS: dict[str, Command] = {
         lambda ws: ["reproduce", "allocation", "--out", str(ws.root / "alloc-out")],
         {"--out": BAD_DIR_OUTPUT, "--runs": bad_int(1, 10_000)},
     ),
+    "reproduce-endurance": Command(
+        lambda ws: ["reproduce", "endurance", "--out", str(ws.root / "endurance-out")],
+        {
+            "--out": BAD_DIR_OUTPUT,
+            "--duration-s": bad_float(60.0, 4 * 3600.0),
+            "--slots": bad_int(2, 200),
+            "--spares": bad_int(0, 200),
+            "--seed": bad_int(0, MAX_SEED),
+        },
+    ),
     "keygen": Command(
         lambda ws: ["keygen", "-o", str(ws.root / "new.key")],
         {"-o": BAD_FILE_OUTPUT | st.just(lambda ws: str(ws.key))},
@@ -373,6 +406,9 @@ COMMANDS: dict[str, Command] = {
             "--control-hz": bad_float(10.0, 50.0),
             "--state-hz": bad_float(5.0, 50.0),
             "--seed": bad_int(0, MAX_SEED),
+            "--follow-at-s": bad_float(0.0, 86_400.0),
+            "--follow-rate-deg-s": bad_float(-90.0, 90.0),
+            "--obstacle": st.sampled_from(["", "1,2,3", "1,2,3,nan", "a,b,c,d", "0,0,0,-1"]),
         },
     ),
     "vehicle-sim": Command(
@@ -387,6 +423,17 @@ COMMANDS: dict[str, Command] = {
             "--seed": bad_int(0, MAX_SEED),
             "--duration-s": bad_float(0.0, 86_400.0, low_open=True),
             "--status-file": BAD_FILE_OUTPUT,
+            "--air": BAD_AIR,
+            "--wind": st.sampled_from(["", "1", "1,2,3", "nan,0", "x,y"]),
+            "--gust-std-ms": bad_float(0.0, 20.0),
+            "--gust-tau-s": bad_float(0.0, 3600.0, low_open=True),
+            "--gps-noise-m": bad_float(0.0, 50.0),
+            "--gps-bias-m": bad_float(0.0, 50.0),
+            "--gps-dropout-rate-hz": bad_float(0.0, 100.0),
+            "--gps-dropout-s": bad_float(0.0, 3600.0),
+            "--battery-wh": bad_float(0.0, 100_000.0, low_open=True),
+            "--battery-pct": bad_float(0.0, 100.0),
+            "--battery-failsafe-pct": bad_float(0.0, 100.0),
         },
     ),
     "fleet": Command(

@@ -14,7 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -30,6 +30,7 @@ from encircle.cli._common import (
     key_file_option,
     mavlink_key_file_option,
     mission_option,
+    parse_floats,
     parse_position,
     print_json,
     seed_option,
@@ -47,6 +48,9 @@ from encircle.limits import (
     MIN_STATE_HZ,
     MIN_TAKEOFF_M,
 )
+
+if TYPE_CHECKING:
+    from encircle.vehicle.model import QuadrotorParams
 
 _SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is reached
 
@@ -224,6 +228,26 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     help="state broadcast rate (Hz)",
 )
 @seed_option(None, "seed of the protocol agent [default: from the OS]")
+@click.option(
+    "--follow-at-s",
+    type=Finite(0.0, 86400.0),
+    default=None,
+    help="start border following this many seconds after take-off (s)",
+)
+@click.option(
+    "--follow-rate-deg-s",
+    type=Finite(-90.0, 90.0),
+    default=0.0,
+    show_default=True,
+    help="border-following rate (deg/s of bearing)",
+)
+@click.option(
+    "--obstacle",
+    "obstacles",
+    multiple=True,
+    metavar="N,E,D,R",
+    help="a static obstacle: centre NED (m, relative to C) and radius (m); repeatable",
+)
 def agent_cmd(
     mission: str,
     mavlink_url: str,
@@ -242,6 +266,9 @@ def agent_cmd(
     control_hz: float,
     state_hz: float,
     seed: int | None,
+    follow_at_s: float | None,
+    follow_rate_deg_s: float,
+    obstacles: tuple[str, ...],
 ) -> None:
     """Fly one drone: join the fleet over signed multicast and drive the autopilot.
 
@@ -290,6 +317,9 @@ def agent_cmd(
         status_path=status_file,
         log_path=log_path,
         seed=seed,
+        follow_at_s=follow_at_s,
+        follow_rate_deg_s=follow_rate_deg_s,
+        obstacles=tuple(_obstacle(o) for o in obstacles),
     )
     progress: _StartupProgress | None = None
     if log_path is not None:
@@ -428,12 +458,64 @@ class _StartupProgress:
     "--sysid", default=1, show_default=True, type=click.IntRange(1, 255), help="MAVLink system id"
 )
 @mavlink_key_file_option()
-@seed_option(0, "GPS noise seed")
+@seed_option(0, "seed of GPS noise, gusts, dropouts")
 @click.option(
     "--duration-s",
     type=Finite(0.0, MAX_VEHICLE_SIM_S, min_open=True),
     default=None,
     help="stop after this many seconds [default: run until stopped]",
+)
+@click.option(
+    "--air",
+    "air_file",
+    default=None,
+    metavar="FILE",
+    help="TOML file (e.g. a scenario) whose [wind], [gps] and [battery] tables to fly in; "
+    "the options below override its keys",
+)
+@click.option("--wind", default=None, help="mean wind N,E (m/s, the velocity of the air)")
+@click.option("--gust-std-ms", type=Finite(0.0, 20.0), default=None, help="gust std per axis (m/s)")
+@click.option(
+    "--gust-tau-s",
+    type=Finite(0.0, 3600.0, min_open=True),
+    default=None,
+    help="gust time constant (s)",
+)
+@click.option(
+    "--gps-noise-m",
+    type=Finite(0.0, 50.0),
+    default=None,
+    help="GPS white noise, horizontal (m)",
+)
+@click.option("--gps-bias-m", type=Finite(0.0, 50.0), default=None, help="GPS bias std (m)")
+@click.option(
+    "--gps-dropout-rate-hz",
+    type=Finite(0.0, 100.0),
+    default=None,
+    help="GPS dropouts per second (mean)",
+)
+@click.option(
+    "--gps-dropout-s", type=Finite(0.0, 3600.0), default=None, help="length of a GPS dropout (s)"
+)
+@click.option(
+    "--battery-wh",
+    type=Finite(0.0, 100_000.0, min_open=True),
+    default=None,
+    help="battery capacity (Wh)",
+)
+@click.option(
+    "--battery-pct",
+    type=Finite(0.0, 100.0),
+    default=100.0,
+    show_default=True,
+    help="battery charge at start (%)",
+)
+@click.option(
+    "--battery-failsafe-pct",
+    type=Finite(0.0, 100.0),
+    default=5.0,
+    show_default=True,
+    help="switch to LAND at or below this charge (%, 0: never)",
 )
 @click.option(
     "--status-file",
@@ -449,6 +531,17 @@ def vehicle_sim_cmd(
     sysid: int,
     mavlink_key_file: str | None,
     seed: int,
+    air_file: str | None,
+    wind: str | None,
+    gust_std_ms: float | None,
+    gust_tau_s: float | None,
+    gps_noise_m: float | None,
+    gps_bias_m: float | None,
+    gps_dropout_rate_hz: float | None,
+    gps_dropout_s: float | None,
+    battery_wh: float | None,
+    battery_pct: float,
+    battery_failsafe_pct: float,
     duration_s: float | None,
     status_file: str | None,
 ) -> None:
@@ -456,7 +549,8 @@ def vehicle_sim_cmd(
 
     It behaves like an ArduPilot SITL (or PX4 SITL) vehicle: sends to --target, answers
     whoever talks to it, GUIDED/OFFBOARD velocity setpoints, arm, take-off, land, RTL.
-    Stops on SIGINT/SIGTERM.
+    It flies in the wind and with the GPS error of --air / the wind and GPS options,
+    and reports its battery in SYS_STATUS and BATTERY_STATUS.  Stops on SIGINT/SIGTERM.
     """
     from encircle._io import atomic_write_text
     from encircle.runtime.security import read_key_file
@@ -467,7 +561,23 @@ def vehicle_sim_cmd(
     target_addr = _parse_hostport(target, "--target")
     bind_addr = _parse_hostport(bind, "--bind")
     check_outputs(
-        [Output("--status-file", status_file)], [("--mavlink-key-file", mavlink_key_file)]
+        [Output("--status-file", status_file)],
+        [("--mavlink-key-file", mavlink_key_file), ("--air", air_file)],
+    )
+    params = _vehicle_air(
+        air_file,
+        {
+            ("wind", "mean_ms"): list(parse_floats(wind, 2, "--wind"))
+            if wind is not None
+            else None,
+            ("wind", "gust_std_ms"): gust_std_ms,
+            ("wind", "gust_tau_s"): gust_tau_s,
+            ("gps", "noise_m"): gps_noise_m,
+            ("gps", "bias_m"): gps_bias_m,
+            ("gps", "dropout_rate_hz"): gps_dropout_rate_hz,
+            ("gps", "dropout_duration_s"): gps_dropout_s,
+            ("battery", "capacity_wh"): battery_wh,
+        },
     )
     key = read_key_file(mavlink_key_file) if mavlink_key_file is not None else None
     cfg = SimCopterConfig(
@@ -478,8 +588,10 @@ def vehicle_sim_cmd(
         system_id=sysid,
         signing_key=key,
         seed=seed,
+        battery_soc=battery_pct / 100.0,
+        battery_failsafe_pct=battery_failsafe_pct,
     )
-    copter = SimCopter(cfg)
+    copter = SimCopter(cfg, params=params)
     stopping: list[int] = []
     dump: list[int] = []
 
@@ -509,6 +621,39 @@ def vehicle_sim_cmd(
         copter.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) -> QuadrotorParams:
+    """The QuadrotorParams of ``vehicle-sim``: the --air file's tables, then the options.
+
+    Options map to the scenario keys (e.g. ``--gps-noise-m`` to ``[gps] noise_m``), so one
+    reader validates both; an error names the option's table and key.
+    """
+    from encircle.vehicle.air import AIR_TABLES, parse_air
+
+    doc: dict[str, Any] = {}
+    origin = "vehicle-sim options"
+    if air_file is not None:
+        import tomllib
+
+        from encircle._io import read_input_bytes
+
+        data = read_input_bytes(air_file, "--air file")
+        try:
+            raw = tomllib.loads(data.decode("utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise click.BadParameter(f"--air: {air_file} is not valid TOML ({exc})") from None
+        doc = {name: dict(raw[name]) for name in AIR_TABLES if isinstance(raw.get(name), dict)}
+        origin = f"{air_file} (with the vehicle-sim options)"
+    for (table, key), value in overrides.items():
+        if value is not None:
+            section = doc.setdefault(table, {})
+            if key == "gust_std_ms":
+                section.pop("turbulence_intensity", None)
+            if key == "gust_tau_s":
+                section.pop("scale_length_m", None)
+            section[key] = value
+    return parse_air(doc, origin).params()
 
 
 @click.command("fleet", epilog=exit_codes_epilog(FLEET_EXIT_CODES))
@@ -672,3 +817,18 @@ def register(main: click.Group, reproduce: click.Group) -> None:
 
 
 __all__ = ["register"]
+
+
+def _obstacle(text: str) -> tuple[float, float, float, float]:
+    """Parse ``N,E,D,R`` (m) into a finite obstacle with a positive radius."""
+    import math
+
+    try:
+        parts = [float(x) for x in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) != 4 or not all(math.isfinite(x) and abs(x) < 1e5 for x in parts):
+        raise click.BadParameter(f"{text!r}: expected N,E,D,R (four finite numbers, m)")
+    if parts[3] <= 0:
+        raise click.BadParameter(f"{text!r}: the radius must be > 0")
+    return parts[0], parts[1], parts[2], parts[3]
