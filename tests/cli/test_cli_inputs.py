@@ -216,7 +216,7 @@ def test_csv_absurd_bearing_refused(ws: Workspace) -> None:
 
 def test_help_states_ranges_and_exit_statuses() -> None:
     for cmd, needles in (
-        (["agent"], ["10.0<=x<=50.0", "Exit status:", "3   a failsafe", "4   take-off refused"]),
+        (["agent"], ["10.0<=x<=50.0", "Exit status:", "1   start-up failed", "a failsafe"]),
         (["fleet"], ["1<=x<=64", "Exit status:"]),
         (["allocate"], ["1<=x<=1000", "0.0<=x<=600.0"]),
         (["vehicle-sim"], ["0<x<=86400", "Exit status:"]),
@@ -232,7 +232,7 @@ def test_help_states_ranges_and_exit_statuses() -> None:
 # ------------------------------------------------------------ item 5: exit statuses
 
 
-@pytest.mark.parametrize("status", [0, 1, 3, 4])
+@pytest.mark.parametrize("status", [0, 1, 3])
 def test_agent_exit_status_is_returned(
     ws: Workspace, monkeypatch: pytest.MonkeyPatch, status: int
 ) -> None:
@@ -249,7 +249,7 @@ def test_agent_exit_status_is_returned(
 
 
 def test_exit_status_values() -> None:
-    assert [int(s) for s in ExitStatus] == [0, 1, 2, 3, 4, 130]
+    assert [int(s) for s in ExitStatus] == [0, 1, 2, 130]
 
 
 def test_fleet_failure_keeps_and_names_its_logs(

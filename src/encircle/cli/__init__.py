@@ -4,8 +4,8 @@ Each area of the package registers its commands from its own module (see
 ``_COMMAND_MODULES``); this module owns the top-level group, the ``reproduce`` group and
 the error policy: success exits 0; bad input exits 2 with exactly one line on stderr
 (``encircle: error: ...``) and no traceback; an interrupted run exits 130; a command
-that ends otherwise returns its own status (``agent``: 1 start-up failure, 3 failsafe
-end; see docs/runtime.md).
+that ends otherwise returns its own status (``agent``: 1 for a start-up failure or a
+failsafe end; see docs/runtime.md and :class:`encircle.exit_status.ExitStatus`).
 """
 
 from __future__ import annotations

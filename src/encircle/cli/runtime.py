@@ -58,12 +58,12 @@ _SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is 
 AGENT_EXIT_CODES: tuple[tuple[int, str], ...] = (
     (int(ExitStatus.OK), "clean stop (SIGINT/SIGTERM): LEAVE sent, LAND/RTL accepted"),
     (
-        int(ExitStatus.STARTUP_FAILED),
-        "start-up failed (no heartbeat, no fix, arming/take-off refused) or LAND/RTL not confirmed",
+        int(ExitStatus.FAILED),
+        "start-up failed (no heartbeat, no fix, arming or take-off refused; another fleet "
+        "on the group or clock skew), a failsafe ended the flight (docs/runtime.md), or "
+        "LAND/RTL not confirmed",
     ),
     (int(ExitStatus.USAGE), "bad option or file (one line on stderr, nothing started)"),
-    (int(ExitStatus.FAILSAFE), "a failsafe ended the flight (see docs/runtime.md)"),
-    (int(ExitStatus.REFUSED), "take-off refused: another fleet on the group, or clock skew"),
 )
 VEHICLE_SIM_EXIT_CODES: tuple[tuple[int, str], ...] = (
     (0, "stopped by SIGINT/SIGTERM, or --duration-s elapsed"),
@@ -748,9 +748,7 @@ def fleet_cmd(
                 fleet.observe(max(0.0, min(_SETTLE_S, left)))
             result = fleet.result()
     except EncircleError as exc:
-        raise CommandFailed(
-            f"{exc} (logs kept in {run_dir})", int(ExitStatus.STARTUP_FAILED)
-        ) from None
+        raise CommandFailed(f"{exc} (logs kept in {run_dir})", int(ExitStatus.FAILED)) from None
     except BaseException:
         if workdir is None:
             shutil.rmtree(run_dir, ignore_errors=True)
