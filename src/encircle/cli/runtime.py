@@ -474,35 +474,15 @@ class _StartupProgress:
     "the options below override its keys",
 )
 @click.option("--wind", default=None, help="mean wind N,E (m/s, the velocity of the air)")
-@click.option("--gust-std-ms", type=Finite(0.0, 20.0), default=None, help="gust std per axis (m/s)")
+@click.option("--gust-std-ms", type=float, default=None, help="gust std per axis (m/s)")
+@click.option("--gust-tau-s", type=float, default=None, help="gust time constant (s)")
+@click.option("--gps-noise-m", type=float, default=None, help="GPS white noise, horizontal (m)")
+@click.option("--gps-bias-m", type=float, default=None, help="GPS bias std (m)")
 @click.option(
-    "--gust-tau-s",
-    type=Finite(0.0, 3600.0, min_open=True),
-    default=None,
-    help="gust time constant (s)",
+    "--gps-dropout-rate-hz", type=float, default=None, help="GPS dropouts per second (mean)"
 )
-@click.option(
-    "--gps-noise-m",
-    type=Finite(0.0, 50.0),
-    default=None,
-    help="GPS white noise, horizontal (m)",
-)
-@click.option("--gps-bias-m", type=Finite(0.0, 50.0), default=None, help="GPS bias std (m)")
-@click.option(
-    "--gps-dropout-rate-hz",
-    type=Finite(0.0, 100.0),
-    default=None,
-    help="GPS dropouts per second (mean)",
-)
-@click.option(
-    "--gps-dropout-s", type=Finite(0.0, 3600.0), default=None, help="length of a GPS dropout (s)"
-)
-@click.option(
-    "--battery-wh",
-    type=Finite(0.0, 100_000.0, min_open=True),
-    default=None,
-    help="battery capacity (Wh)",
-)
+@click.option("--gps-dropout-s", type=float, default=None, help="length of a GPS dropout (s)")
+@click.option("--battery-wh", type=float, default=None, help="battery capacity (Wh)")
 @click.option(
     "--battery-pct",
     type=Finite(0.0, 100.0),
@@ -636,9 +616,13 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
     if air_file is not None:
         import tomllib
 
-        from encircle._io import read_input_bytes
+        from encircle._io import FileCheckError, read_input_bytes
 
-        data = read_input_bytes(air_file, "--air file")
+        try:
+            data = read_input_bytes(air_file, "file")
+        except FileCheckError as exc:
+            detail = str(exc).removeprefix(f"{air_file}: ")
+            raise click.BadParameter(f"--air: {detail} ({air_file})") from None
         try:
             raw = tomllib.loads(data.decode("utf-8"))
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
