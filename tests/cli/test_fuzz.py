@@ -38,6 +38,10 @@ WORK = (
     "encircle.reproduce.shapes.reproduce_shapes",
     "encircle.reproduce.allocation.reproduce_allocation",
     "encircle.reproduce.endurance.run_endurance",
+    "encircle.reproduce.experiments.reproduce_experiments",
+    "encircle.runtime.fleet_scenario.run_scenario",
+    "encircle.cli.station._serve",
+    "encircle.station.Station",
     "encircle.sim.allocation.run_many",
     "encircle.runtime.agent.run_agent",
     "encircle.runtime.fleet.Fleet",
@@ -383,6 +387,41 @@ COMMANDS: dict[str, Command] = {
             "--seed": bad_int(0, MAX_SEED),
         },
     ),
+    "reproduce-experiments": Command(
+        lambda ws: ["reproduce", "experiments", "--out", str(ws.root / "exp-out")],
+        {"--out": BAD_DIR_OUTPUT},
+    ),
+    "fleet-scenario": Command(
+        lambda ws: ["fleet", "--scenario", str(ws.scenario)],
+        {
+            "--scenario": BAD_SCENARIO,
+            "--workdir": BAD_DIR_OUTPUT,
+            "--key-file": BAD_KEY_FILE,
+            "--group": BAD_GROUP,
+        },
+    ),
+    "station": Command(
+        lambda ws: [
+            "station",
+            "--mission",
+            str(ws.mission),
+            "--key-file",
+            str(ws.key),
+            "--http",
+            "127.0.0.1:0",
+        ],
+        {
+            "--mission": BAD_MISSION,
+            "--key-file": BAD_KEY_FILE,
+            "--group": BAD_GROUP,
+            "--ttl": bad_int(0, 255),
+            "--http": BAD_HOSTPORT,
+            "--tile-url": st.sampled_from(["ftp://x/{z}", "tiles", "file:///x"]),
+            "--ground-alt-m": bad_float(-1000.0, 20_000.0),
+            "--record": BAD_DIR_OUTPUT,
+            "--duration-s": bad_float(0.0, 86_400.0, low_open=True),
+        },
+    ),
     "keygen": Command(
         lambda ws: ["keygen", "-o", str(ws.root / "new.key")],
         {"-o": BAD_FILE_OUTPUT | st.just(lambda ws: str(ws.key))},
@@ -434,6 +473,8 @@ COMMANDS: dict[str, Command] = {
             "--battery-wh": bad_float(0.0, 100_000.0, low_open=True),
             "--battery-pct": bad_float(0.0, 100.0),
             "--battery-failsafe-pct": bad_float(0.0, 100.0),
+            "--position-fault": bad_choice({"none", "stop", "garbage"}),
+            "--position-fault-at-s": bad_float(0.0, 86_400.0),
         },
     ),
     "fleet": Command(
@@ -495,7 +536,9 @@ def test_every_command_is_fuzzed() -> None:
     """A new command must be added to COMMANDS."""
     from encircle.cli import cli, reproduce
 
-    fuzzed = {n.split("-")[0] if n.startswith(("design", "reproduce")) else n for n in COMMANDS}
+    fuzzed = {
+        n.split("-")[0] if n.startswith(("design", "reproduce", "fleet")) else n for n in COMMANDS
+    }
     assert set(cli.commands) == fuzzed
     subs = {n.removeprefix("reproduce-") for n in COMMANDS if n.startswith("reproduce-")}
     assert set(reproduce.commands) == subs | {"shapes"}

@@ -55,8 +55,16 @@ from encircle.protocol import (
     decode,
     encode,
 )
-from encircle.protocol.messages import ALLOCATION_KINDS
-from encircle.shapes import Pose, Shape
+from encircle.protocol.commands import MissionAdopted, MissionReassembler, OperatorEpochs
+from encircle.protocol.messages import (
+    ALLOCATION_KINDS,
+    CommandMessage,
+    FlightPhase,
+    MissionChunkMessage,
+)
+from encircle.protocol.messages import CommandKind as WireCommand
+from encircle.protocol.messages import Failsafe as WireFailsafe
+from encircle.shapes import AnyShape, Pose
 from encircle.shapes.targets import slot_targets
 from encircle.vehicle.base import VehicleState
 
@@ -326,8 +334,8 @@ class DroneCore:
     ) -> None:
         self.config = config if config is not None else CoreConfig()
         self.mission = mission
-        self.base_shape: Shape = mission.shape
-        self.shape: Shape = mission.shape
+        self.base_shape: AnyShape = mission.shape
+        self.shape: AnyShape = mission.shape
         self.reference = mission.reference
         self.centre_ned: FloatArray = np.zeros(3)
         self.epoch = 0
@@ -355,6 +363,13 @@ class DroneCore:
         self.health = LinkHealth()
         self.foreign_heard: set[str] = set()
         self.skew_hold = False
+        #: wall clock minus the host's ``now`` (s): the runtime sets it to
+        #: time.time() - time.monotonic() so that operator commands' issue times compare
+        self.wall_offset_s = 0.0
+        self.operator = OperatorEpochs()
+        self.reassembler = MissionReassembler(validate=self._check_mission)
+        self.battery_pct: float | None = None
+        self.yaw_rad: float | None = None
         self.revision = 0  # bumps whenever slot, size, epoch, phase or following change
         self.rejected = 0  # datagrams refused by the core (decode errors, bad values)
         self.messages_in = 0
@@ -566,6 +581,26 @@ class DroneCore:
         if isinstance(msg, PoseMessage):
             self._adopt_pose(msg, now, out)
             return out
+        if isinstance(msg, CommandMessage):
+            if self.operator.accept_command(msg, now + self.wall_offset_s):
+                out += self.on_command(_operator_command(msg), now)
+            return out
+        if isinstance(msg, MissionChunkMessage):
+            outcome = self.reassembler.feed(msg, now)
+            if isinstance(outcome, MissionAdopted):
+                self._adopt_mission(outcome.mission, outcome.epoch, now, out)
+            elif outcome is not None:
+                out.append(
+                    Log(
+                        "mission_refused",
+                        {
+                            "epoch": outcome.epoch,
+                            "reason": outcome.reason.value,
+                            "detail": outcome.detail,
+                        },
+                    )
+                )
+            return out
         if isinstance(msg, ALLOCATION_KINDS) and self.agent is not None:
             self.messages_in += 1
             self._emit(self.agent.receive(msg, now), out)
@@ -602,6 +637,9 @@ class DroneCore:
                 self.home_ned = self.position_ned.copy()
             if self.failsafe in (Failsafe.POSITION_STALE, Failsafe.POSITION_IMPLAUSIBLE):
                 self._leave_failsafe(now, out)
+        self.battery_pct = state.battery_pct
+        yaw = float(state.attitude_rad[2]) if len(state.attitude_rad) == 3 else math.nan
+        self.yaw_rad = yaw if math.isfinite(yaw) else None
         reserve = self.config.reserve_pct
         if (
             reserve is not None
@@ -788,11 +826,28 @@ class DroneCore:
         """This drone's state broadcast (position and velocity NED, slot, fleet size)."""
         assert self.position_ned is not None
         p, v = self.position_ned, self.velocity_ned
+        fs = WireFailsafe.NONE
+        reason = self.failsafe.value if self.failsafe is not None else self.stop_reason
+        if self.skew_hold:
+            reason = Failsafe.CLOCK_SKEW.value
+        if reason is not None:
+            fs = WireFailsafe.__members__.get(reason.upper(), WireFailsafe.OTHER)
+        battery = None
+        if self.battery_pct is not None and math.isfinite(self.battery_pct):
+            battery = int(min(max(self.battery_pct, 0.0), 100.0))
+        yaw = None if self.yaw_rad is None else float(np.mod(self.yaw_rad, 2.0 * math.pi))
+        if yaw is not None and yaw >= 2.0 * math.pi:
+            yaw = 0.0
         return StateMessage(
             position_ned=(float(p[0]), float(p[1]), float(p[2])),
             velocity_ned=(float(v[0]), float(v[1]), float(v[2])),
             slot=self.slot,
             fleet_size=self.fleet_size,
+            mission_epoch=self.epoch,
+            phase=FlightPhase[self.phase.name],
+            failsafe=fs,
+            battery_pct=battery,
+            yaw_rad=yaw,
         )
 
     # ------------------------------------------------------------------ internals
@@ -859,6 +914,8 @@ class DroneCore:
         self.shape = self.base_shape.with_pose(pose)
         self.centre_ned = centre
         self.epoch = int(msg.epoch)
+        self.operator.accept_pose(self.epoch)
+        self.reassembler.advance(self.epoch)
         self.pose_message = msg
         self._loop = None  # C may have moved: restart the smoothers
         self.revision += 1
@@ -875,6 +932,33 @@ class DroneCore:
                 },
             )
         )
+
+    def _check_mission(self, mission: Mission) -> str | None:
+        """A whole-mission update must keep C within 50 km of the frame's origin."""
+        ref = mission.reference
+        c = np.asarray(
+            geodetic_to_ned(ref.lat_deg, ref.lon_deg, ref.alt_m, self.reference), dtype=np.float64
+        ).reshape(3)
+        if not np.all(np.isfinite(c)) or float(np.linalg.norm(c)) > 50_000.0:
+            return "the new reference point is more than 50 km away"
+        return None
+
+    def _adopt_mission(self, mission: Mission, epoch: int, now: float, out: list[Action]) -> None:
+        """Adopt a whole new mission (shape, pose and reference) at ``epoch``."""
+        if epoch <= self.epoch or not self.operator.accept_mission(epoch):
+            return
+        ref = mission.reference
+        self.centre_ned = np.asarray(
+            geodetic_to_ned(ref.lat_deg, ref.lon_deg, ref.alt_m, self.reference), dtype=np.float64
+        ).reshape(3)
+        self.base_shape = mission.shape
+        self.shape = mission.shape
+        self.epoch = int(epoch)
+        self.reassembler.advance(self.epoch)
+        self.pose_message = None  # the mission replaces the pose we rebroadcast
+        self._loop = None
+        self.revision += 1
+        out.append(Log("mission", {"epoch": self.epoch, "source": dict(mission.source)}))
 
     def _enter_failsafe(
         self, why: Failsafe, now: float, out: list[Action], **fields: object
@@ -948,6 +1032,20 @@ class DroneCore:
             self.isolated_since = None
             if self.phase is Phase.HOLDING and not self.skew_hold:
                 self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
+
+
+_WIRE_KINDS = {
+    WireCommand.HOLD: CommandKind.HOLD,
+    WireCommand.LAND: CommandKind.LAND,
+    WireCommand.RETURN: CommandKind.RETURN,
+    WireCommand.RESUME: CommandKind.RESUME,
+    WireCommand.FOLLOW_SPEED: CommandKind.FOLLOW,
+}
+
+
+def _operator_command(msg: CommandMessage) -> OperatorCommand:
+    """The core's command for a wire command (whose epoch was accepted)."""
+    return OperatorCommand(_WIRE_KINDS[msg.kind], rate_rad_s=float(msg.rate_rad_s))
 
 
 def _jsonish(fields: dict[str, object]) -> dict[str, object]:

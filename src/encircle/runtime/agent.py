@@ -178,6 +178,7 @@ class DroneProcess:
             rng=random.Random(seed),
             now=time.monotonic(),
         )
+        self.core.wall_offset_s = time.time() - time.monotonic()  # for operator commands
         self.phase = "starting"  # the host's own start-up stages, then the core's phase
         self.stop_reason: str | None = None
         self.stop_event: asyncio.Event | None = None
