@@ -448,6 +448,7 @@ COMMANDS: dict[str, Command] = {
             "--follow-at-s": bad_float(0.0, 86_400.0),
             "--follow-rate-deg-s": bad_float(-90.0, 90.0),
             "--obstacle": st.sampled_from(["", "1,2,3", "1,2,3,nan", "a,b,c,d", "0,0,0,-1"]),
+            "--reserve-pct": bad_float(0.0, 99.0),
         },
     ),
     "vehicle-sim": Command(

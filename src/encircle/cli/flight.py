@@ -34,6 +34,9 @@ SUMMARY_KEYS = (
     "messages",
     "realtime_factor",
     "slots_distinct",
+    "slot_gap_s",
+    "swaps",
+    "energy_used_wh",
 )
 
 #: Files ``simulate`` and ``demo`` write into their output directory.
