@@ -37,6 +37,7 @@ SUMMARY_KEYS = (
     "slot_gap_s",
     "swaps",
     "energy_used_wh",
+    "interior_violations",
 )
 
 #: Files ``simulate`` and ``demo`` write into their output directory.
