@@ -10,10 +10,33 @@ from typing import Any, Literal
 import click
 import numpy as np
 
-from encircle._io import atomic_write_bytes, atomic_write_text, staged_output_dir
-from encircle.cli._common import parse_floats, print_json
+from encircle._io import (
+    Output,
+    atomic_write_bytes,
+    atomic_write_text,
+    check_outputs,
+    read_input_bytes,
+    staged_output_dir,
+)
+from encircle.cli._common import (
+    Finite,
+    bounded_int,
+    json_option,
+    out_dir_option,
+    output_file_option,
+    parse_floats,
+    parse_position,
+    print_json,
+)
 from encircle.errors import ShapeError
 from encircle.geo import Reference, ned_to_geodetic
+from encircle.limits import (
+    MAX_ANGLE_DEG,
+    MAX_HARMONICS,
+    MAX_SAMPLES_COUNT,
+    MAX_SCALE_M,
+    MAX_SIM_DRONES,
+)
 from encircle.mission import Mission, dumps_mission, load_mission
 from encircle.shapes import METHODS, Pose, slot_bearings
 from encircle.shapes.curve import ShapeKind, Spacing
@@ -39,10 +62,7 @@ _DEFAULT_REFERENCE = Reference(0.0, 0.0, 0.0)
 
 def _read_text(path: str, what: str) -> tuple[str, str]:
     """Text of a user file and its sha256; ShapeError naming the file if unreadable."""
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise ShapeError(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
+    raw = read_input_bytes(path, what, error=ShapeError)
     try:
         return raw.decode("utf-8-sig"), hashlib.sha256(raw).hexdigest()
     except UnicodeDecodeError:
@@ -56,11 +76,14 @@ def _parse_params(items: tuple[str, ...]) -> dict[str, float]:
         if not sep or not key.strip():
             raise click.BadParameter(f"--param needs NAME=VALUE, got {item!r}")
         try:
-            params[key.strip()] = float(value)
+            number = float(value)
         except ValueError:
             raise click.BadParameter(
                 f"--param {key.strip()} must be a number, got {value!r}"
             ) from None
+        if not math.isfinite(number):
+            raise click.BadParameter(f"--param {key.strip()} must be finite, got {value!r}")
+        params[key.strip()] = number
     return params
 
 
@@ -103,26 +126,26 @@ def _g(v: float, digits: int = 5) -> str:
 )
 @click.option(
     "--samples-count",
-    type=click.IntRange(min=3),
+    type=bounded_int(3, MAX_SAMPLES_COUNT),
     default=1000,
     show_default=True,
     help="Points of the uniform analysis grid.",
 )
 @click.option(
     "--harmonics",
-    type=int,
+    type=bounded_int(1, MAX_HARMONICS),
     default=None,
     help="Keep the H lowest harmonics n = 0..H-1 [default: min(250, samples/2)].",
 )
 @click.option(
     "--threshold",
-    type=float,
+    type=Finite(min=0.0),
     default=None,
     help="Drop harmonics whose cosine amplitude is below T (unit-scale signature).",
 )
 @click.option(
     "--max-error",
-    type=float,
+    type=Finite(min=0.0, max=1000.0, min_open=True),
     default=None,
     help="Fewest harmonics with mean relative error <= E (e.g. 0.01).",
 )
@@ -140,10 +163,16 @@ def _g(v: float, digits: int = 5) -> str:
     show_default=True,
     help="Lanczos σ smoothing: auto = only when it lowers the retrieval error (shapes with jumps).",
 )
-@click.option("--scale", type=float, default=1.0, show_default=True, help="m per signature unit.")
+@click.option(
+    "--scale",
+    type=Finite(min=0.0, max=MAX_SCALE_M, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="m per signature unit.",
+)
 @click.option(
     "--rotation-deg",
-    type=float,
+    type=Finite(-MAX_ANGLE_DEG, MAX_ANGLE_DEG),
     default=0.0,
     show_default=True,
     help="Planar rotation, from north towards east.",
@@ -153,7 +182,7 @@ def _g(v: float, digits: int = 5) -> str:
 )
 @click.option(
     "--tilt-angle-deg",
-    type=float,
+    type=Finite(-MAX_ANGLE_DEG, MAX_ANGLE_DEG),
     default=0.0,
     show_default=True,
     help="3D tilt angle about the axis.",
@@ -163,11 +192,10 @@ def _g(v: float, digits: int = 5) -> str:
     "reference_text",
     metavar="LAT,LON,ALT",
     default=None,
-    help="Reference point C (deg, deg, m) [default: 0,0,0; GeoJSON: its centroid].",
+    help="Reference point C (deg in [-90, 90], deg in [-180, 180], m in [-1000, 20000]) "
+    "[default: 0,0,0; GeoJSON: its centroid].",
 )
-@click.option(
-    "-o", "--output", "output", metavar="MISSION.toml", default=None, help="Write the mission file."
-)
+@output_file_option("MISSION.toml", "Write the mission file (its directory must exist).")
 @click.option(
     "--plot",
     "plot_file",
@@ -175,7 +203,7 @@ def _g(v: float, digits: int = 5) -> str:
     default=None,
     help="Write signature, retrieved shape and spectrum in one figure.",
 )
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@json_option()
 @click.option(
     "--kind",
     type=click.Choice(["polar", "elliptic"]),
@@ -191,7 +219,7 @@ def _g(v: float, digits: int = 5) -> str:
 )
 @click.option(
     "--drones",
-    type=int,
+    type=bounded_int(1, MAX_SIM_DRONES),
     default=None,
     help="Fleet size to check the shape against (warns when slots come too close).",
 )
@@ -203,7 +231,7 @@ def _g(v: float, digits: int = 5) -> str:
 )
 @click.option(
     "--safety-distance-m",
-    type=float,
+    type=Finite(0.0, 1000.0, min_open=True),
     default=None,
     help="Smallest distance between slots [default: the avoidance guard radius, 2.5 m].",
 )
@@ -252,19 +280,16 @@ def design_cmd(
         raise click.UsageError("--param only applies to --shape")
     if threshold is not None and max_error is not None:
         raise click.UsageError("--threshold and --max-error are exclusive")
-    for name, value in (
-        ("--scale", scale),
-        ("--rotation-deg", rotation_deg),
-        ("--tilt-angle-deg", tilt_angle_deg),
-    ):
-        if not math.isfinite(value):
-            raise click.BadParameter(f"{name} must be finite")
-    if harmonics is not None and harmonics < 1:
-        raise click.BadParameter(f"--harmonics must be >= 1, got {harmonics}")
+    check_outputs(
+        [Output("-o/--output", output), Output("--plot", plot_file)],
+        [("--samples", samples_file), ("--polygon", polygon_file)],
+    )
     axis = parse_floats(tilt_axis, 3, "--tilt-axis")
+    if max(abs(a) for a in axis) > 1e6:
+        raise click.BadParameter(f"--tilt-axis components must be within ±1e6, got {tilt_axis}")
     reference = None
     if reference_text is not None:
-        lat, lon, alt = parse_floats(reference_text, 3, "--reference")
+        lat, lon, alt = parse_position(reference_text, "--reference")
         reference = Reference(lat, lon, alt)
     pose = Pose(
         scale=scale,
@@ -335,9 +360,9 @@ def design_cmd(
         if warn is not None:
             warnings.append(warn)
     mission = Mission(reference or _DEFAULT_REFERENCE, result.shape, source)
-    mission_text = dumps_mission(mission) if output else None
+    mission_text = dumps_mission(mission) if output is not None else None
     png = None
-    if plot_file:
+    if plot_file is not None:
         from encircle.viz.shapes import figure_png, plot_design, plot_elliptic_design
 
         if isinstance(result, EllipticDesign):
@@ -345,9 +370,9 @@ def design_cmd(
         else:
             png = figure_png(plot_design(result, title=describe))
     # everything computed: only now write (each atomically)
-    if png is not None and plot_file:
+    if png is not None and plot_file is not None:
         atomic_write_bytes(plot_file, png)
-    if mission_text is not None and output:
+    if mission_text is not None and output is not None:
         atomic_write_text(output, mission_text)
     for warn in warnings:
         click.echo(f"encircle: warning: {warn}", err=True)
@@ -490,8 +515,13 @@ def _print_design(
 
 @click.command("targets")
 @click.argument("mission_file", metavar="MISSION")
-@click.option("--drones", type=int, required=True, help="Fleet size N (slots 0..N-1).")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@click.option(
+    "--drones",
+    type=bounded_int(1, MAX_SIM_DRONES),
+    required=True,
+    help="Fleet size N (slots 0..N-1).",
+)
+@json_option()
 @click.option(
     "--spacing",
     type=click.Choice(["bearing", "arc"]),
@@ -501,7 +531,7 @@ def _print_design(
 )
 @click.option(
     "--safety-distance-m",
-    type=float,
+    type=Finite(0.0, 1000.0, min_open=True),
     default=None,
     help="Warn when slots come closer [default: the avoidance guard radius, 2.5 m].",
 )
@@ -513,12 +543,6 @@ def targets_cmd(
     safety_distance_m: float | None,
 ) -> None:
     """Where each slot's drone goes: its bearing or arc position, M relative to C, lat/lon/alt."""
-    if drones < 1:
-        raise click.BadParameter(f"--drones must be >= 1, got {drones}")
-    if safety_distance_m is not None and not (
-        math.isfinite(safety_distance_m) and safety_distance_m > 0
-    ):
-        raise click.BadParameter("--safety-distance-m must be a finite number > 0")
     mission = load_mission(mission_file)
     sp = check_spacing(mission.shape, spacing or _default_spacing(mission.shape.kind))
     targets = compute_targets(mission, drones, sp)
@@ -622,17 +646,13 @@ def compute_targets(
 
 
 @click.command("shapes")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-@click.option(
-    "--out",
-    "out_dir",
-    default=None,
-    metavar="DIR",
-    help="Write tables (JSON) and Figs. 12, 13, A3, 14 (PNG) to DIR.",
-)
-def reproduce_shapes_cmd(as_json: bool, out_dir: str | None) -> None:
+@json_option()
+@out_dir_option(None, "Write tables (JSON) and Figs. 12, 13, A3, 14 (PNG) to DIR.")
+def reproduce_shapes_cmd(as_json: bool, out_dir: Path | None) -> None:
     """Tables A1, A2, A3 and 1 with both methods beside the published numbers."""
     from encircle.reproduce.shapes import reproduce_shapes, write_figures
+
+    check_outputs([Output("--out", out_dir, "dir", ("shapes_tables.json",))])
 
     result = reproduce_shapes()
     written: list[str] = []
@@ -642,7 +662,7 @@ def reproduce_shapes_cmd(as_json: bool, out_dir: str | None) -> None:
         with staged_output_dir(out_dir) as stage:
             atomic_write_text(stage / "shapes_tables.json", json.dumps(result, indent=2) + "\n")
             names = [p.name for p in write_figures(result, stage)]
-        written = [str(Path(out_dir) / n) for n in ["shapes_tables.json", *names]]
+        written = [str(out_dir / n) for n in ["shapes_tables.json", *names]]
     if as_json:
         print_json({**result, "written": written})
         return

@@ -4,22 +4,80 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 import signal
+import stat
 import sys
+import tempfile
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
 
-from encircle.cli._common import out_dir_option, parse_floats, print_json
-from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
+from encircle._io import Output, check_outputs
+from encircle.cli._common import (
+    COMMON_EXIT_CODES,
+    CommandFailed,
+    Finite,
+    bounded_int,
+    exit_codes_epilog,
+    group_option,
+    json_option,
+    key_file_option,
+    mavlink_key_file_option,
+    mission_option,
+    out_dir_option,
+    parse_floats,
+    parse_position,
+    print_json,
+    seed_option,
+)
+from encircle.exit_status import ExitStatus
+from encircle.limits import (
+    MAX_CONTROL_HZ,
+    MAX_FLEET_DURATION_S,
+    MAX_FLIGHT_HEIGHT_M,
+    MAX_STATE_HZ,
+    MAX_TAKEOFF_M,
+    MAX_VEHICLE_SIM_S,
+    MIN_CONTROL_HZ,
+    MIN_FLIGHT_HEIGHT_M,
+    MIN_STATE_HZ,
+    MIN_TAKEOFF_M,
+)
 
 if TYPE_CHECKING:
     from encircle.vehicle.model import QuadrotorParams
 
 _SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is reached
-_GROUP_HELP = "multicast group ADDR:PORT"
+
+#: ``--help`` text of the agent's exit statuses (the table in docs/runtime.md).
+AGENT_EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (int(ExitStatus.OK), "clean stop (SIGINT/SIGTERM): LEAVE sent, LAND/RTL accepted"),
+    (
+        int(ExitStatus.FAILED),
+        "start-up failed (no heartbeat, no fix, arming or take-off refused; another fleet "
+        "on the group or clock skew), a failsafe ended the flight (docs/runtime.md), or "
+        "LAND/RTL not confirmed",
+    ),
+    (int(ExitStatus.USAGE), "bad option or file (one line on stderr, nothing started)"),
+)
+VEHICLE_SIM_EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (0, "stopped by SIGINT/SIGTERM, or --duration-s elapsed"),
+    (2, "bad option or file (one line on stderr, nothing started)"),
+)
+FLEET_EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (0, "the run finished and was measured"),
+    (1, "a process of the fleet failed (the work directory is kept; its path is printed)"),
+    *COMMON_EXIT_CODES[1:],
+)
+
+#: pymavlink connection schemes the agent accepts, and whether port 0 is allowed.
+_MAVLINK_SCHEMES = {"udpin:": True, "udpout:": False, "udp:": True, "tcp:": False, "tcpin:": True}
 
 
 def _parse_hostport(text: str, what: str) -> tuple[str, int]:
@@ -44,14 +102,14 @@ def _group(text: str) -> tuple[str, int]:
         raise click.BadParameter(str(exc)) from None
 
 
-@click.command("keygen")
+@click.command("keygen", epilog=exit_codes_epilog(COMMON_EXIT_CODES))
 @click.option(
     "-o",
     "--output",
     "output",
     required=True,
-    type=click.Path(dir_okay=False),
-    help="key file to write (mode 0600, written atomically)",
+    metavar="FILE",
+    help="key file to write (mode 0600, written atomically; its directory must exist)",
 )
 @click.option("--force", is_flag=True, help="overwrite an existing key file")
 @click.option(
@@ -60,7 +118,7 @@ def _group(text: str) -> tuple[str, int]:
     help="derive the key as SHA-256 of a passphrase read from stdin (MAVProxy's "
     "'signing setup' derivation, for a MAVLink 2 signing key file)",
 )
-@click.option("--json", "as_json", is_flag=True, help="print a JSON document")
+@json_option("print a JSON document")
 def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) -> None:
     """Generate a fleet key (32 random bytes) for the drones' datagram authentication.
 
@@ -73,8 +131,9 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
 
     from encircle.runtime.security import write_key_file
 
-    if Path(output).exists() and not force:
+    if output not in ("", "-") and Path(output).exists() and not force:
         raise click.UsageError(f"{output} exists; pass --force to overwrite it")
+    check_outputs([Output("-o/--output", output)])
     key = None
     if passphrase_stdin:
         phrase = sys.stdin.readline().rstrip("\r\n")
@@ -88,21 +147,22 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
         click.echo(f"wrote fleet key {output} (256 bits, mode 0600)")
 
 
-@click.command("agent")
-@click.option(
-    "--mission",
-    "mission",
-    required=True,
-    type=click.Path(dir_okay=False),
-    help="mission file (TOML)",
-)
+@click.command("agent", epilog=exit_codes_epilog(AGENT_EXIT_CODES))
+@mission_option()
 @click.option(
     "--mavlink",
     "mavlink_url",
     required=True,
-    help="pymavlink connection string, e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, /dev/ttyACM0",
+    help="autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, udp:, tcp:HOST:PORT, tcpin:, "
+    "or a serial device such as /dev/ttyACM0",
 )
-@click.option("--baud", default=57600, show_default=True, help="serial baud rate")
+@click.option(
+    "--baud",
+    type=bounded_int(1200, 4_000_000),
+    default=57600,
+    show_default=True,
+    help="serial baud rate",
+)
 @click.option(
     "--mavlink-sysid",
     default=245,
@@ -110,13 +170,7 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     type=click.IntRange(1, 255),
     help="our MAVLink system id (component 191, onboard computer)",
 )
-@click.option(
-    "--group",
-    "group",
-    default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
-    show_default=True,
-    help=_GROUP_HELP,
-)
+@group_option()
 @click.option(
     "--interface",
     default="0.0.0.0",
@@ -130,32 +184,19 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     type=click.IntRange(0, 255),
     help="multicast TTL (0: this host only)",
 )
-@click.option(
-    "--key-file",
-    "key_file",
-    required=True,
-    envvar="ENCIRCLE_KEY_FILE",
-    show_envvar=True,
-    type=click.Path(dir_okay=False),
-    help="fleet key file (encircle keygen); there is no unauthenticated mode",
-)
-@click.option(
-    "--mavlink-key-file",
-    type=click.Path(dir_okay=False),
-    default=None,
-    help="MAVLink 2 signing key file (same format); unsigned link if omitted",
-)
+@key_file_option(True, "fleet key file (encircle keygen); there is no unauthenticated mode")
+@mavlink_key_file_option()
 @click.option(
     "--log",
     "log_path",
-    type=click.Path(dir_okay=False),
     default=None,
-    help="JSON-lines log file (appended) [default: stderr]",
+    metavar="FILE",
+    help="JSON-lines log file (appended; a device or FIFO is fine) [default: stderr]",
 )
 @click.option(
     "--status-file",
-    type=click.Path(dir_okay=False),
     default=None,
+    metavar="FILE",
     help="JSON status file, rewritten every second and at exit",
 )
 @click.option("--protocol", default=None, help="allocation protocol [default: the default one]")
@@ -166,26 +207,44 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     show_default=True,
     help="what the drone does when stopped",
 )
-@click.option("--takeoff-m", default=5.0, show_default=True, help="take-off height (m)")
-@click.option("--control-hz", default=10.0, show_default=True, help="setpoint rate (Hz)")
-@click.option("--state-hz", default=10.0, show_default=True, help="state broadcast rate (Hz)")
-@click.option("--seed", type=int, default=None, help="seed of the protocol agent")
+@click.option(
+    "--takeoff-m",
+    type=Finite(MIN_TAKEOFF_M, MAX_TAKEOFF_M),
+    default=5.0,
+    show_default=True,
+    help="take-off height (m)",
+)
+@click.option(
+    "--control-hz",
+    type=Finite(MIN_CONTROL_HZ, MAX_CONTROL_HZ),
+    default=10.0,
+    show_default=True,
+    help="setpoint rate (Hz; the autopilots need >= 10)",
+)
+@click.option(
+    "--state-hz",
+    type=Finite(MIN_STATE_HZ, MAX_STATE_HZ),
+    default=10.0,
+    show_default=True,
+    help="state broadcast rate (Hz)",
+)
+@seed_option(None, "seed of the protocol agent [default: from the OS]")
 @click.option(
     "--follow-at-s",
-    type=click.FloatRange(0.0, 86400.0),
+    type=Finite(0.0, 86400.0),
     default=None,
     help="start border following this many seconds after take-off (s)",
 )
 @click.option(
     "--follow-rate-deg-s",
-    type=click.FloatRange(-90.0, 90.0),
+    type=Finite(-90.0, 90.0),
     default=0.0,
     show_default=True,
     help="border-following rate (deg/s of bearing)",
 )
 @click.option(
     "--reserve-pct",
-    type=click.FloatRange(0.0, 99.0),
+    type=Finite(0.0, 99.0),
     default=25.0,
     show_default=True,
     help="at or below this battery charge (%, as the autopilot reports it) leave the fleet, "
@@ -224,22 +283,35 @@ def agent_cmd(
     """Fly one drone: join the fleet over signed multicast and drive the autopilot.
 
     Runs until SIGINT/SIGTERM (then broadcasts LEAVE and lands, or RTL with
-    --on-exit rtl) or until a failsafe ends the flight.  Exit status 0 on a clean stop.
+    --on-exit rtl) or until a failsafe ends the flight.  Exit status 0 only on a clean
+    stop (the statuses are listed below).  Every option, file and the autopilot link are
+    checked before anything is started.
     """
     from encircle.mission import load_mission
+    from encircle.protocol import PROTOCOLS
     from encircle.runtime.agent import AgentConfig, run_agent
     from encircle.runtime.security import read_key_file
     from encircle.runtime.transport import MulticastConfig
     from encircle.vehicle.mavlink import MavlinkConfig
 
+    if protocol is not None and protocol not in PROTOCOLS:
+        raise click.BadParameter(
+            f"unknown protocol {protocol!r} (known: {', '.join(sorted(PROTOCOLS))})",
+            param_hint="--protocol",
+        )
+    _check_mavlink_url(mavlink_url)
+    check_outputs(
+        [Output("--log", log_path, "append"), Output("--status-file", status_file)],
+        [
+            ("--mission", mission),
+            ("--key-file", key_file),
+            ("--mavlink-key-file", mavlink_key_file),
+        ],
+    )
     load_mission(mission)  # fail early, with the file and field named
     addr, port = _group(group)
-    if control_hz < 10.0:
-        raise click.BadParameter("--control-hz must be >= 10 (the autopilots need >= 10 Hz)")
-    if state_hz < 5.0:
-        raise click.BadParameter("--state-hz must be >= 5")
     key = read_key_file(key_file)
-    mkey = read_key_file(mavlink_key_file) if mavlink_key_file else None
+    mkey = read_key_file(mavlink_key_file) if mavlink_key_file is not None else None
     cfg = AgentConfig(
         mission_path=mission,
         mavlink=MavlinkConfig(
@@ -260,12 +332,112 @@ def agent_cmd(
         reserve_pct=reserve_pct,
         obstacles=tuple(_obstacle(o) for o in obstacles),
     )
-    code = run_agent(cfg)
+    progress: _StartupProgress | None = None
+    if log_path is not None:
+        # the JSON log goes to the file: say on the terminal what the agent waits for
+        click.echo(
+            f"encircle agent: connecting to {mavlink_url}; up to {cfg.startup_timeout_s:g} s "
+            f"for its heartbeat and GPS fix, events in {log_path}",
+            err=True,
+        )
+        progress = _StartupProgress(Path(log_path), lambda line: click.echo(line, err=True))
+        progress.start()
+    try:
+        code = run_agent(cfg)
+    finally:
+        if progress is not None:
+            progress.stop()
     if code:
-        raise click.exceptions.Exit(code)
+        raise click.exceptions.Exit(int(code))
 
 
-@click.command("vehicle-sim")
+class _StartupProgress:
+    """Follow the agent's JSON-lines log file during start-up and print a progress line
+    every ``every_s`` while it waits for the autopilot's heartbeat or a GPS fix.
+
+    Only for a regular log file (``--log FILE``); the lines it prints go to stderr, which
+    then carries no JSON.  :meth:`poll` is the whole logic (testable with a fake clock);
+    :meth:`start` runs it once a second in a daemon thread until the fix, the end of the
+    start-up or :meth:`stop`.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        echo: Callable[[str], None],
+        every_s: float = 10.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.path = path
+        self.echo = echo
+        self.every_s = every_s
+        self.clock = clock
+        try:
+            self.offset = path.stat().st_size if path.is_file() else -1
+        except OSError:
+            self.offset = 0
+        self.waiting = "the autopilot's heartbeat"
+        self.since = clock()
+        self.next_line = self.since + every_s
+        self.done = self.offset < 0
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+
+    def _events(self) -> list[str]:
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset)
+                data = fh.read(1 << 20)
+        except OSError:
+            return []
+        cut = data.rfind(b"\n") + 1
+        self.offset += cut
+        names = []
+        for line in data[:cut].splitlines():
+            try:
+                names.append(str(json.loads(line).get("event", "")))
+            except (ValueError, AttributeError):
+                continue
+        return names
+
+    def poll(self) -> None:
+        """Read new events and print a line when the agent has waited ``every_s`` more."""
+        if self.done:
+            return
+        now = self.clock()
+        for name in self._events():
+            if name == "autopilot":
+                self.echo(f"encircle agent: autopilot found after {now - self.since:.0f} s")
+                self.waiting = "a GPS fix"
+                self.since = now
+                self.next_line = now + self.every_s
+            elif name == "fix":
+                self.echo(f"encircle agent: GPS fix after {now - self.since:.0f} s")
+                self.done = True
+                return
+            elif name in ("startup_failed", "stopping", "exit"):
+                self.done = True
+                return
+        if now >= self.next_line:
+            self.echo(f"encircle agent: waiting for {self.waiting} ({now - self.since:.0f} s)")
+            self.next_line = now + self.every_s
+
+    def start(self) -> None:
+        def loop() -> None:
+            while not self._stopping and not self.done:
+                self.poll()
+                time.sleep(1.0)
+
+        self._thread = threading.Thread(target=loop, name="startup-progress", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stopping = True
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+
+@click.command("vehicle-sim", epilog=exit_codes_epilog(VEHICLE_SIM_EXIT_CODES))
 @click.option(
     "--autopilot",
     type=click.Choice(["ardupilot", "px4"]),
@@ -277,7 +449,8 @@ def agent_cmd(
     "--home",
     default="47.397742,8.545594,488.0",
     show_default=True,
-    help="LAT,LON,ALT of the take-off point (deg, deg, m AMSL)",
+    help="LAT,LON,ALT of the take-off point (deg in [-90, 90], deg in [-180, 180], "
+    "m AMSL in [-1000, 20000])",
 )
 @click.option(
     "--target",
@@ -295,18 +468,19 @@ def agent_cmd(
 @click.option(
     "--sysid", default=1, show_default=True, type=click.IntRange(1, 255), help="MAVLink system id"
 )
+@mavlink_key_file_option()
+@seed_option(0, "seed of GPS noise, gusts, dropouts")
 @click.option(
-    "--mavlink-key-file",
-    type=click.Path(dir_okay=False),
+    "--duration-s",
+    type=Finite(0.0, MAX_VEHICLE_SIM_S, min_open=True),
     default=None,
-    help="MAVLink 2 signing key file; unsigned if omitted",
+    help="stop after this many seconds [default: run until stopped]",
 )
-@click.option("--seed", default=0, show_default=True, help="seed of GPS noise, gusts, dropouts")
 @click.option(
     "--air",
     "air_file",
-    type=click.Path(dir_okay=False),
     default=None,
+    metavar="FILE",
     help="TOML file (e.g. a scenario) whose [wind], [gps] and [battery] tables to fly in; "
     "the options below override its keys",
 )
@@ -322,14 +496,14 @@ def agent_cmd(
 @click.option("--battery-wh", type=float, default=None, help="battery capacity (Wh)")
 @click.option(
     "--battery-pct",
-    type=click.FloatRange(0.0, 100.0),
+    type=Finite(0.0, 100.0),
     default=100.0,
     show_default=True,
     help="battery charge at start (%)",
 )
 @click.option(
     "--battery-failsafe-pct",
-    type=click.FloatRange(0.0, 100.0),
+    type=Finite(0.0, 100.0),
     default=5.0,
     show_default=True,
     help="switch to LAND at or below this charge (%, 0: never)",
@@ -344,15 +518,14 @@ def agent_cmd(
 )
 @click.option(
     "--position-fault-at-s",
-    type=click.FloatRange(0.0, 86400.0),
+    type=Finite(0.0, 86400.0),
     default=None,
     help="when the position fault starts, s after boot",
 )
-@click.option("--duration-s", type=float, default=None, help="stop after this many seconds")
 @click.option(
     "--status-file",
-    type=click.Path(dir_okay=False),
     default=None,
+    metavar="FILE",
     help="JSON file with the true state, written on SIGUSR1 and at exit",
 )
 def vehicle_sim_cmd(
@@ -391,13 +564,19 @@ def vehicle_sim_cmd(
     from encircle.vehicle.mavlink import Autopilot
     from encircle.vehicle.mavsim import SimCopter, SimCopterConfig
 
-    lat, lon, alt = parse_floats(home, 3, "--home")
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise click.BadParameter(f"--home latitude/longitude out of range: {home!r}")
+    lat, lon, alt = parse_position(home, "--home")
+    target_addr = _parse_hostport(target, "--target")
+    bind_addr = _parse_hostport(bind, "--bind")
+    check_outputs(
+        [Output("--status-file", status_file)],
+        [("--mavlink-key-file", mavlink_key_file), ("--air", air_file)],
+    )
     params = _vehicle_air(
         air_file,
         {
-            ("wind", "mean_ms"): list(parse_floats(wind, 2, "--wind")) if wind else None,
+            ("wind", "mean_ms"): list(parse_floats(wind, 2, "--wind"))
+            if wind is not None
+            else None,
             ("wind", "gust_std_ms"): gust_std_ms,
             ("wind", "gust_tau_s"): gust_tau_s,
             ("gps", "noise_m"): gps_noise_m,
@@ -407,12 +586,12 @@ def vehicle_sim_cmd(
             ("battery", "capacity_wh"): battery_wh,
         },
     )
-    key = read_key_file(mavlink_key_file) if mavlink_key_file else None
+    key = read_key_file(mavlink_key_file) if mavlink_key_file is not None else None
     cfg = SimCopterConfig(
         autopilot=Autopilot(autopilot),
         home=(lat, lon, alt),
-        target=_parse_hostport(target, "--target"),
-        bind=_parse_hostport(bind, "--bind"),
+        target=target_addr,
+        bind=bind_addr,
         system_id=sysid,
         signing_key=key,
         seed=seed,
@@ -466,10 +645,15 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
     if air_file is not None:
         import tomllib
 
+        from encircle._io import FileCheckError, read_input_bytes
+
         try:
-            raw = tomllib.loads(Path(air_file).read_bytes().decode("utf-8"))
-        except OSError as exc:
-            raise click.BadParameter(f"--air: cannot read {air_file} ({exc.strerror})") from None
+            data = read_input_bytes(air_file, "file")
+        except FileCheckError as exc:
+            detail = str(exc).removeprefix(f"{air_file}: ")
+            raise click.BadParameter(f"--air: {detail} ({air_file})") from None
+        try:
+            raw = tomllib.loads(data.decode("utf-8"))
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise click.BadParameter(f"--air: {air_file} is not valid TOML ({exc})") from None
         doc = {name: dict(raw[name]) for name in AIR_TABLES if isinstance(raw.get(name), dict)}
@@ -488,25 +672,25 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
     return parse_air(doc, origin, ignore={"battery": MISSION_BATTERY_KEYS}).params()
 
 
-@click.command("fleet")
+@click.command("fleet", epilog=exit_codes_epilog(FLEET_EXIT_CODES))
 @click.option(
     "--mission",
     "mission",
     default=None,
-    type=click.Path(dir_okay=False),
+    metavar="FILE",
     help="mission file (TOML); with --drones",
 )
-@click.option("--drones", type=click.IntRange(1, 64), default=None, help="fleet size")
+@click.option("--drones", type=bounded_int(1, 64), default=None, help="fleet size")
 @click.option(
     "--scenario",
     "scenario_file",
     default=None,
-    type=click.Path(dir_okay=False),
+    metavar="FILE",
     help="a scenario file (the one `encircle simulate` runs) instead of --mission/--drones",
 )
 @click.option(
     "--duration-s",
-    type=float,
+    type=Finite(0.0, MAX_FLEET_DURATION_S, min_open=True),
     default=60.0,
     show_default=True,
     help="how long to fly before measuring and stopping (s)",
@@ -516,19 +700,8 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
     is_flag=True,
     help="stop 5 s after the formation is first reached (at most --duration-s)",
 )
-@click.option(
-    "--group",
-    "group",
-    default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
-    show_default=True,
-    help=_GROUP_HELP,
-)
-@click.option(
-    "--key-file",
-    type=click.Path(dir_okay=False),
-    default=None,
-    help="fleet key file [default: a freshly generated key]",
-)
+@group_option()
+@key_file_option(False, "fleet key file [default: a freshly generated key]")
 @click.option(
     "--autopilot",
     type=click.Choice(["ardupilot", "px4"]),
@@ -538,17 +711,19 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
 )
 @click.option(
     "--flight-height-m",
+    type=Finite(MIN_FLIGHT_HEIGHT_M, MAX_FLIGHT_HEIGHT_M),
     default=10.0,
     show_default=True,
     help="height of the reference point C above the take-off ground (m)",
 )
 @click.option(
     "--workdir",
-    type=click.Path(file_okay=False),
     default=None,
-    help="keep logs and status files here [default: a temporary directory]",
+    metavar="DIR",
+    help="keep logs and status files here (created if missing, its parent must exist) "
+    "[default: a temporary directory, removed after a successful run]",
 )
-@click.option("--json", "as_json", is_flag=True, help="print a JSON document")
+@json_option("print a JSON document")
 def fleet_cmd(
     mission: str | None,
     drones: int | None,
@@ -578,6 +753,9 @@ def fleet_cmd(
     protocol is refused (exit 2): the processes have no such knob.  [run] dt_s and
     log_rate_hz are ignored.
     """
+    from encircle.errors import EncircleError
+    from encircle.runtime.security import read_key_file
+
     addr, port = _group(group)
     if scenario_file is not None:
         ctx = click.get_current_context()
@@ -591,6 +769,12 @@ def fleet_cmd(
                 "--scenario replaces --mission, --drones, --until-formed, --duration-s and "
                 "--flight-height-m (the scenario's [fleet] and [run] give them)"
             )
+        check_outputs(
+            [Output("--workdir", workdir, "dir")],
+            [("--scenario", scenario_file), ("--key-file", key_file)],
+        )
+        if key_file is not None:
+            read_key_file(key_file)  # fail before any process starts
         _fleet_scenario(scenario_file, addr, port, key_file, autopilot, workdir, as_json)
         return
     if mission is None or drones is None:
@@ -598,28 +782,42 @@ def fleet_cmd(
     from encircle.mission import load_mission
     from encircle.runtime.fleet import Fleet, FleetConfig
 
+    check_outputs(
+        [Output("--workdir", workdir, "dir")], [("--mission", mission), ("--key-file", key_file)]
+    )
     load_mission(mission)
-    if not (math.isfinite(duration_s) and 0 < duration_s <= 3600):
-        raise click.BadParameter("--duration-s must be in (0, 3600]")
+    if key_file is not None:
+        read_key_file(key_file)  # fail before any process starts
+    # our own temporary directory, so that it can be kept (and named) when the run fails
+    run_dir = workdir if workdir is not None else tempfile.mkdtemp(prefix="encircle-fleet-")
     cfg = FleetConfig(
         mission_path=mission,
         drones=drones,
         group=addr,
         port=port,
         key_path=key_file,
-        workdir=workdir,
-        keep_workdir=workdir is not None,
+        workdir=run_dir,
+        keep_workdir=True,
         autopilot=autopilot,
         flight_height_m=flight_height_m,
     )
-    with Fleet(cfg) as fleet:
-        start = time.monotonic()
-        fleet.observe(duration_s, until_formed=until_formed)
-        if until_formed and fleet.formation_time_s is not None:
-            # formed per the (noisy) broadcasts: let it settle before measuring truth
-            left = duration_s - (time.monotonic() - start)
-            fleet.observe(max(0.0, min(_SETTLE_S, left)))
-        result = fleet.result()
+    try:
+        with Fleet(cfg) as fleet:
+            start = time.monotonic()
+            fleet.observe(duration_s, until_formed=until_formed)
+            if until_formed and fleet.formation_time_s is not None:
+                # formed per the (noisy) broadcasts: let it settle before measuring truth
+                left = duration_s - (time.monotonic() - start)
+                fleet.observe(max(0.0, min(_SETTLE_S, left)))
+            result = fleet.result()
+    except EncircleError as exc:
+        raise CommandFailed(f"{exc} (logs kept in {run_dir})", int(ExitStatus.FAILED)) from None
+    except BaseException:
+        if workdir is None:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    if workdir is None:
+        shutil.rmtree(run_dir, ignore_errors=True)
     if as_json:
         print_json(result)
         return
@@ -633,6 +831,40 @@ def fleet_cmd(
     click.echo(f"datagrams: sent {d['sent']}, received {d['received']}, rejected {d['rejected']}")
     if result["formation_time_s"] is not None:
         click.echo(f"formation first reached after {result['formation_time_s']:.1f} s")
+
+
+def _check_mavlink_url(url: str) -> None:
+    """Refuse a MAVLink connection string that cannot work, before connecting.
+
+    Network links need a HOST:PORT with the port in 1..65535 (0 only where we listen);
+    anything else is a serial device, which must exist as a character device, and needs
+    pyserial.
+    """
+    for scheme, port_zero_ok in _MAVLINK_SCHEMES.items():
+        if url.startswith(scheme):
+            _host, port = _parse_hostport(url[len(scheme) :], "--mavlink")
+            if port == 0 and not port_zero_ok:
+                raise click.BadParameter(f"--mavlink {url}: port 0 is not a port to connect to")
+            return
+    head = url.split("/", 1)[0]
+    if ":" in head or not url:
+        known = ", ".join(s.rstrip(":") for s in _MAVLINK_SCHEMES)
+        raise click.BadParameter(
+            f"--mavlink {url!r}: unknown connection type (use {known}, or a serial device)"
+        )
+    device = url.split(",", 1)[0]
+    try:
+        mode = os.stat(device).st_mode
+    except OSError as exc:
+        raise click.BadParameter(
+            f"--mavlink {device}: no such serial device ({exc.strerror})"
+        ) from None
+    if not stat.S_ISCHR(mode):
+        raise click.BadParameter(f"--mavlink {device}: not a serial (character) device")
+    import importlib.util
+
+    if importlib.util.find_spec("serial") is None:  # pragma: no cover - a dependency
+        raise click.BadParameter("--mavlink: serial links need pyserial (pip install pyserial)")
 
 
 def _fleet_scenario(
@@ -699,7 +931,7 @@ def _fmt(value: Any) -> str:
 
 @click.command("experiments")
 @out_dir_option("reproduce-experiments")
-@click.option("--json", "as_json", is_flag=True, help="print the figures as JSON")
+@json_option("print the figures as JSON")
 def reproduce_experiments_cmd(out_dir: Path, as_json: bool) -> None:
     """The paper's real-drone experiments, Figs. 22-23, flown by real processes.
 
@@ -712,6 +944,7 @@ def reproduce_experiments_cmd(out_dir: Path, as_json: bool) -> None:
     from encircle._io import atomic_write_text, staged_output_dir
     from encircle.reproduce.experiments import report_lines, reproduce_experiments
 
+    check_outputs([Output("--out", out_dir, "dir", ("fig22.png", "fig23.png", "experiments.json"))])
     bars: dict[str, Any] = {}
 
     def tick(name: str, t: float, duration: float) -> None:

@@ -12,6 +12,9 @@ from pathlib import Path
 
 import click
 
+from encircle._io import Output, check_outputs
+from encircle.cli._common import Finite, OutPath
+from encircle.limits import MAX_ALT_M, MAX_DURATION_S, MIN_ALT_M
 from encircle.runtime.transport import DEFAULT_GROUP, DEFAULT_PORT
 
 
@@ -74,7 +77,7 @@ def _hostport(text: str) -> tuple[str, int]:
 @click.option("--tile-url", default=None, help="background map tiles, e.g. .../{z}/{x}/{y}.png")
 @click.option(
     "--ground-alt-m",
-    type=float,
+    type=Finite(MIN_ALT_M, MAX_ALT_M),
     default=None,
     help="WGS84 altitude of the ground at C (m) [default: C's altitude - 10 m]",
 )
@@ -88,13 +91,13 @@ def _hostport(text: str) -> tuple[str, int]:
 @click.option(
     "--record",
     "record_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OutPath(),
     default=None,
     help="record the live session into this directory (replayable with --replay)",
 )
 @click.option(
     "--duration-s",
-    type=float,
+    type=Finite(0.0, MAX_DURATION_S, min_open=True),
     default=None,
     help="stop after this many seconds [default: until Ctrl-C]",
 )
@@ -126,6 +129,10 @@ def station_cmd(
     from encircle.station import Station, StationConfig, load_replay
 
     host, port = _hostport(http)
+    check_outputs(
+        [Output("--record", record_dir, "dir")],
+        [("--mission", mission_path), ("--key-file", key_file)],
+    )
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
         raise click.BadParameter("--duration-s must be > 0")
     if ground_alt_m is not None and not math.isfinite(ground_alt_m):

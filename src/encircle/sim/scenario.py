@@ -22,9 +22,21 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from encircle._io import read_input_bytes, read_input_text
 from encircle.control.config import AvoidanceConfig, ControllerConfig, PositionLoopConfig
 from encircle.errors import EncircleError, ScenarioError
 from encircle.geo import Reference
+from encircle.limits import (
+    MAX_ALT_M,
+    MAX_ANGLE_DEG,
+    MAX_DURATION_S,
+    MAX_SCALE_M,
+    MAX_SIM_DRONES,
+    MAX_SIM_STEPS,
+    MAX_TRAJECTORY_ROWS,
+    MIN_ALT_M,
+    MIN_DT_S,
+)
 from encircle.shapes import AnyShape, Pose
 from encircle.shapes.shape import PAPER_SAMPLES
 from encircle.vehicle.air import parse_battery, parse_gps, parse_wind
@@ -363,8 +375,14 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
     if harmonics is not None and threshold is not None:
         raise r.fail("threshold", "give either harmonics or threshold, not both")
     # a polygon is in metres already: scale 1 unless the file says otherwise
-    scale = r.number("scale_m", 1.0 if polygon is not None else 20.0, low=0.0, strict_low=True)
-    rotation = r.number("rotation_deg", 0.0)
+    scale = r.number(
+        "scale_m",
+        1.0 if polygon is not None else 20.0,
+        low=0.0,
+        strict_low=True,
+        high=MAX_SCALE_M,
+    )
+    rotation = r.number("rotation_deg", 0.0, low=-MAX_ANGLE_DEG, high=MAX_ANGLE_DEG)
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
     angle = 0.0
     if r.has("tilt"):
@@ -373,7 +391,7 @@ def _parse_shape(r: _Reader) -> ShapeSpec:
         axis = (ax[0], ax[1], ax[2])
         if math.hypot(*axis) < 1e-12:
             raise tr.fail("axis", "must not be the zero vector")
-        angle = tr.number("angle_deg", 0.0)
+        angle = tr.number("angle_deg", 0.0, low=-MAX_ANGLE_DEG, high=MAX_ANGLE_DEG)
         tr.finish()
     r.finish()
     return ShapeSpec(
@@ -427,13 +445,7 @@ def build_shape(
             if not path.is_absolute():
                 path = base_dir / path
             key = "samples" if spec.samples is not None else "polygon"
-            try:
-                text = read_capped_text(path)
-            except OSError as exc:
-                why = exc.strerror or str(exc)
-                raise ScenarioError(
-                    f"{origin}: [shape] {key}: {path}: cannot read ({why})"
-                ) from None
+            text = read_input_text(path, f"the [shape] {key} file of {origin}", error=ScenarioError)
             if spec.samples is not None:
                 source = samples_source(text, str(path), PAPER_SAMPLES)
             else:
@@ -464,11 +476,9 @@ def _polygon_reference(spec: ShapeSpec, base_dir: Path, origin: str) -> Referenc
 
     assert spec.polygon is not None
     path = Path(spec.polygon) if Path(spec.polygon).is_absolute() else base_dir / spec.polygon
+    text = read_input_text(path, f"the [shape] polygon file of {origin}", error=ScenarioError)
     try:
-        poly = parse_polygon(read_capped_text(path), str(path), None)
-    except OSError as exc:
-        why = exc.strerror or str(exc)
-        raise ScenarioError(f"{origin}: [shape] polygon: {path}: cannot read ({why})") from None
+        poly = parse_polygon(text, str(path), None)
     except EncircleError as exc:
         raise ScenarioError(f"{origin}: [shape]: {exc}") from None
     if poly.reference is None:
@@ -478,20 +488,10 @@ def _polygon_reference(spec: ShapeSpec, base_dir: Path, origin: str) -> Referenc
     return poly.reference
 
 
-def read_capped_text(path: Path, limit: int = 16 * 1024 * 1024) -> str:
-    """A UTF-8 text file of at most ``limit`` bytes (OSError when larger or unreadable)."""
-    with path.open("rb") as fh:
-        data = fh.read(limit + 1)
-    if len(data) > limit:
-        raise OSError(f"larger than {limit // (1024 * 1024)} MiB")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise OSError("not UTF-8 text") from None
-
-
 def _parse_fleet(r: _Reader) -> FleetSpec:
     drones = r.integer("drones", 20, low=1)
+    if drones > MAX_SIM_DRONES:
+        raise r.fail("drones", f"must be <= {MAX_SIM_DRONES}, got {drones}")
     takeoff = r.string("takeoff", "line", TAKEOFF_PATTERNS)
     assert takeoff is not None
     spacing = r.number("spacing_m", 3.0, low=0.0, strict_low=True)
@@ -670,15 +670,15 @@ def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
 def _parse_reference(r: _Reader) -> Reference:
     lat = r.number("lat", 49.443, low=-90.0, high=90.0)
     lon = r.number("lon", 1.099, low=-180.0, high=180.0)
-    alt = r.number("alt_m", 60.0)
+    alt = r.number("alt_m", 60.0, low=MIN_ALT_M, high=MAX_ALT_M)
     r.finish()
     return Reference(lat, lon, alt)
 
 
 def _parse_pose_table(r: _Reader, base: ShapeSpec) -> ShapeSpec:
     """The pose keys of a ``pose`` event: absolute values, a missing key keeps ``base``'s."""
-    scale = r.number("scale_m", base.scale_m, low=0.0, strict_low=True)
-    rot = r.number("rotation_deg", base.rotation_deg)
+    scale = r.number("scale_m", base.scale_m, low=0.0, strict_low=True, high=MAX_SCALE_M)
+    rot = r.number("rotation_deg", base.rotation_deg, low=-MAX_ANGLE_DEG, high=MAX_ANGLE_DEG)
     axis = base.tilt_axis
     angle = base.tilt_angle_deg
     if r.has("tilt"):
@@ -687,7 +687,7 @@ def _parse_pose_table(r: _Reader, base: ShapeSpec) -> ShapeSpec:
         axis = (ax[0], ax[1], ax[2])
         if math.hypot(*axis) < 1e-12:
             raise tr.fail("axis", "must not be the zero vector")
-        angle = tr.number("angle_deg", angle)
+        angle = tr.number("angle_deg", angle, low=-MAX_ANGLE_DEG, high=MAX_ANGLE_DEG)
         tr.finish()
     r.finish()
     return replace(base, scale_m=scale, rotation_deg=rot, tilt_axis=axis, tilt_angle_deg=angle)
@@ -781,10 +781,14 @@ def parse_scenario(
     gps = parse_gps(_section(doc, "gps", origin).table, origin)
     energy = _parse_energy(doc, origin)
     rr = _section(doc, "run", origin)
-    duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=86400.0)
-    dt = rr.number("dt_s", 0.02, low=0.0, strict_low=True, high=0.1)
+    duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=MAX_DURATION_S)
+    dt = rr.number("dt_s", 0.02, low=MIN_DT_S, high=0.1)
     seed = rr.integer("seed", 1, low=0)
     log_rate = rr.number("log_rate_hz", 10.0, low=0.0, high=100.0)
+    if duration / dt > MAX_SIM_STEPS:
+        raise rr.fail(
+            "dt_s", f"duration_s / dt_s = {duration / dt:.3g} steps; at most {MAX_SIM_STEPS:g}"
+        )
     tol = rr.number("formation_tolerance_m", 1.0, low=0.0, strict_low=True)
     rr.finish()
     run = RunSpec(duration, dt, seed, log_rate, tol)
@@ -798,6 +802,17 @@ def parse_scenario(
         parsed.append((_parse_event(_Reader(table, where, origin), shape_spec, duration), k))
     parsed.sort(key=lambda item: item[0].t_s)  # stable: equal times keep the file's order
     events = _carry_pose_forward(parsed, raw_events, shape_spec, origin)
+    most = fleet.drones + sum(e.count for e in events if e.kind == "join")
+    if most > MAX_SIM_DRONES:
+        raise ScenarioError(
+            f"{origin}: [fleet] drones + joins = {most}; at most {MAX_SIM_DRONES} drones"
+        )
+    if most * duration * log_rate > MAX_TRAJECTORY_ROWS:
+        raise ScenarioError(
+            f"{origin}: [run] drones x duration_s x log_rate_hz = "
+            f"{most * duration * log_rate:.3g} trajectory rows; at most {MAX_TRAJECTORY_ROWS:g} "
+            "(lower log_rate_hz or duration_s)"
+        )
     # fleet-size bookkeeping: more leaves than drones is an error
     present = fleet.drones
     for k, ev in enumerate(events):
@@ -892,10 +907,7 @@ def load_scenario(path: str | Path, *, paper: bool = False) -> Scenario:
     ``paper`` forces ``[paper] reproduction = true`` (``encircle simulate --paper``).
     """
     p = Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read scenario ({exc.strerror})") from None
+    data = read_input_bytes(p, "scenario", error=ScenarioError)
     try:
         doc = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
