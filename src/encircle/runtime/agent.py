@@ -42,6 +42,7 @@ import math
 import os
 import random
 import signal
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -61,6 +62,7 @@ from encircle.drone import (
     DroneCore,
     Hold,
     Land,
+    LinkHealth,
     Log,
     OperatorCommand,
     Phase,
@@ -90,6 +92,8 @@ class AgentConfig:
     neighbour_timeout_s: a neighbour's state older than this is forgotten;
     isolation_hold_s / link_hold_s: hold times of the two failsafes (see module doc);
     startup_timeout_s: heartbeat + fix + take-off must succeed within this;
+    listen_s: the group is listened to at least this long before joining, so that another
+    fleet or a skewed clock is heard before take-off;
     status_path: JSON status file rewritten every ``status_period_s`` and at exit
     (``None``: none); protocol: the allocation protocol's name (default protocol);
     seed: seed of the protocol agent's random generator (None: from the OS).
@@ -110,6 +114,7 @@ class AgentConfig:
     link_hold_s: float = 5.0
     exit_timeout_s: float = 30.0
     startup_timeout_s: float = 90.0
+    listen_s: float = 2.0
     status_path: str | None = None
     status_period_s: float = 1.0
     pose_rebroadcast_s: float = 2.0
@@ -191,6 +196,8 @@ class DroneProcess:
         self._flying = False  # the autopilot flies our setpoints (after take-off)
         self._follow_due: float | None = None
         self._last_fix_s = -math.inf
+        self._t_started = -math.inf  # when the group was joined (loop time)
+        self.refusal: str | None = None
 
     # -- the core's actions ------------------------------------------------------------
     def _now(self) -> float:
@@ -235,6 +242,13 @@ class DroneProcess:
         before = self.core.epoch
         self.execute(self.core.on_command(OperatorCommand(CommandKind.POSE, pose=msg), self._now()))
         return self.core.epoch != before
+
+    def _feed_link_health(self, now: float) -> None:
+        """The authentication layer's clock offset and foreign fleets -> the core."""
+        off = self.auth.clock_offset()
+        foreign = tuple(f.key_id.hex() for f in self.auth.foreign_fleets(within_s=10.0))
+        health = LinkHealth(off.offset_s, off.skewed, foreign)
+        self.execute(self.core.on_link_health(health, now))
 
     def _read_vehicle(self, now: float) -> None:
         st = self.vehicle.state()
@@ -346,6 +360,16 @@ class DroneProcess:
         await self._until(lambda: np.all(np.isfinite(v.state().position_ned)), 5.0, "a position")
         self._read_vehicle(self._now())
         self.log.event("fix", position_ned=self.core.position_ned)
+        # listen before joining: another fleet on the group, or a clock the peers
+        # disagree with, must be heard before we take a slot or take off
+        listen_until = self._t_started + self.config.listen_s
+        while self._now() < listen_until:
+            await self._sleep(0.1)
+        self._feed_link_health(self._now())
+        why = self.core.start_refusal()
+        if why is not None:
+            group = f"{self.config.group.group}:{self.config.group.port}"
+            raise TakeoffRefused(f"not taking off on group {group}: {why}")
         # join the fleet now: allocation runs while we take off
         self.phase = "core"
         actions = self.core.start(self._now())
@@ -387,6 +411,7 @@ class DroneProcess:
         loop_dt = 1.0 / cfg.control_hz
         next_control = self._now()
         next_status = next_control
+        next_health = next_control
         last_control = next_control
         assert self.stop_event is not None
         while not self.stop_event.is_set():
@@ -394,6 +419,9 @@ class DroneProcess:
             self._read_vehicle(now)
             if self.phase == "core":
                 self.execute(self.core.on_link(self.vehicle.link_alive(), now))
+            if now >= next_health:
+                self._feed_link_health(now)
+                next_health = now + 1.0
             if self._follow_due is not None and now >= self._follow_due:
                 self._follow_due = None
                 rate = math.radians(cfg.follow_rate_deg_s)
@@ -465,6 +493,7 @@ class DroneProcess:
             loop.add_signal_handler(sig, on_signal, sig.name)
         loop.add_signal_handler(signal.SIGUSR1, self.write_status)
         await self.transport.start()
+        self._t_started = self._now()
         self.vehicle.connect()
         loop.add_reader(self.vehicle.fileno(), self.vehicle.poll)
         self.log.event(
@@ -481,6 +510,12 @@ class DroneProcess:
                 await self._startup()
             except _Stopped:
                 pass
+            except TakeoffRefused as exc:
+                self.log.event("takeoff_refused", error=str(exc))
+                self.stop_reason = f"takeoff_refused: {exc}"
+                self.exit_code = 1
+                self.refusal = str(exc)
+                self.stop_event.set()
             except (MavlinkError, SequenceError) as exc:
                 self.log.event("startup_failed", error=str(exc))
                 self.stop_reason = f"startup_failed: {exc}"
@@ -513,6 +548,10 @@ class DroneProcess:
             await asyncio.sleep(0.5)
 
 
+class TakeoffRefused(EncircleError):
+    """The drone must not take off (another fleet on the group, or its clock is off)."""
+
+
 class _Stopped(Exception):
     """Raised inside startup waits when a stop signal arrived."""
 
@@ -521,4 +560,8 @@ def run_agent(config: AgentConfig) -> int:
     """Run one drone until a signal or a failsafe ends it; returns the exit status."""
     if config.status_path:
         Path(config.status_path).parent.mkdir(parents=True, exist_ok=True)
-    return asyncio.run(DroneProcess(config).run())
+    proc = DroneProcess(config)
+    code = asyncio.run(proc.run())
+    if proc.refusal is not None:  # one line naming the group (the log has the details)
+        sys.stderr.write(f"encircle: error: {proc.refusal}\n")
+    return code
