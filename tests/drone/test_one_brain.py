@@ -199,5 +199,7 @@ def test_slot_targets_are_computed_in_one_place() -> None:
         p.relative_to(SRC).as_posix()
         for p in _code_files()
         if re.search(r"2\.0 \* (math|np)\.pi \* .*slot", p.read_text())
+        or re.search(r"points_ned\(slot_bearings\(", p.read_text())
+        or re.search(r"TWO_PI \* k", p.read_text())
     }
     assert offenders <= {"shapes/targets.py"}, offenders

@@ -55,6 +55,7 @@ from encircle.shapes.sources import (
     samples_source,
 )
 from encircle.shapes.spacing import arc_slot_fractions, check_spacing
+from encircle.shapes.targets import slot_targets
 from encircle.shapes.transforms import altitude_angle
 
 _DEFAULT_REFERENCE = Reference(0.0, 0.0, 0.0)
@@ -612,15 +613,15 @@ def compute_targets(
     shape = mission.shape
     sp = check_spacing(shape, spacing)
     table = shape.arc_table
+    k = np.arange(drones)
+    pts = slot_targets(shape, k, np.full(drones, drones), spacing=sp.value)
     if sp is Spacing.BEARING:
         beta = slot_bearings(drones)
-        pts = shape.points_ned(beta)
         # curve parameter of bearing β is β - θ; unwrap into the table's range
         tau = table.tau[0] + np.mod(beta - shape.pose.rotation_rad - table.tau[0], 2 * math.pi)
         arc = np.interp(tau, table.tau, table.s)
     else:
-        frac = arc_slot_fractions(shape, np.arange(drones), drones)
-        pts = shape.arc_points_ned(frac)
+        frac = arc_slot_fractions(shape, k, drones)
         arc = frac * table.length_m
         planar = shape.flatten_ned(pts)
         beta = np.mod(np.arctan2(planar[:, 1], planar[:, 0]), 2 * math.pi)

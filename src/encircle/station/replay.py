@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from encircle.errors import EncircleError
 from encircle.geo import geodetic_to_ned, ned_to_geodetic
 from encircle.mission import Mission, load_mission, mission_from_dict
-from encircle.shapes import slot_bearings
+from encircle.shapes.targets import slot_targets
 from encircle.sim.outputs import CSV_COLUMNS
 from encircle.station.view import TRAIL_POINTS, slot_target_ned
 
@@ -130,7 +130,8 @@ class Replay:
         n = len(drones)
         targets: list[dict[str, Any]] = []
         if n:
-            tl, tn, ta = ned_to_geodetic(mission.shape.points_ned(slot_bearings(n)), ref)
+            pts = slot_targets(mission.shape, range(n), [n] * n)
+            tl, tn, ta = ned_to_geodetic(pts, ref)
             targets = [
                 {"slot": i, "lat": float(a), "lon": float(b), "alt_m": float(c)}
                 for i, (a, b, c) in enumerate(zip(tl, tn, ta, strict=True))

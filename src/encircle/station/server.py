@@ -145,7 +145,14 @@ class Station:
         return asyncio.get_running_loop().time()
 
     def _transport_counters(self) -> dict[str, Any]:
-        return self.transport.counters() if self.transport is not None else {}
+        if self.transport is None:
+            return {}
+        counters = dict(self.transport.counters())
+        counters["foreign_fleets"] = [
+            {"key_id": f.key_id.hex(), "datagrams": f.datagrams}
+            for f in self.auth.foreign_fleets(within_s=30.0)
+        ]
+        return counters
 
     def state(self, t: float | None = None) -> dict[str, Any]:
         """The state document (live, or of the replay at ``t`` seconds)."""

@@ -48,7 +48,8 @@ from encircle.protocol.messages import (
     StateMessage,
     decode,
 )
-from encircle.shapes import Pose, slot_bearings
+from encircle.shapes import Pose
+from encircle.shapes.targets import slot_targets
 
 FloatArray = NDArray[np.float64]
 
@@ -434,9 +435,18 @@ class FleetView:
                     "message": f"{rising} datagrams rejected in the last {REJECT_WINDOW_S:g} s",
                 }
             )
+        foreign = list(transport.get("foreign_fleets", []))
+        if foreign:
+            ids = ", ".join(f["key_id"] for f in foreign)
+            alarms.append(
+                {
+                    "kind": "foreign_fleet",
+                    "message": f"another fleet is on this group (key id {ids})",
+                }
+            )
         shape_targets: list[dict[str, float]] = []
         if n_display:
-            pts = self.mission.shape.points_ned(slot_bearings(n_display))
+            pts = slot_targets(self.mission.shape, range(n_display), [n_display] * n_display)
             tl, tn, ta = ned_to_geodetic(pts, ref)
             shape_targets = [
                 {"slot": k, "lat": float(a), "lon": float(b), "alt_m": float(c)}
@@ -478,6 +488,7 @@ class FleetView:
                     "undecodable": self.decode_errors,
                 },
                 "adopted": sum(1 for d in live if d.epoch >= self.epoch),
+                "foreign_fleets": foreign,
             },
             "drones": drones,
             "alarms": alarms,
