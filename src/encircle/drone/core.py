@@ -382,6 +382,7 @@ class DroneCore:
         self.messages_out = 0
         self._loop: PositionLoopState | None = None
         self._keep_out: tuple[int, KeepOut] | None = None
+        self._targets: dict[tuple[int, int, int, float, float | None], FloatArray] = {}
         self._fresh = False
         self._next_state: float | None = None
         self._next_pose: float | None = None
@@ -448,16 +449,31 @@ class DroneCore:
         slot, size = self.slot, self.fleet_size
         if slot is None or not size or not 0 <= slot < size:
             return None
-        out = slot_targets(
+        offset = self.bearing_offset_rad(now)
+        return self._slot_target(slot, size, offset).copy()
+
+    def _slot_target(self, slot: int, size: int, offset: float) -> FloatArray:
+        """``slot_targets`` of one slot, memoised per (epoch, slot, size, offset, floor): a
+        target changes only with them, and a 250-harmonic synthesis costs ~0.7 ms."""
+        floor = self.max_down_m
+        key = (self.epoch, slot, size, offset, floor)
+        hit = self._targets.get(key)
+        if hit is not None:
+            return hit
+        row = slot_targets(
             self.shape,
             [slot],
             [size],
-            offset_rad=self.bearing_offset_rad(now),
+            offset_rad=offset,
             centre_ned=self.centre_ned,
-            max_down_m=self.max_down_m,
+            max_down_m=floor,
             spacing=self.config.spacing,
         )
-        return np.asarray(out[0])
+        out: FloatArray = np.asarray(row[0], dtype=np.float64)
+        if len(self._targets) > 1024:
+            self._targets.clear()
+        self._targets[key] = out
+        return out
 
     def reference_ned(self, now: float) -> FloatArray | None:
         """Where the position loop goes in the current phase (None: send no setpoint).
@@ -821,16 +837,11 @@ class DroneCore:
         Computed with this drone's mission epoch, without border following (a neighbour's
         following offset is not broadcast); a neighbour that broadcast no slot gets NaN.
         """
-        slots = np.array([n.slot if n.slot is not None else -1 for n in neighbours])
-        sizes = np.array([n.fleet_size if n.fleet_size is not None else -1 for n in neighbours])
-        return slot_targets(
-            self.shape,
-            slots,
-            sizes,
-            centre_ned=self.centre_ned,
-            max_down_m=self.max_down_m,
-            spacing=self.config.spacing,
-        )
+        out = np.full((len(neighbours), 3), np.nan)
+        for i, n in enumerate(neighbours):
+            if n.slot is not None and n.fleet_size and 0 <= n.slot < n.fleet_size:
+                out[i] = self._slot_target(n.slot, n.fleet_size, 0.0)
+        return out
 
     def keep_out(self) -> KeepOut | None:
         """The keep-out of the current shape (None without one); cached per epoch."""
