@@ -198,17 +198,11 @@ def test_mission_with_an_absurd_altitude_refused(ws: Workspace) -> None:
     refused(ws, ["targets", write(ws, "alt.toml", text), "--drones", "3"], "alt_m")
 
 
-@pytest.mark.xfail(
-    strict=True, reason="the CSV reader (shapes/samples.py) accepts rows of 3 columns"
-)
 def test_csv_row_with_three_columns_refused(ws: Workspace) -> None:
     bad = write(ws, "three.csv", "beta_deg,distance_m\n0,1,3\n90,1\n180,1\n270,1\n")
     refused(ws, ["design", "--samples", bad], "column")
 
 
-@pytest.mark.xfail(
-    strict=True, reason="the CSV reader (shapes/samples.py) takes beta_deg = 1e20 modulo 360"
-)
 def test_csv_absurd_bearing_refused(ws: Workspace) -> None:
     bad = write(ws, "far.csv", "beta_deg,distance_m\n1e20,1\n90,1\n180,1\n270,1\n")
     refused(ws, ["design", "--samples", bad], "beta_deg")

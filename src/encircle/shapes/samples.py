@@ -149,6 +149,10 @@ def parse_samples_csv(text: str, where: str = "samples.csv", count: int = 1000) 
     dists: list[float] = []
     for lineno, line in rows[1:]:
         fields = next(csv.reader(io.StringIO(line)))
+        if len(fields) > len(header):
+            raise ShapeError(
+                f"{where}: line {lineno}: {len(fields)} columns, the header has {len(header)}"
+            )
         values = []
         for col, idx in ((angle_col, ia), ("distance_m", idist)):
             if idx >= len(fields) or not fields[idx].strip():
@@ -162,6 +166,12 @@ def parse_samples_csv(text: str, where: str = "samples.csv", count: int = 1000) 
                 ) from None
             if not math.isfinite(v):
                 raise ShapeError(f"{where}: line {lineno}, column {col!r}: not finite: {raw!r}")
+            limit = 720.0 if col == "beta_deg" else 4.0 * math.pi
+            if col != "distance_m" and abs(v) > limit:
+                raise ShapeError(
+                    f"{where}: line {lineno}, column {col!r}: a bearing within ±{limit:g}, "
+                    f"got {raw!r}"
+                )
             if col == "distance_m" and not v > 0:
                 raise ShapeError(
                     f"{where}: line {lineno}, column 'distance_m': must be > 0, got {raw!r}"
