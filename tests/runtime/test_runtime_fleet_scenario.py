@@ -99,7 +99,6 @@ def test_pose_event_round_trips_and_flies_in_the_simulator() -> None:
     ("extra", "words"),
     [
         ("[network]\nloss = 0.1\n", "[network]"),
-        ("[battery]\ncapacity_wh = 50.0\n", "[battery]"),
         ("[avoidance]\nthreshold_m = 7.0\n", "[avoidance]"),
         (
             "[[events]]\nt_s = 5.0\nobstacle = {position_m = [1.0, 0.0, 0.0], radius_m = 1.0}\n",
@@ -114,6 +113,7 @@ def test_pose_event_round_trips_and_flies_in_the_simulator() -> None:
     ],
 )
 def test_features_without_a_knob_are_refused(extra: str, words: str) -> None:
+    """(Batteries and spares do run on real processes: test_runtime_fleet_scenario_e2e.)"""
     s = _scenario(extra)
     with pytest.raises(ScenarioError, match=words.replace("[", r"\[").replace("]", r"\]")):
         check_runnable(s)  # type: ignore[arg-type]
