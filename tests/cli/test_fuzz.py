@@ -46,6 +46,7 @@ WORK = (
     "encircle.runtime.agent.run_agent",
     "encircle.runtime.fleet.Fleet",
     "encircle.vehicle.mavsim.SimCopter",
+    "encircle.sweep.sweep",
 )
 
 
@@ -293,6 +294,17 @@ def _agent_base(ws: Workspace) -> list[str]:
     ]
 
 
+def _sweep_spec(ws: Workspace) -> str:
+    """A valid sweep spec over the workspace's scenario (written once per workspace)."""
+    p = ws.root / "spec.toml"
+    if not p.exists():
+        p.write_text(
+            f'kind = "flight"\nbase = "{ws.scenario.name}"\nseeds = 1\n'
+            'metrics = ["collisions"]\n[vary]\n"fleet.drones" = [2]\n'
+        )
+    return str(p)
+
+
 COMMANDS: dict[str, Command] = {
     "design": Command(
         lambda ws: ["design", "--shape", "circle", "--harmonics", "4"],
@@ -356,6 +368,15 @@ COMMANDS: dict[str, Command] = {
     ),
     "demo": Command(
         lambda ws: ["demo", "--out", str(ws.root / "demo-out")], {"--out": BAD_DIR_OUTPUT}
+    ),
+    "sweep": Command(
+        lambda ws: ["sweep", _sweep_spec(ws), "--out", str(ws.root / "sweep-out"), "--local"],
+        {
+            "#1": BAD_SCENARIO,
+            "--out": BAD_DIR_OUTPUT,  # beside the spec is fine: no name collides
+            "--workers": bad_int(1, 4096),
+            "--scheduler": st.sampled_from(["127.0.0.1:8786", "http://x", "", "tcp"]),
+        },
     ),
     "bench": Command(
         lambda ws: ["bench", "sim", "--drones", "10", "--duration-s", "1"],

@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from encircle.cli._common import print_json, progress
+from encircle.cli._common import OutPath, print_json, progress
 
 
 def _bar(it: Iterable[Any], total: int, desc: str) -> Iterator[Any]:
@@ -39,7 +39,7 @@ def _bar(it: Iterable[Any], total: int, desc: str) -> Iterator[Any]:
 @click.option(
     "--out",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OutPath(),
     default=None,
     help="Output directory [default: <spec name>-sweep]; rerunning into it resumes.",
 )
@@ -70,8 +70,12 @@ def sweep_cmd(
         raise click.BadParameter(
             f"expected tcp://HOST:PORT, got {scheduler!r}", param_hint="--scheduler"
         )
-    spec = load_spec(spec_file)
+    from encircle._io import Output, check_outputs
+
     out = out_dir if out_dir is not None else Path(f"{spec_file.stem}-sweep")
+    names = ("table.parquet", "table.csv", "summary.json", "summary.csv")
+    check_outputs([Output("--out", out, "dir", names)], [("SPEC_FILE", spec_file)])
+    spec = load_spec(spec_file)
     report = sweep(
         spec,
         out,

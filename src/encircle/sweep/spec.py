@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from encircle._io import read_input_text
 from encircle.errors import ScenarioError
 
 KINDS = ("flight", "allocation")
@@ -332,11 +333,10 @@ def parse_spec(
         path = Path(base_raw)
         if not path.is_absolute():
             path = here / path
+        text = read_input_text(path, f"the base scenario of {origin}", error=ScenarioError)
         try:
-            base = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ScenarioError(f"{origin}: base: {path}: cannot read ({exc.strerror})") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            base = tomllib.loads(text)
+        except (tomllib.TOMLDecodeError, RecursionError) as exc:
             raise ScenarioError(f"{origin}: base: {path}: not valid TOML ({exc})") from None
         scenario_dir = path.parent.absolute()
     elif isinstance(base_raw, Mapping):
@@ -406,12 +406,7 @@ def parse_spec(
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a spec file (errors name the file and the key)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read sweep spec ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(f"{p}: not valid UTF-8") from None
+    text = read_input_text(p, "sweep spec", error=ScenarioError)  # size-capped
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
