@@ -74,8 +74,15 @@ def test_all_neighbours_lost_hold_then_land(tmp_path: Path) -> None:
         peer = MulticastTransport(group, Authenticator(KEY), None)
         await peer.start()
 
-        async def talk() -> None:  # a neighbour that speaks for 3 s, then goes silent
-            for _ in range(30):
+        async def talk() -> None:
+            # a neighbour that speaks until the drone is airborne (however long its
+            # start-up takes on a loaded machine), then 1 s more, then goes silent
+            for _k in range(400):
+                peer.send(encode(StateMessage((0.0, 20.0, -3.0), (0.0, 0.0, 0.0), None, None)))
+                await asyncio.sleep(0.1)
+                if agent._flying:
+                    break
+            for _ in range(10):
                 peer.send(encode(StateMessage((0.0, 20.0, -3.0), (0.0, 0.0, 0.0), None, None)))
                 await asyncio.sleep(0.1)
 
