@@ -33,6 +33,10 @@ from __future__ import annotations
 import bisect
 import random
 from collections import deque
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from encircle.protocol.base import Agent
 from encircle.protocol.messages import (
@@ -137,6 +141,8 @@ class GossipRankAgent(Agent):
 
         #: Counters of broadcasts by kind (for reports).
         self.sent: dict[str, int] = {"claim": 0, "full": 0, "beat": 0, "leave": 0}
+        self._board: BeatBoard | None = None  # bulk reception of BEATs (a host's choice)
+        self._row = -1
 
     # ------------------------------------------------------------------ properties
     @property
@@ -207,6 +213,8 @@ class GossipRankAgent(Agent):
         self._changed(now)
 
     def _remove(self, token: int, beat: int, now: float) -> None:
+        if self._board is not None:
+            self._board.flush_beats(self)
         seq, _ = self._members.pop(token)
         i = bisect.bisect_left(self._keys, (seq, token))
         del self._keys[i]
@@ -276,6 +284,8 @@ class GossipRankAgent(Agent):
 
     def _full(self, now: float) -> FullMessage:
         assert self._seq is not None
+        if self._board is not None:
+            self._board.flush_beats(self)
         beat = self._stamp()
         members = self._members
         entries = tuple((t, s, members[t][1]) for s, t in self._keys)
@@ -307,6 +317,16 @@ class GossipRankAgent(Agent):
 
     # ------------------------------------------------------------------ timers
     def _on_tick(self, now: float) -> list[Message]:
+        board = self._board
+        if board is None:
+            return self._handle_tick(now)
+        board.flush(self)
+        try:
+            return self._handle_tick(now)
+        finally:
+            board.touch(self._row)
+
+    def _handle_tick(self, now: float) -> list[Message]:
         out: list[Message] = []
         if self._seq is None:
             if now >= self._claim_at:
@@ -358,6 +378,8 @@ class GossipRankAgent(Agent):
             full = (1 << len(self._keys)) - 1
             dead = full & ~union & ~(1 << ranks[self._token])
             if dead:
+                if self._board is not None:
+                    self._board.flush_beats(self)
                 victims = [self._keys[r][1] for r in range(len(self._keys)) if (dead >> r) & 1]
                 for t in victims:
                     self._remove(t, self._members[t][1], now)
@@ -370,6 +392,16 @@ class GossipRankAgent(Agent):
 
     # ------------------------------------------------------------------ reception
     def _on_message(self, msg: Message, now: float) -> list[Message]:
+        board = self._board
+        if board is None:
+            return self._handle_message(msg, now)
+        board.flush(self)
+        try:
+            return self._handle_message(msg, now)
+        finally:
+            board.touch(self._row)
+
+    def _handle_message(self, msg: Message, now: float) -> list[Message]:
         if isinstance(msg, (ClaimMessage, FullMessage, BeatMessage)):
             if msg.token == self._token:
                 return []  # our own datagram looped back (or a 2^-64 token collision)
@@ -418,6 +450,8 @@ class GossipRankAgent(Agent):
         self._digest ^= key_hash(seq, token)
 
     def _merge_full(self, msg: FullMessage, now: float) -> None:
+        if self._board is not None:
+            self._board.flush_beats(self)
         before = self._version
         if not (msg.digest == self._digest and len(msg.entries) == len(self._keys)):
             for t, s, b in msg.entries:
@@ -477,7 +511,302 @@ class GossipRankAgent(Agent):
         return [old, *self._claim(now)]
 
     def _on_leave(self, now: float) -> list[Message]:
+        if self._board is not None:
+            self._board.flush(self)
+            self._board.touch(self._row)
         if self._seq is None:
             return []
         self.sent["leave"] += 1
         return [LeaveMessage(self._token, self._seq, self._stamp())]
+
+
+# ------------------------------------------------------------------ bulk reception
+
+_REC_CAP = 1 << 14  # beat records kept for copies in flight (ring; a stale tag is refused)
+
+
+def _bit_words(bits: tuple[bool, ...], words: int) -> NDArray[np.uint64]:
+    """Pack ``bits`` (bit ``i`` = ``bits[i]``, as :func:`bitset_to_int`) into ``words``
+    little-endian 64-bit words."""
+    out = np.zeros(words * 8, dtype=np.uint8)
+    if bits:
+        packed = np.packbits(np.asarray(bits, dtype=bool), bitorder="little")
+        out[: packed.size] = packed
+    return out.view("<u8").astype(np.uint64)
+
+
+class BeatBoard:
+    """Bulk reception of gossip-rank BEATs by many agents of one host (the simulator).
+
+    A BEAT whose digest and count equal the receiver's view changes nothing the protocol
+    can see at once: it only raises the sender's heartbeat counter in the receiver's
+    table, sets the sender's "heard directly" bit and ORs the sender's ``alive`` bitset
+    into the receiver's current window (and, for a message from an older fleet, raises
+    the largest join sequence the receiver knows of).  :meth:`eligible` tests that
+    condition for many (receiver, BEAT) copies at once and :meth:`apply` records those
+    effects in numpy arrays; each agent applies them at the start of its next event (:meth:`flush`,
+    called by the agent itself) and its heartbeat counters when it next reads them
+    (:meth:`flush_beats`), so every agent goes through exactly the states the
+    per-datagram path gives it.  Equal digests and counts are taken as equal views (the
+    protocol's own assumption; a 64-bit hash collision is the exception).
+
+    Rows are the host's indices (e.g. the medium's node rows); :meth:`attach` an agent to
+    a row, :meth:`record` every BEAT when it is sent (its tag goes with the copies).
+    """
+
+    def __init__(self) -> None:
+        self._agents: list[GossipRankAgent | None] = []
+        self._dirty: set[int] = set()
+        self._cap = 0
+        self._w = 1  # 64-bit words per bitset
+        z = np.zeros
+        self.token = z(0, dtype=np.uint64)
+        self.digest = z(0, dtype=np.uint64)
+        self.count = z(0, dtype=np.int64)
+        self.ready = z(0, dtype=bool)  # attached, claimed, not left
+        self.beating = z(0, dtype=bool)
+        self.blind = z(0, dtype=bool)
+        self.boot = z(0)
+        self.slack = z(0)
+        self._alive = z((0, 1), dtype=np.uint64)
+        self._direct = z((0, 1), dtype=np.uint64)
+        self._has_bits = z(0, dtype=bool)
+        self._beats = z((0, 0), dtype=np.int64)  # [receiver, sender row] pending max beat
+        self._has_beats = z(0, dtype=bool)
+        self._col_token = z(0, dtype=np.uint64)  # sender row -> token its column is for
+        self._gmax = z(0, dtype=np.int64)
+        self._next_rec = 0
+        self._rec_id = np.full(_REC_CAP, -1, dtype=np.int64)
+        self._rec_token = z(_REC_CAP, dtype=np.uint64)
+        self._rec_digest = z(_REC_CAP, dtype=np.uint64)
+        self._rec_count = z(_REC_CAP, dtype=np.int64)
+        self._rec_age = z(_REC_CAP)
+        self._rec_top = z(_REC_CAP, dtype=np.int64)
+        self._rec_rank = z(_REC_CAP, dtype=np.int64)
+        self._rec_beat = z(_REC_CAP, dtype=np.int64)
+        self._rec_sender = z(_REC_CAP, dtype=np.int64)
+        self._rec_alive = z((_REC_CAP, 1), dtype=np.uint64)
+        #: copies applied in bulk (the host's per-datagram counters are not incremented)
+        self.bulk_delivered = 0
+
+    # ---------------------------------------------------------------- membership
+    def _grow(self, rows: int) -> None:
+        if rows <= self._cap:
+            return
+        cap = max(8, 2 * self._cap, rows)
+        old = self._cap
+
+        def grow(a: NDArray[Any], fill: object = 0) -> NDArray[Any]:
+            out = np.full((cap, *a.shape[1:]), fill, dtype=a.dtype)
+            out[:old] = a
+            return out
+
+        self.token, self.digest, self.count = grow(self.token), grow(self.digest), grow(self.count)
+        self.ready, self.beating, self.blind = (
+            grow(self.ready),
+            grow(self.beating),
+            grow(self.blind),
+        )
+        self.boot, self.slack = grow(self.boot), grow(self.slack)
+        self._alive, self._direct = grow(self._alive), grow(self._direct)
+        self._has_bits, self._has_beats = grow(self._has_bits), grow(self._has_beats)
+        self._col_token, self._gmax = grow(self._col_token), grow(self._gmax, -1)
+        beats = np.zeros((cap, cap), dtype=np.int64)
+        beats[:old, :old] = self._beats
+        self._beats = beats
+        self._agents.extend([None] * (cap - len(self._agents)))
+        self._cap = cap
+
+    def _widen(self, count: int) -> None:
+        words = (count + 63) // 64
+        if words <= self._w:
+            return
+        w = max(words, 2 * self._w)
+        for name in ("_alive", "_direct", "_rec_alive"):
+            a = getattr(self, name)
+            b = np.zeros((a.shape[0], w), dtype=np.uint64)
+            b[:, : a.shape[1]] = a
+            setattr(self, name, b)
+        self._w = w
+
+    def attach(self, agent: GossipRankAgent, row: int) -> None:
+        """Let ``agent`` (at host row ``row``) receive BEATs in bulk."""
+        self._grow(row + 1)
+        if agent._board is not None:
+            raise ValueError("agent already attached to a board")
+        agent._board, agent._row = self, row
+        self._agents[row] = agent
+        self._col_token[row] = np.uint64(agent.token)
+        self._sync_row(row, agent)
+
+    def detach(self, row: int) -> None:
+        """Forget the agent at ``row`` (it left the host); its pending effects are applied."""
+        if row >= self._cap:
+            return
+        agent = self._agents[row]
+        if agent is None:
+            return
+        self.flush(agent)
+        self.flush_beats(agent)
+        self._flush_column(row)
+        agent._board, agent._row = None, -1
+        self._agents[row] = None
+        self.ready[row] = False
+        self._dirty.discard(row)
+
+    def touch(self, row: int) -> None:
+        """The agent at ``row`` ran an event: re-read its view before the next bulk test."""
+        self._dirty.add(row)
+
+    def _sync_row(self, row: int, a: GossipRankAgent) -> None:
+        tok = np.uint64(a._token)
+        if tok != self._col_token[row]:
+            self._flush_column(row)
+            self._col_token[row] = tok
+        self.token[row] = tok
+        self.digest[row] = np.uint64(a._digest)
+        n = len(a._keys)
+        self.count[row] = n
+        self._widen(n)
+        self.ready[row] = a._seq is not None and not a._left
+        self.beating[row] = a._first_settled is not None
+        self.blind[row] = a._claimed_blind
+        self.boot[row] = a._boot
+        self.slack[row] = a._p_delay
+
+    def _sync(self) -> None:
+        agents = self._agents
+        for row in self._dirty:
+            a = agents[row]
+            if a is not None:
+                self._sync_row(row, a)
+        self._dirty.clear()
+
+    # ---------------------------------------------------------------- sending
+    def record(self, msg: BeatMessage, sender_row: int) -> int:
+        """Register a BEAT about to be broadcast by the agent at ``sender_row``; returns
+        the tag of its copies (-1: the sender's view no longer matches the message, so its
+        copies take the per-datagram path)."""
+        a = self._agents[sender_row] if sender_row < self._cap else None
+        if (
+            a is None
+            or a._token != msg.token
+            or a._seq != msg.seq
+            or a._digest != msg.digest
+            or len(a._keys) != msg.count
+        ):
+            return -1
+        self._widen(msg.count)
+        rid = self._next_rec
+        self._next_rec += 1
+        i = rid % _REC_CAP
+        self._rec_id[i] = rid
+        self._rec_token[i] = np.uint64(msg.token)
+        self._rec_digest[i] = np.uint64(msg.digest)
+        self._rec_count[i] = msg.count
+        self._rec_age[i] = msg.settled_age_s
+        self._rec_top[i] = msg.max_seq
+        self._rec_rank[i] = bisect.bisect_left(a._keys, (a._seq, a._token))
+        self._rec_beat[i] = msg.beat
+        self._rec_sender[i] = sender_row
+        self._rec_alive[i] = _bit_words(msg.alive, self._w)
+        return rid
+
+    # ---------------------------------------------------------------- reception
+    def eligible(
+        self,
+        receivers: NDArray[np.int64],
+        tags: NDArray[np.int64],
+        times: NDArray[np.float64],
+    ) -> NDArray[np.bool_]:
+        """(K,) mask of the copies (receiver row, tag, arrival time s) that :meth:`apply`
+        may take: the receiver is attached, claimed and not left, its view has the BEAT's
+        digest and count, the BEAT is not its own and does not make it re-claim."""
+        self._sync()
+        r = np.asarray(receivers, dtype=np.int64)
+        g = np.asarray(tags, dtype=np.int64)
+        ok = (g >= 0) & (r < self._cap)
+        if not ok.any():
+            return ok
+        i = g % _REC_CAP
+        rr = np.where(ok, r, 0)
+        ok &= self._rec_id[i] == g
+        ok &= self.ready[rr]
+        ok &= self.digest[rr] == self._rec_digest[i]
+        ok &= self.count[rr] == self._rec_count[i]
+        ok &= self.token[rr] != self._rec_token[i]
+        older = self._rec_age[i] > (times - self.boot[rr]) + self.slack[rr]
+        ok &= ~(older & self.blind[rr])
+        return ok
+
+    def apply(
+        self,
+        receivers: NDArray[np.int64],
+        tags: NDArray[np.int64],
+        times: NDArray[np.float64],
+    ) -> None:
+        """Record the effect of copies that :meth:`eligible` accepted (in time order, with
+        no other event of their receivers in between)."""
+        r = np.asarray(receivers, dtype=np.int64)
+        if not r.size:
+            return
+        i = np.asarray(tags, dtype=np.int64) % _REC_CAP
+        np.maximum.at(self._beats, (r, self._rec_sender[i]), self._rec_beat[i])
+        self._has_beats[r] = True
+        b = self.beating[r]
+        if b.any():
+            rb, ib = r[b], i[b]
+            rank = self._rec_rank[ib]
+            bit = np.left_shift(np.uint64(1), (rank & 63).astype(np.uint64))
+            np.bitwise_or.at(self._direct, (rb, rank >> 6), bit)
+            np.bitwise_or.at(self._alive, rb, self._rec_alive[ib])
+            self._has_bits[rb] = True
+        older = self._rec_age[i] > (times - self.boot[r]) + self.slack[r]
+        if older.any():
+            np.maximum.at(self._gmax, r[older], self._rec_top[i[older]])
+        self.bulk_delivered += int(r.size)
+
+    def flush(self, agent: GossipRankAgent) -> None:
+        """Apply the pending bits and join sequence of ``agent`` (before its next event)."""
+        row = agent._row
+        if self._has_bits[row]:
+            agent._alive_cur |= int.from_bytes(self._alive[row].tobytes(), "little")
+            agent._direct_cur |= int.from_bytes(self._direct[row].tobytes(), "little")
+            self._alive[row] = 0
+            self._direct[row] = 0
+            self._has_bits[row] = False
+        g = int(self._gmax[row])
+        if g >= 0:
+            if agent._group_max is None or g > agent._group_max:
+                agent._group_max = g
+            self._gmax[row] = -1
+
+    def flush_beats(self, agent: GossipRankAgent) -> None:
+        """Apply the pending heartbeat counters of ``agent`` (before it reads them)."""
+        row = agent._row
+        if not self._has_beats[row]:
+            return
+        line = self._beats[row]
+        members = agent._members
+        cols = np.flatnonzero(line)
+        for c, beat in zip(cols.tolist(), line[cols].tolist(), strict=True):
+            m = members.get(int(self._col_token[c]))
+            if m is not None and beat > m[1]:
+                m[1] = beat
+        line[cols] = 0
+        self._has_beats[row] = False
+
+    def _flush_column(self, col: int) -> None:
+        """The sender at ``col`` changes token: apply what is pending for the old one."""
+        column = self._beats[:, col]
+        rows = np.flatnonzero(column)
+        if not rows.size:
+            return
+        tok = int(self._col_token[col])
+        for r, beat in zip(rows.tolist(), column[rows].tolist(), strict=True):
+            a = self._agents[r]
+            if a is not None:
+                m = a._members.get(tok)
+                if m is not None and beat > m[1]:
+                    m[1] = beat
+        column[rows] = 0

@@ -11,7 +11,7 @@ from __future__ import annotations
 import heapq
 from collections.abc import Callable, Hashable
 
-from encircle.sim.network import BroadcastMedium, Delivery
+from encircle.sim.network import BatchedMedium, BroadcastMedium, Delivery, Window
 
 
 class ProtocolLoop:
@@ -63,13 +63,22 @@ class ProtocolLoop:
         t_end: float,
         deliver: Callable[[list[Delivery], float], None],
         fire: Callable[[Hashable, float], float | None],
+        window: Callable[[Window], int] | None = None,
     ) -> None:
         """Process every event due at or before ``t_end`` (s).
 
         ``deliver(deliveries, now)`` receives all deliveries due at ``now``;
         ``fire(node, now)`` runs a node's deadline and returns its next deadline.
+        With a :class:`~encircle.sim.network.BatchedMedium` and ``window``, the copies due
+        before the next deadline go to ``window(w)`` instead, a :class:`Window` at a time:
+        it handles a prefix of them in order (at least one) and returns its length; it must
+        stop early when a copy it handled moved its receiver's deadline before the next
+        copy, or when :attr:`BatchedMedium.version` changed.
         """
         medium = self.medium
+        if window is not None and isinstance(medium, BatchedMedium):
+            self._run_windows(medium, t_end, window, fire)
+            return
         guard = 0
         while True:
             guard += 1
@@ -79,6 +88,36 @@ class ProtocolLoop:
             t_dl = self._next_deadline()
             if t_net is not None and t_net <= t_end and (t_dl is None or t_net <= t_dl):
                 deliver(medium.pop_due(t_net), t_net)
+                continue
+            if t_dl is None or t_dl > t_end:
+                return
+            _, _, node = heapq.heappop(self._heap)
+            self._scheduled.pop(node, None)
+            nd = fire(node, t_dl)
+            if nd is not None and nd <= t_dl:
+                nd = t_dl + self.respin_s
+            self.schedule(node, nd)
+
+    def _run_windows(
+        self,
+        medium: BatchedMedium,
+        t_end: float,
+        window: Callable[[Window], int],
+        fire: Callable[[Hashable, float], float | None],
+    ) -> None:
+        guard = 0
+        while True:
+            guard += 1
+            if guard > 50_000_000:  # pragma: no cover - a protocol bug, not a user error
+                raise RuntimeError("protocol does not settle")
+            t_dl = self._next_deadline()
+            bound = t_end if t_dl is None or t_dl > t_end else t_dl
+            w = medium.peek(bound)
+            if len(w):
+                done = window(w)
+                if done < 1:  # pragma: no cover - a host bug
+                    raise RuntimeError("window handler consumed nothing")
+                medium.consume(done)
                 continue
             if t_dl is None or t_dl > t_end:
                 return

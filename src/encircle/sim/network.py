@@ -14,13 +14,17 @@ Node ids are the host's (any hashable); agents never see them.
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from collections.abc import Collection, Hashable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from encircle.errors import EncircleError
+
+FloatArray = NDArray[np.float64]
 
 
 class NetworkError(EncircleError, ValueError):
@@ -35,7 +39,9 @@ class NetworkConfig:
     delay in s (uniform); ``duplicate``: probability in [0, 1] that a delivered copy is
     delivered twice; ``reorder``: allow (and provoke) out-of-order delivery;
     ``total_order``: every receiver gets broadcasts in the order they were sent, whoever
-    sent them (the paper's §3.2 assumption; ignored when ``reorder``).
+    sent them (the paper's §3.2 assumption; ignored when ``reorder``); ``range_m``: radio
+    range (m): no copy reaches a receiver farther than this from the sender at send time
+    (None: unlimited; nodes without a position, e.g. the operator, are always in range).
     """
 
     loss: float = 0.0
@@ -43,6 +49,7 @@ class NetworkConfig:
     duplicate: float = 0.0
     reorder: bool = False
     total_order: bool = False
+    range_m: float | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.loss) and 0.0 <= self.loss <= 1.0):
@@ -52,6 +59,8 @@ class NetworkConfig:
         lo, hi = self.delay_s
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
             raise NetworkError(f"delay_s must be 0 <= min <= max, got {self.delay_s!r}")
+        if self.range_m is not None and not (math.isfinite(self.range_m) and self.range_m > 0):
+            raise NetworkError(f"range_m must be finite and > 0, got {self.range_m!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +101,7 @@ class BroadcastMedium:
         self._fifo = np.zeros((0, 0), dtype=np.float64)  # last delivery time per pair
         self._heap: list[tuple[float, int, int, bytes]] = []
         self._counter = 0
+        self._pos: FloatArray = np.full((0, 3), np.nan)  # (rows, 3) m, for range_m
         self.stats = NetworkStats()
 
     # ------------------------------------------------------------------ membership
@@ -146,26 +156,56 @@ class BroadcastMedium:
         self._group = group
         self._partition_until = float(until)
 
+    # ------------------------------------------------------------------ positions
+    def index_of(self, nodes: Sequence[Hashable]) -> NDArray[np.int64]:
+        """The medium's row index of each node (for :meth:`set_positions`)."""
+        return np.array([self._node(n) for n in nodes], dtype=np.int64).reshape(len(nodes))
+
+    def set_positions(self, rows: NDArray[np.int64], positions: FloatArray) -> None:
+        """Positions (K, 3) m of the nodes at medium rows ``rows`` (K,), used by
+        ``range_m``; a node never given a position (NaN) is always in range."""
+        self._grow_positions()
+        self._pos[rows] = positions
+
+    def _grow_positions(self) -> None:
+        size = len(self._nodes)
+        if self._pos.shape[0] < size:
+            pos = np.full((max(8, 2 * size), 3), np.nan)
+            pos[: self._pos.shape[0]] = self._pos
+            self._pos = pos
+
     # ------------------------------------------------------------------ traffic
-    def broadcast(self, sender: Hashable, payload: bytes, now: float) -> None:
-        """Send ``payload`` from ``sender`` at time ``now`` (s) to every other node."""
+    def _count_sent(self, sender: Hashable, payload: bytes) -> None:
+        st = self.stats
+        st.sent += 1
+        st.bytes_sent += len(payload)
+        st.sent_by[sender] = st.sent_by.get(sender, 0) + 1
+        st.bytes_by[sender] = st.bytes_by.get(sender, 0) + len(payload)
+
+    def _draw(
+        self, sender: Hashable, payload: bytes, now: float
+    ) -> tuple[NDArray[np.int64], FloatArray] | None:
+        """The copies of one broadcast: receiver rows and arrival times (s), in the order
+        of the seeded draws (loss, then duplication, then delay, then the reorder draws:
+        one vector each, over the receivers in row order).  None: not sent at all."""
         s = self._node(sender)
         if not self._live[s]:
-            return
-        payload = bytes(payload)
-        self.stats.sent += 1
-        self.stats.bytes_sent += len(payload)
-        self.stats.sent_by[sender] = self.stats.sent_by.get(sender, 0) + 1
-        self.stats.bytes_by[sender] = self.stats.bytes_by.get(sender, 0) + len(payload)
+            return None
+        self._count_sent(sender, payload)
         mask = self._live.copy()
         mask[s] = False
         if now < self._partition_until:
             mask &= self._group == self._group[s]
         receivers = np.flatnonzero(mask)
+        cfg = self.config
+        if cfg.range_m is not None and receivers.size:
+            self._grow_positions()
+            d = self._pos[receivers] - self._pos[s]
+            d2 = np.einsum("ij,ij->i", d, d)
+            receivers = receivers[~(d2 > cfg.range_m * cfg.range_m)]  # NaN: in range
         n = receivers.size
         if n == 0:
-            return
-        cfg = self.config
+            return receivers, np.zeros(0)
         rng = self._rng
         if cfg.loss > 0.0:
             keep = rng.random(n) >= cfg.loss
@@ -173,7 +213,7 @@ class BroadcastMedium:
             receivers = receivers[keep]
             n = receivers.size
             if n == 0:
-                return
+                return receivers, np.zeros(0)
         if cfg.duplicate > 0.0:
             dup = receivers[rng.random(n) < cfg.duplicate]
             self.stats.duplicated += int(dup.size)
@@ -193,6 +233,15 @@ class BroadcastMedium:
             if cfg.total_order:
                 times = np.maximum(times, self._last_rx[receivers])
                 np.maximum.at(self._last_rx, receivers, times)
+        return receivers, times
+
+    def broadcast(self, sender: Hashable, payload: bytes, now: float) -> None:
+        """Send ``payload`` from ``sender`` at time ``now`` (s) to every other node."""
+        payload = bytes(payload)
+        drawn = self._draw(sender, payload, now)
+        if drawn is None or drawn[0].size == 0:
+            return
+        receivers, times = drawn
         heap = self._heap
         c = self._counter
         for t, r in zip(times.tolist(), receivers.tolist(), strict=True):
@@ -244,3 +293,235 @@ class BroadcastMedium:
     def pending(self) -> int:
         """Number of copies in flight (including ones to nodes that have since crashed)."""
         return len(self._heap)
+
+
+# ---------------------------------------------------------------------------- batched
+
+
+@dataclass(frozen=True, slots=True)
+class Window:
+    """Copies due up to some time, in delivery order (views of the medium's arrays).
+
+    ``times`` (K,) s, ``receivers`` (K,) medium rows, ``tags`` (K,) the int each
+    broadcast was tagged with (-1: none), ``batches`` (K,) the broadcast of each copy,
+    ``live`` (K,) bool: the receiver is live (a copy to a dead node is dropped);
+    :meth:`payload` the bytes of copy ``k``.
+    """
+
+    times: FloatArray
+    receivers: NDArray[np.int64]
+    tags: NDArray[np.int64]
+    batches: NDArray[np.int64]
+    live: NDArray[np.bool_]
+    payloads: dict[int, bytes]
+
+    def payload(self, k: int) -> bytes:
+        """The datagram of copy ``k``."""
+        return self.payloads[int(self.batches[k])]
+
+    def __len__(self) -> int:
+        return int(self.times.size)
+
+
+class BatchedMedium(BroadcastMedium):
+    """The same link model, draw for draw, with copies kept in numpy arrays.
+
+    :meth:`broadcast` makes the same seeded draws as :class:`BroadcastMedium` and the
+    copies come out in the same order (time, then send order), but they are stored one
+    array per broadcast in buckets of ``bucket_s`` and merged into a sorted *front* only
+    when the drain reaches them, so a host can take every copy due before its next
+    deadline at once (:meth:`peek` / :meth:`consume`) and handle them vectorised.
+    The per-copy API (:attr:`next_time`, :meth:`pop_due`, :meth:`pop_next`) still works.
+    """
+
+    def __init__(
+        self, config: NetworkConfig | None = None, seed: int = 0, *, bucket_s: float = 0.001
+    ) -> None:
+        super().__init__(config, seed)
+        if not (math.isfinite(bucket_s) and bucket_s > 0):
+            raise NetworkError(f"bucket_s must be finite and > 0, got {bucket_s!r}")
+        self._q = float(bucket_s)
+        self._buckets: dict[int, list[tuple[FloatArray, NDArray[np.int64]]]] = {}
+        self._bucket_keys: list[int] = []  # heap of the keys of _buckets
+        self._front_key = -(1 << 62)  # every bucket <= this key is merged into the front
+        self._ft: FloatArray = np.zeros(0)  # front: times, sorted with the counters
+        self._fi = np.zeros((0, 4), dtype=np.int64)  # front: counter, receiver, tag, batch
+        self._cursor = 0
+        self._pending = 0
+        self._batch = 0
+        self._payloads: dict[int, bytes] = {}
+        self._left: dict[int, int] = {}  # batch -> copies not yet consumed
+        #: bumps whenever copies are merged into the front (a peeked Window is then stale)
+        self.version = 0
+
+    @property
+    def pending(self) -> int:
+        return self._pending
+
+    def broadcast(self, sender: Hashable, payload: bytes, now: float, tag: int = -1) -> None:
+        """Send ``payload`` from ``sender`` at ``now`` (s); ``tag`` is handed back with
+        every copy (e.g. an index of the decoded message)."""
+        payload = bytes(payload)
+        drawn = self._draw(sender, payload, now)
+        if drawn is None or drawn[0].size == 0:
+            return
+        receivers, times = drawn
+        n = receivers.size
+        bid = self._batch
+        self._batch += 1
+        self._payloads[bid] = payload
+        self._left[bid] = n
+        cols = np.empty((n, 4), dtype=np.int64)
+        cols[:, 0] = np.arange(self._counter, self._counter + n, dtype=np.int64)
+        cols[:, 1] = receivers
+        cols[:, 2] = tag
+        cols[:, 3] = bid
+        self._counter += n
+        self._pending += n
+        keys = np.floor(times / self._q).astype(np.int64)
+        early = keys <= self._front_key
+        if early.any():
+            self._merge_front(times[early], cols[early])
+            late = ~early
+            if not late.any():
+                return
+            times, cols, keys = times[late], cols[late], keys[late]
+        order = np.argsort(keys, kind="stable")
+        keys, times, cols = keys[order], times[order], cols[order]
+        cuts = np.flatnonzero(np.diff(keys)) + 1
+        bounds = [0, *cuts.tolist(), keys.size]
+        for a, b in itertools.pairwise(bounds):
+            key = int(keys[a])
+            lst = self._buckets.get(key)
+            chunk = (times[a:b], cols[a:b])
+            if lst is None:
+                self._buckets[key] = [chunk]
+                heapq.heappush(self._bucket_keys, key)
+            else:
+                lst.append(chunk)
+
+    def _merge_front(self, t: FloatArray, cols: NDArray[np.int64]) -> None:
+        i = self._cursor
+        ft = np.concatenate([self._ft[i:], t])
+        fi = np.concatenate([self._fi[i:], cols])
+        order = np.lexsort((fi[:, 0], ft))
+        self._ft, self._fi = ft[order], fi[order]
+        self._cursor = 0
+        self.version += 1
+
+    def _load_next(self) -> bool:
+        """Front exhausted: merge the next non-empty bucket; False when none is left."""
+        keys = self._bucket_keys
+        if not keys:
+            return False
+        key = heapq.heappop(keys)
+        chunks = self._buckets.pop(key)
+        self._front_key = key
+        if len(chunks) == 1:
+            t, cols = chunks[0]
+        else:
+            t = np.concatenate([c[0] for c in chunks])
+            cols = np.concatenate([c[1] for c in chunks])
+        order = np.lexsort((cols[:, 0], t))
+        self._ft, self._fi = t[order], cols[order]
+        self._cursor = 0
+        self.version += 1
+        return True
+
+    def _head(self) -> int | None:
+        """Index of the next copy (dropping copies to dead nodes), None when empty."""
+        live = self._live
+        while True:
+            i = self._cursor
+            fi = self._fi
+            n = fi.shape[0]
+            while i < n and not live[fi[i, 1]]:
+                self._forget(int(fi[i, 3]), 1)
+                i += 1
+                self.stats.dropped += 1
+                self._pending -= 1
+            self._cursor = i
+            if i < n:
+                return i
+            if not self._load_next():
+                return None
+
+    def _forget(self, batch: int, count: int) -> None:
+        left = self._left[batch] - count
+        if left:
+            self._left[batch] = left
+        else:
+            del self._left[batch]
+            del self._payloads[batch]
+
+    @property
+    def next_time(self) -> float | None:
+        i = self._head()
+        return None if i is None else float(self._ft[i])
+
+    def peek(self, until: float) -> Window:
+        """The next pending copies due at or before ``until`` (s), in delivery order.
+
+        At most the rest of the front bucket (``bucket_s`` wide) is returned; an empty
+        window means nothing is due by ``until``.
+        """
+        i = self._head()
+        if i is None:
+            z = np.zeros(0, dtype=np.int64)
+            return Window(np.zeros(0), z, z, z, np.zeros(0, dtype=bool), self._payloads)
+        j = int(np.searchsorted(self._ft, until, side="right"))
+        j = max(i, j)
+        fi = self._fi[i:j]
+        r = fi[:, 1]
+        return Window(self._ft[i:j], r, fi[:, 2], fi[:, 3], self._live[r], self._payloads)
+
+    def consume(self, count: int) -> None:
+        """Remove the first ``count`` copies of the last :meth:`peek` (delivered or, to
+        dead nodes, dropped)."""
+        i = self._cursor
+        j = i + int(count)
+        if j > self._fi.shape[0]:
+            raise NetworkError("consume past the end of the front")
+        fi = self._fi[i:j]
+        live = self._live[fi[:, 1]]
+        batches, counts = np.unique(fi[:, 3], return_counts=True)
+        ok = int(np.count_nonzero(live))
+        st = self.stats
+        st.delivered += ok
+        st.dropped += int(count) - ok
+        payloads = self._payloads
+        if ok == count:
+            for b, c in zip(batches.tolist(), counts.tolist(), strict=True):
+                st.bytes_delivered += c * len(payloads[b])
+                self._forget(b, c)
+        else:
+            lb, lc = np.unique(fi[live, 3], return_counts=True)
+            for b, c in zip(lb.tolist(), lc.tolist(), strict=True):
+                st.bytes_delivered += c * len(payloads[b])
+            for b, c in zip(batches.tolist(), counts.tolist(), strict=True):
+                self._forget(b, c)
+        self._cursor = j
+        self._pending -= int(count)
+
+    def pop_next(self) -> tuple[float, Hashable, bytes] | None:
+        i = self._head()
+        if i is None:
+            return None
+        t, r, b = float(self._ft[i]), int(self._fi[i, 1]), int(self._fi[i, 3])
+        payload = self._payloads[b]
+        self._forget(b, 1)
+        self._cursor = i + 1
+        self._pending -= 1
+        self.stats.delivered += 1
+        self.stats.bytes_delivered += len(payload)
+        return t, self._nodes[r], payload
+
+    def pop_due(self, now: float) -> list[Delivery]:
+        out: list[Delivery] = []
+        while True:
+            t = self.next_time
+            if t is None or t > now:
+                return out
+            item = self.pop_next()
+            assert item is not None
+            out.append(Delivery(item[0], item[1], item[2]))

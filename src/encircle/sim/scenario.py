@@ -84,14 +84,24 @@ class FleetSpec:
     protocol: str | None = None
 
 
+#: How avoidance gets neighbour state (``[network] state``).
+STATE_MODES = ("medium", "direct")
+
+
 @dataclass(frozen=True)
 class NetworkSpec:
-    """The broadcast medium: loss probability, delay range (ms), duplication, reordering."""
+    """The broadcast medium: loss probability, delay range (ms), duplication, reordering,
+    radio range ``range_m`` (m, None: unlimited) and how avoidance gets neighbour state:
+    ``state = "medium"`` (each drone's state datagrams travel the medium, avoidance acts on
+    what each drone received) or ``"direct"`` (every drone sees its neighbours' latest
+    fix, lossless)."""
 
     loss: float = 0.0
     delay_ms: tuple[float, float] = (1.0, 20.0)
     duplicate: float = 0.0
     reorder: bool = False
+    range_m: float | None = None
+    state: str = "direct"
 
 
 @dataclass(frozen=True)
@@ -371,8 +381,13 @@ def _parse_network(r: _Reader) -> NetworkSpec:
         raise r.fail("delay_ms", f"must be [low, high] with 0 <= low <= high, got {list(delay)}")
     dup = r.number("duplicate", 0.0, low=0.0, high=0.95)
     reorder = r.boolean("reorder", False)
+    rng: float | None = None
+    if r.has("range_m"):
+        rng = r.number("range_m", 0.0, low=0.0, strict_low=True)
+    state = r.string("state", NetworkSpec.state, STATE_MODES)
+    assert state is not None
     r.finish()
-    return NetworkSpec(loss, (delay[0], delay[1]), dup, reorder)
+    return NetworkSpec(loss, (delay[0], delay[1]), dup, reorder, rng, state)
 
 
 def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
@@ -678,6 +693,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "delay_ms": list(s.network.delay_ms),
             "duplicate": s.network.duplicate,
             "reorder": s.network.reorder,
+            "state": s.network.state,
+            **({"range_m": s.network.range_m} if s.network.range_m is not None else {}),
         },
         "avoidance": {
             "threshold_m": a.threshold_m,

@@ -66,13 +66,14 @@ from encircle.protocol import (
     PoseMessage,
     encode,
 )
-from encircle.protocol.messages import decode_cached
+from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent
+from encircle.protocol.messages import BeatMessage, decode_cached
 from encircle.shapes import Pose, Shape
 from encircle.shapes.targets import slot_targets
 from encircle.sim.loop import ProtocolLoop
 from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_error
 from encircle.sim.neighbours import VerletList
-from encircle.sim.network import BroadcastMedium, Delivery, NetworkConfig
+from encircle.sim.network import BatchedMedium, BroadcastMedium, Delivery, NetworkConfig, Window
 from encircle.sim.recorder import SimResult, Trajectory
 from encircle.sim.scenario import Event, Scenario
 from encircle.sim.takeoff import takeoff_positions
@@ -128,6 +129,14 @@ class World:
         Keep the sampled log (off for benchmarks).
     neighbour_skin_m, neighbour_every : float, int
         Verlet list for large fleets (see :class:`encircle.sim.neighbours.VerletList`).
+    tap : iterable of int
+        Drones whose core inputs are recorded in :attr:`taps` (they always take the
+        per-datagram path).
+    bulk : bool
+        True (default): the batched medium, and gossip-rank BEATs that change nothing
+        applied to all their receivers at once (:class:`~encircle.protocol.gossip_rank.
+        BeatBoard`).  False: one call per delivered copy (the reference path; same seeded
+        draws, same events, same results).
     """
 
     def __init__(
@@ -140,6 +149,7 @@ class World:
         neighbour_skin_m: float = 3.0,
         neighbour_every: int = 10,
         tap: Iterable[int] = (),
+        bulk: bool = True,
     ) -> None:
         if allocation not in ("protocol", "direct"):
             raise ValueError(f"allocation must be 'protocol' or 'direct', got {allocation!r}")
@@ -179,6 +189,11 @@ class World:
         self._boot_queue: list[int] = []  # drones waiting for their turn to join
         self._sequential_boot = False
         self.medium: BroadcastMedium | None = None
+        self.bulk = bulk
+        self._board: BeatBoard | None = None
+        self._mrow: dict[int, int] = {}  # drone -> medium row (drones seen by _execute)
+        self._bulk_ok = np.zeros(0, dtype=bool)  # medium row -> may take the bulk path
+        self._bulk_in = np.zeros(0, dtype=np.int64)  # medium row -> copies taken in bulk
         self._loop: ProtocolLoop | None = None
         self._protocol_name: str | None = None
         name = scenario.fleet.protocol or DEFAULT_PROTOCOL
@@ -275,8 +290,14 @@ class World:
             duplicate=net.duplicate,
             reorder=net.reorder,
             total_order=info.assumes_total_order,
+            range_m=net.range_m,
         )
-        self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
+        if self.bulk:
+            self.medium = BatchedMedium(cfg, seed=self.scenario.run.seed)
+            if name == GossipRankAgent.name:
+                self._board = BeatBoard()
+        else:
+            self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
         self.medium.add_node(OPERATOR)
         self._loop = ProtocolLoop(self.medium, respin_s=self.dt)
         self._protocol_name = name
@@ -426,12 +447,50 @@ class World:
 
     def _execute(self, drone: int, actions: list[Any]) -> None:
         """Carry out a core's actions (the simulator's side of the host contract)."""
+        core = self.cores.get(drone)
+        agent = core.agent if core is not None else None
+        if (
+            self._board is not None
+            and isinstance(agent, GossipRankAgent)
+            and drone not in self._mrow
+        ):
+            self._attach(drone, agent)
         for a in actions:
             if isinstance(a, Broadcast):
-                self._net.broadcast(drone, a.payload, self.time)
-        core = self.cores.get(drone)
+                self._send(drone, a.payload)
         if core is not None and self._revisions.get(drone) != core.revision:
             self._changed = True
+
+    def _attach(self, drone: int, agent: GossipRankAgent) -> None:
+        """Let ``drone``'s agent take BEATs in bulk (once, when its core has an agent)."""
+        assert self._board is not None
+        row = int(self._net.index_of([drone])[0])
+        self._mrow[drone] = row
+        self._board.attach(agent, row)
+        if self._bulk_ok.size <= row:
+            size = max(16, 2 * (row + 1))
+            ok = np.zeros(size, dtype=bool)
+            ok[: self._bulk_ok.size] = self._bulk_ok
+            cnt = np.zeros(size, dtype=np.int64)
+            cnt[: self._bulk_in.size] = self._bulk_in
+            self._bulk_ok, self._bulk_in = ok, cnt
+        self._bulk_ok[row] = drone not in self.taps
+
+    def _send(self, sender: Hashable, payload: bytes) -> None:
+        """Broadcast ``payload``; a BEAT is decoded once here and tagged for the board."""
+        net = self._net
+        if isinstance(net, BatchedMedium):
+            tag = -1
+            if self._board is not None and isinstance(sender, int) and sender in self._mrow:
+                try:
+                    msg: Message | None = decode_cached(payload)
+                except ProtocolError:
+                    msg = None
+                if isinstance(msg, BeatMessage):
+                    tag = self._board.record(msg, self._mrow[sender])
+            net.broadcast(sender, payload, self.time, tag)
+        else:
+            net.broadcast(sender, payload, self.time)
 
     def _reschedule(self, drone: int) -> None:
         if self._loop is not None:
@@ -439,28 +498,90 @@ class World:
             self._loop.schedule(drone, core.next_deadline if core is not None else None)
 
     def _broadcast(self, sender: Hashable, msg: Message) -> None:
-        self._net.broadcast(sender, encode(msg), self.time)
+        self._send(sender, encode(msg))
 
-    def _deliver(self, deliveries: list[Delivery], now: float) -> None:
+    def _deliver_one(self, d: Hashable, payload: bytes, now: float) -> None:
+        """One copy, per-datagram: decoded (memoised), handed to the receiver's core."""
+        if not isinstance(d, int):
+            return  # the operator's node
+        core = self.cores.get(d)
+        if core is None or core.agent is None:
+            return
         saved = self.time
         self.time = max(now, saved)
-        for delivery in deliveries:
-            d = delivery.receiver
-            if not isinstance(d, int):
-                continue  # the operator's node
-            core = self.cores.get(d)
-            if core is None or core.agent is None:
-                continue
-            payload = delivery.payload
-            try:
-                msg: Message | None = decode_cached(payload)
-            except ProtocolError:
-                msg = None
-            if d in self.taps:
-                self.taps[d].append(("datagram", self.time, payload))
-            self._execute(d, core.on_message(msg, payload, None, self.time))
-            self._reschedule(d)
+        try:
+            msg: Message | None = decode_cached(payload)
+        except ProtocolError:
+            msg = None
+        if d in self.taps:
+            self.taps[d].append(("datagram", self.time, payload))
+        self._execute(d, core.on_message(msg, payload, None, self.time))
+        self._reschedule(d)
         self.time = saved
+
+    def _deliver(self, deliveries: list[Delivery], now: float) -> None:
+        for delivery in deliveries:
+            self._deliver_one(delivery.receiver, delivery.payload, now)
+
+    def _deliver_window(self, win: Window) -> int:
+        """Handle a prefix of ``win`` in order: runs of BEATs that change nothing go to
+        the board at once, every other copy to its receiver's core (see
+        :class:`~encircle.sim.loop.ProtocolLoop`); returns the number of copies handled."""
+        board = self._board
+        assert board is not None
+        net = self._net
+        assert isinstance(net, BatchedMedium)
+        k = len(win)
+        r, tags, times = win.receivers, win.tags, win.times
+        ok_rows = self._bulk_ok
+        allowed = win.live & (r < ok_rows.size)
+        allowed &= ok_rows[np.where(allowed, r, 0)]
+        elig = allowed & board.eligible(r, tags, times)
+        if elig.all():
+            self._apply_bulk(r, tags, times)
+            return k
+        nodes = net._nodes
+        version = net.version
+        pos = 0
+        while pos < k:
+            rest = elig[pos:]
+            j = pos + int(np.argmin(rest))
+            if elig[j]:  # all the rest is eligible
+                self._apply_bulk(r[pos:], tags[pos:], times[pos:])
+                return k
+            if j > pos:
+                self._apply_bulk(r[pos:j], tags[pos:j], times[pos:j])
+            pos = j + 1
+            if not win.live[j]:
+                continue  # dropped by consume()
+            node = nodes[int(r[j])]
+            self._deliver_one(node, win.payload(j), float(times[j]))
+            if net.version != version:
+                return pos  # new copies were merged before the rest of the window
+            if pos < k:
+                core = self.cores.get(node) if isinstance(node, int) else None
+                nd = core.next_deadline if core is not None else None
+                if nd is not None and nd <= times[pos]:
+                    return pos  # its deadline now comes first
+                elig[pos:] &= r[pos:] != r[j]  # its later copies: re-test per datagram
+        return k
+
+    def _apply_bulk(self, r: IntArray, tags: IntArray, times: FloatArray) -> None:
+        assert self._board is not None
+        self._board.apply(r, tags, times)
+        np.add.at(self._bulk_in, r, 1)
+
+    def _flush_bulk_counts(self) -> None:
+        """Credit the cores with the copies the board took for them (messages_in)."""
+        if not self._bulk_in.any():
+            return
+        for d, row in self._mrow.items():
+            n = int(self._bulk_in[row])
+            core = self.cores.get(d)
+            if n and core is not None:
+                core.messages_in += n
+                core.heard_any = True
+        self._bulk_in[:] = 0
 
     def _fire(self, node: Hashable, now: float) -> float | None:
         core = self.cores.get(node) if isinstance(node, int) else None
@@ -481,7 +602,8 @@ class World:
 
     def _run_protocol_until(self, t_end: float) -> None:
         assert self._loop is not None
-        self._loop.run_until(t_end, self._deliver, self._fire)
+        window = self._deliver_window if self._board is not None else None
+        self._loop.run_until(t_end, self._deliver, self._fire, window)
 
     # ----------------------------------------------------------------- decisions -> rows
 
@@ -827,6 +949,7 @@ class World:
         for _ in steps(todo) if steps is not None else todo:
             self.step()
         self.wall_s += time.perf_counter() - start
+        self._flush_bulk_counts()
         return self.result()
 
     def summary(self) -> dict[str, Any]:
