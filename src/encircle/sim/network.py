@@ -525,3 +525,208 @@ class BatchedMedium(BroadcastMedium):
             item = self.pop_next()
             assert item is not None
             out.append(Delivery(item[0], item[1], item[2]))
+
+
+# ---------------------------------------------------------------------------- state
+
+
+@dataclass
+class StateStats:
+    """Counters of the state channel (copies to near pairs only)."""
+
+    sent: int = 0
+    delivered: int = 0
+    dropped: int = 0
+    duplicated: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class HeardState:
+    """What receivers know of their neighbours (rows aligned, one per directed pair).
+
+    ``receiver``, ``sender`` (P,) host ids; ``position_ned``, ``velocity_ned`` (P, 3) m
+    and m/s, as the sender measured them when it sent; ``slot``, ``fleet_size`` (P,) -1
+    when none; ``heard_s`` (P,) arrival time (s).
+    """
+
+    receiver: NDArray[np.int64]
+    sender: NDArray[np.int64]
+    position_ned: FloatArray
+    velocity_ned: FloatArray
+    slot: NDArray[np.int64]
+    fleet_size: NDArray[np.int64]
+    heard_s: FloatArray
+
+
+class StateChannel:
+    """State datagrams (position, velocity, slot, fleet size) on the seeded link model,
+    vectorised over the near pairs.
+
+    Every state a drone sends reaches each other drone within ``reach_m`` of it at send
+    time (true positions; and within ``range_m`` when the config has a radio range),
+    each copy lost, duplicated and delayed as on :class:`BroadcastMedium` (same config,
+    its own random stream: ``seed`` mixed with 1), and the receivers keep the latest copy
+    they received from each sender (arrival order, as a UDP socket gives them; a
+    duplicate only refreshes the arrival time).  Copies to drones farther than
+    ``reach_m`` are not simulated: they cannot matter to avoidance, whose search radius
+    the host keeps ``reach_m`` above, plus a margin for the closing speed.
+    """
+
+    def __init__(self, config: NetworkConfig, seed: int, *, reach_m: float) -> None:
+        if not (math.isfinite(reach_m) and reach_m > 0):
+            raise NetworkError(f"reach_m must be finite and > 0, got {reach_m!r}")
+        self.config = config
+        rng_m = config.range_m
+        self.reach_m = float(reach_m if rng_m is None else min(reach_m, rng_m))
+        self._rng = np.random.default_rng([seed, 1])
+        self.stats = StateStats()
+        z = np.zeros
+        self._pt: FloatArray = z(0)  # pending copies: arrival time
+        self._pi = z((0, 2), dtype=np.int64)  # receiver, sender
+        self._pv: FloatArray = z((0, 6))  # position, velocity
+        self._ps = z((0, 2), dtype=np.int64)  # slot, fleet size
+        self._keys = z(0, dtype=np.int64)  # table, sorted by receiver << 32 | sender
+        self._tv: FloatArray = z((0, 6))
+        self._ts = z((0, 2), dtype=np.int64)
+        self._th: FloatArray = z(0)
+
+    def send(
+        self,
+        now: float,
+        ids: NDArray[np.int64],
+        true_ned: FloatArray,
+        sending: NDArray[np.bool_],
+        position_ned: FloatArray,
+        velocity_ned: FloatArray,
+        slot: NDArray[np.int64],
+        fleet_size: NDArray[np.int64],
+    ) -> None:
+        """The drones ``ids`` (N,) where ``sending`` (N,) send their state at ``now`` (s).
+
+        ``true_ned`` (N, 3) m decides who is near; ``position_ned``/``velocity_ned``
+        (N, 3) are what they send (their measured state), ``slot``/``fleet_size`` (N,)
+        (-1: none)."""
+        from scipy.spatial import cKDTree
+
+        senders = np.flatnonzero(sending)
+        if senders.size == 0 or len(ids) < 2:
+            self.stats.sent += int(senders.size)
+            return
+        self.stats.sent += int(senders.size)
+        tree = cKDTree(true_ned)
+        near = tree.query_pairs(self.reach_m, output_type="ndarray")
+        if near.size == 0:
+            return
+        pairs = np.concatenate([near, near[:, ::-1]])  # directed (sender row, receiver row)
+        pairs = pairs[sending[pairs[:, 0]]]
+        n = pairs.shape[0]
+        if n == 0:
+            return
+        # reproducible whatever order cKDTree returns: sort by (sender, receiver) row
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        cfg = self.config
+        rng = self._rng
+        if cfg.loss > 0.0:
+            keep = rng.random(n) >= cfg.loss
+            self.stats.dropped += int(n - keep.sum())
+            pairs = pairs[keep]
+            n = pairs.shape[0]
+        dup = np.zeros(n, dtype=bool)
+        if cfg.duplicate > 0.0 and n:
+            dup = rng.random(n) < cfg.duplicate
+            self.stats.duplicated += int(dup.sum())
+        lo, hi = cfg.delay_s
+        delays = rng.uniform(lo, hi, n) if hi > lo else np.full(n, lo)
+        if dup.any():  # a duplicate only refreshes the arrival: keep the later copy
+            extra = rng.uniform(lo, hi, n) if hi > lo else np.full(n, lo)
+            delays = np.where(dup, np.maximum(delays, extra), delays)
+        if cfg.reorder and n:
+            late = rng.random(n) < 0.2
+            delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
+        s, r = pairs[:, 0], pairs[:, 1]
+        self._pt = np.concatenate([self._pt, now + delays])
+        self._pi = np.concatenate([self._pi, np.stack([ids[r], ids[s]], axis=1)])
+        self._pv = np.concatenate([self._pv, np.hstack([position_ned[s], velocity_ned[s]])])
+        self._ps = np.concatenate([self._ps, np.stack([slot[s], fleet_size[s]], axis=1)])
+
+    def receive(self, now: float) -> None:
+        """Deliver every pending copy due at or before ``now`` (s) into the table."""
+        due = self._pt <= now
+        if not due.any():
+            return
+        t, ii, vv, ss = self._pt[due], self._pi[due], self._pv[due], self._ps[due]
+        keep = ~due
+        self._pt, self._pi, self._pv, self._ps = (
+            self._pt[keep],
+            self._pi[keep],
+            self._pv[keep],
+            self._ps[keep],
+        )
+        self.stats.delivered += int(t.size)
+        raw: NDArray[np.int64] = (ii[:, 0] << 32) | ii[:, 1]
+        order = np.argsort(t, kind="stable")[::-1]  # latest arrival first
+        uniq = np.unique(raw[order], return_index=True)
+        key: NDArray[np.int64] = np.asarray(uniq[0], dtype=np.int64)
+        first = uniq[1]
+        pick = order[first]
+        t, vv, ss = t[pick], vv[pick], ss[pick]
+        idx = np.searchsorted(self._keys, key)
+        found = np.zeros(key.size, dtype=bool)
+        inside = idx < self._keys.size
+        found[inside] = self._keys[idx[inside]] == key[inside]
+        if not found.all():
+            new = ~found
+            keys = np.concatenate([self._keys, key[new]])
+            order2 = np.argsort(keys, kind="stable")
+            self._keys = keys[order2]
+            self._tv = np.concatenate([self._tv, np.zeros((int(new.sum()), 6))])[order2]
+            self._ts = np.concatenate([self._ts, np.zeros((int(new.sum()), 2), np.int64)])[order2]
+            self._th = np.concatenate([self._th, np.full(int(new.sum()), -math.inf)])[order2]
+            idx = np.searchsorted(self._keys, key)
+        self._tv[idx] = vv
+        self._ts[idx] = ss
+        self._th[idx] = t
+
+    def forget(self, ids: NDArray[np.int64]) -> None:
+        """Drop what anybody knows of, or was sending to, drones ``ids`` (they left)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if ids.size == 0:
+            return
+        r, s = self._keys >> 32, self._keys & 0xFFFFFFFF
+        keep = ~(np.isin(r, ids) | np.isin(s, ids))
+        self._keys, self._tv, self._ts, self._th = (
+            self._keys[keep],
+            self._tv[keep],
+            self._ts[keep],
+            self._th[keep],
+        )
+        pk = ~np.isin(self._pi[:, 0], ids)
+        self._pt, self._pi, self._pv, self._ps = (
+            self._pt[pk],
+            self._pi[pk],
+            self._pv[pk],
+            self._ps[pk],
+        )
+
+    def purge(self, now: float, timeout_s: float) -> None:
+        """Forget the entries not heard within ``timeout_s`` of ``now`` (s)."""
+        keep = self._th >= now - timeout_s
+        if not keep.all():
+            self._keys, self._tv, self._ts, self._th = (
+                self._keys[keep],
+                self._tv[keep],
+                self._ts[keep],
+                self._th[keep],
+            )
+
+    def heard(self, now: float, timeout_s: float | None) -> HeardState:
+        """Every table entry heard within ``timeout_s`` of ``now`` (None: all)."""
+        live = np.ones(self._keys.size, dtype=bool)
+        if timeout_s is not None:
+            live = self._th >= now - timeout_s
+        k = self._keys[live]
+        v = self._tv[live]
+        s = self._ts[live]
+        return HeardState(
+            k >> 32, k & 0xFFFFFFFF, v[:, :3], v[:, 3:], s[:, 0], s[:, 1], self._th[live]
+        )

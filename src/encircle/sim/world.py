@@ -72,8 +72,15 @@ from encircle.shapes import Pose, Shape
 from encircle.shapes.targets import slot_targets
 from encircle.sim.loop import ProtocolLoop
 from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_error
-from encircle.sim.neighbours import VerletList
-from encircle.sim.network import BatchedMedium, BroadcastMedium, Delivery, NetworkConfig, Window
+from encircle.sim.neighbours import NEAR_RADIUS_M, VerletList
+from encircle.sim.network import (
+    BatchedMedium,
+    BroadcastMedium,
+    Delivery,
+    NetworkConfig,
+    StateChannel,
+    Window,
+)
 from encircle.sim.recorder import SimResult, Trajectory
 from encircle.sim.scenario import Event, Scenario
 from encircle.sim.takeoff import takeoff_positions
@@ -87,6 +94,15 @@ __all__ = ["OPERATOR", "SimResult", "Trajectory", "World", "takeoff_positions"]
 
 #: Node id of the operator (ground station) on the medium.
 OPERATOR = "operator"
+#: Period (s) of each drone's state datagram with ``[network] state = "medium"`` (the
+#: runtime's default ``CoreConfig.state_period_s``).
+STATE_PERIOD_S = 0.1
+#: A neighbour unheard this long (s) is dropped from avoidance (the runtime's default
+#: ``CoreConfig.neighbour_timeout_s``).
+NEIGHBOUR_TIMEOUT_S = 3.0
+#: State copies are simulated to every drone within the avoidance search radius plus
+#: this margin (m): 1 s of two drones closing at 5 m/s each, 10 state periods.
+STATE_MARGIN_M = 10.0
 
 
 @dataclass
@@ -213,6 +229,20 @@ class World:
         )
         if allocation == "protocol":
             self._setup_network(name)
+        self.state_channel: StateChannel | None = None
+        self._state_every = max(1, round(STATE_PERIOD_S / self.dt))
+        if scenario.network.state == "medium":
+            net = scenario.network
+            state_cfg = NetworkConfig(
+                loss=net.loss,
+                delay_s=(net.delay_ms[0] / 1000.0, net.delay_ms[1] / 1000.0),
+                duplicate=net.duplicate,
+                reorder=net.reorder,
+                range_m=net.range_m,
+            )
+            av = self.config.avoidance
+            reach = max(av.threshold_m, av.guard_radius_m, NEAR_RADIUS_M) + STATE_MARGIN_M
+            self.state_channel = StateChannel(state_cfg, scenario.run.seed, reach_m=reach)
         self._changed = False  # some core's decisions changed since the last refresh
 
         # per-row views of the cores' decisions (refreshed when a core's revision moves)
@@ -428,6 +458,8 @@ class World:
             else:
                 self._execute(d, core.leave(self.time))
                 self._net.remove_node(d)
+        if self.state_channel is not None and not silent:  # neighbours mark it departed
+            self.state_channel.forget(np.asarray(drones, dtype=np.int64))
         self.fleet = self.fleet.select(keep)
         self.neighbours.invalidate()
         if self.allocation == "direct":
@@ -755,6 +787,11 @@ class World:
             self._broadcast(OPERATOR, msg)
         if self.allocation == "protocol":
             self._boot_when_quiet()
+            if self._net.config.range_m is not None:  # radio range: where the drones are now
+                ids = self.fleet.ids
+                self._net.set_positions(
+                    self._net.index_of(ids.tolist()), self.fleet.quad.position_ned
+                )
             self._run_protocol_until(self.time)
         if self._changed:
             self._refresh()
@@ -780,15 +817,19 @@ class World:
                         self._execute(d, self.cores[d].on_vehicle(state, self.time))
                     self._refresh()
             pairs, guard_pairs = self.neighbours.pairs(known)
+            rows_p, rows_v, rows_t = known, gps.velocity_ned, self._priority
+            if self.state_channel is not None:
+                rows_p, rows_v, rows_t, pairs = self._received_state(known, gps.velocity_ned)
+                guard_pairs = pairs
             centres = None
             if len(self._epochs) > 1:
                 centres = np.array([e[1] for e in self._epochs])[self._epoch_rows]
             cmd, pos_loop = formation_step(
                 f.pos_loop,
-                known,
-                gps.velocity_ned,
+                rows_p,
+                rows_v,
                 np.where(self._commanded[:, None], self._references, known),
-                self._priority,
+                rows_t,
                 dt,
                 self.config,
                 centre_ned=centres,
@@ -827,6 +868,64 @@ class World:
         if self.allocation == "protocol":
             self._run_protocol_until(self.time)
         self._metrics()
+
+    def _received_state(
+        self, known: FloatArray, velocity: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
+        """Avoidance inputs from the state each drone *received* (``[network] state =
+        "medium"``): the drones due send their measured state through the state channel,
+        the due copies are delivered, and every (receiver, sender) entry heard within the
+        neighbour timeout becomes one extra row (the sender as that receiver last heard
+        it) paired with its receiver only.
+
+        Returns positions (M, 3), velocities (M, 3), slot targets (M, 3) (rows 0..N-1
+        the drones themselves, then the P heard rows) and the (P, 2) pairs
+        (receiver row, N + k) for :func:`encircle.control.formation_step`.
+        """
+        ch = self.state_channel
+        assert ch is not None
+        f = self.fleet
+        ids = f.ids
+        n = len(ids)
+        booted = self._phase != PHASE_CODES[Phase.GROUND]
+        sending = booted & ((self.step_index + ids) % self._state_every == 0)
+        ch.send(
+            self.time,
+            ids,
+            f.quad.position_ned,
+            sending,
+            known,
+            velocity,
+            self._slots,
+            self._sizes,
+        )
+        ch.receive(self.time)
+        if self.step_index % 50 == 0:
+            ch.purge(self.time, NEIGHBOUR_TIMEOUT_S)
+        h = ch.heard(self.time, NEIGHBOUR_TIMEOUT_S)
+        rows = np.searchsorted(ids, h.receiver)
+        ok = rows < n
+        ok[ok] = ids[rows[ok]] == h.receiver[ok]
+        ok &= h.sender != h.receiver
+        rows = rows[ok]
+        g = int(rows.size)
+        pos = np.concatenate([known, h.position_ned[ok]])
+        vel = np.concatenate([velocity, h.velocity_ned[ok]])
+        tgt = np.full((g, 3), np.nan)
+        if g:
+            slot, size = h.slot[ok], h.fleet_size[ok]
+            epochs = self._epoch_rows[rows]
+            for e in np.unique(epochs).tolist():
+                sel = epochs == e
+                tgt[sel] = slot_targets(
+                    self._shape_for_epoch(int(e)),
+                    slot[sel],
+                    size[sel],
+                    centre_ned=self._epochs[int(e)][1],
+                )
+        targets = np.concatenate([self._priority, tgt])
+        pairs = np.stack([rows, n + np.arange(g, dtype=np.int64)], axis=1).astype(np.intp)
+        return pos, vel, targets, pairs
 
     # ----------------------------------------------------------------- metrics
 
