@@ -16,6 +16,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+from collections import deque
 from collections.abc import Collection, Hashable, Sequence
 from dataclasses import dataclass, field
 
@@ -345,12 +346,13 @@ class BatchedMedium(BroadcastMedium):
         self._bucket_keys: list[int] = []  # heap of the keys of _buckets
         self._front_key = -(1 << 62)  # every bucket <= this key is merged into the front
         self._ft: FloatArray = np.zeros(0)  # front: times, sorted with the counters
-        self._fi = np.zeros((0, 4), dtype=np.int64)  # front: counter, receiver, tag, batch
+        self._fi = np.zeros((0, 5), dtype=np.int64)  # front: counter, receiver, tag, batch, bytes
         self._cursor = 0
         self._pending = 0
         self._batch = 0
         self._payloads: dict[int, bytes] = {}
-        self._left: dict[int, int] = {}  # batch -> copies not yet consumed
+        self._sent_at: deque[tuple[float, int]] = deque()  # (send time, batch), in order
+        self._horizon = 5.0 * max(self.config.delay_s[1], 1e-3) + 1.0  # s, > any delay
         #: bumps whenever copies are merged into the front (a peeked Window is then stale)
         self.version = 0
 
@@ -370,12 +372,16 @@ class BatchedMedium(BroadcastMedium):
         bid = self._batch
         self._batch += 1
         self._payloads[bid] = payload
-        self._left[bid] = n
-        cols = np.empty((n, 4), dtype=np.int64)
+        sent_at = self._sent_at
+        sent_at.append((now, bid))
+        while sent_at[0][0] < now - self._horizon:  # every copy of it was delivered
+            self._payloads.pop(sent_at.popleft()[1], None)
+        cols = np.empty((n, 5), dtype=np.int64)
         cols[:, 0] = np.arange(self._counter, self._counter + n, dtype=np.int64)
         cols[:, 1] = receivers
         cols[:, 2] = tag
         cols[:, 3] = bid
+        cols[:, 4] = len(payload)
         self._counter += n
         self._pending += n
         keys = np.floor(times / self._q).astype(np.int64)
@@ -436,7 +442,6 @@ class BatchedMedium(BroadcastMedium):
             fi = self._fi
             n = fi.shape[0]
             while i < n and not live[fi[i, 1]]:
-                self._forget(int(fi[i, 3]), 1)
                 i += 1
                 self.stats.dropped += 1
                 self._pending -= 1
@@ -445,14 +450,6 @@ class BatchedMedium(BroadcastMedium):
                 return i
             if not self._load_next():
                 return None
-
-    def _forget(self, batch: int, count: int) -> None:
-        left = self._left[batch] - count
-        if left:
-            self._left[batch] = left
-        else:
-            del self._left[batch]
-            del self._payloads[batch]
 
     @property
     def next_time(self) -> float | None:
@@ -484,22 +481,11 @@ class BatchedMedium(BroadcastMedium):
             raise NetworkError("consume past the end of the front")
         fi = self._fi[i:j]
         live = self._live[fi[:, 1]]
-        batches, counts = np.unique(fi[:, 3], return_counts=True)
         ok = int(np.count_nonzero(live))
         st = self.stats
         st.delivered += ok
         st.dropped += int(count) - ok
-        payloads = self._payloads
-        if ok == count:
-            for b, c in zip(batches.tolist(), counts.tolist(), strict=True):
-                st.bytes_delivered += c * len(payloads[b])
-                self._forget(b, c)
-        else:
-            lb, lc = np.unique(fi[live, 3], return_counts=True)
-            for b, c in zip(lb.tolist(), lc.tolist(), strict=True):
-                st.bytes_delivered += c * len(payloads[b])
-            for b, c in zip(batches.tolist(), counts.tolist(), strict=True):
-                self._forget(b, c)
+        st.bytes_delivered += int(fi[:, 4].sum() if ok == count else fi[live, 4].sum())
         self._cursor = j
         self._pending -= int(count)
 
@@ -509,7 +495,6 @@ class BatchedMedium(BroadcastMedium):
             return None
         t, r, b = float(self._ft[i]), int(self._fi[i, 1]), int(self._fi[i, 3])
         payload = self._payloads[b]
-        self._forget(b, 1)
         self._cursor = i + 1
         self._pending -= 1
         self.stats.delivered += 1

@@ -231,6 +231,7 @@ class World:
             self._setup_network(name)
         self.state_channel: StateChannel | None = None
         self._state_every = max(1, round(STATE_PERIOD_S / self.dt))
+        self._target_cache: dict[int, FloatArray] = {}  # (epoch, slot, size) code -> (3,)
         if scenario.network.state == "medium":
             net = scenario.network
             state_cfg = NetworkConfig(
@@ -912,17 +913,30 @@ class World:
         pos = np.concatenate([known, h.position_ned[ok]])
         vel = np.concatenate([velocity, h.velocity_ned[ok]])
         tgt = np.full((g, 3), np.nan)
-        if g:
-            slot, size = h.slot[ok], h.fleet_size[ok]
-            epochs = self._epoch_rows[rows]
-            for e in np.unique(epochs).tolist():
-                sel = epochs == e
-                tgt[sel] = slot_targets(
-                    self._shape_for_epoch(int(e)),
-                    slot[sel],
-                    size[sel],
-                    centre_ned=self._epochs[int(e)][1],
-                )
+        if g:  # neighbour slot targets (receiver's epoch, no following), one per (e, k, n)
+            code = (
+                (self._epoch_rows[rows] << 42) | ((h.slot[ok] + 1) << 21) | (h.fleet_size[ok] + 1)
+            )
+            uniq, inv = np.unique(code, return_inverse=True)
+            cache = self._target_cache
+            missing = [c for c in uniq.tolist() if c not in cache]
+            if missing:
+                if len(cache) > 1 << 16:
+                    cache.clear()
+                    missing = uniq.tolist()
+                m = np.asarray(missing, dtype=np.int64)
+                ep, sl, sz = m >> 42, ((m >> 21) & 0x1FFFFF) - 1, (m & 0x1FFFFF) - 1
+                for e in np.unique(ep).tolist():
+                    sel = ep == e
+                    vals = slot_targets(
+                        self._shape_for_epoch(int(e)),
+                        sl[sel],
+                        sz[sel],
+                        centre_ned=self._epochs[int(e)][1],
+                    )
+                    for c, v in zip(m[sel].tolist(), np.asarray(vals), strict=True):
+                        cache[c] = v
+            tgt = np.array([cache[c] for c in uniq.tolist()], dtype=np.float64).reshape(-1, 3)[inv]
         targets = np.concatenate([self._priority, tgt])
         pairs = np.stack([rows, n + np.arange(g, dtype=np.int64)], axis=1).astype(np.intp)
         return pos, vel, targets, pairs

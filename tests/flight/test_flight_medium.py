@@ -1,0 +1,221 @@
+"""The batched medium, bulk BEAT reception and state datagrams on the medium."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from encircle.errors import ScenarioError
+from encircle.sim.network import (
+    BatchedMedium,
+    BroadcastMedium,
+    NetworkConfig,
+    NetworkError,
+    StateChannel,
+)
+from encircle.sim.scenario import parse_scenario
+from encircle.sim.world import World
+
+
+def _traffic(medium: BroadcastMedium, seed: int, nodes: int, sends: int) -> list[Any]:
+    """Seeded random broadcasts (one crash half-way), drained one copy at a time."""
+    r = np.random.default_rng(seed)
+    for k in range(nodes):
+        medium.add_node(k)
+    out: list[Any] = []
+    now = 0.0
+    for i in range(sends):
+        now += float(r.uniform(0.0, 0.004))
+        while True:  # deliver what is due before the next send
+            t = medium.next_time
+            if t is None or t > now:
+                break
+            out.append(medium.pop_next())
+        if i == sends // 2:
+            medium.crash(int(r.integers(nodes)))
+        sender = int(r.integers(nodes))
+        medium.broadcast(sender, bytes([i % 251, sender]), now)
+    while (item := medium.pop_next()) is not None:
+        out.append(item)
+    return out
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    loss=st.sampled_from([0.0, 0.2, 0.6]),
+    dup=st.sampled_from([0.0, 0.1]),
+    reorder=st.booleans(),
+    total=st.booleans(),
+)
+def test_batched_medium_delivers_what_the_heap_medium_delivers(
+    seed: int, loss: float, dup: float, reorder: bool, total: bool
+) -> None:
+    cfg = NetworkConfig(
+        loss=loss, delay_s=(0.001, 0.02), duplicate=dup, reorder=reorder, total_order=total
+    )
+    a, b = BroadcastMedium(cfg, seed=seed), BatchedMedium(cfg, seed=seed)
+    got_a, got_b = _traffic(a, seed, 7, 60), _traffic(b, seed, 7, 60)
+    assert got_a == got_b
+    assert a.stats == b.stats
+    assert b.pending == 0
+
+
+def test_peek_and_consume_follow_delivery_order() -> None:
+    cfg = NetworkConfig(loss=0.1, delay_s=(0.001, 0.02))
+    ref, med = BroadcastMedium(cfg, seed=3), BatchedMedium(cfg, seed=3)
+    for m in (ref, med):
+        for k in range(5):
+            m.add_node(k)
+        for i in range(40):
+            m.broadcast(i % 5, bytes([i]), 0.002 * i, *(() if m is ref else (i,)))
+    expected = []
+    while (item := ref.pop_next()) is not None:
+        expected.append(item)
+    seen = []
+    while True:
+        w = med.peek(1.0)
+        if not len(w):
+            break
+        for k in range(len(w)):
+            seen.append((float(w.times[k]), int(w.receivers[k]), w.payload(k)))
+            assert int(w.tags[k]) == w.payload(k)[0]
+        med.consume(len(w))
+    assert seen == expected
+    assert med.stats.delivered == ref.stats.delivered
+    assert med.stats.bytes_delivered == ref.stats.bytes_delivered
+
+
+def test_radio_range_limits_the_receivers() -> None:
+    med = BatchedMedium(NetworkConfig(delay_s=(0.001, 0.001), range_m=100.0), seed=0)
+    for k in range(4):
+        med.add_node(k)
+    med.set_positions(med.index_of([0, 1, 2]), np.array([[0.0, 0, 0], [99.0, 0, 0], [101, 0, 0]]))
+    med.broadcast(0, b"x", 0.0)  # node 3 has no position: in range
+    got = sorted(d.receiver for d in med.pop_due(1.0))
+    assert got == [1, 3]
+    with pytest.raises(NetworkError):
+        NetworkConfig(range_m=0.0)
+
+
+def _world_doc(**network: Any) -> dict[str, Any]:
+    return {
+        "shape": {"kind": "circle", "harmonics": 4, "scale_m": 30.0},
+        "fleet": {"drones": 14, "takeoff": "grid", "spacing_m": 3.0},
+        "network": {"loss": 0.2, "duplicate": 0.05, **network},
+        "events": [
+            {"t_s": 6.0, "leave": 2, "silent": True},
+            {"t_s": 7.0, "leave": 1},
+            {"t_s": 8.0, "join": 2},
+        ],
+        "run": {"duration_s": 12.0, "dt_s": 0.02, "seed": 5, "log_rate_hz": 0.0},
+    }
+
+
+def _fingerprint(w: World) -> tuple[Any, ...]:
+    st_ = w._net.stats
+    return (
+        w._slots.tolist(),
+        w._sizes.tolist(),
+        st_.sent,
+        st_.delivered,
+        st_.dropped,
+        st_.bytes_delivered,
+        w.min_separation,
+        sum(c.messages_in for c in w.cores.values()),
+        w.fleet.quad.position_ned.tobytes(),
+    )
+
+
+@pytest.mark.parametrize("state", ["direct", "medium"])
+def test_bulk_path_gives_the_per_datagram_results(state: str) -> None:
+    runs = {}
+    for bulk in (True, False):
+        w = World(parse_scenario(_world_doc(state=state), origin="t"), record=False, bulk=bulk)
+        s = w.run().summary
+        assert s["slots_distinct"] and s["collisions"] == 0
+        runs[bulk] = _fingerprint(w)
+        if bulk:
+            assert w._board is not None and w._board.bulk_delivered > 1000
+    assert runs[True] == runs[False]
+
+
+def test_state_channel_delivers_to_near_pairs_with_loss() -> None:
+    ids = np.arange(4, dtype=np.int64)
+    true = np.array([[0.0, 0, -5], [5.0, 0, -5], [10.0, 0, -5], [500.0, 0, -5]])
+    meas = true + 0.25
+    vel = np.ones((4, 3))
+    slot = np.array([0, 1, 2, 3])
+    size = np.full(4, 4)
+    ch = StateChannel(NetworkConfig(delay_s=(0.001, 0.002)), 0, reach_m=8.0)
+    ch.send(0.0, ids, true, np.ones(4, dtype=bool), meas, vel, slot, size)
+    assert ch.heard(0.0, None).receiver.size == 0  # still in flight
+    ch.receive(0.01)
+    h = ch.heard(0.01, 3.0)
+    assert sorted(zip(h.receiver.tolist(), h.sender.tolist(), strict=True)) == [
+        (0, 1),
+        (1, 0),
+        (1, 2),
+        (2, 1),
+    ]
+    assert np.allclose(h.position_ned, meas[h.sender])
+    assert np.all(h.heard_s <= 0.01)
+    assert ch.heard(10.0, 3.0).receiver.size == 0  # stale
+    ch.forget(np.array([1]))
+    assert ch.heard(0.01, None).receiver.size == 0
+    lossy = StateChannel(NetworkConfig(loss=0.5), 1, reach_m=8.0)
+    for k in range(40):
+        lossy.send(0.1 * k, ids, true, np.ones(4, dtype=bool), meas, vel, slot, size)
+    lossy.receive(10.0)
+    assert 0 < lossy.stats.dropped < 4 * 40
+    assert lossy.stats.delivered + lossy.stats.dropped == 4 * 40
+
+
+def test_medium_state_is_what_each_drone_received() -> None:
+    ages = {}
+    for loss in (0.0, 0.5):
+        doc = _world_doc(state="medium", loss=loss)
+        doc["events"] = []
+        w = World(parse_scenario(doc, origin="t"), record=False)
+        w.run(until_s=4.0)
+        known = w.fleet.gps.position_ned
+        pos, vel, tgt, pairs = w._received_state(known, w.fleet.gps.velocity_ned)
+        n = len(w.fleet.ids)
+        assert pos.shape == vel.shape == tgt.shape == (n + len(pairs), 3)
+        assert len(pairs) > 0 and np.all(pairs[:, 0] < n)
+        assert np.array_equal(pairs[:, 1], n + np.arange(len(pairs)))
+        assert w.state_channel is not None
+        h = w.state_channel.heard(w.time, 3.0)
+        ids = w.fleet.ids.tolist()
+        p = w.fleet.quad.position_ned
+        ri = np.array([ids.index(d) for d in h.receiver.tolist()])
+        si = np.array([ids.index(d) for d in h.sender.tolist()])
+        near = np.linalg.norm(p[ri] - p[si], axis=1) < w.state_channel.reach_m - 3.0
+        assert near.sum() > 10
+        ages[loss] = (w.time - h.heard_s)[near]
+    # lossless: every near neighbour heard within one state period (+ delay, one step)
+    assert ages[0.0].max() <= 0.1 + 0.02 + 0.02 + 1e-9
+    assert ages[0.5].max() > 0.14  # lossy: some state is several periods old
+
+
+def test_scenario_network_state_and_range_keys() -> None:
+    doc = _world_doc(state="medium", range_m=250.0)
+    s = parse_scenario(doc, origin="t")
+    assert s.network.state == "medium" and s.network.range_m == 250.0
+    assert parse_scenario(_world_doc(), origin="t").network.range_m is None
+    for bad in ({"state": "psychic"}, {"range_m": 0.0}, {"range_m": "far"}):
+        with pytest.raises(ScenarioError):
+            parse_scenario(_world_doc(**bad), origin="t")
+
+
+def test_protocol_converges_within_a_radio_range_covering_two_hops() -> None:
+    doc = _world_doc(range_m=45.0)
+    doc["events"] = []
+    doc["run"]["duration_s"] = 15.0
+    w = World(parse_scenario(doc, origin="t"), record=False)
+    s = w.run().summary
+    assert s["slots_distinct"]
