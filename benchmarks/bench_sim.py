@@ -11,10 +11,16 @@ measured figures and a ``pass`` boolean per target:
 * accuracy: calm air (no wind, default GPS noise), formation error RMS < 0.5 m and
   angular spacing error < 1° over the last 10 s of a 60 s run, on the pear, astroid and
   circle with 20 drones;
-* speed at dt = 0.02 s on one core: 1000 drones >= 10× real time and 10 000 drones >= 1×,
-  the whole loop (GPS, both control loops, avoidance with a cKDTree Verlet list, the
-  model, metrics) with slots handed out directly; and 50 drones with the protocol agents
-  over the medium, for reference.
+* speed at dt = 0.02 s on one core, the protocol on first: 200 drones >= 10× real time
+  and 1000 drones >= 1× with the gossip-rank agents over the seeded medium at 20 % loss
+  and the state datagrams on it (``[network] state = "medium"``), each reaching distinct
+  slots with 0 collisions; then, labelled physics and control only (slots handed out
+  directly, no messages), 1000 drones >= 10× and 10 000 drones >= 1×.  Each speed run is
+  made ``--runs`` times (default 2) and the load average of the machine is printed with
+  it, because a shared machine slows every figure down.
+
+``--speed`` runs the speed part alone; ``--state direct|medium`` picks the neighbour state
+of the safety sweep (default: the scenario default).
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import random
 import sys
 import time
@@ -33,8 +40,8 @@ from encircle.sim.world import World
 SHAPES = ("pear", "astroid", "peanut", "circle", "ellipse", "cardioid")
 
 
-def safety_document(seed: int) -> dict[str, Any]:
-    """A random scenario of the safety sweep (seeded)."""
+def safety_document(seed: int, state: str | None = None) -> dict[str, Any]:
+    """A random scenario of the safety sweep (seeded); ``state``: ``[network] state``."""
     r = random.Random(seed)
     drones = r.randint(20, 50)
     leave = r.randint(1, drones // 3)
@@ -58,7 +65,11 @@ def safety_document(seed: int) -> dict[str, Any]:
             "takeoff": r.choice(["line", "grid", "random"]),
             "spacing_m": round(r.uniform(2.5, 4.0), 2),
         },
-        "network": {"loss": round(r.uniform(0.0, 0.30), 3), "delay_ms": [1.0, 30.0]},
+        "network": {
+            "loss": round(r.uniform(0.0, 0.30), 3),
+            "delay_ms": [1.0, 30.0],
+            **({"state": state} if state is not None else {}),
+        },
         "avoidance": {"threshold_m": 6.0, "safety_radius_m": 1.0},
         "wind": {
             "mean_ms": [round(r.uniform(-2, 2), 2), round(r.uniform(-2, 2), 2)],
@@ -69,9 +80,9 @@ def safety_document(seed: int) -> dict[str, Any]:
     }
 
 
-def safety_run(seed: int) -> dict[str, Any]:
+def safety_run(seed: int, state: str | None = None) -> dict[str, Any]:
     """One scenario of the sweep -> its seed, size, loss, minimum separation, collisions."""
-    doc = safety_document(seed)
+    doc = safety_document(seed, state)
     w = World(parse_scenario(doc, origin=f"safety-{seed}"), record=False)
     s = w.run().summary
     return {
@@ -85,7 +96,7 @@ def safety_run(seed: int) -> dict[str, Any]:
     }
 
 
-def safety(count: int, workers: int) -> dict[str, Any]:
+def safety(count: int, workers: int, state: str | None = None) -> dict[str, Any]:
     """The sweep in ``workers`` processes (each scenario is seeded and single-threaded,
     so the figures do not depend on the number of workers)."""
     from concurrent.futures import ProcessPoolExecutor
@@ -96,7 +107,7 @@ def safety(count: int, workers: int) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for row in pool.map(safety_run, range(count)):
+        for row in pool.map(safety_run, range(count), [state] * count):
             rows.append(row)
             collisions += row["collisions"]
             if row["min_separation_m"] < worst:
@@ -110,6 +121,7 @@ def safety(count: int, workers: int) -> dict[str, Any]:
         "safety_radius_m": 1.0,
         "slots_distinct_all": all(r["slots_distinct"] for r in rows),
         "workers": workers,
+        "state": state if state is not None else "scenario default",
         "wall_s": time.perf_counter() - start,
         "pass": collisions == 0 and worst >= 1.0,
     }
@@ -143,14 +155,21 @@ def accuracy() -> dict[str, Any]:
     return out
 
 
-def speed(drones: int, duration_s: float, allocation: str) -> dict[str, Any]:
+def speed(
+    drones: int,
+    duration_s: float,
+    allocation: str,
+    *,
+    loss: float = 0.0,
+    state: str = "direct",
+) -> dict[str, Any]:
+    """One speed run of :func:`encircle.sim.library.bench_document` (grid -> circle)."""
     from encircle.sim.library import bench_document
 
-    w = World(
-        parse_scenario(bench_document(drones, duration_s), origin="bench"),
-        allocation=allocation,
-        record=False,
-    )
+    doc = bench_document(drones, duration_s)
+    doc["network"] = {"loss": loss, "state": state}
+    load = os.getloadavg()[0]
+    w = World(parse_scenario(doc, origin="bench"), allocation=allocation, record=False)
     s = w.run().summary
     return {
         "drones": drones,
@@ -159,8 +178,48 @@ def speed(drones: int, duration_s: float, allocation: str) -> dict[str, Any]:
         "wall_s": w.wall_s,
         "realtime_factor": s["realtime_factor"],
         "allocation": allocation,
+        "loss": loss if allocation == "protocol" else None,
+        "state": state,
+        "slots_distinct": s["slots_distinct"],
+        "collisions": s["collisions"],
         "min_separation_m": s["min_separation_m"],
         "messages": s["messages"],
+        "load_average_1min_before": round(load, 2),
+    }
+
+
+def speed_runs(
+    runs: int, target: float, drones: int, duration_s: float, allocation: str, **kw: Any
+) -> dict[str, Any]:
+    """``runs`` runs of :func:`speed`; passes when the best run reaches ``target``× real
+    time (the others show how much the shared machine slowed it) with distinct slots and
+    no collision in every run."""
+    rows = [speed(drones, duration_s, allocation, **kw) for _ in range(max(1, runs))]
+    for row in rows:
+        print(f"speed: {row}", file=sys.stderr)
+    best = max(r["realtime_factor"] for r in rows)
+    return {
+        "runs": rows,
+        "realtime_factor_best": best,
+        "target": target,
+        "pass": bool(
+            best >= target and all(r["slots_distinct"] and r["collisions"] == 0 for r in rows)
+        ),
+    }
+
+
+def speed_section(runs: int, quick: bool) -> dict[str, Any]:
+    """Protocol on (20 % loss, state on the medium) first, then physics and control only."""
+    short = 2.0 if quick else 1.0
+    return {
+        "protocol_on": {
+            "200": speed_runs(runs, 10.0, 200, 20.0 / short, "protocol", loss=0.2, state="medium"),
+            "1000": speed_runs(runs, 1.0, 1000, 10.0 / short, "protocol", loss=0.2, state="medium"),
+        },
+        "physics_and_control_only": {
+            "1000": speed_runs(runs, 10.0, 1000, 20.0 / short, "direct"),
+            "10000": speed_runs(runs, 1.0, 10_000, 10.0 / short, "direct"),
+        },
     }
 
 
@@ -169,20 +228,18 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="10 safety scenarios, short speed runs")
     ap.add_argument("--safety", type=int, default=None, help="number of safety scenarios")
     ap.add_argument("--workers", type=int, default=2, help="processes for the safety sweep")
+    ap.add_argument("--runs", type=int, default=2, help="runs of each speed figure")
+    ap.add_argument("--speed", action="store_true", help="the speed figures only")
+    ap.add_argument("--state", choices=["direct", "medium"], default=None)
     args = ap.parse_args()
     n_safety = args.safety if args.safety is not None else (10 if args.quick else 100)
-    result: dict[str, Any] = {}
-    s1000 = speed(1000, 5.0 if args.quick else 20.0, "direct")
-    s1000["pass"] = s1000["realtime_factor"] >= 10.0
-    s10k = speed(10_000, 2.0 if args.quick else 10.0, "direct")
-    s10k["pass"] = s10k["realtime_factor"] >= 1.0
-    s50 = speed(50, 20.0, "protocol")
-    result["speed"] = {"1000": s1000, "10000": s10k, "50_with_protocol": s50}
-    result["accuracy"] = accuracy()
-    result["safety"] = safety(n_safety, max(1, args.workers))
-    result["pass"] = bool(
-        result["safety"]["pass"] and result["accuracy"]["pass"] and s1000["pass"] and s10k["pass"]
-    )
+    result: dict[str, Any] = {"speed": speed_section(args.runs, args.quick)}
+    ok = all(v["pass"] for part in result["speed"].values() for v in part.values())
+    if not args.speed:
+        result["accuracy"] = accuracy()
+        result["safety"] = safety(n_safety, max(1, args.workers), args.state)
+        ok = ok and result["safety"]["pass"] and result["accuracy"]["pass"]
+    result["pass"] = bool(ok)
     print(json.dumps(result, indent=2, allow_nan=False, default=float))
     return 0
 

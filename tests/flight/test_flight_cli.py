@@ -116,9 +116,13 @@ def test_bench_sim_json(capsys: pytest.CaptureFixture[str]) -> None:
     r = json.loads(capsys.readouterr().out)
     assert {"drones", "steps", "realtime_factor"} <= set(r)
     assert r["drones"] == 30 and r["steps"] == 50 and r["realtime_factor"] > 0
-    assert r["allocation"] == "protocol"
-    assert main(["bench", "sim", "--drones", "200", "--duration-s", "0.2", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["allocation"] == "direct"
+    assert r["allocation"] == "protocol" and r["loss"] == 0.2 and r["state"] == "medium"
+    assert r["messages"] > 0
+    args = ["bench", "sim", "--drones", "200", "--duration-s", "0.2", "--json"]
+    assert main([*args, "--allocation", "direct", "--state", "direct"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["allocation"] == "direct" and r["what"] == "physics and control only"
+    assert r["messages"] == 0 and r["loss"] is None
 
 
 def test_demo_without_gif(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -162,27 +162,51 @@ def register(main: click.Group, reproduce: click.Group) -> None:
     )
     @click.option(
         "--allocation",
-        type=click.Choice(["auto", "protocol", "direct"]),
-        default="auto",
+        type=click.Choice(["protocol", "direct"]),
+        default="protocol",
         show_default=True,
-        help="auto: the protocol agents up to 100 drones, direct slots above.",
+        help="protocol: the gossip-rank agents over the seeded medium; direct: slots "
+        "handed out without messages (physics and control only).",
+    )
+    @click.option(
+        "--loss",
+        type=click.FloatRange(0.0, 0.95),
+        default=0.2,
+        show_default=True,
+        help="Datagram loss probability (protocol and state datagrams).",
+    )
+    @click.option(
+        "--state",
+        type=click.Choice(["medium", "direct"]),
+        default="medium",
+        show_default=True,
+        help="medium: state datagrams on the medium; direct: lossless neighbour state.",
     )
     @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-    def bench_sim(drones: int, duration_s: float, allocation: str, as_json: bool) -> None:
+    def bench_sim(
+        drones: int, duration_s: float, allocation: str, loss: float, state: str, as_json: bool
+    ) -> None:
         """Time the whole simulation loop (dt = 0.02 s, avoidance included, one core).
 
-        Drones take off from a 3 m grid towards a circle. With --allocation direct the
-        slots are handed out without messages (the flight part alone); see docs/flight.md.
+        Drones take off from a 3 m grid towards a circle.  By default the protocol runs
+        over the medium at 20 % loss with the state datagrams on it; --allocation direct
+        hands the slots out without messages (the physics-and-control-only cost); see
+        docs/flight.md.
         """
-        result = bench_run(drones, duration_s, allocation)
+        result = bench_run(drones, duration_s, allocation, loss=loss, state=state)
         if as_json:
             print_json(result)
             return
+        what = (
+            f"protocol over the medium, {loss:.0%} loss, state {state}"
+            if result["allocation"] == "protocol"
+            else f"physics and control only, state {state}"
+        )
         click.echo(
-            f"{result['drones']} drones, {result['steps']} steps of 0.02 s "
-            f"({result['allocation']} allocation): "
-            f"{result['realtime_factor']:.2f}× real time, min separation "
-            f"{result['min_separation_m']:.2f} m"
+            f"{result['drones']} drones, {result['steps']} steps of 0.02 s ({what}): "
+            f"{result['realtime_factor']:.2f}× real time, slots distinct "
+            f"{result['slots_distinct']}, {result['collisions']} collisions, min separation "
+            f"{result['min_separation_m']:.2f} m, {result['messages']} messages"
         )
 
     @reproduce.command("flight")
@@ -207,22 +231,39 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         click.echo(f"figures in {out_dir}")
 
 
-def bench_run(drones: int, duration_s: float, allocation: str = "auto") -> dict[str, Any]:
-    """Run the speed benchmark; returns {"drones", "steps", "realtime_factor", ...}."""
+def bench_run(
+    drones: int,
+    duration_s: float,
+    allocation: str = "protocol",
+    *,
+    loss: float = 0.2,
+    state: str = "medium",
+) -> dict[str, Any]:
+    """Run the speed benchmark; returns {"drones", "steps", "realtime_factor", ...}.
+
+    ``allocation`` "protocol": gossip-rank over the seeded medium with ``loss``;
+    "direct": slots handed out (physics and control only).  ``state``: how avoidance
+    gets neighbour state (``[network] state``).
+    """
     from encircle.sim.library import bench_document
     from encircle.sim.scenario import parse_scenario
     from encircle.sim.world import World
 
-    mode = allocation if allocation != "auto" else ("protocol" if drones <= 100 else "direct")
-    scenario = parse_scenario(bench_document(drones, duration_s), origin="bench")
-    world = World(scenario, allocation=mode, record=False)
+    doc = bench_document(drones, duration_s)
+    doc["network"] = {"loss": loss, "state": state}
+    scenario = parse_scenario(doc, origin="bench")
+    world = World(scenario, allocation=allocation, record=False)
     result = world.run(steps=_steps(f"bench {drones}"))
     s = result.summary
     return {
         "drones": drones,
         "steps": world.step_index,
         "realtime_factor": s["realtime_factor"],
-        "allocation": mode,
+        "allocation": allocation,
+        "what": "protocol" if allocation == "protocol" else "physics and control only",
+        "loss": loss if allocation == "protocol" else None,
+        "state": state,
+        "slots_distinct": s["slots_distinct"],
         "min_separation_m": s["min_separation_m"],
         "collisions": s["collisions"],
         "messages": s["messages"],
