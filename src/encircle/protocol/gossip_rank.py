@@ -454,7 +454,13 @@ class GossipRankAgent(Agent):
             self._board.flush_beats(self)
         before = self._version
         if not (msg.digest == self._digest and len(msg.entries) == len(self._keys)):
+            members, own = self._members, self._token
             for t, s, b in msg.entries:
+                m = members.get(t)
+                if m is not None:  # _learn of a known member, inlined (the common case)
+                    if b > m[1] and t != own:
+                        m[1] = b
+                    continue
                 self._learn(t, s, b, now)
         for t, b in msg.tombstones:
             if t == self._token:
