@@ -765,7 +765,12 @@ class BeatBoard:
             rank = self._rec_rank[ib]
             bit = np.left_shift(np.uint64(1), (rank & 63).astype(np.uint64))
             np.bitwise_or.at(self._direct, (rb, rank >> 6), bit)
-            np.bitwise_or.at(self._alive, rb, self._rec_alive[ib])
+            # OR the senders' alive bitsets per receiver: sort by receiver, reduce runs
+            order = np.argsort(rb, kind="stable")
+            rs = rb[order]
+            starts = np.flatnonzero(np.concatenate([[True], rs[1:] != rs[:-1]]))
+            words = np.bitwise_or.reduceat(self._rec_alive[ib[order]], starts, axis=0)
+            self._alive[rs[starts]] |= words
             self._has_bits[rb] = True
         older = self._rec_age[i] > (times - self.boot[r]) + self.slack[r]
         if older.any():

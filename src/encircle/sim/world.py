@@ -44,6 +44,7 @@ from encircle.control import (
     pair_offsets,
     velocity_step,
 )
+from encircle.control.avoidance import search_radius
 from encircle.control.smoothing import HoltState
 from encircle.drone import (
     Broadcast,
@@ -101,8 +102,8 @@ STATE_PERIOD_S = 0.1
 #: ``CoreConfig.neighbour_timeout_s``).
 NEIGHBOUR_TIMEOUT_S = 3.0
 #: State copies are simulated to every drone within the avoidance search radius plus
-#: this margin (m): 1 s of two drones closing at 5 m/s each, 10 state periods.
-STATE_MARGIN_M = 10.0
+#: this margin (m): 0.3 s (three state periods) of two drones closing at 8 m/s each.
+STATE_MARGIN_M = 5.0
 
 
 @dataclass
@@ -231,6 +232,7 @@ class World:
             self._setup_network(name)
         self.state_channel: StateChannel | None = None
         self._state_every = max(1, round(STATE_PERIOD_S / self.dt))
+        self._state_radius = 0.0  # m: heard neighbours farther than this are not used
         self._target_cache: dict[int, FloatArray] = {}  # (epoch, slot, size) code -> (3,)
         if scenario.network.state == "medium":
             net = scenario.network
@@ -242,7 +244,8 @@ class World:
                 range_m=net.range_m,
             )
             av = self.config.avoidance
-            reach = max(av.threshold_m, av.guard_radius_m, NEAR_RADIUS_M) + STATE_MARGIN_M
+            self._state_radius = max(search_radius(av), av.guard_radius_m, NEAR_RADIUS_M)
+            reach = self._state_radius + STATE_MARGIN_M
             self.state_channel = StateChannel(state_cfg, scenario.run.seed, reach_m=reach)
         self._changed = False  # some core's decisions changed since the last refresh
 
@@ -908,6 +911,9 @@ class World:
         ok = rows < n
         ok[ok] = ids[rows[ok]] == h.receiver[ok]
         ok &= h.sender != h.receiver
+        # only what avoidance can use: heard within its search radius of the receiver
+        d = h.position_ned - known[np.where(ok, rows, 0)]
+        ok &= np.einsum("ij,ij->i", d, d) <= self._state_radius**2
         rows = rows[ok]
         g = int(rows.size)
         pos = np.concatenate([known, h.position_ned[ok]])
