@@ -219,3 +219,16 @@ def test_protocol_converges_within_a_radio_range_covering_two_hops() -> None:
     w = World(parse_scenario(doc, origin="t"), record=False)
     s = w.run().summary
     assert s["slots_distinct"]
+
+
+def test_realtime_factor_covers_the_whole_run() -> None:
+    doc = _world_doc(state="medium")
+    doc["events"] = []
+    doc["run"]["duration_s"] = 2.0
+    w = World(parse_scenario(doc, origin="t"), record=False)
+    w.run(until_s=1.0)
+    first = w.wall_s
+    s = w.run().summary
+    assert w.wall_s > first > 0.0
+    assert s["realtime_factor"] == pytest.approx(w.time / w.wall_s)
+    assert w.time == pytest.approx(2.0)
