@@ -170,13 +170,17 @@ def speed(
     doc["network"] = {"loss": loss, "state": state}
     load = os.getloadavg()[0]
     w = World(parse_scenario(doc, origin="bench"), allocation=allocation, record=False)
+    cpu = time.process_time()
     s = w.run().summary
+    cpu = time.process_time() - cpu
     return {
         "drones": drones,
         "steps": w.step_index,
         "simulated_s": w.time,
         "wall_s": w.wall_s,
         "realtime_factor": s["realtime_factor"],
+        "cpu_s": cpu,
+        "realtime_factor_cpu": w.time / cpu if cpu > 0 else math.inf,
         "allocation": allocation,
         "loss": loss if allocation == "protocol" else None,
         "state": state,

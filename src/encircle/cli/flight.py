@@ -253,7 +253,9 @@ def bench_run(
     doc["network"] = {"loss": loss, "state": state}
     scenario = parse_scenario(doc, origin="bench")
     world = World(scenario, allocation=allocation, record=False)
+    cpu = time.process_time()
     result = world.run(steps=_steps(f"bench {drones}"))
+    cpu = time.process_time() - cpu
     s = result.summary
     return {
         "drones": drones,
@@ -268,6 +270,10 @@ def bench_run(
         "collisions": s["collisions"],
         "messages": s["messages"],
         "wall_s": world.wall_s,
+        # CPU time of this process: what one idle core would take (a shared machine
+        # stretches the wall time, not this)
+        "cpu_s": cpu,
+        "realtime_factor_cpu": world.time / cpu if cpu > 0 else math.inf,
     }
 
 
