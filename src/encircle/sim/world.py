@@ -16,11 +16,13 @@ failsafes, follows the border and maps its slot to a target.  The world is its h
   model.
 
 Rows of (N, 3) arrays hold the drones (true state, GPS output, loop state); the fleet
-changes size only at events (leave, join).  Simplification, listed in docs/flight.md:
-state broadcasts (position, velocity, slot) used for avoidance are not pushed through the
-medium; each drone sees its neighbours' latest GPS fix.  A pose broadcast *is* sent through
-the medium (an operator node, repeated five times 0.5 s apart), so a drone that misses
-every copy keeps the old pose.
+changes size only at events (leave, join).  Neighbour state for avoidance: with
+``[network] state = "medium"`` each drone's state datagrams travel a
+:class:`~encircle.sim.network.StateChannel` (same loss, delay, duplication; near pairs only)
+and avoidance acts on what each drone received; with ``"direct"`` (the default, a
+simplification listed in docs/flight.md) each drone sees its neighbours' latest GPS fix.
+A pose broadcast is sent through the medium (an operator node, repeated five times 0.5 s
+apart), so a drone that misses every copy keeps the old pose.
 """
 
 from __future__ import annotations
