@@ -101,7 +101,7 @@ class NetworkSpec:
     duplicate: float = 0.0
     reorder: bool = False
     range_m: float | None = None
-    state: str = "direct"
+    state: str = "medium"
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ Rows of (N, 3) arrays hold the drones (true state, GPS output, loop state); the 
 changes size only at events (leave, join).  Neighbour state for avoidance: with
 ``[network] state = "medium"`` each drone's state datagrams travel a
 :class:`~encircle.sim.network.StateChannel` (same loss, delay, duplication; near pairs only)
-and avoidance acts on what each drone received; with ``"direct"`` (the default, a
+and avoidance acts on what each drone received (the default); with ``"direct"`` (a
 simplification listed in docs/flight.md) each drone sees its neighbours' latest GPS fix.
 A pose broadcast is sent through the medium (an operator node, repeated five times 0.5 s
 apart), so a drone that misses every copy keeps the old pose.
@@ -855,6 +855,10 @@ class World:
                     "loop": f.pos_loop,
                     "velocity_ned": vcmd.copy(),
                     "yaw_rad": np.asarray(cmd.yaw_rad).copy(),
+                    # state on the medium: what each drone heard (rows n.. of the step)
+                    "heard_positions": rows_p[n:].copy(),
+                    "heard_velocities": rows_v[n:].copy(),
+                    "heard_pairs": None if self.state_channel is None else np.array(pairs),
                 }
             if not np.all(self._commanded):
                 vcmd = np.where(self._commanded[:, None], vcmd, 0.0)
