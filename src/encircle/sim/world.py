@@ -16,11 +16,13 @@ failsafes, follows the border and maps its slot to a target.  The world is its h
   model.
 
 Rows of (N, 3) arrays hold the drones (true state, GPS output, loop state); the fleet
-changes size only at events (leave, join).  Simplification, listed in docs/flight.md:
-state broadcasts (position, velocity, slot) used for avoidance are not pushed through the
-medium; each drone sees its neighbours' latest GPS fix.  A pose broadcast *is* sent through
-the medium (an operator node, repeated five times 0.5 s apart), so a drone that misses
-every copy keeps the old pose.
+changes size only at events (leave, join).  Neighbour state for avoidance: with
+``[network] state = "medium"`` each drone's state datagrams travel a
+:class:`~encircle.sim.network.StateChannel` (same loss, delay, duplication; near pairs only)
+and avoidance acts on what each drone received (the default); with ``"direct"`` (a
+simplification listed in docs/flight.md) each drone sees its neighbours' latest GPS fix.
+A pose broadcast is sent through the medium (an operator node, repeated five times 0.5 s
+apart), so a drone that misses every copy keeps the old pose.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from encircle.control import (
     pair_offsets,
     velocity_step,
 )
+from encircle.control.avoidance import search_radius
 from encircle.control.keepout import KeepOut
 from encircle.control.smoothing import HoltState
 from encircle.drone import (
@@ -67,13 +70,21 @@ from encircle.protocol import (
     PoseMessage,
     encode,
 )
-from encircle.protocol.messages import decode_cached
+from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent
+from encircle.protocol.messages import BeatMessage, decode_cached
 from encircle.shapes import AnyShape, Pose
 from encircle.shapes.targets import slot_targets
 from encircle.sim.loop import ProtocolLoop
 from encircle.sim.metrics import nearest_distances, planar_bearings, spacing_error
-from encircle.sim.neighbours import VerletList
-from encircle.sim.network import BroadcastMedium, Delivery, NetworkConfig
+from encircle.sim.neighbours import NEAR_RADIUS_M, VerletList
+from encircle.sim.network import (
+    BatchedMedium,
+    BroadcastMedium,
+    Delivery,
+    NetworkConfig,
+    StateChannel,
+    Window,
+)
 from encircle.sim.recorder import SimResult, Trajectory
 from encircle.sim.scenario import Event, Scenario, controller_config
 from encircle.sim.takeoff import takeoff_positions
@@ -94,6 +105,15 @@ __all__ = ["OPERATOR", "SimResult", "Trajectory", "World", "takeoff_positions"]
 
 #: Node id of the operator (ground station) on the medium.
 OPERATOR = "operator"
+#: Period (s) of each drone's state datagram with ``[network] state = "medium"`` (the
+#: runtime's default ``CoreConfig.state_period_s``).
+STATE_PERIOD_S = 0.1
+#: A neighbour unheard this long (s) is dropped from avoidance (the runtime's default
+#: ``CoreConfig.neighbour_timeout_s``).
+NEIGHBOUR_TIMEOUT_S = 3.0
+#: State copies are simulated to every drone within the avoidance search radius plus
+#: this margin (m): 0.3 s (three state periods) of two drones closing at 8 m/s each.
+STATE_MARGIN_M = 5.0
 
 
 @dataclass
@@ -136,6 +156,14 @@ class World:
         Keep the sampled log (off for benchmarks).
     neighbour_skin_m, neighbour_every : float, int
         Verlet list for large fleets (see :class:`encircle.sim.neighbours.VerletList`).
+    tap : iterable of int
+        Drones whose core inputs are recorded in :attr:`taps` (they always take the
+        per-datagram path).
+    bulk : bool
+        True (default): the batched medium, and gossip-rank BEATs that change nothing
+        applied to all their receivers at once (:class:`~encircle.protocol.gossip_rank.
+        BeatBoard`).  False: one call per delivered copy (the reference path; same seeded
+        draws, same events, same results).
     """
 
     def __init__(
@@ -148,6 +176,7 @@ class World:
         neighbour_skin_m: float = 3.0,
         neighbour_every: int = 10,
         tap: Iterable[int] = (),
+        bulk: bool = True,
     ) -> None:
         if allocation not in ("protocol", "direct"):
             raise ValueError(f"allocation must be 'protocol' or 'direct', got {allocation!r}")
@@ -194,6 +223,11 @@ class World:
         self._boot_queue: list[int] = []  # drones waiting for their turn to join
         self._sequential_boot = False
         self.medium: BroadcastMedium | None = None
+        self.bulk = bulk
+        self._board: BeatBoard | None = None
+        self._mrow: dict[int, int] = {}  # drone -> medium row (drones seen by _execute)
+        self._bulk_ok = np.zeros(0, dtype=bool)  # medium row -> may take the bulk path
+        self._bulk_in = np.zeros(0, dtype=np.int64)  # medium row -> copies taken in bulk
         self._loop: ProtocolLoop | None = None
         self._protocol_name: str | None = None
         name = scenario.fleet.protocol or DEFAULT_PROTOCOL
@@ -237,6 +271,23 @@ class World:
         self._keep_outs: dict[int, KeepOut] = {}
         if allocation == "protocol":
             self._setup_network(name)
+        self.state_channel: StateChannel | None = None
+        self._state_every = max(1, round(STATE_PERIOD_S / self.dt))
+        self._state_radius = 0.0  # m: heard neighbours farther than this are not used
+        self._target_cache: dict[int, FloatArray] = {}  # (epoch, slot, size) code -> (3,)
+        if scenario.network.state == "medium":
+            net = scenario.network
+            state_cfg = NetworkConfig(
+                loss=net.loss,
+                delay_s=(net.delay_ms[0] / 1000.0, net.delay_ms[1] / 1000.0),
+                duplicate=net.duplicate,
+                reorder=net.reorder,
+                range_m=net.range_m,
+            )
+            av = self.config.avoidance
+            self._state_radius = max(search_radius(av), av.guard_radius_m, NEAR_RADIUS_M)
+            reach = self._state_radius + STATE_MARGIN_M
+            self.state_channel = StateChannel(state_cfg, scenario.run.seed, reach_m=reach)
         self._changed = False  # some core's decisions changed since the last refresh
 
         # per-row views of the cores' decisions (refreshed when a core's revision moves)
@@ -314,8 +365,14 @@ class World:
             duplicate=net.duplicate,
             reorder=net.reorder,
             total_order=info.assumes_total_order,
+            range_m=net.range_m,
         )
-        self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
+        if self.bulk:
+            self.medium = BatchedMedium(cfg, seed=self.scenario.run.seed)
+            if name == GossipRankAgent.name:
+                self._board = BeatBoard()
+        else:
+            self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
         self.medium.add_node(OPERATOR)
         self._loop = ProtocolLoop(self.medium, respin_s=self.dt)
         self._protocol_name = name
@@ -457,6 +514,8 @@ class World:
             else:
                 self._execute(d, core.leave(self.time))
                 self._net.remove_node(d)
+        if self.state_channel is not None and not silent:  # neighbours mark it departed
+            self.state_channel.forget(np.asarray(drones, dtype=np.int64))
         self.fleet = self.fleet.select(keep)
         if self._battery is not None:
             self._battery = self._battery.select(keep)
@@ -480,12 +539,50 @@ class World:
 
     def _execute(self, drone: int, actions: list[Any]) -> None:
         """Carry out a core's actions (the simulator's side of the host contract)."""
+        core = self.cores.get(drone)
+        agent = core.agent if core is not None else None
+        if (
+            self._board is not None
+            and isinstance(agent, GossipRankAgent)
+            and drone not in self._mrow
+        ):
+            self._attach(drone, agent)
         for a in actions:
             if isinstance(a, Broadcast):
-                self._net.broadcast(drone, a.payload, self.time)
-        core = self.cores.get(drone)
+                self._send(drone, a.payload)
         if core is not None and self._revisions.get(drone) != core.revision:
             self._changed = True
+
+    def _attach(self, drone: int, agent: GossipRankAgent) -> None:
+        """Let ``drone``'s agent take BEATs in bulk (once, when its core has an agent)."""
+        assert self._board is not None
+        row = int(self._net.index_of([drone])[0])
+        self._mrow[drone] = row
+        self._board.attach(agent, row)
+        if self._bulk_ok.size <= row:
+            size = max(16, 2 * (row + 1))
+            ok = np.zeros(size, dtype=bool)
+            ok[: self._bulk_ok.size] = self._bulk_ok
+            cnt = np.zeros(size, dtype=np.int64)
+            cnt[: self._bulk_in.size] = self._bulk_in
+            self._bulk_ok, self._bulk_in = ok, cnt
+        self._bulk_ok[row] = drone not in self.taps
+
+    def _send(self, sender: Hashable, payload: bytes) -> None:
+        """Broadcast ``payload``; a BEAT is decoded once here and tagged for the board."""
+        net = self._net
+        if isinstance(net, BatchedMedium):
+            tag = -1
+            if self._board is not None and isinstance(sender, int) and sender in self._mrow:
+                try:
+                    msg: Message | None = decode_cached(payload)
+                except ProtocolError:
+                    msg = None
+                if isinstance(msg, BeatMessage):
+                    tag = self._board.record(msg, self._mrow[sender])
+            net.broadcast(sender, payload, self.time, tag)
+        else:
+            net.broadcast(sender, payload, self.time)
 
     def _reschedule(self, drone: int) -> None:
         if self._loop is not None:
@@ -493,28 +590,90 @@ class World:
             self._loop.schedule(drone, core.next_deadline if core is not None else None)
 
     def _broadcast(self, sender: Hashable, msg: Message) -> None:
-        self._net.broadcast(sender, encode(msg), self.time)
+        self._send(sender, encode(msg))
 
-    def _deliver(self, deliveries: list[Delivery], now: float) -> None:
+    def _deliver_one(self, d: Hashable, payload: bytes, now: float) -> None:
+        """One copy, per-datagram: decoded (memoised), handed to the receiver's core."""
+        if not isinstance(d, int):
+            return  # the operator's node
+        core = self.cores.get(d)
+        if core is None or core.agent is None:
+            return
         saved = self.time
         self.time = max(now, saved)
-        for delivery in deliveries:
-            d = delivery.receiver
-            if not isinstance(d, int):
-                continue  # the operator's node
-            core = self.cores.get(d)
-            if core is None or core.agent is None:
-                continue
-            payload = delivery.payload
-            try:
-                msg: Message | None = decode_cached(payload)
-            except ProtocolError:
-                msg = None
-            if d in self.taps:
-                self.taps[d].append(("datagram", self.time, payload))
-            self._execute(d, core.on_message(msg, payload, None, self.time))
-            self._reschedule(d)
+        try:
+            msg: Message | None = decode_cached(payload)
+        except ProtocolError:
+            msg = None
+        if d in self.taps:
+            self.taps[d].append(("datagram", self.time, payload))
+        self._execute(d, core.on_message(msg, payload, None, self.time))
+        self._reschedule(d)
         self.time = saved
+
+    def _deliver(self, deliveries: list[Delivery], now: float) -> None:
+        for delivery in deliveries:
+            self._deliver_one(delivery.receiver, delivery.payload, now)
+
+    def _deliver_window(self, win: Window) -> int:
+        """Handle a prefix of ``win`` in order: runs of BEATs that change nothing go to
+        the board at once, every other copy to its receiver's core (see
+        :class:`~encircle.sim.loop.ProtocolLoop`); returns the number of copies handled."""
+        board = self._board
+        assert board is not None
+        net = self._net
+        assert isinstance(net, BatchedMedium)
+        k = len(win)
+        r, tags, times = win.receivers, win.tags, win.times
+        ok_rows = self._bulk_ok
+        allowed = win.live & (r < ok_rows.size)
+        allowed &= ok_rows[np.where(allowed, r, 0)]
+        elig = allowed & board.eligible(r, tags, times)
+        if elig.all():
+            self._apply_bulk(r, tags, times)
+            return k
+        nodes = net._nodes
+        version = net.version
+        pos = 0
+        while pos < k:
+            rest = elig[pos:]
+            j = pos + int(np.argmin(rest))
+            if elig[j]:  # all the rest is eligible
+                self._apply_bulk(r[pos:], tags[pos:], times[pos:])
+                return k
+            if j > pos:
+                self._apply_bulk(r[pos:j], tags[pos:j], times[pos:j])
+            pos = j + 1
+            if not win.live[j]:
+                continue  # dropped by consume()
+            node = nodes[int(r[j])]
+            self._deliver_one(node, win.payload(j), float(times[j]))
+            if net.version != version:
+                return pos  # new copies were merged before the rest of the window
+            if pos < k:
+                core = self.cores.get(node) if isinstance(node, int) else None
+                nd = core.next_deadline if core is not None else None
+                if nd is not None and nd <= times[pos]:
+                    return pos  # its deadline now comes first
+                elig[pos:] &= r[pos:] != r[j]  # its later copies: re-test per datagram
+        return k
+
+    def _apply_bulk(self, r: IntArray, tags: IntArray, times: FloatArray) -> None:
+        assert self._board is not None
+        self._board.apply(r, tags, times)
+        np.add.at(self._bulk_in, r, 1)
+
+    def _flush_bulk_counts(self) -> None:
+        """Credit the cores with the copies the board took for them (messages_in)."""
+        if not self._bulk_in.any():
+            return
+        for d, row in self._mrow.items():
+            n = int(self._bulk_in[row])
+            core = self.cores.get(d)
+            if n and core is not None:
+                core.messages_in += n
+                core.heard_any = True
+        self._bulk_in[:] = 0
 
     def _fire(self, node: Hashable, now: float) -> float | None:
         core = self.cores.get(node) if isinstance(node, int) else None
@@ -535,7 +694,8 @@ class World:
 
     def _run_protocol_until(self, t_end: float) -> None:
         assert self._loop is not None
-        self._loop.run_until(t_end, self._deliver, self._fire)
+        window = self._deliver_window if self._board is not None else None
+        self._loop.run_until(t_end, self._deliver, self._fire, window)
 
     # ----------------------------------------------------------------- decisions -> rows
 
@@ -719,6 +879,11 @@ class World:
             self._broadcast(OPERATOR, msg)
         if self.allocation == "protocol":
             self._boot_when_quiet()
+            if self._net.config.range_m is not None:  # radio range: where the drones are now
+                ids = self.fleet.ids
+                self._net.set_positions(
+                    self._net.index_of(ids.tolist()), self.fleet.quad.position_ned
+                )
             self._run_protocol_until(self.time)
         if self._changed:
             self._refresh()
@@ -746,15 +911,19 @@ class World:
                         self._execute(d, self.cores[d].on_vehicle(state, self.time))
                     self._refresh()
             pairs, guard_pairs = self.neighbours.pairs(known)
+            rows_p, rows_v, rows_t = known, gps.velocity_ned, self._priority
+            if self.state_channel is not None:
+                rows_p, rows_v, rows_t, pairs = self._received_state(known, gps.velocity_ned)
+                guard_pairs = pairs
             centres = None
             if len(self._epochs) > 1:
                 centres = np.array([e[1] for e in self._epochs])[self._epoch_rows]
             cmd, pos_loop = formation_step(
                 f.pos_loop,
-                known,
-                gps.velocity_ned,
+                rows_p,
+                rows_v,
                 np.where(self._commanded[:, None], self._references, known),
-                self._priority,
+                rows_t,
                 dt,
                 self.config,
                 centre_ned=centres,
@@ -775,6 +944,10 @@ class World:
                     "loop": f.pos_loop,
                     "velocity_ned": vcmd.copy(),
                     "yaw_rad": np.asarray(cmd.yaw_rad).copy(),
+                    # state on the medium: what each drone heard (rows n.. of the step)
+                    "heard_positions": rows_p[n:].copy(),
+                    "heard_velocities": rows_v[n:].copy(),
+                    "heard_pairs": None if self.state_channel is None else np.array(pairs),
                 }
             if not np.all(self._commanded):
                 vcmd = np.where(self._commanded[:, None], vcmd, 0.0)
@@ -871,6 +1044,81 @@ class World:
         """Rows that are part of the formation (not returning, landing or gone)."""
         codes = [PHASE_CODES[p] for p in (Phase.RETURNING, Phase.LANDING, Phase.LEFT)]
         return ~np.isin(self._phase, codes)
+
+    def _received_state(
+        self, known: FloatArray, velocity: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
+        """Avoidance inputs from the state each drone *received* (``[network] state =
+        "medium"``): the drones due send their measured state through the state channel,
+        the due copies are delivered, and every (receiver, sender) entry heard within the
+        neighbour timeout becomes one extra row (the sender as that receiver last heard
+        it) paired with its receiver only.
+
+        Returns positions (M, 3), velocities (M, 3), slot targets (M, 3) (rows 0..N-1
+        the drones themselves, then the P heard rows) and the (P, 2) pairs
+        (receiver row, N + k) for :func:`encircle.control.formation_step`.
+        """
+        ch = self.state_channel
+        assert ch is not None
+        f = self.fleet
+        ids = f.ids
+        n = len(ids)
+        booted = self._phase != PHASE_CODES[Phase.GROUND]
+        sending = booted & ((self.step_index + ids) % self._state_every == 0)
+        ch.send(
+            self.time,
+            ids,
+            f.quad.position_ned,
+            sending,
+            known,
+            velocity,
+            self._slots,
+            self._sizes,
+        )
+        ch.receive(self.time)
+        if self.step_index % 50 == 0:
+            ch.purge(self.time, NEIGHBOUR_TIMEOUT_S)
+        h = ch.heard(self.time, NEIGHBOUR_TIMEOUT_S)
+        rows = np.searchsorted(ids, h.receiver)
+        ok = rows < n
+        ok[ok] = ids[rows[ok]] == h.receiver[ok]
+        ok &= h.sender != h.receiver
+        # only what avoidance can use: heard within its search radius of the receiver
+        d = h.position_ned - known[np.where(ok, rows, 0)]
+        ok &= np.einsum("ij,ij->i", d, d) <= self._state_radius**2
+        rows = rows[ok]
+        g = int(rows.size)
+        pos = np.concatenate([known, h.position_ned[ok]])
+        vel = np.concatenate([velocity, h.velocity_ned[ok]])
+        tgt = np.full((g, 3), np.nan)
+        if g:  # neighbour slot targets (receiver's epoch, no following), one per (e, k, n)
+            code = (
+                (self._epoch_rows[rows] << 42) | ((h.slot[ok] + 1) << 21) | (h.fleet_size[ok] + 1)
+            )
+            uniq, inv = np.unique(code, return_inverse=True)
+            cache = self._target_cache
+            missing = [c for c in uniq.tolist() if c not in cache]
+            if missing:
+                if len(cache) > 1 << 16:
+                    cache.clear()
+                    missing = uniq.tolist()
+                m = np.asarray(missing, dtype=np.int64)
+                ep, sl, sz = m >> 42, ((m >> 21) & 0x1FFFFF) - 1, (m & 0x1FFFFF) - 1
+                for e in np.unique(ep).tolist():
+                    sel = ep == e
+                    vals = slot_targets(
+                        self._shape_for_epoch(int(e)),
+                        sl[sel],
+                        sz[sel],
+                        centre_ned=self._epochs[int(e)][1],
+                        spacing=self.core_config.spacing,
+                    )
+                    for c, v in zip(m[sel].tolist(), np.asarray(vals), strict=True):
+                        cache[c] = v
+            tgt = np.array([cache[c] for c in uniq.tolist()], dtype=np.float64).reshape(-1, 3)[inv]
+        targets = np.concatenate([self._priority, tgt])
+        pairs = np.stack([rows, n + np.arange(g, dtype=np.int64)], axis=1).astype(np.intp)
+        return pos, vel, targets, pairs
 
     # ----------------------------------------------------------------- metrics
 
@@ -1030,6 +1278,7 @@ class World:
         for _ in steps(todo) if steps is not None else todo:
             self.step()
         self.wall_s += time.perf_counter() - start
+        self._flush_bulk_counts()
         return self.result()
 
     def summary(self) -> dict[str, Any]:
