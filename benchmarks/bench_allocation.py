@@ -23,18 +23,22 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from encircle.protocol import DEFAULT_PROTOCOL
-from encircle.sim.allocation import RunResult, Scenario, run_allocation, summarize
+from encircle.sim.allocation import AllocationScenario, RunResult, run_allocation, summarize
 
 
-def _run(args: tuple[Scenario, int]) -> RunResult:
+def _run(args: tuple[AllocationScenario, int]) -> RunResult:
     return run_allocation(*args)
 
 
-def _batch(pool: ProcessPoolExecutor, scenarios: list[tuple[Scenario, int]]) -> list[RunResult]:
+def _batch(
+    pool: ProcessPoolExecutor, scenarios: list[tuple[AllocationScenario, int]]
+) -> list[RunResult]:
     return list(pool.map(_run, scenarios, chunksize=max(1, len(scenarios) // 64)))
 
 
-def _point(pool: ProcessPoolExecutor, sc: Scenario, runs: int, seed0: int = 0) -> dict[str, Any]:
+def _point(
+    pool: ProcessPoolExecutor, sc: AllocationScenario, runs: int, seed0: int = 0
+) -> dict[str, Any]:
     results = _batch(pool, [(sc, seed0 + s) for s in range(runs)])
     doc = summarize(sc, results)
     return {
@@ -57,9 +61,13 @@ def main(argv: list[str]) -> int:
     t_start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=workers) as pool:
         # 1. paper-static vs the paper's 2.5
-        static = [_point(pool, Scenario("paper-static", n), runs) for n in (10, 50, 100)]
+        static = [_point(pool, AllocationScenario("paper-static", n), runs) for n in (10, 50, 100)]
         literal = [
-            _point(pool, Scenario("paper-static", n, agent_options=(("loop_s", 0.0),)), runs // 4)
+            _point(
+                pool,
+                AllocationScenario("paper-static", n, agent_options=(("loop_s", 0.0),)),
+                runs // 4,
+            )
             for n in (10, 50)
         ]
         mean_static = sum(p["broadcasts_per_drone_mean"] for p in static) / len(static)
@@ -72,7 +80,7 @@ def main(argv: list[str]) -> int:
             "note": "pass = always a bijection; the value itself is reported against 2.5",
         }
         # 2. default without loss at N = 100
-        d100 = _point(pool, Scenario(DEFAULT_PROTOCOL, 100), runs)
+        d100 = _point(pool, AllocationScenario(DEFAULT_PROTOCOL, 100), runs)
         out["default_no_loss_n100"] = {
             **d100,
             "target": 1.2,
@@ -80,7 +88,11 @@ def main(argv: list[str]) -> int:
         }
         # 3. default at 50 % loss
         lossy = [
-            _point(pool, Scenario(DEFAULT_PROTOCOL, n, loss=0.5), runs if n < 200 else runs // 2)
+            _point(
+                pool,
+                AllocationScenario(DEFAULT_PROTOCOL, n, loss=0.5),
+                runs if n < 200 else runs // 2,
+            )
             for n in (10, 50, 200)
         ]
         vals = [p["broadcasts_per_drone_mean"] for p in lossy]
@@ -94,14 +106,14 @@ def main(argv: list[str]) -> int:
         }
         for proto in ("paper-static",):
             out["paper_static_loss50"] = [
-                _point(pool, Scenario(proto, n, loss=0.5), runs // 4) for n in (10, 50)
+                _point(pool, AllocationScenario(proto, n, loss=0.5), runs // 4) for n in (10, 50)
             ]
         # 4. >= 1000 runs with every fault
         n_runs = 200 if quick else 1000
         losses = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
         tasks = []
         for k in range(n_runs):
-            sc = Scenario(
+            sc = AllocationScenario(
                 DEFAULT_PROTOCOL,
                 6 + k % 15,
                 loss=losses[k % len(losses)],
@@ -138,7 +150,7 @@ def main(argv: list[str]) -> int:
         }
     # 5. N = 1000 wall time (single process, measured alone)
     t0 = time.perf_counter()
-    r = run_allocation(Scenario(DEFAULT_PROTOCOL, 1000), 1)
+    r = run_allocation(AllocationScenario(DEFAULT_PROTOCOL, 1000), 1)
     wall = time.perf_counter() - t0
     out["default_n1000_no_loss"] = {
         "wall_s": wall,

@@ -21,7 +21,7 @@ from encircle.protocol import (
 from encircle.protocol.gossip_rank import GossipRankAgent
 from encircle.sim.allocation import (
     AllocationHost,
-    Scenario,
+    AllocationScenario,
     movement_ok,
     run_allocation,
     summarize,
@@ -98,7 +98,7 @@ def test_single_drone_settles_alone() -> None:
 @pytest.mark.parametrize("name", ["paper-static", "gossip-rank", "paper-dynamic"])
 @pytest.mark.parametrize("n", [1, 2, 7, 25])
 def test_every_protocol_reaches_a_bijection_without_loss(name: str, n: int) -> None:
-    sc = Scenario(name, n)
+    sc = AllocationScenario(name, n)
     for seed in range(3):
         r = run_allocation(sc, seed)
         assert r.success, (name, n, seed, r.reason)
@@ -112,7 +112,7 @@ def test_every_protocol_reaches_a_bijection_without_loss(name: str, n: int) -> N
     loss=st.sampled_from([0.0, 0.1, 0.3, 0.5]),
 )
 def test_paper_static_with_timeout_survives_loss(seed: int, n: int, loss: float) -> None:
-    r = run_allocation(Scenario("paper-static", n, loss=loss), seed)
+    r = run_allocation(AllocationScenario("paper-static", n, loss=loss), seed)
     assert r.success, r.reason
 
 
@@ -140,7 +140,7 @@ def test_gossip_rank_always_ends_in_an_agreed_bijection(
     partition: float,
 ) -> None:
     assume(leaves + crashes < n + joins)
-    sc = Scenario(
+    sc = AllocationScenario(
         "gossip-rank",
         n,
         loss=loss,
@@ -157,12 +157,12 @@ def test_gossip_rank_always_ends_in_an_agreed_bijection(
 
 
 def test_three_silent_crashes_are_detected() -> None:
-    r = run_allocation(Scenario("gossip-rank", 12, loss=0.3, crashes=3), 5)
+    r = run_allocation(AllocationScenario("gossip-rank", 12, loss=0.3, crashes=3), 5)
     assert r.success and r.final_drones == 9
 
 
 def test_summary_counts_failures() -> None:
-    sc = Scenario("paper-dynamic", 6, crashes=1, horizon_s=5.0)
+    sc = AllocationScenario("paper-dynamic", 6, crashes=1, horizon_s=5.0)
     results = [run_allocation(sc, s) for s in range(2)]
     doc = summarize(sc, results)
     # the paper's dynamic protocol has no crash detection: the crashed drone's slot leaks
@@ -170,7 +170,11 @@ def test_summary_counts_failures() -> None:
 
 
 def test_bad_scenarios() -> None:
-    for sc in (Scenario("x", 3), Scenario("gossip-rank", 0), Scenario("gossip-rank", 3, loss=1.2)):
+    for sc in (
+        AllocationScenario("x", 3),
+        AllocationScenario("gossip-rank", 0),
+        AllocationScenario("gossip-rank", 3, loss=1.2),
+    ):
         with pytest.raises(ScenarioError):
             sc.validate()
 

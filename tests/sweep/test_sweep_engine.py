@@ -132,9 +132,9 @@ def test_allocation_sweep_in_process(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_run_many_on_the_engine_keeps_the_seed_order() -> None:
-    from encircle.sim.allocation import LOCAL_BELOW, Scenario, run_many
+    from encircle.sim.allocation import LOCAL_BELOW, AllocationScenario, run_many
 
-    sc = Scenario("paper-static", 4)
+    sc = AllocationScenario("paper-static", 4)
     seeds = list(range(LOCAL_BELOW))
     on_cluster = run_many(sc, seeds, workers=2)
     in_process = run_many(sc, seeds, workers=1)

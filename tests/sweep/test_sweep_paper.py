@@ -12,7 +12,7 @@ from encircle.cli import main
 from encircle.errors import ScenarioError
 from encircle.sim.allocation import (
     AllocationHost,
-    Scenario,
+    AllocationScenario,
     allocation_document,
     allocation_scenario,
     run_allocation,
@@ -141,27 +141,31 @@ def test_simultaneous_leaves_paper_dynamic(leaves: int) -> None:
 
 def test_run_allocation_simultaneous_leaves() -> None:
     for seed in range(3):
-        r = run_allocation(Scenario("paper-dynamic", 12, leaves=8, simultaneous_leaves=True), seed)
+        r = run_allocation(
+            AllocationScenario("paper-dynamic", 12, leaves=8, simultaneous_leaves=True), seed
+        )
         assert r.success and r.final_drones == 4
         assert len({t for t, kind in r.events if kind == "leave"}) == 1
-        g = run_allocation(Scenario("gossip-rank", 12, leaves=8, simultaneous_leaves=True), seed)
+        g = run_allocation(
+            AllocationScenario("gossip-rank", 12, leaves=8, simultaneous_leaves=True), seed
+        )
         assert g.success and g.final_drones == 4
 
 
 def test_threaded_timing_model() -> None:
-    sc = Scenario("paper-static", 10, timing="threaded")
+    sc = AllocationScenario("paper-static", 10, timing="threaded")
     a = run_allocation(sc, 3)
     b = run_allocation(sc, 3)
     assert a == b and a.success
     assert a.first_consensus_s is not None and a.broadcasts_to_settled is not None
     assert 10 <= a.broadcasts_to_consensus <= a.broadcasts_to_settled
-    assert run_allocation(Scenario("gossip-rank", 10, timing="threaded"), 3).success
+    assert run_allocation(AllocationScenario("gossip-rank", 10, timing="threaded"), 3).success
     with pytest.raises(ScenarioError, match="initial allocation only"):
-        run_allocation(Scenario("paper-static", 10, timing="threaded", joins=1), 3)
+        run_allocation(AllocationScenario("paper-static", 10, timing="threaded", joins=1), 3)
 
 
 def test_allocation_documents_round_trip() -> None:
-    sc = Scenario("paper-dynamic", 7, loss=0.1, leaves=2, simultaneous_leaves=True)
+    sc = AllocationScenario("paper-dynamic", 7, loss=0.1, leaves=2, simultaneous_leaves=True)
     doc = allocation_document(sc, 5)
     back, seed = allocation_scenario(doc)
     assert (back, seed) == (sc, 5)

@@ -130,7 +130,7 @@ def allocate_cmd(
                 click.echo(f"{mark} {r['name']:<14} {r['summary']}")
             click.echo("(* = default)")
         return
-    from encircle.sim.allocation import Scenario, run_many, summarize
+    from encircle.sim.allocation import AllocationScenario, run_many, summarize
 
     name = protocol if protocol is not None else DEFAULT_PROTOCOL
     if name not in PROTOCOLS:
@@ -140,7 +140,7 @@ def allocate_cmd(
         )
     if drones is None:
         raise click.UsageError("--drones is required")
-    scenario = Scenario(
+    scenario = AllocationScenario(
         protocol=name,
         drones=drones,
         loss=loss,

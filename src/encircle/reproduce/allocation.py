@@ -30,7 +30,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from encircle._io import atomic_write_text, staged_output_dir
-from encircle.sim.allocation import Scenario, allocation_document
+from encircle.sim.allocation import AllocationScenario, allocation_document
 from encircle.sweep import Task, run_tasks
 
 T = TypeVar("T")
@@ -78,35 +78,37 @@ METRICS = (
 Row = dict[str, Any]
 
 
-def _tasks(runs: int, quick: bool) -> list[tuple[str, Scenario, int]]:
+def _tasks(runs: int, quick: bool) -> list[tuple[str, AllocationScenario, int]]:
     p = _points(quick)
-    tasks: list[tuple[str, Scenario, int]] = []
+    tasks: list[tuple[str, AllocationScenario, int]] = []
 
-    def add(key: str, sc: Scenario) -> None:
+    def add(key: str, sc: AllocationScenario) -> None:
         tasks.extend((key, sc, _seed(key, r)) for r in range(runs))
 
     for proto in STATIC_PROTOCOLS:
         for n in p["fig3_n"]:
-            add(f"fig3|{proto}|{n}|0.0", Scenario(proto, n))
+            add(f"fig3|{proto}|{n}|0.0", AllocationScenario(proto, n))
         for loss in p["fig4_loss"]:
             for n in p["fig4_n"]:
-                add(f"fig4|{proto}|{n}|{loss}", Scenario(proto, n, loss=loss))
+                add(f"fig4|{proto}|{n}|{loss}", AllocationScenario(proto, n, loss=loss))
     for n in p["fig3_n"]:
         if n <= p["fig3_dynamic_max_n"]:
-            add(f"fig3|paper-dynamic|{n}|0.0", Scenario("paper-dynamic", n))
+            add(f"fig3|paper-dynamic|{n}|0.0", AllocationScenario("paper-dynamic", n))
     for proto in STATIC_PROTOCOLS:
         for n in p["fig3_n"]:
-            add(f"fig3t|{proto}|{n}|0.0", Scenario(proto, n, timing="threaded"))
+            add(f"fig3t|{proto}|{n}|0.0", AllocationScenario(proto, n, timing="threaded"))
     for proto in DYNAMIC_PROTOCOLS:
         for c in p["fig5_changes"]:
             for n in p["fig5_n"]:
-                sc = Scenario(proto, n, joins=(c + 1) // 2, leaves=c // 2)
+                sc = AllocationScenario(proto, n, joins=(c + 1) // 2, leaves=c // 2)
                 add(f"fig5|{proto}|{n}|{c}", sc)
         n6 = p["fig6_n"]
         for c in p["fig6_changes"]:
-            add(f"fig6|{proto}|joins|{c}", Scenario(proto, n6, joins=c))
+            add(f"fig6|{proto}|joins|{c}", AllocationScenario(proto, n6, joins=c))
             if c:
-                add(f"fig6|{proto}|leaves|{c}", Scenario(proto, n6, leaves=min(c, n6 - 1)))
+                add(
+                    f"fig6|{proto}|leaves|{c}", AllocationScenario(proto, n6, leaves=min(c, n6 - 1))
+                )
     # Long tasks first keeps both cores busy to the end.
     tasks.sort(key=lambda t: -(t[1].drones ** 2) * (1 + t[1].joins + t[1].leaves))
     return tasks

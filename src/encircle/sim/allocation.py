@@ -323,7 +323,7 @@ class AllocationHost:
 
 
 @dataclass(frozen=True)
-class Scenario:
+class AllocationScenario:
     """One allocation experiment.  Times in s; probabilities in [0, 1]."""
 
     protocol: str
@@ -412,7 +412,7 @@ class RunResult:
     broadcasts_to_settled: int | None = None
 
 
-def _change_plan(scenario: Scenario, rng: random.Random) -> list[str]:
+def _change_plan(scenario: AllocationScenario, rng: random.Random) -> list[str]:
     kinds = ["join"] * scenario.joins + ["leave"] * scenario.leaves + ["crash"] * scenario.crashes
     rng.shuffle(kinds)
     # Never let the fleet run empty: move a join forward when the next removal would.
@@ -426,7 +426,7 @@ def _change_plan(scenario: Scenario, rng: random.Random) -> list[str]:
     return kinds
 
 
-def run_allocation(scenario: Scenario, seed: int) -> RunResult:
+def run_allocation(scenario: AllocationScenario, seed: int) -> RunResult:
     """Play ``scenario`` once with ``seed``; deterministic for (scenario, seed)."""
     scenario.validate()
     if scenario.timing == "threaded":
@@ -569,7 +569,7 @@ def run_allocation(scenario: Scenario, seed: int) -> RunResult:
     return result(ok, "" if ok else "no final consensus", snap)
 
 
-def run_threaded(scenario: Scenario, seed: int) -> RunResult:
+def run_threaded(scenario: AllocationScenario, seed: int) -> RunResult:
     """The initial allocation under the timing of the paper's multi-threaded simulation.
 
     §3.1: "Each drone was assigned to an independent thread that executed the algorithm."
@@ -721,7 +721,7 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
     }
 
 
-def summarize(scenario: Scenario, results: Sequence[RunResult]) -> dict[str, Any]:
+def summarize(scenario: AllocationScenario, results: Sequence[RunResult]) -> dict[str, Any]:
     """The ``encircle allocate --json`` document for ``results`` of ``scenario``."""
     n = scenario.drones
     reached = [r for r in results if r.first_consensus_s is not None]
@@ -752,12 +752,12 @@ def summarize(scenario: Scenario, results: Sequence[RunResult]) -> dict[str, Any
     }
 
 
-def _run_task(args: tuple[Scenario, int]) -> RunResult:
+def _run_task(args: tuple[AllocationScenario, int]) -> RunResult:
     return run_allocation(*args)
 
 
 def run_many(
-    scenario: Scenario,
+    scenario: AllocationScenario,
     seeds: Iterable[int],
     *,
     workers: int = 1,
@@ -816,8 +816,8 @@ ALLOCATION_KEYS: dict[str, tuple[str, ...]] = {
 
 def allocation_scenario(
     doc: Mapping[str, Any], *, origin: str = "allocation"
-) -> tuple[Scenario, int]:
-    """An allocation :class:`Scenario` and its seed from a TOML-shaped document::
+) -> tuple[AllocationScenario, int]:
+    """An allocation :class:`AllocationScenario` and its seed from a TOML-shaped document::
 
         [allocation]
         protocol = "paper-static"      # required
@@ -888,7 +888,7 @@ def allocation_scenario(
     ):
         raise ScenarioError(f"{origin}: [allocation] options: must be a table of numbers")
     timing = a.get("timing", "network")
-    scenario = Scenario(
+    scenario = AllocationScenario(
         protocol=protocol,
         drones=integer(a, "allocation", "drones", None),
         loss=num(net, "network", "loss", 0.0),
@@ -916,7 +916,7 @@ def allocation_scenario(
     return scenario, seed
 
 
-def allocation_document(scenario: Scenario, seed: int) -> dict[str, Any]:
+def allocation_document(scenario: AllocationScenario, seed: int) -> dict[str, Any]:
     """The document of ``scenario`` and ``seed`` (:func:`allocation_scenario` inverts it)."""
     alloc: dict[str, Any] = {
         "protocol": scenario.protocol,
