@@ -251,12 +251,13 @@ class DroneProcess:
         self.execute(self.core.on_link_health(health, now))
 
     def _read_vehicle(self, now: float) -> None:
-        st = self.vehicle.state()
-        # a new fix since the core last saw one (state() itself is also read by sequences)
+        # a new fix since the core last saw one (state() itself is also read by sequences);
+        # nothing to convert when none came (the reader callback polls the link)
         fix_s = self.vehicle.telemetry.last_position_s
         fresh = fix_s > self._last_fix_s
         if not fresh and self.core.position_ned is not None:
             return
+        st = self.vehicle.state()
         if not np.all(np.isfinite(st.position_ned)) and self.core.position_ned is None:
             return  # no fix yet
         self._last_fix_s = fix_s
