@@ -49,3 +49,13 @@ def test_example_perimeter_scenario_loads_with_its_centroid_as_c() -> None:
     sc = load_scenario(EXAMPLES / "scenarios" / "fingers-keepout.toml")
     assert sc.shape_spec.keep_out and sc.shape_spec.spacing == "arc"  # polygon defaults
     assert abs(sc.reference.lat_deg - 49.457) < 0.01  # the polygon's centroid, near Rouen
+
+
+def test_a_too_small_mission_warns() -> None:
+    from encircle.sim.scenario import scenario_warnings
+
+    small = {"shape": {"kind": "pear", "harmonics": 16, "scale_m": 8.0}, "fleet": {"drones": 37}}
+    (text,) = scenario_warnings(parse_scenario(small, origin="t"))
+    assert "scale >=" in text and "at most" in text
+    roomy = {"shape": {"kind": "pear", "harmonics": 16, "scale_m": 30.0}, "fleet": {"drones": 8}}
+    assert scenario_warnings(parse_scenario(roomy, origin="t")) == []

@@ -160,9 +160,17 @@ def register(main: click.Group, reproduce: click.Group) -> None:
                 f"{scenario_file}: [run] log_rate_hz = 0 logs nothing to write or plot; "
                 "use a positive rate"
             )
+        from encircle.sim.scenario import scenario_warnings
+
+        warnings = scenario_warnings(scenario)
+        for text in warnings:
+            click.echo(f"encircle: warning: {text}", err=True)
         summary, names = run_and_write(scenario, out, gif=gif, desc=scenario_file.name)
         if as_json:
-            print_json(_contract(summary))
+            doc = _contract(summary)
+            if warnings:
+                doc["warnings"] = warnings
+            print_json(doc)
             return
         click.echo(f"{scenario_file.name}: {scenario.run.duration_s:g} s simulated")
         for line in human_summary(summary):

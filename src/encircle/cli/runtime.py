@@ -882,13 +882,16 @@ def _fleet_scenario(
     from encircle.cli.flight import SUMMARY_KEYS, human_summary
     from encircle.errors import ScenarioError
     from encircle.runtime.fleet_scenario import check_runnable, run_scenario
-    from encircle.sim.scenario import load_scenario
+    from encircle.sim.scenario import load_scenario, scenario_warnings
 
     try:
         scenario = load_scenario(path)
         check_runnable(scenario)
     except ScenarioError as exc:
         raise click.UsageError(str(exc)) from None
+    warnings = scenario_warnings(scenario)
+    for text in warnings:
+        click.echo(f"encircle: warning: {text}", err=True)
     duration = scenario.run.duration_s
     with tqdm(
         total=round(duration),
@@ -914,7 +917,13 @@ def _fleet_scenario(
         )
     summary = run.summary
     if as_json:
-        print_json({k: summary[k] for k in SUMMARY_KEYS})
+        doc = {k: summary[k] for k in SUMMARY_KEYS}
+        if warnings:
+            doc["warnings"] = warnings
+        foreign = summary["extra"].get("foreign_fleets", [])
+        if foreign:
+            doc["foreign_fleets"] = foreign
+        print_json(doc)
         return
     click.echo(f"{Path(path).name}: {duration:g} s flown by real processes")
     for t, what in run.events:

@@ -541,6 +541,12 @@ class Fleet:
                 return None
             time.sleep(0.05)
 
+    def foreign_fleets(self) -> list[dict[str, Any]]:
+        """Other fleets the launcher's observer heard on the group (key id, datagrams)."""
+        return [
+            {"key_id": f.key_id.hex(), "datagrams": f.datagrams} for f in self.auth.foreign_fleets()
+        ]
+
     def result(self) -> dict[str, Any]:
         """The run's metrics, in the shape ``encircle fleet --json`` prints."""
         agents, sims = self.collect_status()
@@ -589,6 +595,7 @@ class Fleet:
             },
             "min_separation_m": min(self.min_separation_m, min_sep_end),
             "datagrams": {"sent": sent, "received": received, "rejected": rejected},
+            "foreign_fleets": self.foreign_fleets(),
             "allocation_ok": allocation_ok,
             "formation_time_s": self.formation_time_s,
             "state_rate_hz_min": min(rates) if rates else None,

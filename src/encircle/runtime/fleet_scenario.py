@@ -482,6 +482,7 @@ class _Runner:
         s["energy_used_wh"] = None  # not measured on real processes
         s["interior_violations"] = None  # keep-out is not checked on real processes
         s["extra"] = {
+            "foreign_fleets": self.fleet.foreign_fleets(),
             "min_separation_time_s": self.closest[0] if self.closest else None,
             "min_separation_pair": list(self.closest[1:]) if self.closest else None,
             "collision_pairs": sorted(list(pair) for pair in self.collisions),

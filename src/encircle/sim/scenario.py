@@ -1085,3 +1085,24 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
 def dump_scenario(s: Scenario) -> str:
     """The scenario as TOML text."""
     return tomli_w.dumps(scenario_to_dict(s))
+
+
+def scenario_warnings(scenario: Scenario) -> list[str]:
+    """One-line warnings about a scenario that will not fly well (empty when none).
+
+    Feasibility: the smallest distance between neighbouring slot targets of the fleet (its
+    largest size over the events) is compared with the avoidance's guard radius; the
+    warning says what to do (a larger scale, or fewer drones).
+    """
+    from encircle.shapes.feasibility import feasibility_warning
+
+    n = most = scenario.fleet.drones
+    for ev in scenario.events:
+        n += ev.count if ev.kind == "join" else -ev.count if ev.kind == "leave" else 0
+        most = max(most, n)
+    safety = scenario.avoidance.guard_radius_m or scenario.avoidance.min_threshold_m
+    try:
+        text = feasibility_warning(scenario.shape, most, scenario.shape_spec.spacing, safety)
+    except EncircleError:
+        return []
+    return [text] if text else []
