@@ -32,6 +32,7 @@ Neighbour search is the dense distance matrix up to ``kdtree_above`` drones and
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -68,6 +69,16 @@ def search_radius(config: AvoidanceConfig, with_velocities: bool = True) -> floa
     return config.threshold_m + extra
 
 
+@functools.lru_cache(maxsize=128)
+def _upper_pairs(n: int) -> tuple[IntArray, IntArray]:
+    """``np.triu_indices(n, 1)`` (read-only, memoised: a drone asks for the same n at
+    every control step)."""
+    i, j = np.triu_indices(n, k=1)
+    i.setflags(write=False)
+    j.setflags(write=False)
+    return i, j
+
+
 def candidate_pairs(
     positions_ned: NDArray[np.float64], radius_m: float, config: AvoidanceConfig | None = None
 ) -> IntArray:
@@ -81,7 +92,7 @@ def candidate_pairs(
     if n < 2:
         return np.zeros((0, 2), dtype=np.int64)
     if n <= cfg.kdtree_above:
-        i, j = np.triu_indices(n, k=1)
+        i, j = _upper_pairs(n)
         d = np.linalg.norm(p[i] - p[j], axis=1)
         keep = d < radius_m
         return np.stack([i[keep], j[keep]], axis=1).astype(np.int64)
