@@ -288,7 +288,8 @@ class World:
             self._state_radius = max(search_radius(av), av.guard_radius_m, NEAR_RADIUS_M)
             reach = self._state_radius + STATE_MARGIN_M
             self.state_channel = StateChannel(state_cfg, scenario.run.seed, reach_m=reach)
-        self._changed = False  # some core's decisions changed since the last refresh
+        self._changed = False  # the fleet changed (rows added/removed): refresh all rows
+        self._dirty: set[int] = set()  # drones whose core's decisions changed
 
         # per-row views of the cores' decisions (refreshed when a core's revision moves)
         self._revisions: dict[int, int] = {}
@@ -551,7 +552,7 @@ class World:
             if isinstance(a, Broadcast):
                 self._send(drone, a.payload)
         if core is not None and self._revisions.get(drone) != core.revision:
-            self._changed = True
+            self._dirty.add(drone)
 
     def _attach(self, drone: int, agent: GossipRankAgent) -> None:
         """Let ``drone``'s agent take BEATs in bulk (once, when its core has an agent)."""
@@ -734,7 +735,54 @@ class World:
             [c.hold_point_ned if c.hold_point_ned is not None else (np.nan,) * 3 for c in cores],
             dtype=np.float64,
         ).reshape(n, 3)
+        self._dirty.clear()
         self._refresh_targets(cores)
+
+    def _refresh_rows(self, rows: list[int]) -> None:
+        """Re-read the decisions of the cores of ``rows`` only (the others did not change)."""
+        ids = self.fleet.ids
+        nan3 = np.full(3, np.nan)
+        moved: list[int] = []
+        new_epochs = self._epoch_rows.copy()
+        retarget = False
+        for r in rows:
+            d = int(ids[r])
+            c = self.cores[d]
+            slot = c.slot if c.slot is not None else -1
+            size = c.fleet_size if c.fleet_size else -1
+            retarget |= bool(slot != self._slots[r] or size != self._sizes[r])
+            retarget |= bool(self._following[r] or c.follow is not None or c.follow_base_rad)
+            self._slots[r] = slot
+            self._sizes[r] = size
+            e = min(c.epoch, len(self._epochs) - 1)
+            if e != new_epochs[r]:
+                moved.append(r)
+                new_epochs[r] = e
+            self._phase[r] = PHASE_CODES[c.phase]
+            self._climbing[r] = c.phase is Phase.TAKEOFF and not c.climbed
+            self._following[r] = c.follow is not None
+            self._holds[r] = c.hold_point_ned if c.hold_point_ned is not None else nan3
+            self._revisions[d] = c.revision
+            self._dirty.discard(d)
+        if moved:  # C moved for these drones: restart their smoothers around it
+            self._reset_loop_rows(np.asarray(moved, dtype=np.int64), new_epochs)
+        self._epoch_rows = new_epochs
+        if retarget or moved:
+            self._refresh_targets()
+        else:  # only phases changed (a climb done): the targets stand
+            self._refresh_references()
+
+    def _refresh_dirty(self) -> None:
+        """Bring the rows of the cores whose decisions changed up to date."""
+        if not self._dirty:
+            return
+        if 4 * len(self._dirty) > len(self.fleet.ids):
+            self._refresh()
+            return
+        index = {int(d): r for r, d in enumerate(self.fleet.ids.tolist())}
+        rows = sorted(index[d] for d in self._dirty if d in index)
+        self._dirty.clear()
+        self._refresh_rows(rows)
 
     def _refresh_targets(self, cores: list[DroneCore] | None = None) -> None:
         """Slot targets of every row (one slot_targets call per pose epoch)."""
@@ -743,7 +791,10 @@ class World:
         n = len(cores)
         targets = np.full((n, 3), np.nan)
         if n:
-            offsets = np.array([c.bearing_offset_rad(self.time) for c in cores])
+            if np.any(self._following) or any(c.follow_base_rad for c in cores):
+                offsets = np.array([c.bearing_offset_rad(self.time) for c in cores])
+            else:
+                offsets = np.zeros(n)
             for e in np.unique(self._epoch_rows).tolist():
                 sel = self._epoch_rows == e
                 targets[sel] = slot_targets(
@@ -755,8 +806,17 @@ class World:
                     spacing=self.core_config.spacing,
                 )
         self.targets = targets
+        self._refresh_references()
+
+    def _refresh_references(self) -> None:
+        """Where each row's position loop goes, from the phases and the current targets."""
         refs, commanded, priority = references_for(
-            self._phase, targets, self._homes, self._top_z, self._holds, self.fleet.gps.position_ned
+            self._phase,
+            self.targets,
+            self._homes,
+            self._top_z,
+            self._holds,
+            self.fleet.gps.position_ned,
         )
         self._references = refs
         self._commanded = commanded
@@ -887,6 +947,8 @@ class World:
             self._run_protocol_until(self.time)
         if self._changed:
             self._refresh()
+        elif self._dirty:
+            self._refresh_dirty()
         elif (np.any(self._following) and self.step_index % self._metric_every == 0) or (
             self.energy is not None and not np.all(self._members())
         ):
@@ -909,7 +971,8 @@ class World:
                         if d in self.taps:
                             self.taps[d].append(("vehicle", self.time, state))
                         self._execute(d, self.cores[d].on_vehicle(state, self.time))
-                    self._refresh()
+                        self._dirty.add(d)  # its climb flag changed, if nothing else
+                    self._refresh_dirty()
             pairs, guard_pairs = self.neighbours.pairs(known)
             rows_p, rows_v, rows_t = known, gps.velocity_ned, self._priority
             if self.state_channel is not None:
