@@ -34,11 +34,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from encircle._io import jsonable
 from encircle.control import ControllerConfig, Obstacles, PositionLoopState, formation_step
 from encircle.control.keepout import KeepOut
 from encircle.drone.actions import Action, Broadcast, Hold, Land, Log, ReturnHome, Setpoint, Takeoff
 from encircle.drone.phase import Failsafe, Phase
-from encircle.drone.telemetry import fix_plausible
+from encircle.drone.telemetry import MAX_RANGE_M, fix_plausible
 from encircle.errors import EncircleError, ProtocolError
 from encircle.geo import Reference, geodetic_to_ned
 from encircle.mission import Mission
@@ -933,11 +934,8 @@ class DroneCore:
             return
         try:
             pose, ref = pose_from_message(msg)
-            centre = np.asarray(
-                geodetic_to_ned(ref.lat_deg, ref.lon_deg, ref.alt_m, self.reference),
-                dtype=np.float64,
-            ).reshape(3)
-            if not np.all(np.isfinite(centre)) or float(np.linalg.norm(centre)) > 50_000.0:
+            centre = self._centre_of(ref)
+            if centre is None:
                 raise ValueError("reference point too far")
         except (EncircleError, ValueError, TypeError):
             self.rejected += 1
@@ -965,13 +963,19 @@ class DroneCore:
             )
         )
 
-    def _check_mission(self, mission: Mission) -> str | None:
-        """A whole-mission update must keep C within 50 km of the frame's origin."""
-        ref = mission.reference
+    def _centre_of(self, ref: Reference) -> FloatArray | None:
+        """A new reference point C in this drone's frame (m NED from the original C), None
+        when it is not finite or farther than :data:`MAX_RANGE_M`."""
         c = np.asarray(
             geodetic_to_ned(ref.lat_deg, ref.lon_deg, ref.alt_m, self.reference), dtype=np.float64
         ).reshape(3)
-        if not np.all(np.isfinite(c)) or float(np.linalg.norm(c)) > 50_000.0:
+        if not np.all(np.isfinite(c)) or float(np.linalg.norm(c)) > MAX_RANGE_M:
+            return None
+        return c
+
+    def _check_mission(self, mission: Mission) -> str | None:
+        """A whole-mission update must keep C within 50 km of the frame's origin."""
+        if self._centre_of(mission.reference) is None:
             return "the new reference point is more than 50 km away"
         return None
 
@@ -979,10 +983,9 @@ class DroneCore:
         """Adopt a whole new mission (shape, pose and reference) at ``epoch``."""
         if epoch <= self.epoch or not self.operator.accept_mission(epoch):
             return
-        ref = mission.reference
-        self.centre_ned = np.asarray(
-            geodetic_to_ned(ref.lat_deg, ref.lon_deg, ref.alt_m, self.reference), dtype=np.float64
-        ).reshape(3)
+        centre = self._centre_of(mission.reference)
+        assert centre is not None  # the reassembler's validate (_check_mission) passed
+        self.centre_ned = centre
         self.base_shape = mission.shape
         self.shape = mission.shape
         self.epoch = int(epoch)
@@ -1000,7 +1003,7 @@ class DroneCore:
         first = self.failsafe is None
         self.failsafe = why
         self.revision += 1
-        out.append(Log("failsafe", {"reason": why.value, **_jsonish(fields)}))
+        out.append(Log("failsafe", {"reason": why.value, **jsonable(fields)}))
         if first and self.phase.flies_setpoints:
             self.failsafe_since = now
             self._resume_phase = self.phase
@@ -1078,10 +1081,3 @@ _WIRE_KINDS = {
 def _operator_command(msg: CommandMessage) -> OperatorCommand:
     """The core's command for a wire command (whose epoch was accepted)."""
     return OperatorCommand(_WIRE_KINDS[msg.kind], rate_rad_s=float(msg.rate_rad_s))
-
-
-def _jsonish(fields: dict[str, object]) -> dict[str, object]:
-    out: dict[str, object] = {}
-    for k, v in fields.items():
-        out[k] = v.tolist() if isinstance(v, np.ndarray) else v
-    return out
