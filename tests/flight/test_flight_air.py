@@ -178,11 +178,11 @@ def test_gps_dropouts_are_seeded_hold_the_fix_and_age_it() -> None:
         max_age = np.zeros(n)
         held_ok = True
         for _ in range(round(60.0 / dt)):
-            before = g.position_ned
+            before = g.fix_ned
             g, fresh = model.gps_step(g, s, dt, rng)
             out = ~g.has_fix
             assert not np.any(fresh & out)  # no fix during a dropout
-            held_ok &= bool(np.array_equal(g.position_ned[out], before[out]))
+            held_ok &= bool(np.array_equal(g.fix_ned[out], before[out]))
             # the fix is at least as old as the part of the dropout gone by
             elapsed = cfg.dropout_duration_s - g.outage_s[out]
             assert np.all(g.fix_age_s[out] >= elapsed - 1e-9)
@@ -214,6 +214,76 @@ def test_gps_without_dropouts_never_loses_the_fix_and_bias_is_there_from_the_sta
         g, _ = model.gps_step(g, s, 0.02, rng)
         assert g.has_fix.all() and np.all(g.fix_age_s < 0.1 + 1e-9)
     assert np.std(g.position_ned[:, 1]) == pytest.approx(0.3, rel=0.1)
+    # σ = 0 (horizontal): the gain is 1, the estimate is the fix (moved on by v̂ dt,
+    # v̂ of 0.05 m/s noise, for less than a fix period)
+    np.testing.assert_allclose(g.position_ned[:, :2], g.fix_ned[:, :2], atol=0.03)
+    assert QuadrotorModel().params.gps.steady_gain(0.0) == 1.0
+
+
+# -- the position estimate ------------------------------------------------------------------
+
+
+def _fly_gps(
+    cfg: GpsConfig, n: int, seconds: float, velocity: tuple[float, float, float], seed: int
+) -> tuple[list[np.ndarray], list[np.ndarray], GpsState]:
+    """N drones at a constant velocity: the estimate's and the fix's errors per step."""
+    model = QuadrotorModel(QuadrotorParams(gps=cfg))
+    s = QuadState.at_rest(np.zeros((n, 3)), hovering=True)
+    s = QuadState(
+        s.position_ned, np.tile(velocity, (n, 1)), s.attitude_rad, s.thrust_ms2, s.gust_ned, s.armed
+    )
+    rng = np.random.default_rng(seed)
+    g = model.gps_start(s, rng)
+    est, fix = [], []
+    dt = 0.02
+    for _ in range(round(seconds / dt)):
+        s = QuadState(
+            s.position_ned + s.velocity_ned * dt,
+            s.velocity_ned,
+            s.attitude_rad,
+            s.thrust_ms2,
+            s.gust_ned,
+            s.armed,
+        )
+        g, _ = model.gps_step(g, s, dt, rng)
+        est.append(g.position_ned - s.position_ned - g.bias_ned)
+        fix.append(g.fix_ned - s.position_ned - g.bias_ned)
+    return est, fix, g
+
+
+@pytest.mark.parametrize("sigma", [0.15, 0.5])
+def test_estimate_cuts_the_white_noise_to_the_steady_kalman_figure(sigma: float) -> None:
+    cfg = GpsConfig(noise_horizontal_m=sigma, noise_vertical_m=sigma)
+    est, fix, g = _fly_gps(cfg, 400, 20.0, (3.0, -2.0, 0.5), seed=7)
+    k = cfg.steady_gain(sigma)
+    assert 0.0 < k < 1.0
+    settled = np.concatenate(est[len(est) // 2 :])
+    # unbiased while moving (no lag: v̂ carries the estimate between fixes)
+    assert np.all(np.abs(settled.mean(axis=0)) < 0.1 * sigma)
+    # the white part of the fix noise is cut to σ sqrt(K / (2 - K)) per axis
+    expected = sigma * math.sqrt(k / (2.0 - k))
+    assert np.std(settled[:, 0]) == pytest.approx(expected, rel=0.2)
+    assert np.std(settled[:, 2]) == pytest.approx(expected, rel=0.2)
+    assert np.std(settled[:, 1]) < 0.5 * np.std(np.concatenate(fix[len(fix) // 2 :])[:, 1])
+    # the filter's variance settled at its steady posterior (1 - K) P⁻ between fixes
+    q = cfg.process_noise_m2_s / cfg.rate_hz
+    posterior = (1.0 - k) * 0.5 * (q + math.sqrt(q * q + 4.0 * q * sigma * sigma))
+    assert np.all(g.variance_m2 >= posterior - 1e-12)
+    assert np.all(g.variance_m2 <= posterior + cfg.process_noise_m2_s / cfg.rate_hz + 1e-12)
+
+
+def test_estimate_dead_reckons_through_a_dropout_and_bare_receiver_holds_the_fix() -> None:
+    cfg = GpsConfig(noise_horizontal_m=0.5, dropout_rate_hz=0.1, dropout_duration_s=3.0)
+    est, fix, _ = _fly_gps(cfg, 200, 30.0, (4.0, 0.0, 0.0), seed=3)
+    e, fx = np.stack(est), np.stack(fix)
+    # a held fix of a drone at 4 m/s is metres off by the end of a 3 s dropout; the
+    # estimate integrates the velocity estimate and stays within decimetres
+    assert np.max(np.abs(fx[:, :, 0])) > 8.0
+    assert np.max(np.abs(e[len(e) // 3 :, :, 0])) < 0.8
+    bare = replace(cfg, fuse=False)
+    est_b, fix_b, _ = _fly_gps(bare, 20, 5.0, (4.0, 0.0, 0.0), seed=3)
+    for a, b in zip(est_b, fix_b, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 # -- battery ------------------------------------------------------------------------------

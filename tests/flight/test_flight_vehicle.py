@@ -98,7 +98,8 @@ def test_gps_rate_and_noise() -> None:
         g, fresh = m.gps_step(g, s, 0.02, rng)
         fixes += fresh
     np.testing.assert_array_equal(fixes, 10)
-    assert np.std(g.position_ned[:, 0]) == pytest.approx(0.5, rel=0.2)
+    assert np.std(g.fix_ned[:, 0]) == pytest.approx(0.5, rel=0.2)
+    assert np.std(g.position_ned[:, 0]) < 0.5 * np.std(g.fix_ned[:, 0])  # the estimate
 
 
 def test_closed_loop_velocity_tracking() -> None:

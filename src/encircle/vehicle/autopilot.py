@@ -37,8 +37,11 @@ It implements what a companion computer needs:
   incoming messages dropped and counted.
 
 Frames: the model runs in the vehicle's local NED frame whose origin is ``home`` (its
-EKF origin); GLOBAL_POSITION_INT is computed from it with :func:`encircle.geo.ned_to_geodetic`.
-The autopilot's own hold, RTL and land modes steer on the true position (no EKF).
+EKF origin); GLOBAL_POSITION_INT and LOCAL_POSITION_NED report the model's position
+estimate (:attr:`encircle.vehicle.model.GpsState.position_ned`: the fixes fused with the
+velocity estimate, the same filter the flight simulator's drones fly on), GPS_RAW_INT the
+receiver's last fix; both through :func:`encircle.geo.ned_to_geodetic`.  The autopilot's
+own hold, RTL and land modes steer on the true position.
 """
 
 from __future__ import annotations
@@ -701,7 +704,8 @@ class SimAutopilot:
             r, p, y = (float(x) for x in self.state.attitude_rad[0])
             self.mav.attitude_send(boot_ms, r, p, y, 0.0, 0.0, 0.0)
         elif mid == mav2.MAVLINK_MSG_ID_GPS_RAW_INT:
-            g = [float(x) for x in ned_to_geodetic(pos, self.home)] if fix else [0.0, 0.0, 0.0]
+            raw = self.gps.fix_ned[0] if self.config.gps_noise else pos  # the receiver's fix
+            g = [float(x) for x in ned_to_geodetic(raw, self.home)] if fix else [0.0, 0.0, 0.0]
             booted = self.now - self.boot >= self.config.gps_fix_delay_s
             self.mav.gps_raw_int_send(
                 int((self.now - self.boot) * 1e6),

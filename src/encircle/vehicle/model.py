@@ -29,12 +29,37 @@ one scaled by ``vertical_fraction``), a simplification of Dryden's second-order 
 and vertical filters.
 
 GPS: fixes at ``rate_hz`` with white noise (σ_h horizontal, σ_v vertical) plus an
-optional slowly wandering bias; between fixes the last fix is held.  Optional dropouts
-(seeded, Poisson onsets at ``dropout_rate_hz`` per drone, each ``dropout_duration_s``
-long) suppress the fixes: the last fix is held, :attr:`GpsState.fix_age_s` grows and
-:attr:`GpsState.has_fix` is False.  The velocity estimate (the flight controller's EKF)
-gets a small white noise and stays available during a dropout (inertial dead reckoning
-over a few seconds is not modelled as a drift).
+optional slowly wandering bias; between fixes the receiver holds its last fix
+(:attr:`GpsState.fix_ned`).  Optional dropouts (seeded, Poisson onsets at
+``dropout_rate_hz`` per drone, each ``dropout_duration_s`` long) suppress the fixes: the
+last fix is held, :attr:`GpsState.fix_age_s` grows and :attr:`GpsState.has_fix` is False.
+The velocity estimate (the flight controller's EKF) gets a small white noise and stays
+available during a dropout (inertial dead reckoning over a few seconds is not modelled as
+a drift).
+
+Position estimate (:attr:`GpsState.position_ned`, what hosts control on, what an
+autopilot reports as its position): an autopilot does not fly on the raw fixes, its EKF
+fuses them with the inertial velocity estimate.  Modelled per drone and axis by a scalar
+Kalman filter on the position with the velocity estimate as its input::
+
+    predict (every step)   x ← x + v̂ dt                 P ← P + q dt
+    update (at a fix z)    K = P / (P + σ²)             x ← x + K (z − x),  P ← (1 − K) P
+
+σ is the fix's white noise (σ_h on north and east, σ_v down).  The process noise is the
+error that integrating v̂ adds: v̂'s error is taken as correlated over
+τ_v = ``velocity_error_tau_s`` (an EKF's velocity error is not white), so the position
+error of dead reckoning grows as a random walk of spectral density
+``q = 2 σ_u² τ_v`` (m²/s) with σ_u = max(``velocity_noise_ms``, 0.02 m/s) (the floor keeps
+the filter following the fixes when the velocity noise is set to 0).  Between fixes (Q =
+q/rate per fix) the gain settles at ``K = P⁻/(P⁻ + σ²)`` with
+``P⁻ = (Q + sqrt(Q² + 4 Q σ²)) / 2``: with the defaults (σ_u 0.05 m/s, τ_v 1 s, 10 Hz) K is
+0.14 for σ = 0.15 m and 0.044 for σ = 0.5 m, a time constant of 0.7 s and 2.3 s on the
+fixes, and the white part of the fix noise is cut to σ sqrt(K / (2 − K)) (0.041 m and
+0.075 m).  The bias is common to every fix, so no filter on the fixes removes it: it is
+the floor of the estimate's error.  With σ = 0 the gain is 1 and the estimate is the fix
+(moved on by v̂ dt between fixes).  Through a dropout the estimate dead-reckons on v̂
+while P grows, so the first fix after it is weighted more.  ``fuse = False`` gives the
+bare receiver: the estimate is the held fix.
 
 Battery (:class:`BatteryConfig`, :class:`BatteryState`, :meth:`QuadrotorModel.battery_step`):
 the electrical power drawn is ::
@@ -170,6 +195,9 @@ class GpsConfig:
     (correlation time ``bias_tau_s``), drawn at its stationary spread when the GPS starts.
     Dropouts: each drone loses its fix at random (Poisson onsets, ``dropout_rate_hz``
     per second while it has a fix; 0 = never) for ``dropout_duration_s`` seconds.
+    ``fuse``: the position estimate fuses the fixes with the velocity estimate (the
+    module docstring's filter; its process noise assumes the velocity error correlated
+    over ``velocity_error_tau_s`` s); False: the estimate is the last fix, held.
     """
 
     rate_hz: float = 10.0
@@ -180,6 +208,23 @@ class GpsConfig:
     velocity_noise_ms: float = 0.05
     dropout_rate_hz: float = 0.0
     dropout_duration_s: float = 3.0
+    fuse: bool = True
+    velocity_error_tau_s: float = 1.0
+
+    @property
+    def process_noise_m2_s(self) -> float:
+        """q (m²/s): the spectral density of the dead-reckoning error of the estimate."""
+        sigma_u = max(self.velocity_noise_ms, 0.02)
+        return 2.0 * sigma_u * sigma_u * self.velocity_error_tau_s
+
+    def steady_gain(self, noise_m: float) -> float:
+        """The filter's steady-state gain K at fixes of white noise ``noise_m`` (m)."""
+        r = noise_m * noise_m
+        if r == 0.0:
+            return 1.0
+        q = self.process_noise_m2_s / self.rate_hz
+        prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r))
+        return prior / (prior + r)
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.rate_hz) or self.rate_hz <= 0.0:
@@ -194,7 +239,7 @@ class GpsConfig:
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0.0:
                 raise ValueError(f"GpsConfig.{name} must be >= 0, got {value}")
-        for name in ("bias_tau_s", "dropout_duration_s"):
+        for name in ("bias_tau_s", "dropout_duration_s", "velocity_error_tau_s"):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
                 raise ValueError(f"GpsConfig.{name} must be > 0, got {value}")
@@ -354,13 +399,17 @@ _UNSET: FloatArray = np.empty(0)
 
 @dataclass(frozen=True)
 class GpsState:
-    """Held GPS output of N drones.
+    """GPS output and position estimate of N drones.
 
-    ``position_ned`` (N, 3) m: the last fix (NED); ``velocity_ned`` (N, 3) m/s: the velocity
-    estimate; ``bias_ned`` (N, 3) m: the current bias; ``phase_s`` (N,) s: time left until
-    the next fix; ``fix_age_s`` (N,) s: time since the last fix (0 at a fix; grows through a
-    dropout); ``outage_s`` (N,) s: time left in the current dropout (0: the receiver has a
-    fix).  The last two default to zeros (N,).
+    ``position_ned`` (N, 3) m: the position estimate (NED; the module docstring's filter
+    of the fixes and the velocity estimate, what hosts control on); ``velocity_ned``
+    (N, 3) m/s: the velocity estimate; ``bias_ned`` (N, 3) m: the current bias;
+    ``phase_s`` (N,) s: time left until the next fix; ``fix_age_s`` (N,) s: time since the
+    last fix (0 at a fix; grows through a dropout); ``outage_s`` (N,) s: time left in the
+    current dropout (0: the receiver has a fix); ``fix_ned`` (N, 3) m: the receiver's last
+    fix, held (GPS_RAW_INT); ``variance_m2`` (N, 2) m²: the estimate's error variance per
+    horizontal axis and down.  ``fix_age_s``/``outage_s``/``variance_m2`` default to
+    zeros, ``fix_ned`` to ``position_ned``.
     """
 
     position_ned: FloatArray
@@ -369,6 +418,8 @@ class GpsState:
     phase_s: FloatArray
     fix_age_s: FloatArray = field(default_factory=lambda: _UNSET)
     outage_s: FloatArray = field(default_factory=lambda: _UNSET)
+    fix_ned: FloatArray = field(default_factory=lambda: _UNSET)
+    variance_m2: FloatArray = field(default_factory=lambda: _UNSET)
 
     def __post_init__(self) -> None:
         n = len(self.phase_s)
@@ -376,6 +427,10 @@ class GpsState:
             object.__setattr__(self, "fix_age_s", np.zeros(n))
         if self.outage_s is _UNSET:
             object.__setattr__(self, "outage_s", np.zeros(n))
+        if self.fix_ned is _UNSET:
+            object.__setattr__(self, "fix_ned", self.position_ned)
+        if self.variance_m2 is _UNSET:
+            object.__setattr__(self, "variance_m2", np.zeros((n, 2)))
 
     @property
     def has_fix(self) -> BoolArray:
@@ -391,6 +446,8 @@ class GpsState:
             self.phase_s[index],
             self.fix_age_s[index],
             self.outage_s[index],
+            self.fix_ned[index],
+            self.variance_m2[index],
         )
 
     def concat(self, other: GpsState) -> GpsState:
@@ -402,6 +459,8 @@ class GpsState:
             np.concatenate([self.phase_s, other.phase_s]),
             np.concatenate([self.fix_age_s, other.fix_age_s]),
             np.concatenate([self.outage_s, other.outage_s]),
+            np.concatenate([self.fix_ned, other.fix_ned]),
+            np.concatenate([self.variance_m2, other.variance_m2]),
         )
 
 
@@ -561,7 +620,14 @@ class QuadrotorModel:
         bias = np.zeros((n, 3))
         if cfg.bias_std_m > 0.0:
             bias = rng.standard_normal((n, 3)) * cfg.bias_std_m
-        return GpsState(state.position_ned + bias, state.velocity_ned.copy(), bias, phase)
+        fix = state.position_ned + bias
+        variance = np.empty((n, 2))  # the first fix's noise
+        variance[:, 0] = cfg.noise_horizontal_m**2
+        variance[:, 1] = cfg.noise_vertical_m**2
+        zeros = np.zeros(n)
+        return GpsState(
+            fix.copy(), state.velocity_ned.copy(), bias, phase, zeros, zeros.copy(), fix, variance
+        )
 
     def gps_step(
         self, gps: GpsState, state: QuadState, dt: float, rng: np.random.Generator
@@ -595,16 +661,15 @@ class QuadrotorModel:
             bias = bias * a + rng.standard_normal(bias.shape) * cfg.bias_std_m * math.sqrt(
                 1.0 - a * a
             )
-        position = gps.position_ned
-        velocity = gps.velocity_ned
+        fix = gps.fix_ned
         k = int(np.count_nonzero(fresh))
+        idx = np.flatnonzero(fresh)
         if k:
             noise = rng.standard_normal((k, 3))
             noise[:, :2] *= cfg.noise_horizontal_m
             noise[:, 2] *= cfg.noise_vertical_m
-            position = position.copy()
-            idx = np.flatnonzero(fresh)
-            position[idx] = state.position_ned[idx] + bias[idx] + noise
+            fix = fix.copy()
+            fix[idx] = state.position_ned[idx] + bias[idx] + noise
         if cfg.velocity_noise_ms > 0.0:
             velocity = rng.standard_normal(state.velocity_ned.shape)
             velocity *= cfg.velocity_noise_ms
@@ -612,7 +677,38 @@ class QuadrotorModel:
         else:
             velocity = state.velocity_ned.copy()
         age = np.where(fresh, 0.0, gps.fix_age_s + dt)
-        return GpsState(position, velocity, bias, phase, age, outage), fresh
+        if not cfg.fuse:
+            return GpsState(fix, velocity, bias, phase, age, outage, fix, gps.variance_m2), fresh
+        position, variance = self._fuse(gps, fix, velocity, idx, dt)
+        return GpsState(position, velocity, bias, phase, age, outage, fix, variance), fresh
+
+    def _fuse(
+        self,
+        gps: GpsState,
+        fix: FloatArray,
+        velocity: FloatArray,
+        fresh_rows: NDArray[np.intp],
+        dt: float,
+    ) -> tuple[FloatArray, FloatArray]:
+        """The estimate's predict step for all N drones, its update at the ``fresh_rows``.
+
+        ``fix`` (N, 3) m: the held fixes (new at ``fresh_rows``); ``velocity`` (N, 3) m/s:
+        the velocity estimate.  Returns the estimate (N, 3) m and its variance (N, 2) m²
+        (the module docstring's filter).
+        """
+        cfg = self.params.gps
+        position = gps.position_ned + velocity * dt
+        variance = gps.variance_m2 + cfg.process_noise_m2_s * dt
+        if len(fresh_rows):
+            noise_var = np.array([cfg.noise_horizontal_m**2, cfg.noise_vertical_m**2])
+            prior = variance[fresh_rows]
+            total = prior + noise_var
+            gain = np.divide(prior, total, out=np.ones_like(prior), where=total > 0.0)
+            variance[fresh_rows] = (1.0 - gain) * prior
+            g3 = gain[:, (0, 0, 1)]
+            p = position[fresh_rows]
+            position[fresh_rows] = p + g3 * (fix[fresh_rows] - p)
+        return position, variance
 
     def battery_start(
         self,

@@ -1,0 +1,140 @@
+"""Formation accuracy in strong air: the real-air issue's 30-drone astroid over 3 seeds.
+
+Run: ``python benchmarks/bench_real_air.py [--seeds 1 2 3] [--state medium|direct]``;
+prints one JSON document with the measured figures and a ``pass`` boolean per target.
+
+The flight: 30 drones on an astroid of scale 40 m, a mean wind of 6.7 m/s (6 m/s north,
+3 m/s east) with 2 m/s Ornstein-Uhlenbeck (Dryden first-order) gusts, GPS white noise
+σ 0.5 m horizontal and vertical with a 0.3 m Gauss-Markov bias per axis, 20 % loss on the
+protocol and on the state datagrams (state on the medium by default), 3 drones leaving
+(announced) at 50 s, one crashing silently at 60 s, 4 joining at 75 s; 130 s in all.
+Figures over the last 10 s (formation error against the true positions, the spacing error
+of :mod:`encircle.sim.metrics`), minimum separation and collisions over the whole run.
+
+Targets: formation RMS <= 0.5 m and spacing error <= 2° on every seed, 0 collisions.
+Besides the summary each run reports the part of the formation error that is the GPS bias
+(the floor no filter can remove: a drone that holds its *measured* position on its target
+sits at minus its bias) and the RMS error of the position estimate the drones control on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from encircle.sim.scenario import parse_scenario
+from encircle.sim.world import World
+
+
+def real_air_document(seed: int, state: str = "medium") -> dict[str, Any]:
+    """The issue's strong-air astroid (a scenario document) for ``seed``."""
+    return {
+        "shape": {"kind": "astroid", "harmonics": 64, "scale_m": 40.0},
+        "fleet": {"drones": 30, "takeoff": "grid", "spacing_m": 3.0},
+        "network": {"loss": 0.2, "delay_ms": [1.0, 20.0], "state": state},
+        "avoidance": {"threshold_m": 6.0, "safety_radius_m": 1.0},
+        "wind": {"mean_ms": [6.0, 3.0], "gust_std_ms": 2.0, "gust_tau_s": 2.0},
+        "gps": {"noise_m": 0.5, "noise_vertical_m": 0.5, "bias_m": 0.3},
+        "events": [
+            {"t_s": 50.0, "leave": 3},
+            {"t_s": 60.0, "leave": 1, "silent": True},
+            {"t_s": 75.0, "join": 4},
+        ],
+        "run": {"duration_s": 130.0, "dt_s": 0.02, "seed": seed, "log_rate_hz": 0.0},
+    }
+
+
+def run_one(seed: int, state: str) -> dict[str, Any]:
+    """Fly one seed; the summary's figures plus the bias floor and the estimate's error."""
+    world = World(parse_scenario(real_air_document(seed, state), origin="real-air"), record=False)
+    est_sq: list[float] = []
+    bias_sq: list[float] = []
+    bias_spacing: list[float] = []
+    true_spacing: list[float] = []
+
+    def sample(w: World) -> None:
+        member = w._members()
+        if len(member) != len(w.fleet.ids) or not np.any(member):
+            return
+        f = w.fleet
+        est = f.gps.position_ned[member] - f.quad.position_ned[member]
+        est_sq.append(float(np.mean(np.einsum("ij,ij->i", est, est))))
+        b = f.gps.bias_ned[member]
+        bias_sq.append(float(np.mean(np.einsum("ij,ij->i", b, b))))
+        slots, sizes = w._slots[member], w._sizes[member]
+        n = int(np.count_nonzero(member))
+        if np.all(slots >= 0) and np.all(sizes == n) and len(np.unique(slots)) == n:
+            # where perfect control on a perfect estimate would hold them: minus the bias
+            floor = w.targets[member] - b
+            bias_spacing.append(w.spacing_error(floor, slots, sizes, member))
+            true_spacing.append(w.spacing_error(f.quad.position_ned[member], slots, sizes, member))
+
+    start = time.perf_counter()
+    end = world.scenario.run.duration_s
+    world.run(until_s=end - 10.0)
+    for k in range(1, 101):  # the summary's window: the last 10 s, sampled at 10 Hz
+        world.run(until_s=end - 10.0 + 0.1 * k)
+        sample(world)
+    s = world.summary()
+    rms = float(s["formation_error_m"]["rms"])
+    spacing = float(s["spacing_error_deg"]["max"])
+    return {
+        "seed": seed,
+        "formation_error_rms_m": rms,
+        "formation_error_max_m": float(s["formation_error_m"]["max"]),
+        "spacing_error_max_deg": spacing,
+        "bias_rms_m": math.sqrt(float(np.mean(bias_sq))) if bias_sq else math.nan,
+        "spacing_bias_floor_max_deg": math.degrees(max(bias_spacing, default=math.nan)),
+        "spacing_median_deg": math.degrees(float(np.median(true_spacing)))
+        if true_spacing
+        else math.nan,
+        "estimate_error_rms_m": math.sqrt(float(np.mean(est_sq))) if est_sq else math.nan,
+        "min_separation_m": float(s["min_separation_m"]),
+        "collisions": int(s["collisions"]),
+        "drones_final": int(s["drones_final"]),
+        "slots_distinct": bool(s["slots_distinct"]),
+        "time_to_formation_s": s["time_to_formation_s"],
+        "wall_s": time.perf_counter() - start,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--state", choices=["direct", "medium"], default="medium")
+    args = ap.parse_args()
+    runs = []
+    for seed in args.seeds:
+        row = run_one(seed, args.state)
+        print(f"real air: {row}", file=sys.stderr)
+        runs.append(row)
+    rms_ok = all(r["formation_error_rms_m"] <= 0.5 for r in runs)
+    spacing_ok = all(r["spacing_error_max_deg"] <= 2.0 for r in runs)
+    safe = all(r["collisions"] == 0 for r in runs)
+    result = {
+        "scenario": "30-drone astroid, 6.7 m/s wind, 2 m/s gusts, GPS 0.5 m + 0.3 m bias",
+        "state": args.state,
+        "runs": runs,
+        "formation_error_rms_max_m": max(r["formation_error_rms_m"] for r in runs),
+        "spacing_error_max_deg": max(r["spacing_error_max_deg"] for r in runs),
+        "min_separation_m": min(r["min_separation_m"] for r in runs),
+        "collisions": sum(r["collisions"] for r in runs),
+        "pass": {
+            "formation_rms_le_0.5_m": rms_ok,
+            "spacing_le_2_deg": spacing_ok,
+            "no_collision": safe,
+            "all": rms_ok and spacing_ok and safe,
+        },
+    }
+    print(json.dumps(result, indent=2, allow_nan=False, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
