@@ -12,9 +12,14 @@ Figures over the last 10 s (formation error against the true positions, the spac
 of :mod:`encircle.sim.metrics`), minimum separation and collisions over the whole run.
 
 Targets: formation RMS <= 0.5 m and spacing error <= 2° on every seed, 0 collisions.
-Besides the summary each run reports the part of the formation error that is the GPS bias
-(the floor no filter can remove: a drone that holds its *measured* position on its target
-sits at minus its bias) and the RMS error of the position estimate the drones control on.
+Besides the summary each run reports the part of the error that is the GPS bias, the floor
+no filter can remove (a drone that holds its *estimated* position on its target sits at
+minus its bias): ``bias_rms_m`` (3D, the formation error's floor), ``horizontal_bias_rms_m``
+beside ``horizontal_error_rms_m``, and ``spacing_bias_floor_max_deg``, the spacing error
+of the targets moved by minus the biases; ``estimate_error_rms_m`` is the RMS error of
+the position estimate the drones control on, ``spacing_median_deg`` the median over the
+window of the spacing error (the summary's figure is its maximum).  ``--bias-m 0`` flies
+the same air without the bias.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
 
 
-def real_air_document(seed: int, state: str = "medium") -> dict[str, Any]:
+def real_air_document(seed: int, state: str = "medium", bias_m: float = 0.3) -> dict[str, Any]:
     """The issue's strong-air astroid (a scenario document) for ``seed``."""
     return {
         "shape": {"kind": "astroid", "harmonics": 64, "scale_m": 40.0},
@@ -40,7 +45,7 @@ def real_air_document(seed: int, state: str = "medium") -> dict[str, Any]:
         "network": {"loss": 0.2, "delay_ms": [1.0, 20.0], "state": state},
         "avoidance": {"threshold_m": 6.0, "safety_radius_m": 1.0},
         "wind": {"mean_ms": [6.0, 3.0], "gust_std_ms": 2.0, "gust_tau_s": 2.0},
-        "gps": {"noise_m": 0.5, "noise_vertical_m": 0.5, "bias_m": 0.3},
+        "gps": {"noise_m": 0.5, "noise_vertical_m": 0.5, "bias_m": bias_m},
         "events": [
             {"t_s": 50.0, "leave": 3},
             {"t_s": 60.0, "leave": 1, "silent": True},
@@ -50,12 +55,15 @@ def real_air_document(seed: int, state: str = "medium") -> dict[str, Any]:
     }
 
 
-def run_one(seed: int, state: str) -> dict[str, Any]:
+def run_one(seed: int, state: str, bias_m: float = 0.3) -> dict[str, Any]:
     """Fly one seed; the summary's figures plus the bias floor and the estimate's error."""
-    world = World(parse_scenario(real_air_document(seed, state), origin="real-air"), record=False)
+    doc = real_air_document(seed, state, bias_m)
+    world = World(parse_scenario(doc, origin="real-air"), record=False)
     est_sq: list[float] = []
     bias_sq: list[float] = []
     bias_spacing: list[float] = []
+    horiz_sq: list[float] = []
+    bias_h_sq: list[float] = []
     true_spacing: list[float] = []
 
     def sample(w: World) -> None:
@@ -67,6 +75,10 @@ def run_one(seed: int, state: str) -> dict[str, Any]:
         est_sq.append(float(np.mean(np.einsum("ij,ij->i", est, est))))
         b = f.gps.bias_ned[member]
         bias_sq.append(float(np.mean(np.einsum("ij,ij->i", b, b))))
+        err = f.quad.position_ned[member] - w.targets[member]
+        if np.all(np.isfinite(err)):
+            horiz_sq.append(float(np.mean(np.einsum("ij,ij->i", err[:, :2], err[:, :2]))))
+            bias_h_sq.append(float(np.mean(np.einsum("ij,ij->i", b[:, :2], b[:, :2]))))
         slots, sizes = w._slots[member], w._sizes[member]
         n = int(np.count_nonzero(member))
         if np.all(slots >= 0) and np.all(sizes == n) and len(np.unique(slots)) == n:
@@ -90,6 +102,8 @@ def run_one(seed: int, state: str) -> dict[str, Any]:
         "formation_error_max_m": float(s["formation_error_m"]["max"]),
         "spacing_error_max_deg": spacing,
         "bias_rms_m": math.sqrt(float(np.mean(bias_sq))) if bias_sq else math.nan,
+        "horizontal_error_rms_m": math.sqrt(float(np.mean(horiz_sq))) if horiz_sq else math.nan,
+        "horizontal_bias_rms_m": math.sqrt(float(np.mean(bias_h_sq))) if bias_h_sq else math.nan,
         "spacing_bias_floor_max_deg": math.degrees(max(bias_spacing, default=math.nan)),
         "spacing_median_deg": math.degrees(float(np.median(true_spacing)))
         if true_spacing
@@ -108,10 +122,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--state", choices=["direct", "medium"], default="medium")
+    ap.add_argument("--bias-m", type=float, default=0.3, help="GPS bias std per axis (m)")
     args = ap.parse_args()
     runs = []
     for seed in args.seeds:
-        row = run_one(seed, args.state)
+        row = run_one(seed, args.state, args.bias_m)
         print(f"real air: {row}", file=sys.stderr)
         runs.append(row)
     rms_ok = all(r["formation_error_rms_m"] <= 0.5 for r in runs)
@@ -120,6 +135,7 @@ def main() -> int:
     result = {
         "scenario": "30-drone astroid, 6.7 m/s wind, 2 m/s gusts, GPS 0.5 m + 0.3 m bias",
         "state": args.state,
+        "gps_bias_m": args.bias_m,
         "runs": runs,
         "formation_error_rms_max_m": max(r["formation_error_rms_m"] for r in runs),
         "spacing_error_max_deg": max(r["spacing_error_max_deg"] for r in runs),

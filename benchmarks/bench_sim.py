@@ -22,7 +22,11 @@ measured figures and a ``pass`` boolean per target:
   it, because a shared machine slows every figure down.
 
 ``--speed`` runs the speed part alone; ``--state direct|medium`` picks the neighbour state
-of the safety sweep (default: the scenario default).
+of the safety sweep (default: the scenario default).  ``--air strong`` flies the safety
+sweep in the real-air issue's strong air instead: a 6 m/s mean wind from a seeded
+direction with 2 m/s gusts, GPS σ 0.5 m (horizontal and vertical) with a 0.3 m bias,
+20 % loss on the protocol and the state datagrams, state on the medium; collisions are
+counted on true positions and the margin is the minimum separation over all flights.
 """
 
 from __future__ import annotations
@@ -44,8 +48,15 @@ from encircle.sweep import Task, run_tasks
 SHAPES = ("pear", "astroid", "peanut", "circle", "ellipse", "cardioid")
 
 
-def safety_document(seed: int, state: str | None = None) -> dict[str, Any]:
-    """A random scenario of the safety sweep (seeded); ``state``: ``[network] state``."""
+#: The strong air of the real-air issue: mean wind speed (m/s, seeded direction), gust
+#: std (m/s), GPS white noise and bias std (m), loss on the protocol and state datagrams
+STRONG_AIR = {"wind_ms": 6.0, "gust_ms": 2.0, "gps_noise_m": 0.5, "gps_bias_m": 0.3, "loss": 0.2}
+
+
+def safety_document(seed: int, state: str | None = None, air: str = "mild") -> dict[str, Any]:
+    """A random scenario of the safety sweep (seeded); ``state``: ``[network] state``;
+    ``air``: ``"mild"`` (winds up to 2 m/s per axis, gusts up to 1 m/s, default GPS) or
+    ``"strong"`` (:data:`STRONG_AIR`, state on the medium)."""
     r = random.Random(seed)
     drones = r.randint(20, 50)
     leave = r.randint(1, drones // 3)
@@ -57,7 +68,7 @@ def safety_document(seed: int, state: str | None = None) -> dict[str, Any]:
         events.append(
             {"t_s": round(r.uniform(5.0, 20.0), 2), "leave": 1, "silent": not events[0]["silent"]}
         )
-    return {
+    doc: dict[str, Any] = {
         "shape": {
             "kind": r.choice(SHAPES),
             "harmonics": 64,
@@ -82,23 +93,41 @@ def safety_document(seed: int, state: str | None = None) -> dict[str, Any]:
         "events": events,
         "run": {"duration_s": 30.0, "dt_s": 0.02, "seed": seed, "log_rate_hz": 0.0},
     }
+    if air == "strong":
+        heading = r.uniform(0.0, 2.0 * math.pi)
+        speed = STRONG_AIR["wind_ms"]
+        mean = [round(speed * math.cos(heading), 3), round(speed * math.sin(heading), 3)]
+        doc["wind"] = {"mean_ms": mean, "gust_std_ms": STRONG_AIR["gust_ms"], "gust_tau_s": 2.0}
+        doc["gps"] = {
+            "noise_m": STRONG_AIR["gps_noise_m"],
+            "noise_vertical_m": STRONG_AIR["gps_noise_m"],
+            "bias_m": STRONG_AIR["gps_bias_m"],
+        }
+        doc["network"] = {"loss": STRONG_AIR["loss"], "delay_ms": [1.0, 30.0], "state": "medium"}
+    elif air != "mild":
+        raise ValueError(f"air must be 'mild' or 'strong', got {air!r}")
+    return doc
 
 
 SAFETY_METRICS = ("min_separation_m", "collisions", "drones_final", "slots_distinct")
 
 
-def safety_tasks(count: int, state: str | None = None) -> list[Task]:
+def safety_tasks(count: int, state: str | None = None, air: str = "mild") -> list[Task]:
     """The sweep's tasks: scenario ``seed`` for seed = 0 .. count - 1."""
     tasks = []
     for seed in range(count):
-        doc = safety_document(seed, state)
+        doc = safety_document(seed, state, air)
         params = {"seed": seed, "drones": doc["fleet"]["drones"], "loss": doc["network"]["loss"]}
         tasks.append(Task.make("flight", doc, params, SAFETY_METRICS, index=seed))
     return tasks
 
 
 def safety(
-    count: int, workers: int, scheduler: str | None = None, state: str | None = None
+    count: int,
+    workers: int,
+    scheduler: str | None = None,
+    state: str | None = None,
+    air: str = "mild",
 ) -> dict[str, Any]:
     """The sweep on the sweep engine (each scenario is seeded and single-threaded, so the
     figures do not depend on the number of workers)."""
@@ -110,7 +139,7 @@ def safety(
 
     start = time.perf_counter()
     done = run_tasks(
-        safety_tasks(count, state),
+        safety_tasks(count, state, air),
         engine="dask",
         workers=None if scheduler else workers,
         scheduler=scheduler,
@@ -133,7 +162,8 @@ def safety(
         "slots_distinct_all": all(r["slots_distinct"] for r in rows),
         "workers": done.workers,
         "engine": done.engine,
-        "state": state if state is not None else "scenario default",
+        "state": "medium" if air == "strong" else (state or "scenario default"),
+        "air": STRONG_AIR if air == "strong" else "mild",
         "wall_s": time.perf_counter() - start,
         "pass": collisions == 0 and worst >= 1.0,
     }
@@ -249,11 +279,18 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=2, help="runs of each speed figure")
     ap.add_argument("--speed", action="store_true", help="the speed figures only")
     ap.add_argument("--state", choices=["direct", "medium"], default=None)
+    ap.add_argument(
+        "--air", choices=["mild", "strong"], default="mild", help="air of the safety sweep"
+    )
     args = ap.parse_args()
+    if args.air == "strong" and args.state == "direct":
+        ap.error("--air strong flies with the state on the medium")
     n_safety = args.safety if args.safety is not None else (10 if args.quick else 100)
     result: dict[str, Any] = {}
     if args.safety_only:
-        result["safety"] = safety(n_safety, max(1, args.workers), args.scheduler, args.state)
+        result["safety"] = safety(
+            n_safety, max(1, args.workers), args.scheduler, args.state, args.air
+        )
         result["pass"] = bool(result["safety"]["pass"])
         print(json.dumps(result, indent=2, allow_nan=False, default=float))
         return 0
@@ -261,7 +298,9 @@ def main() -> int:
     ok = all(v["pass"] for part in result["speed"].values() for v in part.values())
     if not args.speed:
         result["accuracy"] = accuracy()
-        result["safety"] = safety(n_safety, max(1, args.workers), args.scheduler, args.state)
+        result["safety"] = safety(
+            n_safety, max(1, args.workers), args.scheduler, args.state, args.air
+        )
         ok = ok and result["safety"]["pass"] and result["accuracy"]["pass"]
     result["pass"] = bool(ok)
     print(json.dumps(result, indent=2, allow_nan=False, default=float))

@@ -54,7 +54,12 @@ class VelocityLoopConfig:
     (``benchmarks/bench_wind_hold.py``): 35° of tilt (holding against 10 m/s needs 19.6°,
     29° with a 2σ gust on top), reached at 1.75 m/s of weighted velocity error (slope
     λ = 0.35 rad/(m/s), damping ζ ≈ 0.7 with the 0.15 s attitude lag), and an integrator
-    that may hold the steady wind's share (limit 4).
+    that may hold the steady wind's share (limit 4).  The integral weight k_i = 1.0 1/s
+    places the loop's integral pole: with the attitude lag τ the closed velocity loop is
+    ``τ s³ + s² + g λ s + g λ k_i``, whose real pole sits at 1.5 rad/s for k_i = 1 (0.46
+    rad/s for 0.4) while the oscillatory pair keeps ζ ≈ 0.66 (0.69); gusts of a 2 s
+    correlation time (0.5 rad/s) are then rejected by the integrator instead of being
+    left to the slower position loop (docs/flight.md, "Formation accuracy in strong air").
     """
 
     max_pitch_rad: float = math.radians(35.0)
@@ -63,7 +68,7 @@ class VelocityLoopConfig:
     lim_vx_ms: float = 1.75
     lim_vy_ms: float = 1.75
     lim_vz_ms: float = 1.0
-    weights_xy: PIDWeights = field(default_factory=lambda: PIDWeights(1.0, 0.4, 0.0, 4.0))
+    weights_xy: PIDWeights = field(default_factory=lambda: PIDWeights(1.0, 1.0, 0.0, 4.0))
     weights_z: PIDWeights = field(default_factory=lambda: PIDWeights(1.0, 0.5, 0.0, 2.0))
 
     def __post_init__(self) -> None:
