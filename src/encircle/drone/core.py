@@ -58,6 +58,7 @@ from encircle.protocol import (
     encode,
 )
 from encircle.protocol.commands import MissionAdopted, MissionReassembler, OperatorEpochs
+from encircle.protocol.gossip_rank import GossipRankAgent
 from encircle.protocol.messages import (
     ALLOCATION_KINDS,
     CommandMessage,
@@ -717,6 +718,74 @@ class DroneCore:
             out.append(ReturnHome("operator"))
         else:
             self.rejected += 1
+        return out
+
+    # ------------------------------------------------------------------ battery relief
+
+    def relieve_at(self, point_ned: FloatArray, now: float) -> list[Action]:
+        """A relief waiting to take over a slot: once climbed, fly to ``point_ned`` (m NED)
+        and hold there, unallocated, until :meth:`take_over` (or :meth:`join_instead`).
+
+        The host calls it right after :meth:`start` (before the agent's first tick, so that
+        it never claims) and again whenever the point moves.  Only a ``gossip-rank`` agent
+        can wait: with another protocol nothing happens (the drone joins as it would).
+        """
+        out: list[Action] = []
+        agent = self.agent
+        if not isinstance(agent, GossipRankAgent) or agent.slot is not None:
+            return out
+        agent.defer_claim()
+        if self.phase is Phase.TAKEOFF and not self.climbed:
+            return out  # climb first, over the take-off point
+        if self.phase in (Phase.TAKEOFF, Phase.HOLDING) and self.stop_reason is None:
+            p = np.asarray(point_ned, dtype=np.float64).reshape(3)
+            if self.hold_point_ned is None or not np.array_equal(self.hold_point_ned, p):
+                self.hold_point_ned = p.copy()
+                self.revision += 1
+            self._set_phase(Phase.HOLDING, now, out)
+        return out
+
+    def relief_key(self) -> tuple[int, int] | None:
+        """This member's protocol key ``(seq, token)``, None when it has no slot (or its
+        agent is not ``gossip-rank``): what a relief needs to take its slot over."""
+        agent = self.agent
+        slot = self.slot
+        if not isinstance(agent, GossipRankAgent) or slot is None:
+            return None
+        return agent.view[slot]
+
+    def take_over(self, key: tuple[int, int], now: float) -> list[Action]:
+        """The relief claims the key right after ``key`` (the relieved drone's, which
+        leaves at the same time): it gets that drone's slot and nobody else's changes
+        (:meth:`encircle.protocol.gossip_rank.GossipRankAgent.claim_beside`)."""
+        out: list[Action] = []
+        agent = self.agent
+        if not isinstance(agent, GossipRankAgent):
+            return out
+        agent.claim_beside(key[0], key[1], now)
+        self._emit(agent.tick(now), out)
+        if self.phase is Phase.HOLDING:
+            self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
+        self._check_allocation(now, out)
+        return out
+
+    def join_instead(self, now: float) -> list[Action]:
+        """The relief's slot is gone (its drone left first): join as an ordinary joiner."""
+        out: list[Action] = []
+        agent = self.agent
+        if isinstance(agent, GossipRankAgent) and agent.slot is None:
+            agent.release_claim(now)
+            self._emit(agent.tick(now), out)
+            if self.phase is Phase.HOLDING:
+                self._set_phase(Phase.FORMING, now, out)
+            self._check_allocation(now, out)
+        return out
+
+    def hand_over(self, now: float) -> list[Action]:
+        """The relieved drone: announce the departure (LEAVE) and fly home, its slot taken
+        over by the relief that claims beside its key at the same time."""
+        out: list[Action] = [Log("hand_over", {"slot": self.slot})]
+        self._stop("battery_swap", now, out, home=True)
         return out
 
     def on_link(self, alive: bool, now: float) -> list[Action]:

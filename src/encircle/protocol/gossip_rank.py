@@ -123,6 +123,8 @@ class GossipRankAgent(Agent):
         self._repair_floor = self._boot + boot_window_s + max_delay_s
         self._group_max: int | None = None  # largest seq of a pre-existing settled fleet
         self._claimed_blind = False
+        self._deferred = False  # a relief: no claim until claim_beside
+        self._relief_seq: int | None = None
 
         self._repair_from: float | None = None
         self._repair_u = 0.0
@@ -187,13 +189,44 @@ class GossipRankAgent(Agent):
         if self._left:
             return None
         if self._seq is None:
-            return self._claim_at
+            return None if self._deferred else self._claim_at
         times = [t for t in (self._repair_deadline(), self._next_beat, self._next_rotate) if t]
         if self._first_settled is None:
             times.append(self._claimed_at + self._p_beat_start)
         if not self._settled and self._repair_from is None:
             times.append(self._last_change + self._p_settle)
         return min(times) if times else None
+
+    # ------------------------------------------------------------------ hand-over
+    def defer_claim(self) -> None:
+        """Do not claim until :meth:`claim_beside` (a relief flying to take over a slot).
+
+        The agent keeps learning the view from what it hears; it sends nothing.
+        """
+        if self._seq is None:
+            self._deferred = True
+
+    def claim_beside(self, seq: int, token: int, now: float) -> None:
+        """Claim, at the next tick, the key right after member ``(seq, token)``.
+
+        The hand-over of a slot: the relief's key ``(seq, token + 1)`` sorts between that
+        member and the next key, so once that member has left (its LEAVE), the relief
+        holds its rank and the view its size: no other drone's slot changes.  (A member
+        with the token 2⁶⁴ − 1 is relieved by ``token − 1``, just before it.)  Without a
+        prior :meth:`defer_claim`, or once claimed, nothing happens.
+        """
+        if self._seq is not None or not self._deferred:
+            return
+        self._token = token + 1 if token < _U64 else token - 1
+        self._relief_seq = seq
+        self._deferred = False
+        self._claim_at = now
+
+    def release_claim(self, now: float) -> None:
+        """Claim as an ordinary joiner at the next tick (the slot to relieve is gone)."""
+        if self._seq is None and self._deferred:
+            self._deferred = False
+            self._claim_at = now
 
     # ------------------------------------------------------------------ view ops
     def _changed(self, now: float) -> None:
@@ -270,7 +303,10 @@ class GossipRankAgent(Agent):
         return 0.0 if self._first_settled is None else max(0.0, now - self._first_settled)
 
     def _claim(self, now: float) -> list[Message]:
-        if self._group_max is not None:
+        if self._relief_seq is not None:
+            self._seq = self._relief_seq
+            self._claimed_blind = False
+        elif self._group_max is not None:
             self._seq = self._group_max + 1
             self._claimed_blind = False
         else:
@@ -329,7 +365,7 @@ class GossipRankAgent(Agent):
     def _handle_tick(self, now: float) -> list[Message]:
         out: list[Message] = []
         if self._seq is None:
-            if now >= self._claim_at:
+            if not self._deferred and now >= self._claim_at:
                 out.extend(self._claim(now))
             return out
         due = self._repair_deadline()
@@ -420,7 +456,7 @@ class GossipRankAgent(Agent):
                     self._learn_quiet(t, s, b)
             elif isinstance(msg, (ClaimMessage, BeatMessage)):
                 self._learn_quiet(msg.token, msg.seq, msg.beat)
-            if self._group_max is not None:
+            if self._group_max is not None and not self._deferred:
                 return self._claim(now)
             return []
         if isinstance(msg, (ClaimMessage, FullMessage, BeatMessage)):

@@ -98,6 +98,13 @@ from encircle.vehicle.model import (
     QuadState,
 )
 
+#: A relief waits this far (m) above the slot target of the drone it relieves: beyond the
+#: avoidance threshold D̄ (6 m), so neither pushes the other, and out of the way of the
+#: relieved drone, which descends to its transit height on its way home.
+RELIEF_ABOVE_M = 7.0
+#: The hand-over happens once the relief is this close (m) to its waiting point.
+RELIEF_READY_M = 1.5
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
@@ -254,6 +261,9 @@ class World:
         self._battery: BatteryState | None = None
         self._told_reserve = np.zeros(0, dtype=bool)
         self._told_swap = np.zeros(0, dtype=bool)
+        #: relief drone id -> the id of the drone whose slot it flies to take over
+        self._reliefs: dict[int, int] = {}
+        self.hand_overs = 0
         self.spares_ready = self.energy.spares if self.energy is not None else 0
         self._recharging: list[float] = []  # times at which landed drones are charged
         self.swaps = 0
@@ -1053,7 +1063,9 @@ class World:
             relieve = flying & ~self._told_swap & (pct <= self.energy.swap_pct)
             for r in np.flatnonzero(relieve).tolist():
                 self._told_swap[r] = True
-                self._launch_spare()
+                self._launch_spare(relieve=int(f.ids[r]))
+            if self._reliefs:
+                self._tend_reliefs()
             f = self.fleet
             flying = np.concatenate([flying, np.zeros(len(f.ids) - len(flying), dtype=bool)])
             pct = self._battery.remaining_pct
@@ -1086,27 +1098,90 @@ class World:
             self.event_log.append((self.time, f"{len(gone)} landed, recharging"))
         # a vacated slot: a charged spare takes off (one per step, so they never collide
         # at the staging area)
-        if self.spares_ready > 0 and np.count_nonzero(self._members()) < self.slot_target:
+        members = np.count_nonzero(self._members()) + len(self._reliefs)  # reliefs will join
+        if self.spares_ready > 0 and members < self.slot_target:
             self._launch_spare()
 
-    def _launch_spare(self) -> None:
-        """A charged spare takes off from the staging area and joins (if one is ready)."""
+    def _launch_spare(self, relieve: int | None = None) -> None:
+        """A charged spare takes off from the staging area (if one is ready).
+
+        Without ``relieve`` it joins at once (a vacated slot).  With ``relieve`` (the id of
+        a drone at its swap charge) it is that drone's relief: it waits unallocated
+        (:meth:`DroneCore.relieve_at`) while it flies to :data:`RELIEF_ABOVE_M` above the
+        drone's slot target, where :meth:`_tend_reliefs` hands the slot over.
+        """
         if self.energy is None or self.spares_ready <= 0:
             return
         self.spares_ready -= 1
         self.swaps += 1
         self.event_log.append((self.time, "spare takes off"))
         self._spawn(1)
-        self._mark_change()
+        d = self._next_id - 1
+        if relieve is not None and self.allocation == "protocol":
+            self._reliefs[d] = relieve
+            self._tend_reliefs()
+        if d not in self._reliefs:
+            self._mark_change()
+
+    def _tend_reliefs(self) -> None:
+        """Fly each relief to above its drone's slot; hand the slot over once it is there.
+
+        The hand-over: the relieved drone announces its departure and flies home
+        (:meth:`DroneCore.hand_over`) while the relief claims the key beside its own
+        (:meth:`DroneCore.take_over`), so the view keeps its size and every other drone
+        its slot; the relief descends :data:`RELIEF_ABOVE_M` into the slot.  A relief
+        whose drone is no longer in the formation (it reached its reserve first, crashed)
+        joins as an ordinary joiner instead.
+        """
+        index = {d: r for r, d in enumerate(self.fleet.ids.tolist())}
+        position = self.fleet.gps.position_ned
+        for s, t in list(self._reliefs.items()):
+            rs, rt = index.get(s), index.get(t)
+            relief = self.cores.get(s)
+            if rs is None or relief is None:
+                del self._reliefs[s]
+                continue
+            tired = self.cores.get(t)
+            key = tired.relief_key() if tired is not None else None
+            ok = (
+                rt is not None
+                and tired is not None
+                and key is not None
+                and tired.phase in (Phase.FORMING, Phase.FOLLOWING)
+                and bool(np.all(np.isfinite(self.targets[rt])))
+            )
+            if not ok or relief.slot is not None:
+                del self._reliefs[s]
+                self._execute(s, relief.join_instead(self.time))
+                self._reschedule(s)
+                self._mark_change()
+                continue
+            assert rt is not None and tired is not None and key is not None
+            point = self.targets[rt] - np.array([0.0, 0.0, RELIEF_ABOVE_M])
+            self._execute(s, relief.relieve_at(point, self.time))
+            self._reschedule(s)
+            there = float(np.linalg.norm(position[rs] - point)) < RELIEF_READY_M
+            if relief.phase is Phase.HOLDING and there:
+                del self._reliefs[s]
+                self._execute(t, tired.hand_over(self.time))
+                self._reschedule(t)
+                self._execute(s, relief.take_over(key, self.time))
+                self._reschedule(s)
+                self.hand_overs += 1
+                self.event_log.append((self.time, f"drone {s} takes over drone {t}'s slot"))
 
     def _flying_rows(self) -> NDArray[np.bool_]:
         codes = [PHASE_CODES[p] for p in (Phase.FORMING, Phase.FOLLOWING, Phase.HOLDING)]
         return np.isin(self._phase, codes)
 
     def _members(self) -> NDArray[np.bool_]:
-        """Rows that are part of the formation (not returning, landing or gone)."""
+        """Rows that are part of the formation (not returning, landing or gone, and not a
+        relief waiting to take a slot over)."""
         codes = [PHASE_CODES[p] for p in (Phase.RETURNING, Phase.LANDING, Phase.LEFT)]
-        return ~np.isin(self._phase, codes)
+        member = ~np.isin(self._phase, codes)
+        if self._reliefs:
+            member &= ~np.isin(self.fleet.ids, list(self._reliefs))
+        return member
 
     def _received_state(
         self, known: FloatArray, velocity: FloatArray
