@@ -308,7 +308,7 @@ def register(main: click.Group, reproduce: click.Group) -> None:
     @click.option(
         "--spares",
         type=click.IntRange(0, 200),
-        default=8,
+        default=12,
         show_default=True,
         help="charged spares at the staging area",
     )
@@ -320,8 +320,9 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         """A persistent mission: 20 slots held for an hour through battery swaps.
 
         Gusty wind (6 m/s mean, 2 m/s gusts), 20 % loss, GPS sigma 0.5 m, 74 Wh packs,
-        a spare sent up at 32 %, the tired drone home at 25 %, 3 min pack swaps.  Reports
-        slot_gap_s, collisions, swaps and min_separation_m, with plots over time.
+        a relief sent up at 32 % that takes the tired drone's slot over (the tired drone
+        home at the hand-over, or at its 25 % reserve), 3 min pack swaps.  Reports
+        slot_gap_s, collisions, swaps, hand_overs and min_separation_m, with plots.
         """
         from encircle.reproduce.endurance import run_endurance
 

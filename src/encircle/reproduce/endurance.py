@@ -1,14 +1,27 @@
 """A persistent mission: slots kept for an hour by drones rotating through battery swaps.
 
-``encircle reproduce endurance``: 20 slots on an astroid of scale 40 m, spares at the
-staging area, gusty wind (6 m/s mean, 2 m/s gusts), 20 % loss on the protocol, GPS
-σ 0.5 m, one hour of simulated time.  Each drone flies on a 74 Wh pack (about 24 min of
-hover), starts with a seeded charge between 40 % and 100 % (a fleet that launched
-together would otherwise reach its reserve together), sends a spare up at 32 % and leaves
-at its 25 % reserve, flies back to its staging point and lands; the crew swaps its pack
-in 3 minutes and it waits as a spare again.  Reports ``slot_gap_s`` (after the first
-formation, the longest time fewer than the 20 slots had a drone in place), collisions,
-swaps, energy and the minimum separation, with plots over time.
+``encircle reproduce endurance``: 20 slots on an astroid of scale 40 m, 12 spares at the
+staging area, gusty wind (6 m/s mean, 2 m/s gusts), 20 % loss on the protocol and the
+state datagrams, GPS σ 0.5 m, one hour of simulated time.  Each drone flies on a 74 Wh
+pack (about 24 min of hover), starts with a seeded charge between 40 % and 100 % (a fleet
+that launched together would otherwise reach its reserve together).  At 32 % it sends a
+spare up as its relief: the relief waits, unallocated, 7 m above the drone's slot, and
+there takes the slot over (a hand-over: the tired drone announces its LEAVE as the relief
+claims the protocol key beside its own, so the fleet size and every other drone's slot
+stay as they are, see :meth:`encircle.sim.world.World._tend_reliefs`); the tired drone
+flies back to its staging point and lands, the crew swaps its pack in 3 minutes and it
+waits as a spare again.  A drone that reaches its 25 % reserve before its relief is there
+leaves anyway (its relief then joins as a joiner: the formation re-spaces).
+
+Why 12 spares: a relief is out of the pool from its launch until the drone it relieved
+has landed and been recharged, about 4.5 min; in the first hour, with the seeded start
+charges, up to five drones reach 32 % within a minute, and 8 or 10 spares ran out (the
+formation short of a drone for 40-56 s at a time in 15-minute runs, against 2-7 s per
+hand-over).
+
+Reports ``slot_gap_s`` (after the first formation, the longest time fewer than the 20
+slots had a drone in place), collisions, swaps (spares sent up), hand-overs, energy and
+the minimum separation, with plots over time.
 """
 
 from __future__ import annotations
@@ -27,7 +40,7 @@ Steps = Callable[[range], Iterable[int]] | None
 
 
 def endurance_document(
-    *, slots: int = 20, spares: int = 8, duration_s: float = 3600.0, seed: int = 1
+    *, slots: int = 20, spares: int = 12, duration_s: float = 3600.0, seed: int = 1
 ) -> dict[str, Any]:
     """The scenario (a TOML document as Python data) of the persistent mission."""
     return {
@@ -62,7 +75,7 @@ def run_endurance(
     out: Path | None,
     *,
     slots: int = 20,
-    spares: int = 8,
+    spares: int = 12,
     duration_s: float = 3600.0,
     seed: int = 1,
     steps: Steps = None,
@@ -83,6 +96,7 @@ def run_endurance(
         "min_separation_m": s["min_separation_m"],
         "swaps": s["swaps"],
         "swaps_per_slot": s["swaps"] / slots,
+        "hand_overs": world.hand_overs,
         "energy_used_wh": s["energy_used_wh"],
         "battery_depleted": s["battery_depleted"],
         "formation_error_m": s["formation_error_m"],
