@@ -11,8 +11,10 @@ loop is the simulator's control path without avoidance: ``position_step`` →
 the wind).  Reported: horizontal error RMS, 95th percentile and max (m), and the largest tilt (deg).
 
 Controllers: the defaults of ``encircle.control.config``; the defaults with the velocity
+loop's integral weight at its previous 0.4 (1/s, now 1.0); the defaults with the velocity
 loop's integral limit raised (2 → 4 m/s·s); and with the attitude limits raised as well
 (Θ̄ = Φ̄ 25° → 35°), once with the saturation slope kept (V̄x = V̄y 1.75 → 2.45 m/s).
+(The defaults already have the limit 4 and 35°: those variants are the defaults now.)
 Also a steady 10 m/s wind without gusts, for the first two (the integral limit alone).
 Target ("pass"): the default controller holds at 6 m/s and the 35° variant at 10 m/s,
 where "holds" is p95 <= 1 m and max <= 2 m.
@@ -94,8 +96,10 @@ def variants() -> dict[str, ControllerConfig]:
     integral = replace(vel, weights_xy=replace(vel.weights_xy, integral_limit=4.0))
     tilt = replace(integral, max_pitch_rad=math.radians(35.0), max_roll_rad=math.radians(35.0))
     slope = replace(tilt, lim_vx_ms=2.45, lim_vy_ms=2.45)
+    previous = replace(vel, weights_xy=replace(vel.weights_xy, integral=0.4))
     return {
         "default": base,
+        "integral_weight_0.4": replace(base, velocity=previous),
         "integral_limit_4": replace(base, velocity=integral),
         "integral_limit_4_tilt_35deg": replace(base, velocity=tilt),
         "integral_limit_4_tilt_35deg_same_slope": replace(base, velocity=slope),
