@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
-import numpy as np
+import json
+from pathlib import Path
 
+import numpy as np
+import pytest
+
+from encircle.cli import main
 from encircle.drone.phase import Phase
 from encircle.reproduce.endurance import endurance_document
 from encircle.sim.scenario import parse_scenario
@@ -44,3 +49,17 @@ def test_a_relief_takes_the_slot_over_and_no_other_drone_changes_slot() -> None:
     assert waiting_heights and min(waiting_heights) < -0.9 * RELIEF_ABOVE_M
     assert s["slot_gap_s"] <= 12.0
     assert np.isfinite(s["formation_error_m"]["rms"])
+
+
+def test_reproduce_endurance_cli_reports_and_plots(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "end"
+    args = ["reproduce", "endurance", "--out", str(out), "--json"]
+    assert main([*args, "--duration-s", "60", "--slots", "3", "--spares", "1"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    for key in ("slot_gap_s", "collisions", "swaps", "hand_overs", "min_separation_m"):
+        assert key in report
+    assert report["collisions"] == 0 and report["simulated_s"] == pytest.approx(60.0)
+    assert (out / "endurance.png").stat().st_size > 0
+    assert json.loads((out / "endurance.json").read_text())["slots"] == 3
