@@ -14,10 +14,11 @@ waits as a spare again.  A drone that reaches its 25 % reserve before its relief
 leaves anyway (its relief then joins as a joiner: the formation re-spaces).
 
 Why 12 spares: a relief is out of the pool from its launch until the drone it relieved
-has landed and been recharged, about 4.5 min; in the first hour, with the seeded start
-charges, up to five drones reach 32 % within a minute, and 8 or 10 spares ran out (the
-formation short of a drone for 40-56 s at a time in 15-minute runs, against 2-7 s per
-hand-over).
+has landed and been recharged (about 4 min), and in the first cycle the seeded start
+charges bring the 20 drones to 32 % within about 10 minutes.  In 15-minute runs the pool
+ran dry with 8 spares (hand-over; the formation short of a drone for up to 55 s) and
+with 10 (join + leave relief, before the hand-over: 53 s), not with 12 (join + leave:
+9.9 s, each re-spacing 4-10 s).
 
 Reports ``slot_gap_s`` (after the first formation, the longest time fewer than the 20
 slots had a drone in place), collisions, swaps (spares sent up), hand-overs, energy and
