@@ -836,7 +836,7 @@ class SimulatedQuadrotor(Vehicle):
         return self._gps
 
     def state(self) -> VehicleState:
-        """The measured state (GPS position, estimated velocity)."""
+        """The measured state (the position estimate from the GPS fixes, the velocity estimate)."""
         fresh, self._fresh = self._fresh, False
         ground = self.model.params.ground_z_ned
         return VehicleState(
