@@ -207,7 +207,7 @@ def test_scenario_network_state_and_range_keys() -> None:
     s = parse_scenario(doc, origin="t")
     assert s.network.state == "medium" and s.network.range_m == 250.0
     assert parse_scenario(_world_doc(), origin="t").network.range_m is None
-    for bad in ({"state": "psychic"}, {"range_m": 0.0}, {"range_m": "far"}):
+    for bad in ({"state": "psychic"}, {"range_m": 0.0}, {"range_m": "far"}, {"events": "often"}):
         with pytest.raises(ScenarioError):
             parse_scenario(_world_doc(**bad), origin="t")
 
@@ -232,3 +232,26 @@ def test_realtime_factor_covers_the_whole_run() -> None:
     assert w.wall_s > first > 0.0
     assert s["realtime_factor"] == pytest.approx(w.time / w.wall_s)
     assert w.time == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_polling_at_the_control_step_gives_the_exact_loop_s_allocation(seed: int) -> None:
+    """``[network] events = "step"`` (cores poll once per control step) against the exact
+    event loop (every arrival and deadline at its own instant): the same slot for every
+    drone and the same fleet size, and message counts within the noise of the streams."""
+    out = {}
+    for events in ("exact", "step"):
+        doc = _world_doc(events=events)
+        doc["run"]["seed"] = seed
+        doc["run"]["duration_s"] = 18.0  # re-converged after the join at 8 s
+        w = World(parse_scenario(doc, origin="t"), record=False)
+        s = w.run().summary
+        assert s["slots_distinct"] and s["collisions"] == 0
+        slots = dict(zip(w.fleet.ids.tolist(), w._slots.tolist(), strict=True))
+        out[events] = (slots, set(w._sizes.tolist()), s["messages"])
+    first = {d: k for d, k in out["exact"][0].items() if d < 14}  # the initial cohort
+    assert {d: k for d, k in out["step"][0].items() if d < 14} == first
+    # the two joiners take the last two slots; which one ranks first is a race
+    assert sorted(out["step"][0].values()) == sorted(out["exact"][0].values())
+    assert out["step"][1] == out["exact"][1]
+    assert abs(out["step"][2] - out["exact"][2]) <= 0.1 * out["exact"][2]

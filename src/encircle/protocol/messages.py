@@ -39,6 +39,7 @@ import struct
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import lru_cache
+from itertools import chain
 from typing import Final
 
 from encircle.errors import ProtocolError
@@ -146,12 +147,17 @@ def bitset_to_int(bits: tuple[bool, ...]) -> int:
     return int(bytes(bits)[::-1].translate(_TO_ASCII), 2)
 
 
+#: the 8 bits of each byte value, least significant first
+_BYTE_BITS: Final = tuple(tuple(bool((b >> i) & 1) for i in range(8)) for b in range(256))
+
+
 def int_to_bitset(value: int, count: int) -> tuple[bool, ...]:
     """Unpack the low ``count`` bits of ``value`` into a tuple of booleans."""
     if count <= 0:
         return ()
-    text = format(value & ((1 << count) - 1), "b").zfill(count)
-    return tuple(c == "1" for c in reversed(text))
+    data = (value & ((1 << count) - 1)).to_bytes((count + 7) // 8, "little")
+    table = _BYTE_BITS
+    return tuple(chain.from_iterable([table[b] for b in data]))[:count]
 
 
 def _bits_to_bytes(bits: tuple[bool, ...]) -> bytes:

@@ -98,6 +98,53 @@ class ProtocolLoop:
                 nd = t_dl + self.respin_s
             self.schedule(node, nd)
 
+    def run_step(
+        self,
+        t_end: float,
+        deliver: Callable[[list[Delivery], float], None],
+        fire: Callable[[Hashable, float], float | None],
+        window: Callable[[Window], int] | None = None,
+    ) -> None:
+        """Poll at ``t_end`` (s), as an agent reading its socket at the control rate does:
+        first every copy due at or before ``t_end`` (in arrival order), then every node
+        whose deadline fell due, each stamped ``t_end``.
+
+        A copy sent while firing arrives after ``t_end`` (the delay is > 0) and is seen at
+        the next poll; a deadline a delivery moved to ``t_end`` or before is fired in this
+        poll; one still not in the future after its node was fired moves ``respin_s``
+        later.  ``deliver``, ``fire`` and ``window`` are those of :meth:`run_until`; a
+        ``window`` handler may consume a window whole (no deadline interleaves).
+        """
+        medium = self.medium
+        if window is not None and isinstance(medium, BatchedMedium):
+            while True:
+                w = medium.peek(t_end)
+                if not len(w):
+                    break
+                done = window(w)
+                if done < 1:  # pragma: no cover - a host bug
+                    raise RuntimeError("window handler consumed nothing")
+                medium.consume(done)
+        else:
+            t_net = medium.next_time
+            while t_net is not None and t_net <= t_end:
+                deliver(medium.pop_due(t_end), t_end)
+                t_net = medium.next_time
+        guard = 0
+        while True:
+            t_dl = self._next_deadline()
+            if t_dl is None or t_dl > t_end:
+                return
+            guard += 1
+            if guard > 10_000_000:  # pragma: no cover - a protocol bug, not a user error
+                raise RuntimeError("protocol does not settle")
+            _, _, node = heapq.heappop(self._heap)
+            self._scheduled.pop(node, None)
+            nd = fire(node, t_end)
+            if nd is not None and nd <= t_end:
+                nd = t_end + self.respin_s
+            self.schedule(node, nd)
+
     def _run_windows(
         self,
         medium: BatchedMedium,

@@ -555,26 +555,107 @@ class StateChannel:
     duplicate only refreshes the arrival time).  Copies to drones farther than
     ``reach_m`` are not simulated: they cannot matter to avoidance, whose search radius
     the host keeps ``reach_m`` above, plus a margin for the closing speed.
+
+    Near pairs come from a Verlet list: every directed pair within ``reach_m + skin_m``,
+    searched again when the fleet changes or a drone has moved more than ``skin_m / 2``
+    since the last search, so no pair within ``reach_m`` is missed.  The table has one row
+    per listed pair; what a receiver heard from a sender whose pair drops out of the list
+    (or who left the fleet silently) stays as a *ghost* entry until it is stale, as it
+    stays in a drone's neighbour table.  Copies wait in per-send chunks until a
+    :meth:`receive` at or after their arrival.
     """
 
-    def __init__(self, config: NetworkConfig, seed: int, *, reach_m: float) -> None:
+    def __init__(
+        self, config: NetworkConfig, seed: int, *, reach_m: float, skin_m: float = 4.0
+    ) -> None:
         if not (math.isfinite(reach_m) and reach_m > 0):
             raise NetworkError(f"reach_m must be finite and > 0, got {reach_m!r}")
+        if not (math.isfinite(skin_m) and skin_m > 0):
+            raise NetworkError(f"skin_m must be finite and > 0, got {skin_m!r}")
         self.config = config
         rng_m = config.range_m
         self.reach_m = float(reach_m if rng_m is None else min(reach_m, rng_m))
+        self.skin_m = float(skin_m)
         self._rng = np.random.default_rng([seed, 1])
         self.stats = StateStats()
         z = np.zeros
-        self._pt: FloatArray = z(0)  # pending copies: arrival time
-        self._pi = z((0, 2), dtype=np.int64)  # receiver, sender
-        self._pv: FloatArray = z((0, 6))  # position, velocity
-        self._ps = z((0, 2), dtype=np.int64)  # slot, fleet size
-        self._keys = z(0, dtype=np.int64)  # table, sorted by receiver << 32 | sender
-        self._tv: FloatArray = z((0, 6))
-        self._ts = z((0, 2), dtype=np.int64)
-        self._th: FloatArray = z(0)
+        # the Verlet list: directed pairs sorted by (sender row, receiver row)
+        self._ids: NDArray[np.int64] = z(0, dtype=np.int64)
+        self._at: FloatArray = z((0, 3))
+        self._gen = 0
+        self._s: NDArray[np.intp] = z(0, dtype=np.intp)  # sender row
+        self._r: NDArray[np.intp] = z(0, dtype=np.intp)  # receiver row
+        self._key: NDArray[np.int64] = z(0, dtype=np.int64)  # receiver id << 32 | sender id
+        self._by_key: NDArray[np.intp] = z(0, dtype=np.intp)  # argsort of _key
+        # the table, one row per listed pair
+        self._tv: FloatArray = z((0, 6))  # position, velocity
+        self._ts = z((0, 2), dtype=np.int64)  # slot, fleet size
+        self._th: FloatArray = z(0)  # arrival time (s), -inf: nothing heard
+        # ghosts: entries of pairs no longer listed, kept until stale
+        self._gk: NDArray[np.int64] = z(0, dtype=np.int64)
+        self._gr: NDArray[np.intp] = z(0, dtype=np.intp)  # receiver row in _ids
+        self._gv: FloatArray = z((0, 6))
+        self._gs = z((0, 2), dtype=np.int64)
+        self._gh: FloatArray = z(0)
+        # copies in flight: (arrival s, pair index, key, generation, values, slot/size)
+        self._pending: deque[
+            tuple[
+                FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
+            ]
+        ] = deque()
 
+    # ------------------------------------------------------------------ pairs
+    def _refresh_pairs(self, ids: NDArray[np.int64], true_ned: FloatArray) -> None:
+        same = self._ids.size == ids.size and bool(np.array_equal(self._ids, ids))
+        if same:
+            moved = true_ned - self._at
+            if float(np.max(np.einsum("ij,ij->i", moved, moved))) <= (0.5 * self.skin_m) ** 2:
+                return
+        from scipy.spatial import cKDTree
+
+        near = cKDTree(true_ned).query_pairs(self.reach_m + self.skin_m, output_type="ndarray")
+        pairs = np.concatenate([near, near[:, ::-1]]).astype(np.intp)
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        s, r = pairs[:, 0], pairs[:, 1]
+        key = (ids[r] << 32) | ids[s]
+        by_key = np.argsort(key, kind="stable").astype(np.intp)
+        m = key.size
+        tv, ts, th = np.zeros((m, 6)), np.zeros((m, 2), np.int64), np.full(m, -math.inf)
+        # what was heard (listed entries and ghosts) goes to the new list or stays a ghost
+        ok = self._th > -math.inf
+        ok_g = self._gh > -math.inf
+        ok_key = np.concatenate([self._key[ok], self._gk[ok_g]])
+        ok_v = np.concatenate([self._tv[ok], self._gv[ok_g]])
+        ok_s = np.concatenate([self._ts[ok], self._gs[ok_g]])
+        ok_h = np.concatenate([self._th[ok], self._gh[ok_g]])
+        listed = np.zeros(ok_key.size, dtype=bool)
+        if ok_key.size and m:
+            srt = key[by_key]
+            at = np.minimum(np.searchsorted(srt, ok_key), m - 1)
+            listed = srt[at] == ok_key
+            dst = by_key[at[listed]]
+            tv[dst], ts[dst], th[dst] = ok_v[listed], ok_s[listed], ok_h[listed]
+        ghost = np.flatnonzero(~listed)
+        g_recv = ok_key[ghost] >> 32
+        g_row = np.minimum(np.searchsorted(ids, g_recv), max(ids.size - 1, 0))
+        present = ids[g_row] == g_recv if ids.size else np.zeros(g_recv.size, dtype=bool)
+        gsel = ghost[present]
+        self._gk, self._gr = ok_key[gsel], g_row[present].astype(np.intp)
+        self._gv, self._gs, self._gh = ok_v[gsel], ok_s[gsel], ok_h[gsel]
+        self._ids, self._at = ids.copy(), true_ned.copy()
+        self._s, self._r, self._key, self._by_key = s, r, key, by_key
+        self._tv, self._ts, self._th = tv, ts, th
+        self._gen += 1
+
+    def _index_of(self, key: NDArray[np.int64]) -> NDArray[np.intp]:
+        """Table rows of pair keys (-1: not listed)."""
+        if self._key.size == 0:
+            return np.full(key.size, -1, dtype=np.intp)
+        srt = self._key[self._by_key]
+        idx = np.minimum(np.searchsorted(srt, key), srt.size - 1)
+        return np.where(srt[idx] == key, self._by_key[idx], -1).astype(np.intp)
+
+    # ------------------------------------------------------------------ traffic
     def send(
         self,
         now: float,
@@ -586,36 +667,36 @@ class StateChannel:
         slot: NDArray[np.int64],
         fleet_size: NDArray[np.int64],
     ) -> None:
-        """The drones ``ids`` (N,) where ``sending`` (N,) send their state at ``now`` (s).
+        """The drones ``ids`` (N,) (ascending) where ``sending`` (N,) send their state at
+        ``now`` (s).
 
         ``true_ned`` (N, 3) m decides who is near; ``position_ned``/``velocity_ned``
         (N, 3) are what they send (their measured state), ``slot``/``fleet_size`` (N,)
         (-1: none)."""
-        from scipy.spatial import cKDTree
-
-        senders = np.flatnonzero(sending)
-        if senders.size == 0 or len(ids) < 2:
-            self.stats.sent += int(senders.size)
+        nsend = int(np.count_nonzero(sending))
+        self.stats.sent += nsend
+        if len(ids) < 2:
             return
-        self.stats.sent += int(senders.size)
-        tree = cKDTree(true_ned)
-        near = tree.query_pairs(self.reach_m, output_type="ndarray")
-        if near.size == 0:
+        self._refresh_pairs(ids, true_ned)
+        if nsend == 0:
             return
-        pairs = np.concatenate([near, near[:, ::-1]])  # directed (sender row, receiver row)
-        pairs = pairs[sending[pairs[:, 0]]]
-        n = pairs.shape[0]
+        sel = np.flatnonzero(sending[self._s])
+        if sel.size == 0:
+            return
+        s, r = self._s[sel], self._r[sel]
+        d = true_ned[s] - true_ned[r]
+        within = np.einsum("ij,ij->i", d, d) <= self.reach_m * self.reach_m
+        sel, s = sel[within], s[within]
+        n = sel.size
         if n == 0:
             return
-        # reproducible whatever order cKDTree returns: sort by (sender, receiver) row
-        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
         cfg = self.config
         rng = self._rng
         if cfg.loss > 0.0:
             keep = rng.random(n) >= cfg.loss
             self.stats.dropped += int(n - keep.sum())
-            pairs = pairs[keep]
-            n = pairs.shape[0]
+            sel, s = sel[keep], s[keep]
+            n = sel.size
         dup = np.zeros(n, dtype=bool)
         if cfg.duplicate > 0.0 and n:
             dup = rng.random(n) < cfg.duplicate
@@ -628,90 +709,137 @@ class StateChannel:
         if cfg.reorder and n:
             late = rng.random(n) < 0.2
             delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
-        s, r = pairs[:, 0], pairs[:, 1]
-        self._pt = np.concatenate([self._pt, now + delays])
-        self._pi = np.concatenate([self._pi, np.stack([ids[r], ids[s]], axis=1)])
-        self._pv = np.concatenate([self._pv, np.hstack([position_ned[s], velocity_ned[s]])])
-        self._ps = np.concatenate([self._ps, np.stack([slot[s], fleet_size[s]], axis=1)])
+        if n == 0:
+            return
+        values = np.hstack([position_ned[s], velocity_ned[s]])
+        ss = np.stack([slot[s], fleet_size[s]], axis=1)
+        self._pending.append((now + delays, sel, self._key[sel], self._gen, values, ss))
 
     def receive(self, now: float) -> None:
         """Deliver every pending copy due at or before ``now`` (s) into the table."""
-        due = self._pt <= now
-        if not due.any():
+        parts: list[tuple[FloatArray, NDArray[np.intp], FloatArray, NDArray[np.int64]]] = []
+        kept: deque[
+            tuple[
+                FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
+            ]
+        ] = deque()
+        for chunk in self._pending:
+            t, idx, key, gen, vv, ss = chunk
+            due = t <= now
+            if not due.any():
+                kept.append(chunk)
+                continue
+            if not due.all():
+                late = ~due
+                kept.append((t[late], idx[late], key[late], gen, vv[late], ss[late]))
+                t, idx, key, vv, ss = t[due], idx[due], key[due], vv[due], ss[due]
+            if gen != self._gen:
+                idx = self._index_of(key)
+            parts.append((t, idx, vv, ss))
+        self._pending = kept
+        if not parts:
             return
-        t, ii, vv, ss = self._pt[due], self._pi[due], self._pv[due], self._ps[due]
-        keep = ~due
-        self._pt, self._pi, self._pv, self._ps = (
-            self._pt[keep],
-            self._pi[keep],
-            self._pv[keep],
-            self._ps[keep],
-        )
+        if len(parts) == 1:
+            t, idx, vv, ss = parts[0]
+        else:
+            t = np.concatenate([p[0] for p in parts])
+            idx = np.concatenate([p[1] for p in parts])
+            vv = np.concatenate([p[2] for p in parts])
+            ss = np.concatenate([p[3] for p in parts])
         self.stats.delivered += int(t.size)
-        raw: NDArray[np.int64] = (ii[:, 0] << 32) | ii[:, 1]
-        order = np.argsort(t, kind="stable")[::-1]  # latest arrival first
-        uniq = np.unique(raw[order], return_index=True)
-        key: NDArray[np.int64] = np.asarray(uniq[0], dtype=np.int64)
-        first = uniq[1]
-        pick = order[first]
-        t, vv, ss = t[pick], vv[pick], ss[pick]
-        idx = np.searchsorted(self._keys, key)
-        found = np.zeros(key.size, dtype=bool)
-        inside = idx < self._keys.size
-        found[inside] = self._keys[idx[inside]] == key[inside]
-        if not found.all():
-            new = ~found
-            keys = np.concatenate([self._keys, key[new]])
-            order2 = np.argsort(keys, kind="stable")
-            self._keys = keys[order2]
-            self._tv = np.concatenate([self._tv, np.zeros((int(new.sum()), 6))])[order2]
-            self._ts = np.concatenate([self._ts, np.zeros((int(new.sum()), 2), np.int64)])[order2]
-            self._th = np.concatenate([self._th, np.full(int(new.sum()), -math.inf)])[order2]
-            idx = np.searchsorted(self._keys, key)
-        self._tv[idx] = vv
-        self._ts[idx] = ss
-        self._th[idx] = t
+        listed = idx >= 0  # a pair that left the list: farther than avoidance can care
+        t, idx, vv, ss = t[listed], idx[listed], vv[listed], ss[listed]
+        if t.size == 0:
+            return
+        # the latest arrival per pair wins (and only it is written)
+        order = np.lexsort((t, idx))
+        idx, t, vv, ss = idx[order], t[order], vv[order], ss[order]
+        last = np.ones(idx.size, dtype=bool)
+        last[:-1] = idx[1:] != idx[:-1]
+        idx, t = idx[last], t[last]
+        later = t >= self._th[idx]
+        idx = idx[later]
+        self._tv[idx] = vv[last][later]
+        self._ts[idx] = ss[last][later]
+        self._th[idx] = t[later]
 
     def forget(self, ids: NDArray[np.int64]) -> None:
         """Drop what anybody knows of, or was sending to, drones ``ids`` (they left)."""
         ids = np.asarray(ids, dtype=np.int64)
         if ids.size == 0:
             return
-        r, s = self._keys >> 32, self._keys & 0xFFFFFFFF
-        keep = ~(np.isin(r, ids) | np.isin(s, ids))
-        self._keys, self._tv, self._ts, self._th = (
-            self._keys[keep],
-            self._tv[keep],
-            self._ts[keep],
-            self._th[keep],
-        )
-        pk = ~np.isin(self._pi[:, 0], ids)
-        self._pt, self._pi, self._pv, self._ps = (
-            self._pt[pk],
-            self._pi[pk],
-            self._pv[pk],
-            self._ps[pk],
-        )
+        gone = np.isin(self._key >> 32, ids) | np.isin(self._key & 0xFFFFFFFF, ids)
+        self._th[gone] = -math.inf
+        gone = np.isin(self._gk >> 32, ids) | np.isin(self._gk & 0xFFFFFFFF, ids)
+        self._gh[gone] = -math.inf
+        kept: deque[
+            tuple[
+                FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
+            ]
+        ] = deque()
+        for t, idx, key, gen, vv, ss in self._pending:
+            k = ~np.isin(key >> 32, ids)
+            kept.append((t[k], idx[k], key[k], gen, vv[k], ss[k]))
+        self._pending = kept
 
     def purge(self, now: float, timeout_s: float) -> None:
         """Forget the entries not heard within ``timeout_s`` of ``now`` (s)."""
-        keep = self._th >= now - timeout_s
-        if not keep.all():
-            self._keys, self._tv, self._ts, self._th = (
-                self._keys[keep],
-                self._tv[keep],
-                self._ts[keep],
-                self._th[keep],
-            )
+        self._th[self._th < now - timeout_s] = -math.inf
+        fresh = self._gh >= now - timeout_s
+        if not fresh.all():
+            self._gk, self._gr = self._gk[fresh], self._gr[fresh]
+            self._gv, self._gs, self._gh = self._gv[fresh], self._gs[fresh], self._gh[fresh]
+
+    def near(
+        self,
+        now: float,
+        timeout_s: float,
+        ids: NDArray[np.int64],
+        own_ned: FloatArray,
+        radius_m: float,
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Table rows heard within ``timeout_s`` of ``now`` whose heard position is within
+        ``radius_m`` of its receiver's ``own_ned`` (N, 3) (rows of ``ids``, the fleet of the
+        last :meth:`send`); returns (table rows (P,), receiver rows (P,)), or empty arrays
+        when the list is not for ``ids``."""
+        empty = np.zeros(0, dtype=np.intp)
+        if self._ids.size != ids.size or not np.array_equal(self._ids, ids):
+            return empty, empty
+        live = np.flatnonzero(self._th >= now - timeout_s)
+        r = self._r[live]
+        d = self._tv[live, :3] - own_ned[r]
+        ok = np.einsum("ij,ij->i", d, d) <= radius_m * radius_m
+        rows, recv = live[ok].astype(np.intp), r[ok]
+        if self._gk.size:
+            gl = np.flatnonzero(self._gh >= now - timeout_s)
+            gr = self._gr[gl]
+            d = self._gv[gl, :3] - own_ned[gr]
+            gok = np.einsum("ij,ij->i", d, d) <= radius_m * radius_m
+            rows = np.concatenate([rows, self._key.size + gl[gok]]).astype(np.intp)
+            recv = np.concatenate([recv, gr[gok]]).astype(np.intp)
+        return rows, recv
+
+    def rows(
+        self, table_rows: NDArray[np.intp]
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+        """Heard position (P, 3) m, velocity (P, 3) m/s, slot and fleet size (P,) of
+        ``table_rows``."""
+        if self._gk.size:
+            v = np.concatenate([self._tv, self._gv])[table_rows]
+            s = np.concatenate([self._ts, self._gs])[table_rows]
+        else:
+            v = self._tv[table_rows]
+            s = self._ts[table_rows]
+        return v[:, :3], v[:, 3:], s[:, 0], s[:, 1]
 
     def heard(self, now: float, timeout_s: float | None) -> HeardState:
         """Every table entry heard within ``timeout_s`` of ``now`` (None: all)."""
-        live = np.ones(self._keys.size, dtype=bool)
+        key = np.concatenate([self._key, self._gk])
+        th = np.concatenate([self._th, self._gh])
+        live = th > -math.inf
         if timeout_s is not None:
-            live = self._th >= now - timeout_s
-        k = self._keys[live]
-        v = self._tv[live]
-        s = self._ts[live]
-        return HeardState(
-            k >> 32, k & 0xFFFFFFFF, v[:, :3], v[:, 3:], s[:, 0], s[:, 1], self._th[live]
-        )
+            live &= th >= now - timeout_s
+        k = key[live]
+        v = np.concatenate([self._tv, self._gv])[live]
+        s = np.concatenate([self._ts, self._gs])[live]
+        return HeardState(k >> 32, k & 0xFFFFFFFF, v[:, :3], v[:, 3:], s[:, 0], s[:, 1], th[live])

@@ -102,6 +102,8 @@ class FleetSpec:
 
 #: How avoidance gets neighbour state (``[network] state``).
 STATE_MODES = ("medium", "direct")
+#: When the simulator's drone cores see protocol events (``[network] events``).
+EVENT_MODES = ("step", "exact")
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,13 @@ class NetworkSpec:
     radio range ``range_m`` (m, None: unlimited) and how avoidance gets neighbour state:
     ``state = "medium"`` (each drone's state datagrams travel the medium, avoidance acts on
     what each drone received) or ``"direct"`` (every drone sees its neighbours' latest
-    fix, lossless)."""
+    fix, lossless).
+
+    ``events``: ``"step"`` (default) - each core handles, at every control step, the
+    datagrams that arrived since the last step and then the deadlines that fell due,
+    stamped with the step's time, as an agent polling its socket at the control rate
+    does; ``"exact"`` - every arrival and every deadline at its own instant, in time order
+    (the reference; much slower for large fleets, see docs/flight.md)."""
 
     loss: float = 0.0
     delay_ms: tuple[float, float] = (1.0, 20.0)
@@ -118,6 +126,7 @@ class NetworkSpec:
     reorder: bool = False
     range_m: float | None = None
     state: str = "medium"
+    events: str = "step"
 
 
 @dataclass(frozen=True)
@@ -554,8 +563,10 @@ def _parse_network(r: _Reader) -> NetworkSpec:
         rng = r.number("range_m", 0.0, low=0.0, strict_low=True)
     state = r.string("state", NetworkSpec.state, STATE_MODES)
     assert state is not None
+    events = r.string("events", NetworkSpec.events, EVENT_MODES)
+    assert events is not None
     r.finish()
-    return NetworkSpec(loss, (delay[0], delay[1]), dup, reorder, rng, state)
+    return NetworkSpec(loss, (delay[0], delay[1]), dup, reorder, rng, state, events)
 
 
 def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
@@ -1024,6 +1035,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "duplicate": s.network.duplicate,
             "reorder": s.network.reorder,
             "state": s.network.state,
+            "events": s.network.events,
             **({"range_m": s.network.range_m} if s.network.range_m is not None else {}),
         },
         "avoidance": {

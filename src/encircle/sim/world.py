@@ -224,7 +224,11 @@ class World:
         self._sequential_boot = False
         self.medium: BroadcastMedium | None = None
         self.bulk = bulk
+        #: cores poll their protocol events once per control step ([network] events)
+        self._step_events = scenario.network.events == "step"
+        self._poll_time = 0.0
         self._board: BeatBoard | None = None
+        self._operator_row = -1  # the medium row of the operator node
         self._mrow: dict[int, int] = {}  # drone -> medium row (drones seen by _execute)
         self._bulk_ok = np.zeros(0, dtype=bool)  # medium row -> may take the bulk path
         self._bulk_in = np.zeros(0, dtype=np.int64)  # medium row -> copies taken in bulk
@@ -274,7 +278,7 @@ class World:
         self.state_channel: StateChannel | None = None
         self._state_every = max(1, round(STATE_PERIOD_S / self.dt))
         self._state_radius = 0.0  # m: heard neighbours farther than this are not used
-        self._target_cache: dict[int, FloatArray] = {}  # (epoch, slot, size) code -> (3,)
+        self._target_cache: dict[tuple[int, int], FloatArray] = {}  # (epoch, size) -> (size, 3)
         if scenario.network.state == "medium":
             net = scenario.network
             state_cfg = NetworkConfig(
@@ -369,12 +373,15 @@ class World:
             range_m=net.range_m,
         )
         if self.bulk:
-            self.medium = BatchedMedium(cfg, seed=self.scenario.run.seed)
+            # a poll takes the copies due since the last step: buckets a step wide
+            bucket = self.dt if self._step_events else 0.001
+            self.medium = BatchedMedium(cfg, seed=self.scenario.run.seed, bucket_s=bucket)
             if name == GossipRankAgent.name:
                 self._board = BeatBoard()
         else:
             self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
         self.medium.add_node(OPERATOR)
+        self._operator_row = int(self.medium.index_of([OPERATOR])[0])
         self._loop = ProtocolLoop(self.medium, respin_s=self.dt)
         self._protocol_name = name
         # paper-dynamic assumes enough time between two joins for a consensus (§3.2)
@@ -626,10 +633,14 @@ class World:
         assert isinstance(net, BatchedMedium)
         k = len(win)
         r, tags, times = win.receivers, win.tags, win.times
+        step = self._step_events
+        if step:  # every copy is seen at the poll
+            times = np.full(k, self._poll_time)
         ok_rows = self._bulk_ok
         allowed = win.live & (r < ok_rows.size)
         allowed &= ok_rows[np.where(allowed, r, 0)]
         elig = allowed & board.eligible(r, tags, times)
+        elig |= r == self._operator_row  # the operator's copies change nothing
         if elig.all():
             self._apply_bulk(r, tags, times)
             return k
@@ -651,7 +662,7 @@ class World:
             self._deliver_one(node, win.payload(j), float(times[j]))
             if net.version != version:
                 return pos  # new copies were merged before the rest of the window
-            if pos < k:
+            if pos < k and not step:
                 core = self.cores.get(node) if isinstance(node, int) else None
                 nd = core.next_deadline if core is not None else None
                 if nd is not None and nd <= times[pos]:
@@ -661,6 +672,9 @@ class World:
 
     def _apply_bulk(self, r: IntArray, tags: IntArray, times: FloatArray) -> None:
         assert self._board is not None
+        drones = r != self._operator_row
+        if not drones.all():
+            r, tags, times = r[drones], tags[drones], times[drones]
         self._board.apply(r, tags, times)
         np.add.at(self._bulk_in, r, 1)
 
@@ -696,7 +710,11 @@ class World:
     def _run_protocol_until(self, t_end: float) -> None:
         assert self._loop is not None
         window = self._deliver_window if self._board is not None else None
-        self._loop.run_until(t_end, self._deliver, self._fire, window)
+        if self._step_events:
+            self._poll_time = t_end
+            self._loop.run_step(t_end, self._deliver, self._fire, window)
+        else:
+            self._loop.run_until(t_end, self._deliver, self._fire, window)
 
     # ----------------------------------------------------------------- decisions -> rows
 
@@ -1108,6 +1126,37 @@ class World:
         codes = [PHASE_CODES[p] for p in (Phase.RETURNING, Phase.LANDING, Phase.LEFT)]
         return ~np.isin(self._phase, codes)
 
+    def _neighbour_targets(self, epochs: IntArray, slots: IntArray, sizes: IntArray) -> FloatArray:
+        """Slot targets (P, 3) m NED of heard neighbours (the receiver's epoch, no
+        following; NaN where the neighbour has no slot), from a table of every slot's
+        target per (epoch, fleet size), computed once."""
+        out = np.full((slots.size, 3), np.nan)
+        has = (slots >= 0) & (sizes > 0) & (slots < sizes)
+        if not has.any():
+            return out
+        cache = self._target_cache
+        code = (epochs << 32) | sizes
+        for c in np.unique(code[has]).tolist():
+            e, size = c >> 32, c & 0xFFFFFFFF
+            table = cache.get((e, size))
+            if table is None:
+                if len(cache) > 256:
+                    cache.clear()
+                table = np.asarray(
+                    slot_targets(
+                        self._shape_for_epoch(e),
+                        np.arange(size, dtype=np.int64),
+                        np.full(size, size, dtype=np.int64),
+                        centre_ned=self._epochs[e][1],
+                        spacing=self.core_config.spacing,
+                    ),
+                    dtype=np.float64,
+                ).reshape(size, 3)
+                cache[(e, size)] = table
+            sel = np.flatnonzero(has & (code == c))
+            out[sel] = table[slots[sel]]
+        return out
+
     def _received_state(
         self, known: FloatArray, velocity: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
@@ -1141,44 +1190,13 @@ class World:
         ch.receive(self.time)
         if self.step_index % 50 == 0:
             ch.purge(self.time, NEIGHBOUR_TIMEOUT_S)
-        h = ch.heard(self.time, NEIGHBOUR_TIMEOUT_S)
-        rows = np.searchsorted(ids, h.receiver)
-        ok = rows < n
-        ok[ok] = ids[rows[ok]] == h.receiver[ok]
-        ok &= h.sender != h.receiver
         # only what avoidance can use: heard within its search radius of the receiver
-        d = h.position_ned - known[np.where(ok, rows, 0)]
-        ok &= np.einsum("ij,ij->i", d, d) <= self._state_radius**2
-        rows = rows[ok]
+        table, rows = ch.near(self.time, NEIGHBOUR_TIMEOUT_S, ids, known, self._state_radius)
+        h_pos, h_vel, h_slot, h_size = ch.rows(table)
         g = int(rows.size)
-        pos = np.concatenate([known, h.position_ned[ok]])
-        vel = np.concatenate([velocity, h.velocity_ned[ok]])
-        tgt = np.full((g, 3), np.nan)
-        if g:  # neighbour slot targets (receiver's epoch, no following), one per (e, k, n)
-            code = (
-                (self._epoch_rows[rows] << 42) | ((h.slot[ok] + 1) << 21) | (h.fleet_size[ok] + 1)
-            )
-            uniq, inv = np.unique(code, return_inverse=True)
-            cache = self._target_cache
-            missing = [c for c in uniq.tolist() if c not in cache]
-            if missing:
-                if len(cache) > 1 << 16:
-                    cache.clear()
-                    missing = uniq.tolist()
-                m = np.asarray(missing, dtype=np.int64)
-                ep, sl, sz = m >> 42, ((m >> 21) & 0x1FFFFF) - 1, (m & 0x1FFFFF) - 1
-                for e in np.unique(ep).tolist():
-                    sel = ep == e
-                    vals = slot_targets(
-                        self._shape_for_epoch(int(e)),
-                        sl[sel],
-                        sz[sel],
-                        centre_ned=self._epochs[int(e)][1],
-                        spacing=self.core_config.spacing,
-                    )
-                    for c, v in zip(m[sel].tolist(), np.asarray(vals), strict=True):
-                        cache[c] = v
-            tgt = np.array([cache[c] for c in uniq.tolist()], dtype=np.float64).reshape(-1, 3)[inv]
+        pos = np.concatenate([known, h_pos])
+        vel = np.concatenate([velocity, h_vel])
+        tgt = self._neighbour_targets(self._epoch_rows[rows], h_slot, h_size)
         targets = np.concatenate([self._priority, tgt])
         pairs = np.stack([rows, n + np.arange(g, dtype=np.int64)], axis=1).astype(np.intp)
         return pos, vel, targets, pairs
