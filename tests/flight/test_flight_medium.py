@@ -135,7 +135,9 @@ def _fingerprint(w: World) -> tuple[Any, ...]:
 def test_bulk_path_gives_the_per_datagram_results(state: str) -> None:
     runs = {}
     for bulk in (True, False):
-        w = World(parse_scenario(_world_doc(state=state), origin="t"), record=False, bulk=bulk)
+        doc = _world_doc(state=state)
+        doc["run"]["duration_s"] = 18.0  # re-converged after the join at 8 s
+        w = World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
         s = w.run().summary
         assert s["slots_distinct"] and s["collisions"] == 0
         runs[bulk] = _fingerprint(w)

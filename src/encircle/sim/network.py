@@ -250,6 +250,112 @@ class BroadcastMedium:
             c += 1
         self._counter = c
 
+    def broadcast_many(self, sends: Sequence[tuple[Hashable, bytes, int]], now: float) -> None:
+        """Send several datagrams ``(sender, payload, tag)`` at ``now`` (s) at once.
+
+        The same link model as :meth:`broadcast`, with the draws made once for every
+        copy of every datagram (loss, then duplication, then delay, then the reorder
+        draws, each one vector over the copies: datagrams in ``sends`` order, receivers in
+        row order within each), so the stream is consumed in another order than by one
+        :meth:`broadcast` per datagram.  A sender's later datagrams in ``sends`` still
+        reach each receiver after its earlier ones (FIFO; they are drawn in a second
+        round).  ``tag`` is kept by :class:`BatchedMedium` and ignored here.
+        """
+        if not sends:
+            return
+        if self.config.total_order:  # the order of every receiver's arrivals matters
+            for sender, payload, tag in sends:
+                self._send_one(sender, payload, now, tag)
+            return
+        seen: set[Hashable] = set()
+        first: list[tuple[Hashable, bytes, int]] = []
+        later: list[tuple[Hashable, bytes, int]] = []
+        for item in sends:
+            (later if item[0] in seen else first).append(item)
+            seen.add(item[0])
+        rows = np.array([self._node(x[0]) for x in first], dtype=np.int64)
+        ok = self._live[rows]
+        if not ok.all():
+            first = [x for x, keep in zip(first, ok.tolist(), strict=True) if keep]
+            rows = rows[ok]
+        if first:
+            payloads = [bytes(x[1]) for x in first]
+            for (sender, _, _), payload in zip(first, payloads, strict=True):
+                self._count_sent(sender, payload)
+            drawn = self._draw_many(rows, now)
+            if drawn is not None:
+                self._enqueue_many(first, payloads, drawn[0], drawn[1], drawn[2], now)
+        if later:
+            self.broadcast_many(later, now)
+
+    def _send_one(self, sender: Hashable, payload: bytes, now: float, tag: int) -> None:
+        self.broadcast(sender, payload, now)
+
+    def _draw_many(
+        self, rows: NDArray[np.int64], now: float
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray] | None:
+        """The copies of one datagram from each sender row in ``rows`` (M,): (datagram
+        index (K,), receiver row (K,), arrival time (K,) s), sorted by datagram; None:
+        no copy."""
+        cfg = self.config
+        m = rows.size
+        mask = np.broadcast_to(self._live, (m, self._live.size)).copy()
+        mask[np.arange(m), rows] = False
+        if now < self._partition_until:
+            mask &= self._group[None, :] == self._group[rows][:, None]
+        if cfg.range_m is not None:
+            self._grow_positions()
+            pos = self._pos[: self._live.size]
+            d = pos[None, :, :] - self._pos[rows][:, None, :]
+            d2 = np.einsum("mij,mij->mi", d, d)
+            mask &= ~(d2 > cfg.range_m * cfg.range_m)  # NaN: in range
+        msg, recv = np.nonzero(mask)
+        n = recv.size
+        if n == 0:
+            return None
+        rng = self._rng
+        if cfg.loss > 0.0:
+            keep = rng.random(n) >= cfg.loss
+            self.stats.dropped += int(n - keep.sum())
+            msg, recv = msg[keep], recv[keep]
+            n = recv.size
+            if n == 0:
+                return None
+        if cfg.duplicate > 0.0:
+            dup = rng.random(n) < cfg.duplicate
+            self.stats.duplicated += int(dup.sum())
+            msg, recv = np.concatenate([msg, msg[dup]]), np.concatenate([recv, recv[dup]])
+            order = np.argsort(msg, kind="stable")
+            msg, recv = msg[order], recv[order]
+            n = recv.size
+        lo, hi = cfg.delay_s
+        delays = rng.uniform(lo, hi, n) if hi > lo else np.full(n, lo)
+        if cfg.reorder:
+            late = rng.random(n) < 0.2
+            delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
+        times = now + delays
+        if not cfg.reorder:  # FIFO per pair (one datagram per sender in a round)
+            senders = rows[msg]
+            times = np.maximum(times, self._fifo[senders, recv])
+            np.maximum.at(self._fifo, (senders, recv), times)
+        return msg.astype(np.int64), recv.astype(np.int64), times
+
+    def _enqueue_many(
+        self,
+        sends: list[tuple[Hashable, bytes, int]],
+        payloads: list[bytes],
+        msg: NDArray[np.int64],
+        recv: NDArray[np.int64],
+        times: FloatArray,
+        now: float,
+    ) -> None:
+        heap = self._heap
+        c = self._counter
+        for t, k, r in zip(times.tolist(), msg.tolist(), recv.tolist(), strict=True):
+            heapq.heappush(heap, (t, c, r, payloads[k]))
+            c += 1
+        self._counter = c
+
     @property
     def next_time(self) -> float | None:
         """Time (s) of the next pending delivery, or None."""
@@ -384,6 +490,44 @@ class BatchedMedium(BroadcastMedium):
         cols[:, 4] = len(payload)
         self._counter += n
         self._pending += n
+        self._file(times, cols)
+
+    def _send_one(self, sender: Hashable, payload: bytes, now: float, tag: int) -> None:
+        self.broadcast(sender, payload, now, tag)
+
+    def _enqueue_many(
+        self,
+        sends: list[tuple[Hashable, bytes, int]],
+        payloads: list[bytes],
+        msg: NDArray[np.int64],
+        recv: NDArray[np.int64],
+        times: FloatArray,
+        now: float,
+    ) -> None:
+        m = len(sends)
+        bids = np.arange(self._batch, self._batch + m, dtype=np.int64)
+        self._batch += m
+        sent_at = self._sent_at
+        for bid, payload in zip(bids.tolist(), payloads, strict=True):
+            self._payloads[bid] = payload
+            sent_at.append((now, bid))
+        while sent_at[0][0] < now - self._horizon:
+            self._payloads.pop(sent_at.popleft()[1], None)
+        sizes = np.array([len(x) for x in payloads], dtype=np.int64)
+        tags = np.array([x[2] for x in sends], dtype=np.int64)
+        n = recv.size
+        cols = np.empty((n, 5), dtype=np.int64)
+        cols[:, 0] = np.arange(self._counter, self._counter + n, dtype=np.int64)
+        cols[:, 1] = recv
+        cols[:, 2] = tags[msg]
+        cols[:, 3] = bids[msg]
+        cols[:, 4] = sizes[msg]
+        self._counter += n
+        self._pending += n
+        self._file(times, cols)
+
+    def _file(self, times: FloatArray, cols: NDArray[np.int64]) -> None:
+        """Put copies (times (K,), columns (K, 5)) into the front or their buckets."""
         keys = np.floor(times / self._q).astype(np.int64)
         early = keys <= self._front_key
         if early.any():

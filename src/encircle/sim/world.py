@@ -227,6 +227,7 @@ class World:
         #: cores poll their protocol events once per control step ([network] events)
         self._step_events = scenario.network.events == "step"
         self._poll_time = 0.0
+        self._outbox: list[tuple[Hashable, bytes, int]] = []  # sent during a poll
         self._board: BeatBoard | None = None
         self._operator_row = -1  # the medium row of the operator node
         self._mrow: dict[int, int] = {}  # drone -> medium row (drones seen by _execute)
@@ -521,6 +522,7 @@ class World:
                 self._net.crash(d)
             else:
                 self._execute(d, core.leave(self.time))
+                self._flush_outbox()  # the goodbye goes out before the node goes
                 self._net.remove_node(d)
         if self.state_channel is not None and not silent:  # neighbours mark it departed
             self.state_channel.forget(np.asarray(drones, dtype=np.int64))
@@ -577,20 +579,37 @@ class World:
         self._bulk_ok[row] = drone not in self.taps
 
     def _send(self, sender: Hashable, payload: bytes) -> None:
-        """Broadcast ``payload``; a BEAT is decoded once here and tagged for the board."""
+        """Broadcast ``payload``; a BEAT is decoded once here and tagged for the board.
+
+        With ``[network] events = "step"`` the datagram waits in the outbox until the
+        poll at this instant ends (:meth:`_flush_outbox`): every datagram of a poll is
+        drawn on the medium at once."""
         net = self._net
-        if isinstance(net, BatchedMedium):
-            tag = -1
-            if self._board is not None and isinstance(sender, int) and sender in self._mrow:
-                try:
-                    msg: Message | None = decode_cached(payload)
-                except ProtocolError:
-                    msg = None
-                if isinstance(msg, BeatMessage):
-                    tag = self._board.record(msg, self._mrow[sender])
+        tag = -1
+        board = self._board
+        if (
+            isinstance(net, BatchedMedium)
+            and board is not None
+            and isinstance(sender, int)
+            and sender in self._mrow
+        ):
+            try:
+                msg: Message | None = decode_cached(payload)
+            except ProtocolError:
+                msg = None
+            if isinstance(msg, BeatMessage):
+                tag = board.record(msg, self._mrow[sender])
+        if self._step_events:
+            self._outbox.append((sender, payload, tag))
+        elif isinstance(net, BatchedMedium):
             net.broadcast(sender, payload, self.time, tag)
         else:
             net.broadcast(sender, payload, self.time)
+
+    def _flush_outbox(self) -> None:
+        if self._outbox:
+            sends, self._outbox = self._outbox, []
+            self._net.broadcast_many(sends, self.time)
 
     def _reschedule(self, drone: int) -> None:
         if self._loop is not None:
@@ -619,9 +638,83 @@ class World:
         self._reschedule(d)
         self.time = saved
 
+    def _deliver_many(self, d: Hashable, payloads: list[bytes], now: float) -> None:
+        """Copies seen by one receiver at one poll, in arrival order, handed to its core
+        one by one; its actions are carried out after the last."""
+        if not isinstance(d, int):
+            return  # the operator's node
+        core = self.cores.get(d)
+        if core is None or core.agent is None:
+            return
+        saved = self.time
+        self.time = max(now, saved)
+        tap = self.taps.get(d)
+        actions: list[Any] = []
+        for payload in payloads:
+            try:
+                msg: Message | None = decode_cached(payload)
+            except ProtocolError:
+                msg = None
+            if tap is not None:
+                tap.append(("datagram", self.time, payload))
+            actions += core.on_message(msg, payload, None, self.time)
+        self._execute(d, actions)
+        self._reschedule(d)
+        self.time = saved
+
     def _deliver(self, deliveries: list[Delivery], now: float) -> None:
-        for delivery in deliveries:
-            self._deliver_one(delivery.receiver, delivery.payload, now)
+        if not self._step_events:
+            for delivery in deliveries:
+                self._deliver_one(delivery.receiver, delivery.payload, now)
+            return
+        # a poll: receivers in medium-row order, each with its copies in arrival order
+        index = self._net.index_of([dv.receiver for dv in deliveries])
+        groups: dict[int, list[bytes]] = {}
+        for row, dv in zip(index.tolist(), deliveries, strict=True):
+            groups.setdefault(row, []).append(dv.payload)
+        nodes = self._net._nodes
+        for row in sorted(groups):
+            self._deliver_many(nodes[row], groups[row], now)
+
+    def _poll_window(self, win: Window) -> int:
+        """A poll (``[network] events = "step"``): every copy of ``win`` is seen at the
+        poll time.  Per receiver, the copies before its first one that the board cannot
+        take (a BEAT with another digest, a CLAIM, a FULL ...) go to the board in bulk;
+        that copy and the receiver's later ones go to its core in arrival order, the
+        receivers in row order (as :meth:`_deliver` does on the per-datagram path).
+        Returns ``len(win)``."""
+        board = self._board
+        assert board is not None
+        k = len(win)
+        r, tags = win.receivers, win.tags
+        times = np.full(k, self._poll_time)
+        ok_rows = self._bulk_ok
+        allowed = win.live & (r < ok_rows.size)
+        allowed &= ok_rows[np.where(allowed, r, 0)]
+        elig = allowed & board.eligible(r, tags, times)
+        elig |= (r == self._operator_row) | ~win.live  # change nothing
+        if elig.all():
+            self._apply_bulk(r, tags, times)
+            return k
+        bad = np.flatnonzero(~elig)
+        rows, first = np.unique(r[bad], return_index=True)
+        cut = np.full(int(r.max()) + 1, k, dtype=np.int64)
+        cut[rows] = bad[first]
+        bulk = np.arange(k) < cut[r]
+        live = win.live
+        if bulk.any():
+            sel = bulk & live
+            self._apply_bulk(r[sel], tags[sel], times[sel])
+        rest = np.flatnonzero(~bulk & live)
+        rest = rest[np.argsort(r[rest], kind="stable")]
+        nodes = self._net._nodes
+        rr = r[rest]
+        cuts = np.flatnonzero(rr[1:] != rr[:-1]) + 1
+        for grp in np.split(rest, cuts):
+            if grp.size:
+                node = nodes[int(r[grp[0]])]
+                self._deliver_many(node, [win.payload(int(j)) for j in grp], self._poll_time)
+        return k
 
     def _deliver_window(self, win: Window) -> int:
         """Handle a prefix of ``win`` in order: runs of BEATs that change nothing go to
@@ -633,9 +726,6 @@ class World:
         assert isinstance(net, BatchedMedium)
         k = len(win)
         r, tags, times = win.receivers, win.tags, win.times
-        step = self._step_events
-        if step:  # every copy is seen at the poll
-            times = np.full(k, self._poll_time)
         ok_rows = self._bulk_ok
         allowed = win.live & (r < ok_rows.size)
         allowed &= ok_rows[np.where(allowed, r, 0)]
@@ -662,7 +752,7 @@ class World:
             self._deliver_one(node, win.payload(j), float(times[j]))
             if net.version != version:
                 return pos  # new copies were merged before the rest of the window
-            if pos < k and not step:
+            if pos < k:
                 core = self.cores.get(node) if isinstance(node, int) else None
                 nd = core.next_deadline if core is not None else None
                 if nd is not None and nd <= times[pos]:
@@ -709,12 +799,18 @@ class World:
 
     def _run_protocol_until(self, t_end: float) -> None:
         assert self._loop is not None
-        window = self._deliver_window if self._board is not None else None
         if self._step_events:
             self._poll_time = t_end
-            self._loop.run_step(t_end, self._deliver, self._fire, window)
-        else:
-            self._loop.run_until(t_end, self._deliver, self._fire, window)
+            saved = self.time
+            self.time = max(saved, t_end)
+            self._flush_outbox()  # sent since the last poll (events, the operator)
+            poll = self._poll_window if self._board is not None else None
+            self._loop.run_step(t_end, self._deliver, self._fire, poll)
+            self._flush_outbox()
+            self.time = saved
+            return
+        window = self._deliver_window if self._board is not None else None
+        self._loop.run_until(t_end, self._deliver, self._fire, window)
 
     # ----------------------------------------------------------------- decisions -> rows
 
