@@ -60,6 +60,7 @@ from encircle.protocol import (
 from encircle.protocol.commands import MissionAdopted, MissionReassembler, OperatorEpochs
 from encircle.protocol.messages import (
     ALLOCATION_KINDS,
+    ClaimMessage,
     CommandMessage,
     FlightPhase,
     MissionChunkMessage,
@@ -580,6 +581,32 @@ class DroneCore:
         except ProtocolError:
             msg = None
         return self.on_message(msg, payload, sender, now)
+
+    def on_messages(
+        self, items: list[tuple[Message | None, bytes]], sender: Hashable, now: float
+    ) -> list[Action]:
+        """Decoded datagrams ``(msg, payload)`` received at the same instant, in order:
+        the same decisions as one :meth:`on_message` each; runs of CLAIMs go to the agent
+        together (:meth:`~encircle.protocol.base.Agent.receive_many`)."""
+        out: list[Action] = []
+        agent = self.agent
+        k = 0
+        while k < len(items):
+            j = k
+            while j < len(items) and isinstance(items[j][0], ClaimMessage):
+                j += 1
+            if j - k >= 2 and agent is not None and sender not in self.neighbours:
+                self.heard_any = True
+                self.messages_in += j - k
+                claims: list[Message] = [m for m, _ in items[k:j] if m is not None]
+                self._emit(agent.receive_many(claims, now), out)
+                self._check_allocation(now, out)
+                k = j
+                continue
+            msg, payload = items[k]
+            out += self.on_message(msg, payload, sender, now)
+            k += 1
+        return out
 
     def on_message(
         self, msg: Message | None, payload: bytes, sender: Hashable, now: float

@@ -103,6 +103,25 @@ class Agent(abc.ABC):
             self._rejected += 1
             return []
 
+    def receive_many(self, messages: list[Message], now: float) -> list[Message]:
+        """Process decoded messages received at the same instant, in order: the same as
+        one :meth:`receive` each (a protocol may take them faster together)."""
+        if self._left:
+            return []
+        self._now = max(self._now, float(now))
+        try:
+            return self._on_messages(messages, self._now)
+        except (ProtocolError, ValueError, IndexError, KeyError):  # as in receive()
+            self._rejected += 1
+            return []
+
+    def _on_messages(self, messages: list[Message], now: float) -> list[Message]:
+        """Handle messages received together (default: one by one)."""
+        out: list[Message] = []
+        for m in messages:
+            out += self.receive(m, now)
+        return out
+
     def tick(self, now: float) -> list[Message]:
         """Run the timers that are due at ``now``; returns the messages to broadcast."""
         if self._left:

@@ -188,7 +188,7 @@ class GossipRankAgent(Agent):
             return None
         if self._seq is None:
             return self._claim_at
-        times = [t for t in (self._repair_deadline(), self._next_beat, self._next_rotate) if t]
+        times = [t for t in (self._repair_deadline(), self._next_beat) if t]
         if self._first_settled is None:
             times.append(self._claimed_at + self._p_beat_start)
         if not self._settled and self._repair_from is None:
@@ -346,9 +346,11 @@ class GossipRankAgent(Agent):
             self._settle(now)
         if self._first_settled is None and now >= self._claimed_at + self._p_beat_start:
             self._start_beating(now)
-        if self._next_rotate is not None and now >= self._next_rotate:
-            self._rotate(now)
         if self._next_beat is not None and now >= self._next_beat:
+            # a lease window closes at a heartbeat at least half a period after the last
+            # one closed (one timer, not two: windows last 0.45-1.1 beat periods)
+            if self._next_rotate is not None and now >= self._next_rotate:
+                self._rotate(now)
             out.append(self._beat_msg(now))
             self._next_beat = now + self._p_beat * self._rng.uniform(0.9, 1.1)
         return out
@@ -361,10 +363,10 @@ class GossipRankAgent(Agent):
     def _start_beating(self, now: float) -> None:
         self._first_settled = now
         self._next_beat = now + self._p_beat * self._rng.random()
-        self._next_rotate = now + self._p_beat
+        self._next_rotate = now + 0.5 * self._p_beat
 
     def _rotate(self, now: float) -> None:
-        self._next_rotate = now + self._p_beat
+        self._next_rotate = now + 0.5 * self._p_beat
         self._windows.append(self._alive_cur | self._direct_cur)
         self._direct_prev = self._direct_cur
         self._alive_cur = self._direct_cur = 0
@@ -438,6 +440,61 @@ class GossipRankAgent(Agent):
             else:
                 self._mismatch(now)
         return self._rekey_if_needed(now)
+
+    def _on_messages(self, messages: list[Message], now: float) -> list[Message]:
+        """Messages received together.  A run of CLAIMs of the initial cohort (none from a
+        settled fleet) before this drone beats is merged at once - the same result as one
+        :meth:`_on_message` each: the new keys are added together and the view changes
+        once at this instant; anything else goes one by one."""
+        fast = self._first_settled is None and (self._seq is not None or self._group_max is None)
+        if fast:
+            horizon = (now - self._boot) + self._p_delay
+            for m in messages:
+                if type(m) is not ClaimMessage or m.settled_age_s > horizon:
+                    fast = False
+                    break
+        if not fast:
+            out: list[Message] = []
+            for m in messages:
+                out += self._on_message(m, now)
+            return out
+        board = self._board
+        if board is not None:
+            board.flush(self)
+        try:
+            claims: list[ClaimMessage] = messages  # type: ignore[assignment]
+            if self._seq is None:
+                for m in claims:
+                    self._learn_quiet(m.token, m.seq, m.beat)
+                return []
+            members, dead, own = self._members, self._dead, self._token
+            new: list[tuple[int, int]] = []
+            digest = self._digest
+            for m in claims:
+                t = m.token
+                if t == own:
+                    continue
+                known = members.get(t)
+                if known is not None:
+                    if m.beat > known[1]:
+                        known[1] = m.beat
+                    continue
+                if m.beat <= dead.get(t, -1):
+                    continue
+                dead.pop(t, None)
+                self._dead_at.pop(t, None)
+                members[t] = [m.seq, m.beat]
+                new.append((m.seq, t))
+                digest ^= key_hash(m.seq, t)
+            if new:
+                self._keys.extend(new)
+                self._keys.sort()
+                self._digest = digest
+                self._changed(now)
+            return self._rekey_if_needed(now)
+        finally:
+            if board is not None:
+                board.touch(self._row)
 
     def _learn_quiet(self, token: int, seq: int, beat: int) -> None:
         """Pre-claim learning: no timers, no settling (the view is not ours yet)."""

@@ -64,7 +64,7 @@ def nearest_distances(positions_ned: FloatArray) -> FloatArray:
     n = len(p)
     if n < 2:
         return np.full(n, np.inf)
-    if n <= 200:
+    if n <= 48:  # the dense matrix is cheaper than a tree only for small fleets
         d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
         np.fill_diagonal(d, np.inf)
         return np.asarray(d.min(axis=1))

@@ -951,9 +951,10 @@ class StateChannel:
             return empty, empty
         live = np.flatnonzero(self._th >= now - timeout_s)
         r = self._r[live]
-        d = self._tv[live, :3] - own_ned[r]
+        d = self._tv[:, :3].take(live, axis=0)
+        d -= own_ned.take(r, axis=0)
         ok = np.einsum("ij,ij->i", d, d) <= radius_m * radius_m
-        rows, recv = live[ok].astype(np.intp), r[ok]
+        rows, recv = live[ok], r[ok]
         if self._gk.size:
             gl = np.flatnonzero(self._gh >= now - timeout_s)
             gr = self._gr[gl]

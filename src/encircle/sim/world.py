@@ -649,7 +649,7 @@ class World:
         saved = self.time
         self.time = max(now, saved)
         tap = self.taps.get(d)
-        actions: list[Any] = []
+        items: list[tuple[Message | None, bytes]] = []
         for payload in payloads:
             try:
                 msg: Message | None = decode_cached(payload)
@@ -657,8 +657,8 @@ class World:
                 msg = None
             if tap is not None:
                 tap.append(("datagram", self.time, payload))
-            actions += core.on_message(msg, payload, None, self.time)
-        self._execute(d, actions)
+            items.append((msg, payload))
+        self._execute(d, core.on_messages(items, None, self.time))
         self._reschedule(d)
         self.time = saved
 
