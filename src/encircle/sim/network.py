@@ -733,6 +733,7 @@ class StateChannel:
         self._by_key: NDArray[np.intp] = z(0, dtype=np.intp)  # argsort of _key
         # the table, one row per listed pair
         self._tv: FloatArray = z((0, 6))  # position, velocity
+        self._tp: FloatArray = z((0, 3))  # position (a contiguous copy, for near())
         self._ts = z((0, 2), dtype=np.int64)  # slot, fleet size
         self._th: FloatArray = z(0)  # arrival time (s), -inf: nothing heard
         # ghosts: entries of pairs no longer listed, kept until stale
@@ -789,6 +790,7 @@ class StateChannel:
         self._ids, self._at = ids.copy(), true_ned.copy()
         self._s, self._r, self._key, self._by_key = s, r, key, by_key
         self._tv, self._ts, self._th = tv, ts, th
+        self._tp = np.ascontiguousarray(tv[:, :3])
         self._gen += 1
 
     def _index_of(self, key: NDArray[np.int64]) -> NDArray[np.intp]:
@@ -896,16 +898,19 @@ class StateChannel:
         if t.size == 0:
             return
         # the latest arrival per pair wins (and only it is written)
-        order = np.lexsort((t, idx))
-        idx, t, vv, ss = idx[order], t[order], vv[order], ss[order]
-        last = np.ones(idx.size, dtype=bool)
-        last[:-1] = idx[1:] != idx[:-1]
-        idx, t = idx[last], t[last]
+        if int(np.bincount(idx, minlength=1).max()) > 1:
+            order = np.lexsort((t, idx))
+            idx, t, vv, ss = idx[order], t[order], vv[order], ss[order]
+            last = np.ones(idx.size, dtype=bool)
+            last[:-1] = idx[1:] != idx[:-1]
+            idx, t, vv, ss = idx[last], t[last], vv[last], ss[last]
         later = t >= self._th[idx]
-        idx = idx[later]
-        self._tv[idx] = vv[last][later]
-        self._ts[idx] = ss[last][later]
-        self._th[idx] = t[later]
+        if not later.all():
+            idx, t, vv, ss = idx[later], t[later], vv[later], ss[later]
+        self._tv[idx] = vv
+        self._tp[idx] = vv[:, :3]
+        self._ts[idx] = ss
+        self._th[idx] = t
 
     def forget(self, ids: NDArray[np.int64]) -> None:
         """Drop what anybody knows of, or was sending to, drones ``ids`` (they left)."""
@@ -951,7 +956,7 @@ class StateChannel:
             return empty, empty
         live = np.flatnonzero(self._th >= now - timeout_s)
         r = self._r[live]
-        d = self._tv[:, :3].take(live, axis=0)
+        d = self._tp.take(live, axis=0)
         d -= own_ned.take(r, axis=0)
         ok = np.einsum("ij,ij->i", d, d) <= radius_m * radius_m
         rows, recv = live[ok], r[ok]
@@ -969,12 +974,19 @@ class StateChannel:
     ) -> tuple[FloatArray, FloatArray, NDArray[np.int64], NDArray[np.int64]]:
         """Heard position (P, 3) m, velocity (P, 3) m/s, slot and fleet size (P,) of
         ``table_rows``."""
-        if self._gk.size:
-            v = np.concatenate([self._tv, self._gv])[table_rows]
-            s = np.concatenate([self._ts, self._gs])[table_rows]
+        m = self._key.size
+        if self._gk.size and table_rows.size and int(table_rows.max()) >= m:
+            listed = table_rows < m
+            v = np.empty((table_rows.size, 6))
+            s = np.empty((table_rows.size, 2), dtype=np.int64)
+            v[listed] = self._tv.take(table_rows[listed], axis=0)
+            s[listed] = self._ts.take(table_rows[listed], axis=0)
+            g = table_rows[~listed] - m
+            v[~listed] = self._gv.take(g, axis=0)
+            s[~listed] = self._gs.take(g, axis=0)
         else:
-            v = self._tv[table_rows]
-            s = self._ts[table_rows]
+            v = self._tv.take(table_rows, axis=0)
+            s = self._ts.take(table_rows, axis=0)
         return v[:, :3], v[:, 3:], s[:, 0], s[:, 1]
 
     def heard(self, now: float, timeout_s: float | None) -> HeardState:
