@@ -19,9 +19,13 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Broadcast:
-    """Send these bytes (an encoded :mod:`encircle.protocol` message) to the group."""
+    """Send these bytes (an encoded :mod:`encircle.protocol` message) to the group.
+
+    ``message``: the message the bytes encode, equal to what a receiver decodes (a host
+    may use it instead of decoding its own datagram), or None."""
 
     payload: bytes
+    message: Any = None
 
 
 @dataclass(frozen=True)

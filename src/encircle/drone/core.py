@@ -914,7 +914,7 @@ class DroneCore:
 
     def _emit(self, messages: list[Message], out: list[Action]) -> None:
         for m in messages:
-            out.append(Broadcast(encode(m)))
+            out.append(Broadcast(encode(m), m))
             self.messages_out += 1
 
     def _here(self) -> FloatArray | None:

@@ -267,7 +267,11 @@ class GossipRankAgent(Agent):
         return self._beat
 
     def _age(self, now: float) -> float:
-        return 0.0 if self._first_settled is None else max(0.0, now - self._first_settled)
+        """Seconds since this drone settled, as the wire carries it (centiseconds, at
+        most 655.35 s), so that a message is equal to its decoded datagram."""
+        if self._first_settled is None:
+            return 0.0
+        return min(round(max(0.0, now - self._first_settled) * 100.0), 0xFFFF) / 100.0
 
     def _claim(self, now: float) -> list[Message]:
         if self._group_max is not None:
@@ -591,11 +595,8 @@ _REC_CAP = 1 << 14  # beat records kept for copies in flight (ring; a stale tag 
 def _bit_words(bits: tuple[bool, ...], words: int) -> NDArray[np.uint64]:
     """Pack ``bits`` (bit ``i`` = ``bits[i]``, as :func:`bitset_to_int`) into ``words``
     little-endian 64-bit words."""
-    out = np.zeros(words * 8, dtype=np.uint8)
-    if bits:
-        packed = np.packbits(np.asarray(bits, dtype=bool), bitorder="little")
-        out[: packed.size] = packed
-    return out.view("<u8").astype(np.uint64)
+    data = bitset_to_int(bits).to_bytes(words * 8, "little")
+    return np.frombuffer(data, dtype="<u8").astype(np.uint64)
 
 
 class BeatBoard:

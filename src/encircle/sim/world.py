@@ -560,7 +560,7 @@ class World:
             self._attach(drone, agent)
         for a in actions:
             if isinstance(a, Broadcast):
-                self._send(drone, a.payload)
+                self._send(drone, a.payload, a.message)
         if core is not None and self._revisions.get(drone) != core.revision:
             self._dirty.add(drone)
 
@@ -579,7 +579,7 @@ class World:
             self._bulk_ok, self._bulk_in = ok, cnt
         self._bulk_ok[row] = drone not in self.taps
 
-    def _send(self, sender: Hashable, payload: bytes) -> None:
+    def _send(self, sender: Hashable, payload: bytes, message: Message | None = None) -> None:
         """Broadcast ``payload``; a BEAT is decoded once here and tagged for the board.
 
         With ``[network] events = "step"`` the datagram waits in the outbox until the
@@ -594,10 +594,12 @@ class World:
             and isinstance(sender, int)
             and sender in self._mrow
         ):
-            try:
-                msg: Message | None = decode_cached(payload)
-            except ProtocolError:
-                msg = None
+            msg = message
+            if not isinstance(msg, BeatMessage):  # none given, or another kind: decode
+                try:
+                    msg = decode_cached(payload)
+                except ProtocolError:
+                    msg = None
             if isinstance(msg, BeatMessage):
                 tag = board.record(msg, self._mrow[sender])
         if self._step_events:
