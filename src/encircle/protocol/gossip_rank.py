@@ -739,12 +739,35 @@ class BeatBoard:
         self.slack[row] = a._p_delay
 
     def _sync(self) -> None:
+        """Re-read the views of the agents that ran an event (one array write per field)."""
+        if not self._dirty:
+            return
         agents = self._agents
-        for row in self._dirty:
+        rows: list[int] = []
+        live: list[GossipRankAgent] = []
+        for row in sorted(self._dirty):
             a = agents[row]
-            if a is not None:
-                self._sync_row(row, a)
+            if a is None:
+                continue
+            if np.uint64(a._token) != self._col_token[row]:
+                self._flush_column(row)
+                self._col_token[row] = np.uint64(a._token)
+            rows.append(row)
+            live.append(a)
         self._dirty.clear()
+        if not rows:
+            return
+        idx = np.array(rows, dtype=np.intp)
+        counts = [len(a._keys) for a in live]
+        self._widen(max(counts))
+        self.token[idx] = np.array([a._token for a in live], dtype=np.uint64)
+        self.digest[idx] = np.array([a._digest for a in live], dtype=np.uint64)
+        self.count[idx] = counts
+        self.ready[idx] = [a._seq is not None and not a._left for a in live]
+        self.beating[idx] = [a._first_settled is not None for a in live]
+        self.blind[idx] = [a._claimed_blind for a in live]
+        self.boot[idx] = [a._boot for a in live]
+        self.slack[idx] = [a._p_delay for a in live]
 
     # ---------------------------------------------------------------- sending
     def record(self, msg: BeatMessage, sender_row: int) -> int:
@@ -815,14 +838,17 @@ class BeatBoard:
         if not r.size:
             return
         i = np.asarray(tags, dtype=np.int64) % _REC_CAP
-        np.maximum.at(self._beats, (r, self._rec_sender[i]), self._rec_beat[i])
+        # 1-D ufunc.at on the flat matrix (several times faster than a 2-D index)
+        np.maximum.at(
+            self._beats.reshape(-1), r * self._cap + self._rec_sender[i], self._rec_beat[i]
+        )
         self._has_beats[r] = True
         b = self.beating[r]
         if b.any():
             rb, ib = r[b], i[b]
             rank = self._rec_rank[ib]
             bit = np.left_shift(np.uint64(1), (rank & 63).astype(np.uint64))
-            np.bitwise_or.at(self._direct, (rb, rank >> 6), bit)
+            np.bitwise_or.at(self._direct.reshape(-1), rb * self._w + (rank >> 6), bit)
             # OR the senders' alive bitsets per receiver: sort by receiver, reduce runs
             order = np.argsort(rb, kind="stable")
             rs = rb[order]

@@ -335,9 +335,10 @@ class BroadcastMedium:
             delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
         times = now + delays
         if not cfg.reorder:  # FIFO per pair (one datagram per sender in a round)
-            senders = rows[msg]
-            times = np.maximum(times, self._fifo[senders, recv])
-            np.maximum.at(self._fifo, (senders, recv), times)
+            lin = rows[msg] * self._fifo.shape[1] + recv
+            fifo = self._fifo.reshape(-1)
+            times = np.maximum(times, fifo[lin])
+            np.maximum.at(fifo, lin, times)
         return msg.astype(np.int64), recv.astype(np.int64), times
 
     def _enqueue_many(
