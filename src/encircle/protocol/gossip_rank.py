@@ -33,6 +33,7 @@ from __future__ import annotations
 import bisect
 import random
 from collections import deque
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -60,6 +61,10 @@ def key_hash(seq: int, token: int) -> int:
     z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _U64
     z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _U64
     return z ^ (z >> 31)
+
+
+#: :func:`key_hash` memoised: every receiver of a CLAIM hashes the same key
+_key_hash_cached = lru_cache(maxsize=1 << 16)(key_hash)
 
 
 class GossipRankAgent(Agent):
@@ -467,13 +472,22 @@ class GossipRankAgent(Agent):
             board.flush(self)
         try:
             claims: list[ClaimMessage] = messages  # type: ignore[assignment]
-            if self._seq is None:
-                for m in claims:
-                    self._learn_quiet(m.token, m.seq, m.beat)
-                return []
             members, dead, own = self._members, self._dead, self._token
             new: list[tuple[int, int]] = []
             digest = self._digest
+            if self._seq is None:  # _learn_quiet of each, the keys sorted once
+                for m in claims:
+                    t = m.token
+                    if t == own or t in members or m.beat <= dead.get(t, -1):
+                        continue
+                    members[t] = [m.seq, m.beat]
+                    new.append((m.seq, t))
+                    digest ^= _key_hash_cached(m.seq, t)
+                if new:
+                    self._keys.extend(new)
+                    self._keys.sort()
+                    self._digest = digest
+                return []
             for m in claims:
                 t = m.token
                 if t == own:
@@ -489,7 +503,7 @@ class GossipRankAgent(Agent):
                 self._dead_at.pop(t, None)
                 members[t] = [m.seq, m.beat]
                 new.append((m.seq, t))
-                digest ^= key_hash(m.seq, t)
+                digest ^= _key_hash_cached(m.seq, t)
             if new:
                 self._keys.extend(new)
                 self._keys.sort()
