@@ -529,14 +529,29 @@ class GossipRankAgent(Agent):
             self._board.flush_beats(self)
         before = self._version
         if not (msg.digest == self._digest and len(msg.entries) == len(self._keys)):
-            members, own = self._members, self._token
+            # _learn of each entry, inlined; the new keys are added together and the view
+            # changes once (as many changes at one instant)
+            members, own, dead = self._members, self._token, self._dead
+            new: list[tuple[int, int]] = []
+            digest = self._digest
             for t, s, b in msg.entries:
                 m = members.get(t)
-                if m is not None:  # _learn of a known member, inlined (the common case)
+                if m is not None:
                     if b > m[1] and t != own:
                         m[1] = b
                     continue
-                self._learn(t, s, b, now)
+                if t == own or b <= dead.get(t, -1):
+                    continue
+                dead.pop(t, None)
+                self._dead_at.pop(t, None)
+                members[t] = [s, b]
+                new.append((s, t))
+                digest ^= _key_hash_cached(s, t)
+            if new:
+                self._keys.extend(new)
+                self._keys.sort()
+                self._digest = digest
+                self._changed(now)
         for t, b in msg.tombstones:
             if t == self._token:
                 if b >= self._beat:

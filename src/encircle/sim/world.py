@@ -279,8 +279,8 @@ class World:
         self.state_channel: StateChannel | None = None
         self._state_every = max(1, round(STATE_PERIOD_S / self.dt))
         self._state_radius = 0.0  # m: heard neighbours farther than this are not used
-        self._target_cache: dict[tuple[int, int], int] = {}  # (epoch, size) -> flat row
-        self._target_flat: FloatArray = np.zeros((0, 3))  # every cached slot target
+        # (epoch, fleet size) -> (targets (size, 3) m, computed (size,)) of heard slots
+        self._target_cache: dict[tuple[int, int], tuple[FloatArray, NDArray[np.bool_]]] = {}
         if scenario.network.state == "medium":
             net = scenario.network
             state_cfg = NetworkConfig(
@@ -1225,47 +1225,46 @@ class World:
         codes = [PHASE_CODES[p] for p in (Phase.RETURNING, Phase.LANDING, Phase.LEFT)]
         return ~np.isin(self._phase, codes)
 
-    def _target_offset(self, epoch: int, size: int) -> int:
-        """Row of slot 0 of (``epoch``, fleet ``size``) in :attr:`_target_flat`, whose
-        ``size`` rows are every slot's target (m NED), computed once."""
-        key = (epoch, size)
-        at = self._target_cache.get(key)
-        if at is None:
-            if self._target_flat.shape[0] > 1 << 20:  # a long run of many sizes: start over
-                self._target_cache.clear()
-                self._target_flat = np.zeros((0, 3))
-            table = np.asarray(
-                slot_targets(
-                    self._shape_for_epoch(epoch),
-                    np.arange(size, dtype=np.int64),
-                    np.full(size, size, dtype=np.int64),
-                    centre_ned=self._epochs[epoch][1],
-                    spacing=self.core_config.spacing,
-                ),
-                dtype=np.float64,
-            ).reshape(size, 3)
-            at = self._target_flat.shape[0]
-            self._target_flat = np.concatenate([self._target_flat, table])
-            self._target_cache[key] = at
-        return at
-
     def _neighbour_targets(self, epochs: IntArray, slots: IntArray, sizes: IntArray) -> FloatArray:
         """Slot targets (P, 3) m NED of heard neighbours (the receiver's epoch, no
-        following; NaN where the neighbour has no slot), from a table of every slot's
-        target per (epoch, fleet size), computed once."""
+        following; NaN where the neighbour has no slot), each (epoch, fleet size, slot)
+        computed once."""
         out = np.full((slots.size, 3), np.nan)
         has = (slots >= 0) & (sizes > 0) & (slots < sizes)
         if not has.any():
             return out
-        code = (epochs << 32) | sizes
-        uniq, inv = np.unique(np.where(has, code, -1), return_inverse=True)
-        offsets = np.zeros(uniq.size, dtype=np.int64)
-        for k, c in enumerate(uniq.tolist()):
-            if c >= 0:
-                offsets[k] = self._target_offset(c >> 32, c & 0xFFFFFFFF)
-        flat = self._target_flat
-        rows = offsets[inv.reshape(-1)] + np.where(has, slots, 0)
-        out[has] = flat[rows[has]]
+        sel = np.flatnonzero(has)
+        code = (epochs[sel] << 32) | sizes[sel]
+        order = np.argsort(code, kind="stable")
+        sc = code[order]
+        cuts = np.flatnonzero(sc[1:] != sc[:-1]) + 1
+        cache = self._target_cache
+        if len(cache) > 4096:  # a long run of many sizes: start over
+            cache.clear()
+        for grp in np.split(order, cuts):
+            c = int(code[grp[0]])
+            e, size = c >> 32, c & 0xFFFFFFFF
+            entry = cache.get((e, size))
+            if entry is None:
+                entry = (np.full((size, 3), np.nan), np.zeros(size, dtype=bool))
+                cache[(e, size)] = entry
+            table, known = entry
+            rows = sel[grp]
+            want = slots[rows]
+            missing = np.unique(want[~known[want]])
+            if missing.size:
+                table[missing] = np.asarray(
+                    slot_targets(
+                        self._shape_for_epoch(e),
+                        missing,
+                        np.full(missing.size, size, dtype=np.int64),
+                        centre_ned=self._epochs[e][1],
+                        spacing=self.core_config.spacing,
+                    ),
+                    dtype=np.float64,
+                ).reshape(-1, 3)
+                known[missing] = True
+            out[rows] = table[want]
         return out
 
     def _received_state(
