@@ -555,7 +555,9 @@ class BatchedMedium(BroadcastMedium):
         i = self._cursor
         ft = np.concatenate([self._ft[i:], t])
         fi = np.concatenate([self._fi[i:], cols])
-        order = np.lexsort((fi[:, 0], ft))
+        # the input is in counter order within equal times: a stable sort by time is
+        # the (time, counter) order
+        order = np.argsort(ft, kind="stable")
         self._ft, self._fi = ft[order], fi[order]
         self._cursor = 0
         self.version += 1
@@ -573,7 +575,7 @@ class BatchedMedium(BroadcastMedium):
         else:
             t = np.concatenate([c[0] for c in chunks])
             cols = np.concatenate([c[1] for c in chunks])
-        order = np.lexsort((cols[:, 0], t))
+        order = np.argsort(t, kind="stable")  # chunks are in counter order
         self._ft, self._fi = t[order], cols[order]
         self._cursor = 0
         self.version += 1
