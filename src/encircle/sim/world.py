@@ -896,8 +896,11 @@ class World:
         if 4 * len(self._dirty) > len(self.fleet.ids):
             self._refresh()
             return
-        index = {int(d): r for r, d in enumerate(self.fleet.ids.tolist())}
-        rows = sorted(index[d] for d in self._dirty if d in index)
+        ids = self.fleet.ids  # ascending
+        dirty = np.fromiter(self._dirty, dtype=np.int64, count=len(self._dirty))
+        at = np.minimum(np.searchsorted(ids, dirty), max(ids.size - 1, 0))
+        found = ids[at] == dirty if ids.size else np.zeros(dirty.size, dtype=bool)
+        rows = np.unique(at[found]).tolist()
         self._dirty.clear()
         self._refresh_rows(rows)
 
