@@ -446,6 +446,12 @@ class DroneCore:
         p[2] -= self.config.takeoff_m
         return p
 
+    @property
+    def has_target(self) -> bool:
+        """True when :meth:`target_ned` is not None (a slot in a known fleet size)."""
+        slot, size = self.slot, self.fleet_size
+        return slot is not None and bool(size) and 0 <= slot < (size or 0)
+
     def target_ned(self, now: float) -> FloatArray | None:
         """This drone's slot target (3,) m NED, None when it has no slot."""
         slot, size = self.slot, self.fleet_size
@@ -935,7 +941,7 @@ class DroneCore:
             out.append(Log("slot", {"slot": alloc[0], "fleet_size": alloc[1]}))
         if self.skew_hold:
             return
-        if self.phase is Phase.TAKEOFF and self.climbed and self.target_ned(now) is not None:
+        if self.phase is Phase.TAKEOFF and self.climbed and self.has_target:
             self.hold_point_ned = self._here()
             self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
 
