@@ -1238,13 +1238,16 @@ class World:
             return out
         sel = np.flatnonzero(has)
         code = (epochs[sel] << 32) | sizes[sel]
-        order = np.argsort(code, kind="stable")
-        sc = code[order]
-        cuts = np.flatnonzero(sc[1:] != sc[:-1]) + 1
+        if int(code.min()) == int(code.max()):  # one epoch and one size (a settled fleet)
+            groups = [np.arange(sel.size)]
+        else:
+            order = np.argsort(code, kind="stable")
+            sc = code[order]
+            groups = np.split(order, np.flatnonzero(sc[1:] != sc[:-1]) + 1)
         cache = self._target_cache
         if len(cache) > 4096:  # a long run of many sizes: start over
             cache.clear()
-        for grp in np.split(order, cuts):
+        for grp in groups:
             c = int(code[grp[0]])
             e, size = c >> 32, c & 0xFFFFFFFF
             entry = cache.get((e, size))
@@ -1254,8 +1257,9 @@ class World:
             table, known = entry
             rows = sel[grp]
             want = slots[rows]
-            missing = np.unique(want[~known[want]])
-            if missing.size:
+            unknown = ~known[want]
+            if unknown.any():
+                missing = np.unique(want[unknown])
                 table[missing] = np.asarray(
                     slot_targets(
                         self._shape_for_epoch(e),
