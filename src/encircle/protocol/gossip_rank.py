@@ -63,6 +63,17 @@ def key_hash(seq: int, token: int) -> int:
     return z ^ (z >> 31)
 
 
+def _insert_sorted(keys: list[tuple[int, int]], new: list[tuple[int, int]]) -> None:
+    """Insert ``new`` keys into the sorted list ``keys`` (a few: one bisection each;
+    many: one sort)."""
+    if len(new) <= 64:
+        for k in new:
+            bisect.insort(keys, k)
+    else:
+        keys.extend(new)
+        keys.sort()
+
+
 #: :func:`key_hash` memoised: every receiver of a CLAIM hashes the same key
 _key_hash_cached = lru_cache(maxsize=1 << 16)(key_hash)
 
@@ -484,8 +495,7 @@ class GossipRankAgent(Agent):
                     new.append((m.seq, t))
                     digest ^= _key_hash_cached(m.seq, t)
                 if new:
-                    self._keys.extend(new)
-                    self._keys.sort()
+                    _insert_sorted(self._keys, new)
                     self._digest = digest
                 return []
             for m in claims:
@@ -505,8 +515,7 @@ class GossipRankAgent(Agent):
                 new.append((m.seq, t))
                 digest ^= _key_hash_cached(m.seq, t)
             if new:
-                self._keys.extend(new)
-                self._keys.sort()
+                _insert_sorted(self._keys, new)
                 self._digest = digest
                 self._changed(now)
             return self._rekey_if_needed(now)
@@ -548,8 +557,7 @@ class GossipRankAgent(Agent):
                 new.append((s, t))
                 digest ^= _key_hash_cached(s, t)
             if new:
-                self._keys.extend(new)
-                self._keys.sort()
+                _insert_sorted(self._keys, new)
                 self._digest = digest
                 self._changed(now)
         for t, b in msg.tombstones:
