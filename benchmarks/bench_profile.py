@@ -1,0 +1,128 @@
+"""Where the simulator's time goes with the protocol on: CPU time per part of a step.
+
+Run: ``python benchmarks/bench_profile.py [--drones 1000] [--duration-s 10]`` - prints one
+JSON document.  The run is ``encircle bench sim``'s (``encircle.sim.library.
+bench_document``: a 3 m take-off grid to a circle, dt 0.02 s, gossip-rank over the seeded
+medium at 20 % loss, state datagrams on the medium); each part is timed with
+``time.process_time`` around the functions that make it (a wrapper per call, far cheaper
+than a profiler, so the shares are those of the plain run):
+
+* ``medium``: drawing and filing the copies (``broadcast_many``), taking them out (``peek``,
+  ``consume``);
+* ``protocol``: the rest of the polls - the cores and agents on deliveries and deadlines,
+  bulk reception (``BeatBoard``);
+* ``state_channel``: the state datagrams (``StateChannel.send/receive/purge``);
+* ``received_rows``: what each drone heard turned into avoidance rows (neighbour targets,
+  pairs; the rest of ``World._received_state``);
+* ``formation_step``: avoidance, the position loop, the guard;
+* ``physics``: the quadrotor model, GPS and the velocity loop;
+* ``metrics``: separations, formation error;
+* ``decisions``: the cores' decisions re-read into the per-row arrays (``_refresh*``);
+* ``other``: the rest of ``World.step``.
+
+It also reports the boot (the first second: CLAIMs and FULL repairs) apart from the rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import encircle.sim.world as world_module
+from encircle.sim.library import bench_document
+from encircle.sim.network import BatchedMedium, StateChannel
+from encircle.sim.scenario import parse_scenario
+from encircle.sim.world import World
+
+
+def _timed(acc: Counter[str], part: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        t = time.process_time()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            acc[part] += time.process_time() - t
+
+    return wrapper
+
+
+def profile(drones: int, duration_s: float, boot_s: float = 1.0) -> dict[str, Any]:
+    doc = bench_document(drones, duration_s)
+    doc["network"] = {"loss": 0.2, "state": "medium"}
+    w = World(parse_scenario(doc, origin="bench"), record=False)
+    acc: Counter[str] = Counter()
+    med = w.medium
+    assert isinstance(med, BatchedMedium)
+    for name in ("broadcast_many", "peek", "consume"):
+        setattr(med, name, _timed(acc, "medium", getattr(med, name)))
+    ch = w.state_channel
+    assert isinstance(ch, StateChannel)
+    for name in ("send", "receive", "purge"):
+        setattr(ch, name, _timed(acc, "state_channel", getattr(ch, name)))
+    for name in ("_refresh", "_refresh_dirty", "_refresh_targets"):
+        setattr(w, name, _timed(acc, "decisions", getattr(w, name)))
+    w._metrics = _timed(acc, "metrics", w._metrics)  # type: ignore[method-assign]
+    w.model.step = _timed(acc, "physics", w.model.step)  # type: ignore[method-assign]
+    w.model.gps_step = _timed(acc, "physics", w.model.gps_step)  # type: ignore[method-assign]
+    saved = (world_module.formation_step, world_module.velocity_step)
+    world_module.formation_step = _timed(acc, "formation_step", saved[0])
+    world_module.velocity_step = _timed(acc, "physics", saved[1])
+    proto = _timed(acc, "_protocol_total", w._run_protocol_until)
+    w._run_protocol_until = proto  # type: ignore[method-assign]
+    rows = _timed(acc, "_received_total", w._received_state)
+    w._received_state = rows  # type: ignore[method-assign]
+    load = os.getloadavg()[0]
+    try:
+        t0 = time.process_time()
+        w.run(until_s=boot_s)
+        boot = time.process_time() - t0
+        boot_parts = dict(acc)
+        w.run()
+        total = time.process_time() - t0
+    finally:
+        world_module.formation_step, world_module.velocity_step = saved
+    medium_in_protocol = acc["medium"]  # every medium call is made inside a poll
+    parts = {
+        "medium": acc["medium"],
+        "protocol": acc["_protocol_total"] - medium_in_protocol,
+        "state_channel": acc["state_channel"],
+        "received_rows": acc["_received_total"] - acc["state_channel"],
+        "formation_step": acc["formation_step"],
+        "physics": acc["physics"],
+        "metrics": acc["metrics"],
+        "decisions": acc["decisions"],
+    }
+    parts["other"] = total - sum(parts.values())
+    steps = w.step_index
+    return {
+        "drones": drones,
+        "simulated_s": w.time,
+        "cpu_s": total,
+        "realtime_factor_cpu": w.time / total if total > 0 else None,
+        "boot_s": boot_s,
+        "boot_cpu_s": boot,
+        "boot_protocol_cpu_s": boot_parts.get("_protocol_total", 0.0),
+        "load_average_1min_before": round(load, 2),
+        "parts_cpu_s": {k: round(v, 3) for k, v in parts.items()},
+        "parts_share": {k: round(v / total, 3) for k, v in parts.items()},
+        "parts_ms_per_step": {k: round(1000.0 * v / steps, 3) for k, v in parts.items()},
+        "slots_distinct": w.result().summary["slots_distinct"],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--drones", type=int, default=1000)
+    ap.add_argument("--duration-s", type=float, default=10.0)
+    args = ap.parse_args()
+    print(json.dumps(profile(args.drones, args.duration_s), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
