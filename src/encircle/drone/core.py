@@ -61,6 +61,7 @@ from encircle.protocol.commands import MissionAdopted, MissionReassembler, Opera
 from encircle.protocol.gossip_rank import GossipRankAgent
 from encircle.protocol.messages import (
     ALLOCATION_KINDS,
+    ClaimMessage,
     CommandMessage,
     FlightPhase,
     MissionChunkMessage,
@@ -446,6 +447,12 @@ class DroneCore:
         p[2] -= self.config.takeoff_m
         return p
 
+    @property
+    def has_target(self) -> bool:
+        """True when :meth:`target_ned` is not None (a slot in a known fleet size)."""
+        slot, size = self.slot, self.fleet_size
+        return slot is not None and bool(size) and 0 <= slot < (size or 0)
+
     def target_ned(self, now: float) -> FloatArray | None:
         """This drone's slot target (3,) m NED, None when it has no slot."""
         slot, size = self.slot, self.fleet_size
@@ -581,6 +588,32 @@ class DroneCore:
         except ProtocolError:
             msg = None
         return self.on_message(msg, payload, sender, now)
+
+    def on_messages(
+        self, items: list[tuple[Message | None, bytes]], sender: Hashable, now: float
+    ) -> list[Action]:
+        """Decoded datagrams ``(msg, payload)`` received at the same instant, in order:
+        the same decisions as one :meth:`on_message` each; runs of CLAIMs go to the agent
+        together (:meth:`~encircle.protocol.base.Agent.receive_many`)."""
+        out: list[Action] = []
+        agent = self.agent
+        k = 0
+        while k < len(items):
+            j = k
+            while j < len(items) and isinstance(items[j][0], ClaimMessage):
+                j += 1
+            if j - k >= 2 and agent is not None and sender not in self.neighbours:
+                self.heard_any = True
+                self.messages_in += j - k
+                claims: list[Message] = [m for m, _ in items[k:j] if m is not None]
+                self._emit(agent.receive_many(claims, now), out)
+                self._check_allocation(now, out)
+                k = j
+                continue
+            msg, payload = items[k]
+            out += self.on_message(msg, payload, sender, now)
+            k += 1
+        return out
 
     def on_message(
         self, msg: Message | None, payload: bytes, sender: Hashable, now: float
@@ -956,7 +989,7 @@ class DroneCore:
 
     def _emit(self, messages: list[Message], out: list[Action]) -> None:
         for m in messages:
-            out.append(Broadcast(encode(m)))
+            out.append(Broadcast(encode(m), m))
             self.messages_out += 1
 
     def _here(self) -> FloatArray | None:
@@ -977,7 +1010,7 @@ class DroneCore:
             out.append(Log("slot", {"slot": alloc[0], "fleet_size": alloc[1]}))
         if self.skew_hold:
             return
-        if self.phase is Phase.TAKEOFF and self.climbed and self.target_ned(now) is not None:
+        if self.phase is Phase.TAKEOFF and self.climbed and self.has_target:
             self.hold_point_ned = self._here()
             self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
 

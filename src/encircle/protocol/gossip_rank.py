@@ -33,6 +33,7 @@ from __future__ import annotations
 import bisect
 import random
 from collections import deque
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -60,6 +61,21 @@ def key_hash(seq: int, token: int) -> int:
     z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _U64
     z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _U64
     return z ^ (z >> 31)
+
+
+def _insert_sorted(keys: list[tuple[int, int]], new: list[tuple[int, int]]) -> None:
+    """Insert ``new`` keys into the sorted list ``keys`` (a few: one bisection each;
+    many: one sort)."""
+    if len(new) <= 64:
+        for k in new:
+            bisect.insort(keys, k)
+    else:
+        keys.extend(new)
+        keys.sort()
+
+
+#: :func:`key_hash` memoised: every receiver of a CLAIM hashes the same key
+_key_hash_cached = lru_cache(maxsize=1 << 16)(key_hash)
 
 
 class GossipRankAgent(Agent):
@@ -190,7 +206,7 @@ class GossipRankAgent(Agent):
             return None
         if self._seq is None:
             return None if self._deferred else self._claim_at
-        times = [t for t in (self._repair_deadline(), self._next_beat, self._next_rotate) if t]
+        times = [t for t in (self._repair_deadline(), self._next_beat) if t]
         if self._first_settled is None:
             times.append(self._claimed_at + self._p_beat_start)
         if not self._settled and self._repair_from is None:
@@ -300,7 +316,11 @@ class GossipRankAgent(Agent):
         return self._beat
 
     def _age(self, now: float) -> float:
-        return 0.0 if self._first_settled is None else max(0.0, now - self._first_settled)
+        """Seconds since this drone settled, as the wire carries it (centiseconds, at
+        most 655.35 s), so that a message is equal to its decoded datagram."""
+        if self._first_settled is None:
+            return 0.0
+        return min(round(max(0.0, now - self._first_settled) * 100.0), 0xFFFF) / 100.0
 
     def _claim(self, now: float) -> list[Message]:
         if self._relief_seq is not None:
@@ -382,9 +402,11 @@ class GossipRankAgent(Agent):
             self._settle(now)
         if self._first_settled is None and now >= self._claimed_at + self._p_beat_start:
             self._start_beating(now)
-        if self._next_rotate is not None and now >= self._next_rotate:
-            self._rotate(now)
         if self._next_beat is not None and now >= self._next_beat:
+            # a lease window closes at a heartbeat at least half a period after the last
+            # one closed (one timer, not two: windows last 0.45-1.1 beat periods)
+            if self._next_rotate is not None and now >= self._next_rotate:
+                self._rotate(now)
             out.append(self._beat_msg(now))
             self._next_beat = now + self._p_beat * self._rng.uniform(0.9, 1.1)
         return out
@@ -397,10 +419,10 @@ class GossipRankAgent(Agent):
     def _start_beating(self, now: float) -> None:
         self._first_settled = now
         self._next_beat = now + self._p_beat * self._rng.random()
-        self._next_rotate = now + self._p_beat
+        self._next_rotate = now + 0.5 * self._p_beat
 
     def _rotate(self, now: float) -> None:
-        self._next_rotate = now + self._p_beat
+        self._next_rotate = now + 0.5 * self._p_beat
         self._windows.append(self._alive_cur | self._direct_cur)
         self._direct_prev = self._direct_cur
         self._alive_cur = self._direct_cur = 0
@@ -475,6 +497,68 @@ class GossipRankAgent(Agent):
                 self._mismatch(now)
         return self._rekey_if_needed(now)
 
+    def _on_messages(self, messages: list[Message], now: float) -> list[Message]:
+        """Messages received together.  A run of CLAIMs of the initial cohort (none from a
+        settled fleet) before this drone beats is merged at once - the same result as one
+        :meth:`_on_message` each: the new keys are added together and the view changes
+        once at this instant; anything else goes one by one."""
+        fast = self._first_settled is None and (self._seq is not None or self._group_max is None)
+        if fast:
+            horizon = (now - self._boot) + self._p_delay
+            for m in messages:
+                if type(m) is not ClaimMessage or m.settled_age_s > horizon:
+                    fast = False
+                    break
+        if not fast:
+            out: list[Message] = []
+            for m in messages:
+                out += self._on_message(m, now)
+            return out
+        board = self._board
+        if board is not None:
+            board.flush(self)
+        try:
+            claims: list[ClaimMessage] = messages  # type: ignore[assignment]
+            members, dead, own = self._members, self._dead, self._token
+            new: list[tuple[int, int]] = []
+            digest = self._digest
+            if self._seq is None:  # _learn_quiet of each, the keys sorted once
+                for m in claims:
+                    t = m.token
+                    if t == own or t in members or m.beat <= dead.get(t, -1):
+                        continue
+                    members[t] = [m.seq, m.beat]
+                    new.append((m.seq, t))
+                    digest ^= _key_hash_cached(m.seq, t)
+                if new:
+                    _insert_sorted(self._keys, new)
+                    self._digest = digest
+                return []
+            for m in claims:
+                t = m.token
+                if t == own:
+                    continue
+                known = members.get(t)
+                if known is not None:
+                    if m.beat > known[1]:
+                        known[1] = m.beat
+                    continue
+                if m.beat <= dead.get(t, -1):
+                    continue
+                dead.pop(t, None)
+                self._dead_at.pop(t, None)
+                members[t] = [m.seq, m.beat]
+                new.append((m.seq, t))
+                digest ^= _key_hash_cached(m.seq, t)
+            if new:
+                _insert_sorted(self._keys, new)
+                self._digest = digest
+                self._changed(now)
+            return self._rekey_if_needed(now)
+        finally:
+            if board is not None:
+                board.touch(self._row)
+
     def _learn_quiet(self, token: int, seq: int, beat: int) -> None:
         """Pre-claim learning: no timers, no settling (the view is not ours yet)."""
         if token == self._token or token in self._members:
@@ -490,14 +574,28 @@ class GossipRankAgent(Agent):
             self._board.flush_beats(self)
         before = self._version
         if not (msg.digest == self._digest and len(msg.entries) == len(self._keys)):
-            members, own = self._members, self._token
+            # _learn of each entry, inlined; the new keys are added together and the view
+            # changes once (as many changes at one instant)
+            members, own, dead = self._members, self._token, self._dead
+            new: list[tuple[int, int]] = []
+            digest = self._digest
             for t, s, b in msg.entries:
                 m = members.get(t)
-                if m is not None:  # _learn of a known member, inlined (the common case)
+                if m is not None:
                     if b > m[1] and t != own:
                         m[1] = b
                     continue
-                self._learn(t, s, b, now)
+                if t == own or b <= dead.get(t, -1):
+                    continue
+                dead.pop(t, None)
+                self._dead_at.pop(t, None)
+                members[t] = [s, b]
+                new.append((s, t))
+                digest ^= _key_hash_cached(s, t)
+            if new:
+                _insert_sorted(self._keys, new)
+                self._digest = digest
+                self._changed(now)
         for t, b in msg.tombstones:
             if t == self._token:
                 if b >= self._beat:
@@ -570,11 +668,8 @@ _REC_CAP = 1 << 14  # beat records kept for copies in flight (ring; a stale tag 
 def _bit_words(bits: tuple[bool, ...], words: int) -> NDArray[np.uint64]:
     """Pack ``bits`` (bit ``i`` = ``bits[i]``, as :func:`bitset_to_int`) into ``words``
     little-endian 64-bit words."""
-    out = np.zeros(words * 8, dtype=np.uint8)
-    if bits:
-        packed = np.packbits(np.asarray(bits, dtype=bool), bitorder="little")
-        out[: packed.size] = packed
-    return out.view("<u8").astype(np.uint64)
+    data = bitset_to_int(bits).to_bytes(words * 8, "little")
+    return np.frombuffer(data, dtype="<u8").astype(np.uint64)
 
 
 class BeatBoard:
@@ -717,12 +812,35 @@ class BeatBoard:
         self.slack[row] = a._p_delay
 
     def _sync(self) -> None:
+        """Re-read the views of the agents that ran an event (one array write per field)."""
+        if not self._dirty:
+            return
         agents = self._agents
-        for row in self._dirty:
+        rows: list[int] = []
+        live: list[GossipRankAgent] = []
+        for row in sorted(self._dirty):
             a = agents[row]
-            if a is not None:
-                self._sync_row(row, a)
+            if a is None:
+                continue
+            if np.uint64(a._token) != self._col_token[row]:
+                self._flush_column(row)
+                self._col_token[row] = np.uint64(a._token)
+            rows.append(row)
+            live.append(a)
         self._dirty.clear()
+        if not rows:
+            return
+        idx = np.array(rows, dtype=np.intp)
+        counts = [len(a._keys) for a in live]
+        self._widen(max(counts))
+        self.token[idx] = np.array([a._token for a in live], dtype=np.uint64)
+        self.digest[idx] = np.array([a._digest for a in live], dtype=np.uint64)
+        self.count[idx] = counts
+        self.ready[idx] = [a._seq is not None and not a._left for a in live]
+        self.beating[idx] = [a._first_settled is not None for a in live]
+        self.blind[idx] = [a._claimed_blind for a in live]
+        self.boot[idx] = [a._boot for a in live]
+        self.slack[idx] = [a._p_delay for a in live]
 
     # ---------------------------------------------------------------- sending
     def record(self, msg: BeatMessage, sender_row: int) -> int:
@@ -793,14 +911,17 @@ class BeatBoard:
         if not r.size:
             return
         i = np.asarray(tags, dtype=np.int64) % _REC_CAP
-        np.maximum.at(self._beats, (r, self._rec_sender[i]), self._rec_beat[i])
+        # 1-D ufunc.at on the flat matrix (several times faster than a 2-D index)
+        np.maximum.at(
+            self._beats.reshape(-1), r * self._cap + self._rec_sender[i], self._rec_beat[i]
+        )
         self._has_beats[r] = True
         b = self.beating[r]
         if b.any():
             rb, ib = r[b], i[b]
             rank = self._rec_rank[ib]
             bit = np.left_shift(np.uint64(1), (rank & 63).astype(np.uint64))
-            np.bitwise_or.at(self._direct, (rb, rank >> 6), bit)
+            np.bitwise_or.at(self._direct.reshape(-1), rb * self._w + (rank >> 6), bit)
             # OR the senders' alive bitsets per receiver: sort by receiver, reduce runs
             order = np.argsort(rb, kind="stable")
             rs = rb[order]

@@ -231,7 +231,12 @@ class World:
         self._sequential_boot = False
         self.medium: BroadcastMedium | None = None
         self.bulk = bulk
+        #: cores poll their protocol events once per control step ([network] events)
+        self._step_events = scenario.network.events == "step"
+        self._poll_time = 0.0
+        self._outbox: list[tuple[Hashable, bytes, int]] = []  # sent during a poll
         self._board: BeatBoard | None = None
+        self._operator_row = -1  # the medium row of the operator node
         self._mrow: dict[int, int] = {}  # drone -> medium row (drones seen by _execute)
         self._bulk_ok = np.zeros(0, dtype=bool)  # medium row -> may take the bulk path
         self._bulk_in = np.zeros(0, dtype=np.int64)  # medium row -> copies taken in bulk
@@ -284,7 +289,8 @@ class World:
         self.state_channel: StateChannel | None = None
         self._state_every = max(1, round(STATE_PERIOD_S / self.dt))
         self._state_radius = 0.0  # m: heard neighbours farther than this are not used
-        self._target_cache: dict[int, FloatArray] = {}  # (epoch, slot, size) code -> (3,)
+        # (epoch, fleet size) -> (targets (size, 3) m, computed (size,)) of heard slots
+        self._target_cache: dict[tuple[int, int], tuple[FloatArray, NDArray[np.bool_]]] = {}
         if scenario.network.state == "medium":
             net = scenario.network
             state_cfg = NetworkConfig(
@@ -379,12 +385,15 @@ class World:
             range_m=net.range_m,
         )
         if self.bulk:
-            self.medium = BatchedMedium(cfg, seed=self.scenario.run.seed)
+            # a poll takes the copies due since the last step: buckets a step wide
+            bucket = self.dt if self._step_events else 0.001
+            self.medium = BatchedMedium(cfg, seed=self.scenario.run.seed, bucket_s=bucket)
             if name == GossipRankAgent.name:
                 self._board = BeatBoard()
         else:
             self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
         self.medium.add_node(OPERATOR)
+        self._operator_row = int(self.medium.index_of([OPERATOR])[0])
         self._loop = ProtocolLoop(self.medium, respin_s=self.dt)
         self._protocol_name = name
         # paper-dynamic assumes enough time between two joins for a consensus (§3.2)
@@ -524,6 +533,7 @@ class World:
                 self._net.crash(d)
             else:
                 self._execute(d, core.leave(self.time))
+                self._flush_outbox()  # the goodbye goes out before the node goes
                 self._net.remove_node(d)
         if self.state_channel is not None and not silent:  # neighbours mark it departed
             self.state_channel.forget(np.asarray(drones, dtype=np.int64))
@@ -560,7 +570,7 @@ class World:
             self._attach(drone, agent)
         for a in actions:
             if isinstance(a, Broadcast):
-                self._send(drone, a.payload)
+                self._send(drone, a.payload, a.message)
         if core is not None and self._revisions.get(drone) != core.revision:
             self._dirty.add(drone)
 
@@ -579,21 +589,40 @@ class World:
             self._bulk_ok, self._bulk_in = ok, cnt
         self._bulk_ok[row] = drone not in self.taps
 
-    def _send(self, sender: Hashable, payload: bytes) -> None:
-        """Broadcast ``payload``; a BEAT is decoded once here and tagged for the board."""
+    def _send(self, sender: Hashable, payload: bytes, message: Message | None = None) -> None:
+        """Broadcast ``payload``; a BEAT is decoded once here and tagged for the board.
+
+        With ``[network] events = "step"`` the datagram waits in the outbox until the
+        poll at this instant ends (:meth:`_flush_outbox`): every datagram of a poll is
+        drawn on the medium at once."""
         net = self._net
-        if isinstance(net, BatchedMedium):
-            tag = -1
-            if self._board is not None and isinstance(sender, int) and sender in self._mrow:
+        tag = -1
+        board = self._board
+        if (
+            isinstance(net, BatchedMedium)
+            and board is not None
+            and isinstance(sender, int)
+            and sender in self._mrow
+        ):
+            msg = message
+            if not isinstance(msg, BeatMessage):  # none given, or another kind: decode
                 try:
-                    msg: Message | None = decode_cached(payload)
+                    msg = decode_cached(payload)
                 except ProtocolError:
                     msg = None
-                if isinstance(msg, BeatMessage):
-                    tag = self._board.record(msg, self._mrow[sender])
+            if isinstance(msg, BeatMessage):
+                tag = board.record(msg, self._mrow[sender])
+        if self._step_events:
+            self._outbox.append((sender, payload, tag))
+        elif isinstance(net, BatchedMedium):
             net.broadcast(sender, payload, self.time, tag)
         else:
             net.broadcast(sender, payload, self.time)
+
+    def _flush_outbox(self) -> None:
+        if self._outbox:
+            sends, self._outbox = self._outbox, []
+            self._net.broadcast_many(sends, self.time)
 
     def _reschedule(self, drone: int) -> None:
         if self._loop is not None:
@@ -622,9 +651,83 @@ class World:
         self._reschedule(d)
         self.time = saved
 
+    def _deliver_many(self, d: Hashable, payloads: list[bytes], now: float) -> None:
+        """Copies seen by one receiver at one poll, in arrival order, handed to its core
+        one by one; its actions are carried out after the last."""
+        if not isinstance(d, int):
+            return  # the operator's node
+        core = self.cores.get(d)
+        if core is None or core.agent is None:
+            return
+        saved = self.time
+        self.time = max(now, saved)
+        tap = self.taps.get(d)
+        items: list[tuple[Message | None, bytes]] = []
+        for payload in payloads:
+            try:
+                msg: Message | None = decode_cached(payload)
+            except ProtocolError:
+                msg = None
+            if tap is not None:
+                tap.append(("datagram", self.time, payload))
+            items.append((msg, payload))
+        self._execute(d, core.on_messages(items, None, self.time))
+        self._reschedule(d)
+        self.time = saved
+
     def _deliver(self, deliveries: list[Delivery], now: float) -> None:
-        for delivery in deliveries:
-            self._deliver_one(delivery.receiver, delivery.payload, now)
+        if not self._step_events:
+            for delivery in deliveries:
+                self._deliver_one(delivery.receiver, delivery.payload, now)
+            return
+        # a poll: receivers in medium-row order, each with its copies in arrival order
+        index = self._net.index_of([dv.receiver for dv in deliveries])
+        groups: dict[int, list[bytes]] = {}
+        for row, dv in zip(index.tolist(), deliveries, strict=True):
+            groups.setdefault(row, []).append(dv.payload)
+        nodes = self._net._nodes
+        for row in sorted(groups):
+            self._deliver_many(nodes[row], groups[row], now)
+
+    def _poll_window(self, win: Window) -> int:
+        """A poll (``[network] events = "step"``): every copy of ``win`` is seen at the
+        poll time.  Per receiver, the copies before its first one that the board cannot
+        take (a BEAT with another digest, a CLAIM, a FULL ...) go to the board in bulk;
+        that copy and the receiver's later ones go to its core in arrival order, the
+        receivers in row order (as :meth:`_deliver` does on the per-datagram path).
+        Returns ``len(win)``."""
+        board = self._board
+        assert board is not None
+        k = len(win)
+        r, tags = win.receivers, win.tags
+        times = np.full(k, self._poll_time)
+        ok_rows = self._bulk_ok
+        allowed = win.live & (r < ok_rows.size)
+        allowed &= ok_rows[np.where(allowed, r, 0)]
+        elig = allowed & board.eligible(r, tags, times)
+        elig |= (r == self._operator_row) | ~win.live  # change nothing
+        if elig.all():
+            self._apply_bulk(r, tags, times)
+            return k
+        bad = np.flatnonzero(~elig)
+        rows, first = np.unique(r[bad], return_index=True)
+        cut = np.full(int(r.max()) + 1, k, dtype=np.int64)
+        cut[rows] = bad[first]
+        bulk = np.arange(k) < cut[r]
+        live = win.live
+        if bulk.any():
+            sel = bulk & live
+            self._apply_bulk(r[sel], tags[sel], times[sel])
+        rest = np.flatnonzero(~bulk & live)
+        rest = rest[np.argsort(r[rest], kind="stable")]
+        nodes = self._net._nodes
+        rr = r[rest]
+        cuts = np.flatnonzero(rr[1:] != rr[:-1]) + 1
+        for grp in np.split(rest, cuts):
+            if grp.size:
+                node = nodes[int(r[grp[0]])]
+                self._deliver_many(node, [win.payload(int(j)) for j in grp], self._poll_time)
+        return k
 
     def _deliver_window(self, win: Window) -> int:
         """Handle a prefix of ``win`` in order: runs of BEATs that change nothing go to
@@ -640,6 +743,7 @@ class World:
         allowed = win.live & (r < ok_rows.size)
         allowed &= ok_rows[np.where(allowed, r, 0)]
         elig = allowed & board.eligible(r, tags, times)
+        elig |= r == self._operator_row  # the operator's copies change nothing
         if elig.all():
             self._apply_bulk(r, tags, times)
             return k
@@ -671,6 +775,9 @@ class World:
 
     def _apply_bulk(self, r: IntArray, tags: IntArray, times: FloatArray) -> None:
         assert self._board is not None
+        drones = r != self._operator_row
+        if not drones.all():
+            r, tags, times = r[drones], tags[drones], times[drones]
         self._board.apply(r, tags, times)
         np.add.at(self._bulk_in, r, 1)
 
@@ -705,6 +812,16 @@ class World:
 
     def _run_protocol_until(self, t_end: float) -> None:
         assert self._loop is not None
+        if self._step_events:
+            self._poll_time = t_end
+            saved = self.time
+            self.time = max(saved, t_end)
+            self._flush_outbox()  # sent since the last poll (events, the operator)
+            poll = self._poll_window if self._board is not None else None
+            self._loop.run_step(t_end, self._deliver, self._fire, poll)
+            self._flush_outbox()
+            self.time = saved
+            return
         window = self._deliver_window if self._board is not None else None
         self._loop.run_until(t_end, self._deliver, self._fire, window)
 
@@ -789,8 +906,11 @@ class World:
         if 4 * len(self._dirty) > len(self.fleet.ids):
             self._refresh()
             return
-        index = {int(d): r for r, d in enumerate(self.fleet.ids.tolist())}
-        rows = sorted(index[d] for d in self._dirty if d in index)
+        ids = self.fleet.ids  # ascending
+        dirty = np.fromiter(self._dirty, dtype=np.int64, count=len(self._dirty))
+        at = np.minimum(np.searchsorted(ids, dirty), max(ids.size - 1, 0))
+        found = ids[at] == dirty if ids.size else np.zeros(dirty.size, dtype=bool)
+        rows = np.unique(at[found]).tolist()
         self._dirty.clear()
         self._refresh_rows(rows)
 
@@ -1183,6 +1303,52 @@ class World:
             member &= ~np.isin(self.fleet.ids, list(self._reliefs))
         return member
 
+    def _neighbour_targets(self, epochs: IntArray, slots: IntArray, sizes: IntArray) -> FloatArray:
+        """Slot targets (P, 3) m NED of heard neighbours (the receiver's epoch, no
+        following; NaN where the neighbour has no slot), each (epoch, fleet size, slot)
+        computed once."""
+        out = np.full((slots.size, 3), np.nan)
+        has = (slots >= 0) & (sizes > 0) & (slots < sizes)
+        if not has.any():
+            return out
+        sel = np.flatnonzero(has)
+        code = (epochs[sel] << 32) | sizes[sel]
+        if int(code.min()) == int(code.max()):  # one epoch and one size (a settled fleet)
+            groups = [np.arange(sel.size)]
+        else:
+            order = np.argsort(code, kind="stable")
+            sc = code[order]
+            groups = np.split(order, np.flatnonzero(sc[1:] != sc[:-1]) + 1)
+        cache = self._target_cache
+        if len(cache) > 4096:  # a long run of many sizes: start over
+            cache.clear()
+        for grp in groups:
+            c = int(code[grp[0]])
+            e, size = c >> 32, c & 0xFFFFFFFF
+            entry = cache.get((e, size))
+            if entry is None:
+                entry = (np.full((size, 3), np.nan), np.zeros(size, dtype=bool))
+                cache[(e, size)] = entry
+            table, known = entry
+            rows = sel[grp]
+            want = slots[rows]
+            unknown = ~known[want]
+            if unknown.any():
+                missing = np.unique(want[unknown])
+                table[missing] = np.asarray(
+                    slot_targets(
+                        self._shape_for_epoch(e),
+                        missing,
+                        np.full(missing.size, size, dtype=np.int64),
+                        centre_ned=self._epochs[e][1],
+                        spacing=self.core_config.spacing,
+                    ),
+                    dtype=np.float64,
+                ).reshape(-1, 3)
+                known[missing] = True
+            out[rows] = table[want]
+        return out
+
     def _received_state(
         self, known: FloatArray, velocity: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
@@ -1216,44 +1382,13 @@ class World:
         ch.receive(self.time)
         if self.step_index % 50 == 0:
             ch.purge(self.time, NEIGHBOUR_TIMEOUT_S)
-        h = ch.heard(self.time, NEIGHBOUR_TIMEOUT_S)
-        rows = np.searchsorted(ids, h.receiver)
-        ok = rows < n
-        ok[ok] = ids[rows[ok]] == h.receiver[ok]
-        ok &= h.sender != h.receiver
         # only what avoidance can use: heard within its search radius of the receiver
-        d = h.position_ned - known[np.where(ok, rows, 0)]
-        ok &= np.einsum("ij,ij->i", d, d) <= self._state_radius**2
-        rows = rows[ok]
+        table, rows = ch.near(self.time, NEIGHBOUR_TIMEOUT_S, ids, known, self._state_radius)
+        h_pos, h_vel, h_slot, h_size = ch.rows(table)
         g = int(rows.size)
-        pos = np.concatenate([known, h.position_ned[ok]])
-        vel = np.concatenate([velocity, h.velocity_ned[ok]])
-        tgt = np.full((g, 3), np.nan)
-        if g:  # neighbour slot targets (receiver's epoch, no following), one per (e, k, n)
-            code = (
-                (self._epoch_rows[rows] << 42) | ((h.slot[ok] + 1) << 21) | (h.fleet_size[ok] + 1)
-            )
-            uniq, inv = np.unique(code, return_inverse=True)
-            cache = self._target_cache
-            missing = [c for c in uniq.tolist() if c not in cache]
-            if missing:
-                if len(cache) > 1 << 16:
-                    cache.clear()
-                    missing = uniq.tolist()
-                m = np.asarray(missing, dtype=np.int64)
-                ep, sl, sz = m >> 42, ((m >> 21) & 0x1FFFFF) - 1, (m & 0x1FFFFF) - 1
-                for e in np.unique(ep).tolist():
-                    sel = ep == e
-                    vals = slot_targets(
-                        self._shape_for_epoch(int(e)),
-                        sl[sel],
-                        sz[sel],
-                        centre_ned=self._epochs[int(e)][1],
-                        spacing=self.core_config.spacing,
-                    )
-                    for c, v in zip(m[sel].tolist(), np.asarray(vals), strict=True):
-                        cache[c] = v
-            tgt = np.array([cache[c] for c in uniq.tolist()], dtype=np.float64).reshape(-1, 3)[inv]
+        pos = np.concatenate([known, h_pos])
+        vel = np.concatenate([velocity, h_vel])
+        tgt = self._neighbour_targets(self._epoch_rows[rows], h_slot, h_size)
         targets = np.concatenate([self._priority, tgt])
         pairs = np.stack([rows, n + np.arange(g, dtype=np.int64)], axis=1).astype(np.intp)
         return pos, vel, targets, pairs
