@@ -365,11 +365,16 @@ def _write_stream(target: Path, data: bytes) -> None:
         raise FileCheckError(f"{target}: cannot write: {exc.strerror or exc}") from None
 
 
-def atomic_write_bytes(path: PathLike, data: bytes, mode: int | None = None) -> None:
+def atomic_write_bytes(
+    path: PathLike, data: bytes, mode: int | None = None, *, durable: bool = True
+) -> None:
     """Write ``data`` to ``path`` atomically; ``mode`` sets permissions (e.g. ``0o600``).
 
     An existing character device or FIFO at ``path`` is written as a stream; a directory,
-    block device or socket is refused (:class:`FileCheckError`).
+    block device or socket is refused (:class:`FileCheckError`).  ``durable=False`` skips
+    the fsync before the rename: readers still see the old or the new content, never a
+    part, but a power cut may lose the write (for a status snapshot rewritten every
+    second).
     """
     target = Path(path)
     if _existing_kind(target) == "stream":
@@ -382,7 +387,8 @@ def atomic_write_bytes(path: PathLike, data: bytes, mode: int | None = None) -> 
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                os.fsync(fh.fileno())
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -390,9 +396,11 @@ def atomic_write_bytes(path: PathLike, data: bytes, mode: int | None = None) -> 
         raise
 
 
-def atomic_write_text(path: PathLike, text: str, mode: int | None = None) -> None:
+def atomic_write_text(
+    path: PathLike, text: str, mode: int | None = None, *, durable: bool = True
+) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_write_bytes`)."""
-    atomic_write_bytes(path, text.encode("utf-8"), mode=mode)
+    atomic_write_bytes(path, text.encode("utf-8"), mode=mode, durable=durable)
 
 
 @contextlib.contextmanager

@@ -64,6 +64,57 @@ def geodetic_to_ned(
     return np.stack([np.asarray(n), np.asarray(e), np.asarray(d)], axis=-1).astype(np.float64)
 
 
+#: WGS84 semi-major and semi-minor axes (m), as pymap3d's ``wgs84`` ellipsoid.
+WGS84_A_M = 6378137.0
+WGS84_B_M = 6356752.31424518
+
+
+class NedFrame:
+    """The local NED frame at a reference point, for one geodetic point at a time.
+
+    :func:`geodetic_to_ned` of a scalar costs ~20 µs of NumPy overhead; a drone converts
+    every GPS fix (10 Hz and more), so this class precomputes the reference's ECEF
+    position and rotation and converts with the same formulas (pymap3d's
+    ``geodetic2ecef`` and ``uvw2enu``, WGS84) in plain float arithmetic: the results
+    agree with :func:`geodetic_to_ned` to rounding (well below a micrometre within 50 km).
+    """
+
+    __slots__ = ("_c", "_ecef0", "_s", "reference")
+
+    def __init__(self, reference: Reference) -> None:
+        self.reference = reference
+        lat0 = math.radians(reference.lat_deg)
+        lon0 = math.radians(reference.lon_deg)
+        self._ecef0 = _ecef(lat0, lon0, reference.alt_m)
+        self._s = (math.sin(lat0), math.sin(lon0))
+        self._c = (math.cos(lat0), math.cos(lon0))
+
+    def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        """(north, east, down) m of one geodetic point (deg, deg, m above the ellipsoid)."""
+        x, y, z = _ecef(math.radians(lat_deg), math.radians(lon_deg), alt_m)
+        x0, y0, z0 = self._ecef0
+        u, v, w = x - x0, y - y0, z - z0
+        slat, slon = self._s
+        clat, clon = self._c
+        t = clon * u + slon * v
+        east = -slon * u + clon * v
+        up = clat * t + slat * w
+        north = -slat * t + clat * w
+        return north, east, -up
+
+
+def _ecef(lat: float, lon: float, alt: float) -> tuple[float, float, float]:
+    """WGS84 geodetic (rad, rad, m) -> ECEF (m), as pymap3d's ``geodetic2ecef``."""
+    a, b = WGS84_A_M, WGS84_B_M
+    clat, slat = math.cos(lat), math.sin(lat)
+    n = a**2 / math.hypot(a * clat, b * slat)
+    return (
+        (n + alt) * clat * math.cos(lon),
+        (n + alt) * clat * math.sin(lon),
+        (n * (b / a) ** 2 + alt) * slat,
+    )
+
+
 def ned_to_geodetic(
     ned: ArrayLike, ref: Reference
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:

@@ -801,7 +801,9 @@ class DroneCore:
             if self.pose_message is not None:
                 out.append(Broadcast(encode(self.pose_message)))
         if self._next_check is not None and now >= self._next_check:
-            self._next_check = now + 0.1
+            # on a fixed grid (as the state broadcasts): a host that ticks late does not
+            # drift the checks off the broadcasts' instants (one wake-up serves both)
+            self._next_check = max(self._next_check + 0.1, now - 0.1)
             self._check_failsafes(now, out)
         return out
 
@@ -946,11 +948,14 @@ class DroneCore:
             self._set_phase(Phase.FOLLOWING if self.follow else Phase.FORMING, now, out)
 
     def _on_state(self, msg: StateMessage, sender: Hashable, now: float) -> None:
-        pos = np.asarray(msg.position_ned, dtype=np.float64)
-        vel = np.asarray(msg.velocity_ned, dtype=np.float64)
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        # the finite check on the six floats first: a state arrives ~10 times a second
+        # from every neighbour, and NumPy's per-call cost would be most of its handling
+        values = (*msg.position_ned, *msg.velocity_ned)
+        if not all(map(math.isfinite, values)):
             self.rejected += 1
             return
+        pos = np.array(values[:3], dtype=np.float64)
+        vel = np.array(values[3:], dtype=np.float64)
         nb = self.neighbours.get(sender)
         if nb is None:
             self.neighbours[sender] = Neighbour(pos, vel, msg.slot, msg.fleet_size, now)

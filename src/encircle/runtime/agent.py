@@ -197,11 +197,14 @@ class DroneProcess:
         self._follow_due: float | None = None
         self._last_fix_s = -math.inf
         self._t_started = -math.inf  # when the group was joined (loop time)
+        self._next_control: float | None = None  # the control grid (loop time)
         self.refusal: str | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None  # the running loop (its clock)
 
     # -- the core's actions ------------------------------------------------------------
     def _now(self) -> float:
-        return asyncio.get_running_loop().time()
+        loop = self._loop
+        return (loop if loop is not None else asyncio.get_running_loop()).time()
 
     def execute(self, actions: Sequence[Action]) -> None:
         """Carry out the core's actions with this process's I/O."""
@@ -319,7 +322,8 @@ class DroneProcess:
         if self.config.status_path is None:
             return
         try:
-            atomic_write_text(self.config.status_path, json.dumps(jsonable(self.status())))
+            text = json.dumps(jsonable(self.status()))
+            atomic_write_text(self.config.status_path, text, durable=False)
         except OSError as exc:
             self.log.event("status_write_error", error=str(exc))
 
@@ -373,7 +377,11 @@ class DroneProcess:
             raise TakeoffRefused(f"not taking off on group {group}: {why}")
         # join the fleet now: allocation runs while we take off
         self.phase = "core"
-        actions = self.core.start(self._now())
+        t_join = self._now()
+        actions = self.core.start(t_join)
+        # the control steps on the core's state-broadcast grid (same start, same period
+        # at the default rates): one wake-up per period serves both
+        self._next_control = t_join
         self.execute([a for a in actions if not isinstance(a, Takeoff)])
         # the Vehicle interface's sequences (ArduPilot: GUIDED, arm, NAV_TAKEOFF; PX4: Hold,
         # arm, NAV_TAKEOFF, then OFFBOARD after > 1 s of setpoints)
@@ -408,14 +416,23 @@ class DroneProcess:
             self.vehicle.hold()  # position not trusted / no reference: hover in place
 
     async def _periodic(self) -> None:
+        """The host's one timer: MAVLink, core deadlines, control, status.
+
+        The autopilot link is read here (every message pending, then the latest fix to the
+        core) rather than on its own wake-up per message: the control step uses the
+        latest fix either way, and the process wakes once per control period instead of
+        once per telemetry message.
+        """
         cfg = self.config
         loop_dt = 1.0 / cfg.control_hz
-        next_control = self._now()
-        next_status = next_control
-        next_health = next_control
-        last_control = next_control
+        start = self._now()
+        self._next_control = start
+        next_status = start
+        next_health = start
+        last_control = start
         assert self.stop_event is not None
         while not self.stop_event.is_set():
+            self.vehicle.poll()  # every pending message; our heartbeat when due
             now = self._now()
             self._read_vehicle(now)
             if self.phase == "core":
@@ -432,13 +449,18 @@ class DroneProcess:
             deadline = self.core.next_deadline
             if deadline is not None and deadline <= now:
                 self.execute(self.core.tick(now))
+            next_control = self._next_control
+            assert next_control is not None
             if now >= next_control:
                 self._control_step(now, now - last_control)
                 last_control = now
-                next_control = max(next_control + loop_dt, now - loop_dt)
+                self._next_control = next_control = max(next_control + loop_dt, now - loop_dt)
             if now >= next_status:
                 self.write_status()
                 next_status = now + cfg.status_period_s
+            # what this wake-up sent (our own multicast echo on one host) and what arrived
+            # meanwhile is read now, not on one more wake-up
+            self.transport.drain()
             if self.stop_event.is_set():
                 break
             wake = next_control
@@ -481,6 +503,7 @@ class DroneProcess:
     async def run(self) -> int:
         """The whole life of the drone; returns the process exit status."""
         loop = asyncio.get_running_loop()
+        self._loop = loop
         self.stop_event = asyncio.Event()
         startup_stop = asyncio.Event()
 
@@ -496,7 +519,6 @@ class DroneProcess:
         await self.transport.start()
         self._t_started = self._now()
         self.vehicle.connect()
-        loop.add_reader(self.vehicle.fileno(), self.vehicle.poll)
         self.log.event(
             "start",
             group=f"{self.config.group.group}:{self.config.group.port}",
@@ -505,7 +527,6 @@ class DroneProcess:
             nonce=self.auth.nonce.hex(),
         )
         periodic = asyncio.create_task(self._periodic())
-        heartbeat = asyncio.create_task(self._vehicle_heartbeat())
         try:
             try:
                 await self._startup()
@@ -528,25 +549,15 @@ class DroneProcess:
             self.stop_event = asyncio.Event()  # let _set_mode waits run during shutdown
             await self._shutdown()
         finally:
-            heartbeat.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await heartbeat
             periodic.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await periodic
             self.write_status()
             self.log.event("exit", code=self.exit_code, status=self.status())
-            with contextlib.suppress(ValueError, OSError):
-                loop.remove_reader(self.vehicle.fileno())
             self.transport.close()
             self.vehicle.close()
             self.log.close()
         return self.exit_code
-
-    async def _vehicle_heartbeat(self) -> None:
-        while True:
-            self.vehicle.poll()  # also sends our own HEARTBEAT once a second
-            await asyncio.sleep(0.5)
 
 
 class TakeoffRefused(EncircleError):

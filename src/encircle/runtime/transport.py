@@ -123,16 +123,10 @@ class TransportStats:
 
 Handler = Callable[[Opened, float], None]
 
-
-class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: MulticastTransport) -> None:
-        self.owner = owner
-
-    def datagram_received(self, data: bytes, addr: tuple[str | object, int]) -> None:
-        self.owner._on_datagram(data)
-
-    def error_received(self, exc: Exception) -> None:
-        self.owner.stats.send_errors += 1
+#: Datagrams read at most per wake-up of the reader (the rest waits for the next one, so
+#: a flood cannot starve the event loop).
+DRAIN_MAX = 64
+_RECV_SIZE = 65536  # larger than any UDP payload: an oversize datagram is read whole
 
 
 class MulticastTransport:
@@ -142,6 +136,13 @@ class MulticastTransport:
     ``now`` from the event loop's monotonic clock (seconds).  Exceptions raised by the
     handler are caught and counted as ``handler_errors`` so that a peer cannot crash the
     drone by any payload.
+
+    Receiving: one reader callback on the socket reads every datagram already queued
+    (up to :data:`DRAIN_MAX`) in one event-loop wake-up, and :meth:`drain` does the same
+    from the host's own timer (e.g. right after it broadcast, which on one host queues
+    our own multicast echo at once).  Sending: straight to the non-blocking socket; a
+    full send buffer drops the datagram and counts it in ``send_errors`` (UDP's own
+    semantics, there is no queue to grow).
     """
 
     def __init__(
@@ -152,21 +153,46 @@ class MulticastTransport:
         self.handler = handler
         self.stats = TransportStats()
         self.handler_errors = 0
-        self._transport: asyncio.DatagramTransport | None = None
+        self.recv_errors = 0
+        self._sock: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._dest = (config.group, config.port)
 
     async def start(self) -> None:
         """Open the socket and start receiving."""
         self._loop = asyncio.get_running_loop()
         sock = open_multicast_socket(self.config)
-        transport, _ = await self._loop.create_datagram_endpoint(lambda: _Protocol(self), sock=sock)
-        self._transport = transport
+        self._sock = sock
+        self._loop.add_reader(sock.fileno(), self.drain)
 
     def close(self) -> None:
         """Close the socket (idempotent)."""
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
+        sock, self._sock = self._sock, None
+        if sock is None:
+            return
+        if self._loop is not None:
+            with contextlib.suppress(ValueError, OSError, RuntimeError):
+                self._loop.remove_reader(sock.fileno())
+        sock.close()
+
+    def drain(self) -> int:
+        """Read and handle every datagram already queued (at most :data:`DRAIN_MAX`);
+        returns how many were read.  Never raises on what a peer sent."""
+        sock = self._sock
+        if sock is None:
+            return 0
+        count = 0
+        for _ in range(DRAIN_MAX):
+            try:
+                data = sock.recv(_RECV_SIZE)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.recv_errors += 1
+                break
+            count += 1
+            self._on_datagram(data)
+        return count
 
     @property
     def rejected(self) -> int:
@@ -183,6 +209,7 @@ class MulticastTransport:
             "rejected": self.auth.rejected_total,
             "rejected_by_reason": dict(self.auth.rejected),
             "send_errors": self.stats.send_errors,
+            "recv_errors": self.recv_errors,
             "handler_errors": self.handler_errors,
             "bytes_sent": self.stats.bytes_sent,
             "bytes_received": self.stats.bytes_received,
@@ -190,12 +217,12 @@ class MulticastTransport:
 
     def send(self, payload: bytes) -> None:
         """Seal ``payload`` and multicast it (never raises on a transient send error)."""
-        if self._transport is None:
+        if self._sock is None:
             raise TransportError("transport is not started")
         data = self.auth.seal(payload)
         try:
-            self._transport.sendto(data, (self.config.group, self.config.port))
-        except OSError:
+            self._sock.sendto(data, self._dest)
+        except OSError:  # a full send buffer (EAGAIN), no route, ...: the datagram is lost
             self.stats.send_errors += 1
             return
         self.stats.sent += 1
@@ -203,10 +230,10 @@ class MulticastTransport:
 
     def send_raw(self, data: bytes) -> None:
         """Send bytes as they are, without sealing (for fault injection in tests)."""
-        if self._transport is None:
+        if self._sock is None:
             raise TransportError("transport is not started")
         with contextlib.suppress(OSError):
-            self._transport.sendto(data, (self.config.group, self.config.port))
+            self._sock.sendto(data, self._dest)
 
     def _on_datagram(self, data: bytes) -> None:
         self.stats.received += 1

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from encircle.errors import EncircleError
-from encircle.geo import Reference, geodetic_to_ned
+from encircle.geo import NedFrame, Reference
 from encircle.vehicle.base import Command, Mode, Vehicle, VehicleState, VelocitySetpoint
 
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing (needed for signing)
@@ -225,6 +225,7 @@ class MavlinkVehicle(Vehicle):
         self._pending: int | None = None  # the command of the latest request
         self._pending_what = ""
         self._refused: str | None = None
+        self._frame: NedFrame | None = None  # the NED frame of the latest reference
 
     # -- connection ------------------------------------------------------------------
     def connect(self) -> None:
@@ -543,8 +544,10 @@ class MavlinkVehicle(Vehicle):
         if ref is None and t.home is not None:
             ref = Reference(*t.home)
         if ref is not None and math.isfinite(t.lat_deg):
-            ned = geodetic_to_ned(t.lat_deg, t.lon_deg, t.alt_m, ref)
-            pos = np.asarray(ned, dtype=np.float64).reshape(3)
+            frame = self._frame
+            if frame is None or frame.reference != ref:
+                self._frame = frame = NedFrame(ref)
+            pos = np.array(frame.to_ned(t.lat_deg, t.lon_deg, t.alt_m), dtype=np.float64)
         else:
             pos = np.full(3, np.nan)
         fresh = t.last_position_s > self._last_state_fix
