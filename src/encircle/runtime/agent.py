@@ -97,6 +97,12 @@ class AgentConfig:
     status_path: JSON status file rewritten every ``status_period_s`` and at exit
     (``None``: none); protocol: the allocation protocol's name (default protocol);
     seed: seed of the protocol agent's random generator (None: from the OS).
+    batch_settled: while the protocol agent is settled, read the group once per control
+    step (the datagrams of the last period, in arrival order) instead of on every
+    arrival: the process then wakes once per period instead of once per datagram
+    (N drones x ``state_hz`` a second).  A change (a CLAIM, LEAVE, FULL) is then handled up
+    to one control period late, and the agent reads on arrival again until it has
+    settled.  Neighbour states are read before every control step either way.
     """
 
     mission_path: str
@@ -126,6 +132,7 @@ class AgentConfig:
     follow_rate_deg_s: float = 0.0
     obstacles: tuple[tuple[float, float, float, float], ...] = ()
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    batch_settled: bool = True
 
     def __post_init__(self) -> None:
         if self.on_exit not in ("land", "rtl"):
@@ -200,6 +207,7 @@ class DroneProcess:
         self._next_control: float | None = None  # the control grid (loop time)
         self.refusal: str | None = None
         self._loop: asyncio.AbstractEventLoop | None = None  # the running loop (its clock)
+        self._batched = False  # the group is read once per control step (settled)
 
     # -- the core's actions ------------------------------------------------------------
     def _now(self) -> float:
@@ -297,6 +305,7 @@ class DroneProcess:
             "autopilot": t.autopilot.value if t.autopilot is not None else None,
             "mode": t.mode,
             "armed": t.armed,
+            "receive": "batched" if self._batched else "immediate",
             "datagrams": {
                 "sent": counters["sent"],
                 # datagrams of others (our own multicast echoes are not counted)
@@ -433,6 +442,8 @@ class DroneProcess:
         assert self.stop_event is not None
         while not self.stop_event.is_set():
             self.vehicle.poll()  # every pending message; our heartbeat when due
+            if self._batched:
+                self.transport.drain()  # batched: the datagrams of the last period
             now = self._now()
             self._read_vehicle(now)
             if self.phase == "core":
@@ -461,6 +472,7 @@ class DroneProcess:
             # what this wake-up sent (our own multicast echo on one host) and what arrived
             # meanwhile is read now, not on one more wake-up
             self.transport.drain()
+            self._choose_receive_mode()
             if self.stop_event.is_set():
                 break
             wake = next_control
@@ -469,6 +481,19 @@ class DroneProcess:
             if deadline is not None and deadline > now:  # a past one waits for a tick
                 wake = min(wake, deadline)
             await asyncio.sleep(min(max(wake - now, 0.002), 0.1))
+
+    def _choose_receive_mode(self) -> None:
+        """Read the group on every arrival while the allocation is in progress, in one
+        batch per control step while it is settled (see ``AgentConfig.batch_settled``)."""
+        batched = self.config.batch_settled and self.phase == "core" and self.core.settled
+        if batched == self._batched:
+            return
+        self._batched = batched
+        if batched:
+            self.transport.pause()
+        else:
+            self.transport.resume()
+        self.log.event("receive", mode="batched" if batched else "immediate")
 
     async def _shutdown(self) -> None:
         now = self._now()

@@ -140,7 +140,10 @@ class MulticastTransport:
     Receiving: one reader callback on the socket reads every datagram already queued
     (up to :data:`DRAIN_MAX`) in one event-loop wake-up, and :meth:`drain` does the same
     from the host's own timer (e.g. right after it broadcast, which on one host queues
-    our own multicast echo at once).  Sending: straight to the non-blocking socket; a
+    our own multicast echo at once).  :meth:`pause` removes the reader: datagrams then
+    wait in the socket's buffer until the host's next :meth:`drain` (a host that polls at
+    its control rate wakes once per period instead of once per datagram);
+    :meth:`resume` puts it back.  Sending: straight to the non-blocking socket; a
     full send buffer drops the datagram and counts it in ``send_errors`` (UDP's own
     semantics, there is no queue to grow).
     """
@@ -157,22 +160,40 @@ class MulticastTransport:
         self._sock: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._dest = (config.group, config.port)
+        self._reading = False
 
     async def start(self) -> None:
         """Open the socket and start receiving."""
         self._loop = asyncio.get_running_loop()
-        sock = open_multicast_socket(self.config)
-        self._sock = sock
-        self._loop.add_reader(sock.fileno(), self.drain)
+        self._sock = open_multicast_socket(self.config)
+        self.resume()
+
+    @property
+    def reading(self) -> bool:
+        """True while every arrival is read at once (the reader is installed)."""
+        return self._reading
+
+    def pause(self) -> None:
+        """Stop reading on arrival: datagrams wait for the next :meth:`drain`."""
+        if self._reading and self._sock is not None and self._loop is not None:
+            self._loop.remove_reader(self._sock.fileno())
+        self._reading = False
+
+    def resume(self) -> None:
+        """Read every datagram on arrival again (the default after :meth:`start`)."""
+        if not self._reading and self._sock is not None and self._loop is not None:
+            self._loop.add_reader(self._sock.fileno(), self.drain)
+            self._reading = True
 
     def close(self) -> None:
         """Close the socket (idempotent)."""
         sock, self._sock = self._sock, None
         if sock is None:
             return
-        if self._loop is not None:
+        if self._reading and self._loop is not None:
             with contextlib.suppress(ValueError, OSError, RuntimeError):
                 self._loop.remove_reader(sock.fileno())
+        self._reading = False
         sock.close()
 
     def drain(self) -> int:
