@@ -20,11 +20,10 @@ Definitions used by every report:
 
 from __future__ import annotations
 
-import heapq
 import math
 import random
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -34,12 +33,15 @@ from encircle.errors import ScenarioError
 from encircle.protocol import PROTOCOLS, create_agent, encode
 from encircle.protocol.base import Agent
 from encircle.protocol.messages import Message
+from encircle.sim.loop import ProtocolLoop
 from encircle.sim.network import BroadcastMedium, NetworkConfig
 
 
 class AllocationHost:
-    """Agents + medium + clock-free event loop.  Nodes are ints 0, 1, 2, ... in creation
-    order (simulation ids, never shown to agents)."""
+    """Agents + medium, driven by the simulator's one protocol event loop
+    (:class:`~encircle.sim.loop.ProtocolLoop`, one event at a time).  Nodes are ints 0,
+    1, 2, ... in creation order (simulation ids, never shown to agents); deadlines at one
+    instant fire in node order."""
 
     def __init__(
         self,
@@ -60,8 +62,9 @@ class AllocationHost:
         self._seed = seed
         self.agents: list[Agent] = []
         self.live: set[int] = set()
-        self._heap: list[tuple[float, int]] = []
-        self._scheduled: list[float | None] = []
+        # an agent that asks for "now" again is ticked again at once (respin 0): agents
+        # always move their deadline on (the flight world respins by one step instead)
+        self._loop = ProtocolLoop(medium, respin_s=0.0)
         self._state: list[tuple[int | None, int | None]] = []
         self.now = 0.0
         self.sent_by_kind: Counter[str] = Counter()
@@ -88,7 +91,6 @@ class AllocationHost:
             self.protocol, rng=rng, fleet_size=self.fleet_size_hint, now=now, **self.agent_options
         )
         self.agents.append(agent)
-        self._scheduled.append(None)
         self._state.append((None, None))
         self.medium.add_node(node)
         self.live.add(node)
@@ -128,6 +130,7 @@ class AllocationHost:
         self._send(node, out, now)
         self.medium.remove_node(node)
         self.live.discard(node)
+        self._loop.forget(node)
         self._rebuild_tracker()
 
     def crash(self, node: int, now: float) -> None:
@@ -135,6 +138,7 @@ class AllocationHost:
         self.advance(now)
         self.medium.crash(node)
         self.live.discard(node)
+        self._loop.forget(node)
         self._rebuild_tracker()
 
     # ------------------------------------------------------------------ consensus tracker
@@ -201,11 +205,7 @@ class AllocationHost:
     # ------------------------------------------------------------------ event loop
     def _reschedule(self, node: int) -> None:
         t = self.agents[node].next_deadline if node in self.live else None
-        if t is not None and t != self._scheduled[node]:
-            self._scheduled[node] = t
-            heapq.heappush(self._heap, (t, node))
-        elif t is None:
-            self._scheduled[node] = None
+        self._loop.schedule_ranked(node, t, node)
 
     def _send(self, node: int, out: Sequence[Message], now: float) -> None:
         for msg in out:
@@ -215,56 +215,42 @@ class AllocationHost:
             self.bytes_sent += len(payload)
             self.sent_by_kind[type(msg).__name__] += 1
 
+    def _deliver(self, t: float, node: Hashable, payload: bytes) -> None:
+        assert isinstance(node, int)
+        if t > self.now:
+            self.now = t
+        out = self.agents[node].receive(payload, self.now)
+        if out:
+            self._send(node, out, self.now)
+        self._reschedule(node)
+        self._observe(node)
+
+    def _fire(self, node: Hashable, t: float) -> None:
+        assert isinstance(node, int)
+        if t > self.now:
+            self.now = t
+        out = self.agents[node].tick(self.now)
+        if out:
+            self._send(node, out, self.now)
+        self._reschedule(node)
+        self._observe(node)
+
     def next_event_time(self) -> float | None:
         """Time (s) of the next delivery or timer, or None when idle."""
-        heap = self._heap
-        while heap and (heap[0][1] not in self.live or self._scheduled[heap[0][1]] != heap[0][0]):
-            heapq.heappop(heap)
-        ta = heap[0][0] if heap else None
-        tn = self.medium.next_time
-        if ta is None:
-            return tn
-        if tn is None:
-            return ta
-        return min(ta, tn)
+        return self._loop.next_event_time()
 
     def step(self) -> bool:
         """Process the single next event (delivery or timer); False when idle."""
-        heap = self._heap
-        while heap and (heap[0][1] not in self.live or self._scheduled[heap[0][1]] != heap[0][0]):
-            heapq.heappop(heap)
-        ta = heap[0][0] if heap else math.inf
-        tn = self.medium.next_time
-        tn = math.inf if tn is None else tn
-        if ta == math.inf and tn == math.inf:
-            return False
-        if tn <= ta:
-            item = self.medium.pop_next()
-            if item is None:
-                return False
-            t, node, payload = item
-            self.now = max(self.now, t)
-            assert isinstance(node, int)
-            out = self.agents[node].receive(payload, self.now)
-        else:
-            t, node = heapq.heappop(heap)
-            self._scheduled[node] = None
-            self.now = max(self.now, t)
-            out = self.agents[node].tick(self.now)
-        self._send(node, out, self.now)
-        self._reschedule(node)
-        self._observe(node)
-        return True
+        return self._loop.step(math.inf, self._deliver, self._fire) is not None
 
     def advance(self, until: float) -> None:
         """Process every event due at or before ``until`` (s); then ``now = until``."""
+        step, deliver, fire = self._loop.step, self._deliver, self._fire
         while True:
             if self._leave_queue:
                 self._release_leave()
-            t = self.next_event_time()
-            if t is None or t > until:
+            if step(until, deliver, fire) is None:
                 break
-            self.step()
         self.now = max(self.now, until)
 
     def run_until(self, predicate: Callable[[], bool], t_max: float) -> bool:
@@ -272,49 +258,12 @@ class AllocationHost:
         is later than ``t_max`` (s); returns ``predicate()``."""
         if predicate():
             return True
-        heap = self._heap
-        sched = self._scheduled
-        live = self.live
-        medium = self.medium
-        mheap = medium._heap  # the medium's delivery heap (same package; read-only here)
-        mlive = medium._live
-        agents = self.agents
-        send = self._send
-        resched = self._reschedule
-        observe = self._observe
+        step, deliver, fire = self._loop.step, self._deliver, self._fire
         while True:
             if self._leave_queue:
                 self._release_leave()
-            while heap and (heap[0][1] not in live or sched[heap[0][1]] != heap[0][0]):
-                heapq.heappop(heap)
-            while mheap and not mlive[mheap[0][2]]:
-                heapq.heappop(mheap)
-                medium.stats.dropped += 1
-            ta = heap[0][0] if heap else math.inf
-            tn = mheap[0][0] if mheap else math.inf
-            t = tn if tn <= ta else ta
-            if t > t_max or t == math.inf:
+            if step(t_max, deliver, fire) is None:
                 return predicate()
-            if tn <= ta:
-                item = medium.pop_next()
-                assert item is not None
-                _, node, payload = item
-                if t > self.now:
-                    self.now = t
-                assert isinstance(node, int)
-                agent = agents[node]
-                out = agent.receive(payload, self.now)
-            else:
-                _, node = heapq.heappop(heap)
-                sched[node] = None
-                if t > self.now:
-                    self.now = t
-                agent = agents[node]
-                out = agent.tick(self.now)
-            if out:
-                send(node, out, self.now)
-            resched(node)
-            observe(node)
             if predicate():
                 return True
 

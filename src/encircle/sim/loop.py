@@ -48,6 +48,65 @@ class ProtocolLoop:
         """Drop ``node``'s deadline (it left the world)."""
         self._scheduled.pop(node, None)
 
+    def schedule_ranked(self, node: Hashable, deadline: float | None, rank: int) -> None:
+        """:meth:`schedule`, but deadlines at one instant fire in ``rank`` order (e.g. the
+        node's index) rather than in the order they were scheduled.
+
+        For hosts whose nodes have a natural order and whose results must not depend on
+        when a deadline was set (the allocation simulator); a host uses either this or
+        :meth:`schedule`, not both.
+        """
+        if deadline is None:
+            self._scheduled.pop(node, None)
+            return
+        deadline = float(deadline)
+        if self._scheduled.get(node) == deadline:
+            return
+        self._scheduled[node] = deadline
+        heapq.heappush(self._heap, (deadline, rank, node))
+
+    def next_event_time(self) -> float | None:
+        """Time (s) of the next delivery or deadline, None when nothing is pending."""
+        t_net = self.medium.next_time
+        t_dl = self._next_deadline()
+        if t_net is None:
+            return t_dl
+        if t_dl is None:
+            return t_net
+        return t_net if t_net <= t_dl else t_dl
+
+    def step(
+        self,
+        t_end: float,
+        deliver: Callable[[float, Hashable, bytes], None],
+        fire: Callable[[Hashable, float], None],
+    ) -> float | None:
+        """Process the single next event due at or before ``t_end`` (s); its time, or None
+        when nothing is due by then.
+
+        The event is one copy (``deliver(time, receiver, payload)``) or one node's
+        deadline (``fire(node, time)``), deliveries first at equal times, exactly the
+        order of :meth:`run_until`.  The fired node's deadline is cleared and, unlike in
+        :meth:`run_until`, the host schedules the next one itself (:meth:`schedule` or
+        :meth:`schedule_ranked`), as it does after a delivery.  For hosts that look at the
+        world after every event (a stopping predicate, an animation frame).
+        """
+        medium = self.medium
+        t_net = medium.next_time
+        t_dl = self._next_deadline()
+        if t_net is not None and t_net <= t_end and (t_dl is None or t_net <= t_dl):
+            item = medium.pop_next()
+            if item is None:  # pragma: no cover - next_time said a live copy was pending
+                return None
+            deliver(item[0], item[1], item[2])
+            return item[0]
+        if t_dl is None or t_dl > t_end:
+            return None
+        _, _, node = heapq.heappop(self._heap)
+        self._scheduled.pop(node, None)
+        fire(node, t_dl)
+        return t_dl
+
     def _next_deadline(self) -> float | None:
         heap = self._heap
         while heap:
