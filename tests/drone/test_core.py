@@ -287,3 +287,23 @@ def test_signed_operator_commands_and_a_chunked_mission_update() -> None:
     # the state broadcast tells the station the epoch and the phase
     st = decode(encode(c.state_message()))
     assert st.mission_epoch == 3 and st.phase.name == "FORMING"  # type: ignore[union-attr]
+
+
+def test_failsafe_checks_stay_on_their_grid_when_ticked_late() -> None:
+    """A host that ticks late (a loaded event loop) does not drift the fail-safe checks
+    off the state broadcasts' instants: both stay on start + k x 0.1 s."""
+    c = core(protocol="paper-static", fleet_size=1)
+    start = 100.0
+    c.on_vehicle(vstate(start, (0.0, 20.0, 10.0)), start)
+    c.start(start)
+    for _ in range(40):
+        deadline = c.next_deadline
+        assert deadline is not None
+        t = deadline + 0.003  # every tick 3 ms late
+        c.on_vehicle(vstate(t, (0.0, 20.0, 10.0)), t)
+        c.tick(t)
+    assert c._next_check is not None and c._next_state is not None
+    k_check = (c._next_check - start) / 0.1
+    k_state = (c._next_state - start) / 0.1
+    assert abs(k_check - round(k_check)) < 1e-6
+    assert abs(k_state - round(k_state)) < 1e-6

@@ -102,6 +102,7 @@ def test_all_neighbours_lost_hold_then_land(tmp_path: Path) -> None:
     assert agent.stop_reason == "all_neighbours_lost"
     events = _events(tmp_path)
     assert events.index("airborne") < events.index("isolated_hold") < events.index("leave")
+    assert "receive" in events  # settled alone: the group was read once per control step
     assert "exit_mode" in events and sim.mode == "LAND"
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["phase"] == "stopped" and status["state_broadcasts"] > 10

@@ -122,3 +122,42 @@ def test_send_before_start_raises() -> None:
     t = MulticastTransport(_config(_free_port()), Authenticator(KEY, nonce=random.randbytes(8)))
     with pytest.raises(TransportError, match="not started"):
         t.send(b"x")
+
+
+def test_paused_reader_keeps_datagrams_for_the_next_drain() -> None:
+    """Paused: nothing is handled on arrival, one drain reads the whole backlog in order;
+    resumed: arrivals are handled by the reader again."""
+
+    async def run(port: int) -> tuple[list[bytes], list[bytes], list[bytes], int]:
+        got: list[bytes] = []
+        rx = MulticastTransport(
+            _config(port), Authenticator(KEY), lambda o, t: got.append(o.payload)
+        )
+        tx = MulticastTransport(_config(port), Authenticator(KEY), None)
+        await rx.start()
+        await tx.start()
+        try:
+            assert rx.reading
+            rx.pause()
+            assert not rx.reading
+            for i in range(5):
+                tx.send(b"p%d" % i)
+            await asyncio.sleep(0.2)  # the loop runs: a reader would have read them
+            while_paused = list(got)
+            read = rx.drain()
+            drained = list(got)
+            rx.resume()
+            tx.send(b"live")
+            for _ in range(100):  # bounded wait (<= 2 s)
+                if len(got) > len(drained):
+                    break
+                await asyncio.sleep(0.02)
+            return while_paused, drained, got[len(drained) :], read
+        finally:
+            rx.close()
+            tx.close()
+
+    while_paused, drained, live, read = asyncio.run(run(_free_port()))
+    assert while_paused == []
+    assert drained == [b"p%d" % i for i in range(5)] and read == 5
+    assert live == [b"live"]

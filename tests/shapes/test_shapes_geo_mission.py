@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from encircle.errors import MissionError
-from encircle.geo import Reference, geodetic_to_ned, haversine_m, ned_to_geodetic
+from encircle.geo import NedFrame, Reference, geodetic_to_ned, haversine_m, ned_to_geodetic
 from encircle.mission import (
     Mission,
     dumps_mission,
@@ -35,6 +35,19 @@ def test_ned_geodetic_round_trip(ref: Reference, seed: int) -> None:
     lat, lon, alt = ned_to_geodetic(ned, ref)
     back = geodetic_to_ned(lat, lon, alt, ref)
     np.testing.assert_allclose(back, ned, atol=1e-6)
+
+
+@given(ref=refs, seed=st.integers(0, 2**31))
+def test_ned_frame_is_geodetic_to_ned_one_point_at_a_time(ref: Reference, seed: int) -> None:
+    """The runtime's per-fix conversion (plain floats) agrees with the NumPy one."""
+    frame = NedFrame(ref)
+    ned = np.random.default_rng(seed).uniform(-50_000, 50_000, (10, 3))
+    lat, lon, alt = ned_to_geodetic(ned, ref)
+    for k in range(len(ned)):
+        fast = frame.to_ned(float(lat[k]), float(lon[k]), float(alt[k]))
+        slow = geodetic_to_ned(lat[k], lon[k], alt[k], ref)
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(fast, ned[k], rtol=0, atol=1e-4)
 
 
 def test_ned_axes_and_haversine() -> None:
