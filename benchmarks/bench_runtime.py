@@ -10,7 +10,10 @@ path of ``encircle fleet``), then measures:
   from the copters' true positions;
 * each agent's state broadcast rate (target >= 5 Hz);
 * each agent's CPU use in steady flight at 10 Hz control: utime + stime from
-  /proc/<pid>/stat over a 10 s window, as a fraction of one core (target < 5 %);
+  /proc/<pid>/stat over a 10 s window, as a fraction of one core (target < 5 %), with
+  its wake-ups per second in that window (voluntary context switches, /proc/<pid>/status),
+  the agents' receive modes at its end and the machine's load average (the figure depends
+  on what else runs: 8 copters, 8 agents and the observer share the machine's cores);
 * fault injection: forged, replayed, truncated, tampered and garbage datagrams sent into
   the group during the run must all be rejected (exact count) and the formation must
   stay (all drones within 1 m, RMS < 1 m afterwards).
@@ -22,6 +25,7 @@ value, the target and a ``pass`` boolean.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import random
@@ -43,6 +47,14 @@ def proc_cpu_s(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     ticks = os.sysconf("SC_CLK_TCK")
     return (int(fields[11]) + int(fields[12])) / ticks  # utime, stime (fields 14, 15)
+
+
+def proc_wakeups(pid: int) -> int:
+    """Voluntary context switches of a process so far (each one a sleep and a wake-up)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("voluntary_ctxt_switches:"):
+            return int(line.split()[1])
+    return 0
 
 
 def main() -> int:
@@ -71,10 +83,16 @@ def main() -> int:
             # steady state: CPU of every agent over 10 s
             fleet.observe(3.0)
             pids = [d.agent.pid for d in fleet.drones if d.agent is not None]
+            load0 = os.getloadavg()
             c0, w0 = [proc_cpu_s(p) for p in pids], time.monotonic()
+            s0 = [proc_wakeups(p) for p in pids]
             fleet.observe(10.0)
             c1, w1 = [proc_cpu_s(p) for p in pids], time.monotonic()
+            s1 = [proc_wakeups(p) for p in pids]
+            load1 = os.getloadavg()
             cpu = [(b - a) / (w1 - w0) for a, b in zip(c0, c1, strict=True)]
+            wakeups = [(b - a) / (w1 - w0) for a, b in zip(s0, s1, strict=True)]
+            modes = collections.Counter(str(a.get("receive")) for a in fleet.collect_status()[0])
             sims = [d.sim.pid for d in fleet.drones]
             before = fleet.result()
             out["before_injection"] = before
@@ -100,6 +118,9 @@ def main() -> int:
                 "after_injection": after,
                 "agent_cpu_fraction": cpu,
                 "agent_cpu_fraction_max": max(cpu),
+                "agent_wakeups_per_s": wakeups,
+                "agent_receive_modes": dict(modes),
+                "load_average": {"before": list(load0), "after": list(load1)},
                 "sim_pids": len(sims),
                 "state_rate_hz_min": after["state_rate_hz_min"],
                 "injected": sent,
