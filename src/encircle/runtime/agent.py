@@ -74,7 +74,7 @@ from encircle.errors import EncircleError
 from encircle.mission import Mission, load_mission
 from encircle.runtime.logs import JsonLinesLog
 from encircle.runtime.security import Authenticator, Opened
-from encircle.runtime.transport import MulticastConfig, MulticastTransport
+from encircle.runtime.transport import BATCH_MAX, MulticastConfig, MulticastTransport
 from encircle.vehicle.base import Mode
 from encircle.vehicle.mavlink import MavlinkConfig, MavlinkError, MavlinkVehicle
 from encircle.vehicle.sequences import SequenceError, arm, enter_mode, take_off
@@ -442,8 +442,8 @@ class DroneProcess:
         assert self.stop_event is not None
         while not self.stop_event.is_set():
             self.vehicle.poll()  # every pending message; our heartbeat when due
-            if self._batched:
-                self.transport.drain()  # batched: the datagrams of the last period
+            if self._batched:  # the datagrams of the last period
+                self.transport.drain(BATCH_MAX)
             now = self._now()
             self._read_vehicle(now)
             if self.phase == "core":

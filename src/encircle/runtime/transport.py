@@ -126,6 +126,9 @@ Handler = Callable[[Opened, float], None]
 #: Datagrams read at most per wake-up of the reader (the rest waits for the next one, so
 #: a flood cannot starve the event loop).
 DRAIN_MAX = 64
+#: Datagrams read at most by one batch :meth:`MulticastTransport.drain` of a host that
+#: polls once per control period (100 drones at 10 Hz: 100 states and BEATs a period).
+BATCH_MAX = 1024
 _RECV_SIZE = 65536  # larger than any UDP payload: an oversize datagram is read whole
 
 
@@ -196,14 +199,14 @@ class MulticastTransport:
         self._reading = False
         sock.close()
 
-    def drain(self) -> int:
-        """Read and handle every datagram already queued (at most :data:`DRAIN_MAX`);
-        returns how many were read.  Never raises on what a peer sent."""
+    def drain(self, limit: int = DRAIN_MAX) -> int:
+        """Read and handle every datagram already queued (at most ``limit``); returns how
+        many were read.  Never raises on what a peer sent."""
         sock = self._sock
         if sock is None:
             return 0
         count = 0
-        for _ in range(DRAIN_MAX):
+        for _ in range(limit):
             try:
                 data = sock.recv(_RECV_SIZE)
             except (BlockingIOError, InterruptedError):
