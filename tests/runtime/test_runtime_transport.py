@@ -128,7 +128,7 @@ def test_paused_reader_keeps_datagrams_for_the_next_drain() -> None:
     """Paused: nothing is handled on arrival, one drain reads the whole backlog in order;
     resumed: arrivals are handled by the reader again."""
 
-    async def run(port: int) -> tuple[list[bytes], list[bytes], list[bytes], int]:
+    async def run(port: int) -> tuple[list[bytes], list[bytes], list[bytes], tuple[int, int]]:
         got: list[bytes] = []
         rx = MulticastTransport(
             _config(port), Authenticator(KEY), lambda o, t: got.append(o.payload)
@@ -144,7 +144,8 @@ def test_paused_reader_keeps_datagrams_for_the_next_drain() -> None:
                 tx.send(b"p%d" % i)
             await asyncio.sleep(0.2)  # the loop runs: a reader would have read them
             while_paused = list(got)
-            read = rx.drain()
+            first = rx.drain(limit=2)  # bounded: the rest stays queued
+            read = (first, rx.drain())
             drained = list(got)
             rx.resume()
             tx.send(b"live")
@@ -159,5 +160,5 @@ def test_paused_reader_keeps_datagrams_for_the_next_drain() -> None:
 
     while_paused, drained, live, read = asyncio.run(run(_free_port()))
     assert while_paused == []
-    assert drained == [b"p%d" % i for i in range(5)] and read == 5
+    assert drained == [b"p%d" % i for i in range(5)] and read == (2, 3)
     assert live == [b"live"]
