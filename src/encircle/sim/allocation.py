@@ -62,8 +62,9 @@ class AllocationHost:
         self._seed = seed
         self.agents: list[Agent] = []
         self.live: set[int] = set()
-        # an agent that asks for "now" again is ticked again at once (respin 0): agents
-        # always move their deadline on (the flight world respins by one step instead)
+        # stepped one event at a time; the host reschedules each node after its event
+        # (respin_s is run_until's, unused here): an agent still due after its tick is
+        # ticked again at once, as agents always move their deadline on
         self._loop = ProtocolLoop(medium, respin_s=0.0)
         self._state: list[tuple[int | None, int | None]] = []
         self.now = 0.0
