@@ -74,7 +74,7 @@ from encircle.errors import EncircleError
 from encircle.mission import Mission, load_mission
 from encircle.runtime.logs import JsonLinesLog
 from encircle.runtime.security import Authenticator, Opened
-from encircle.runtime.transport import MulticastConfig, MulticastTransport
+from encircle.runtime.transport import BATCH_MAX, MulticastConfig, MulticastTransport
 from encircle.vehicle.base import Mode
 from encircle.vehicle.mavlink import MavlinkConfig, MavlinkError, MavlinkVehicle
 from encircle.vehicle.sequences import SequenceError, arm, enter_mode, take_off
@@ -97,6 +97,12 @@ class AgentConfig:
     status_path: JSON status file rewritten every ``status_period_s`` and at exit
     (``None``: none); protocol: the allocation protocol's name (default protocol);
     seed: seed of the protocol agent's random generator (None: from the OS).
+    batch_settled: while the protocol agent is settled, read the group once per control
+    step (the datagrams of the last period, in arrival order) instead of on every
+    arrival: the process then wakes once per period instead of once per datagram
+    (N drones x ``state_hz`` a second).  A change (a CLAIM, LEAVE, FULL) is then handled up
+    to one control period late, and the agent reads on arrival again until it has
+    settled.  Neighbour states are read before every control step either way.
     """
 
     mission_path: str
@@ -126,6 +132,7 @@ class AgentConfig:
     follow_rate_deg_s: float = 0.0
     obstacles: tuple[tuple[float, float, float, float], ...] = ()
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    batch_settled: bool = True
 
     def __post_init__(self) -> None:
         if self.on_exit not in ("land", "rtl"):
@@ -197,11 +204,15 @@ class DroneProcess:
         self._follow_due: float | None = None
         self._last_fix_s = -math.inf
         self._t_started = -math.inf  # when the group was joined (loop time)
+        self._next_control: float | None = None  # the control grid (loop time)
         self.refusal: str | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None  # the running loop (its clock)
+        self._batched = False  # the group is read once per control step (settled)
 
     # -- the core's actions ------------------------------------------------------------
     def _now(self) -> float:
-        return asyncio.get_running_loop().time()
+        loop = self._loop
+        return (loop if loop is not None else asyncio.get_running_loop()).time()
 
     def execute(self, actions: Sequence[Action]) -> None:
         """Carry out the core's actions with this process's I/O."""
@@ -294,6 +305,7 @@ class DroneProcess:
             "autopilot": t.autopilot.value if t.autopilot is not None else None,
             "mode": t.mode,
             "armed": t.armed,
+            "receive": "batched" if self._batched else "immediate",
             "datagrams": {
                 "sent": counters["sent"],
                 # datagrams of others (our own multicast echoes are not counted)
@@ -319,7 +331,8 @@ class DroneProcess:
         if self.config.status_path is None:
             return
         try:
-            atomic_write_text(self.config.status_path, json.dumps(jsonable(self.status())))
+            text = json.dumps(jsonable(self.status()))
+            atomic_write_text(self.config.status_path, text, durable=False)
         except OSError as exc:
             self.log.event("status_write_error", error=str(exc))
 
@@ -373,7 +386,11 @@ class DroneProcess:
             raise TakeoffRefused(f"not taking off on group {group}: {why}")
         # join the fleet now: allocation runs while we take off
         self.phase = "core"
-        actions = self.core.start(self._now())
+        t_join = self._now()
+        actions = self.core.start(t_join)
+        # the control steps on the core's state-broadcast grid (same start, same period
+        # at the default rates): one wake-up per period serves both
+        self._next_control = t_join
         self.execute([a for a in actions if not isinstance(a, Takeoff)])
         # the Vehicle interface's sequences (ArduPilot: GUIDED, arm, NAV_TAKEOFF; PX4: Hold,
         # arm, NAV_TAKEOFF, then OFFBOARD after > 1 s of setpoints)
@@ -408,14 +425,25 @@ class DroneProcess:
             self.vehicle.hold()  # position not trusted / no reference: hover in place
 
     async def _periodic(self) -> None:
+        """The host's one timer: MAVLink, core deadlines, control, status.
+
+        The autopilot link is read here (every message pending, then the latest fix to the
+        core) rather than on its own wake-up per message: the control step uses the
+        latest fix either way, and the process wakes once per control period instead of
+        once per telemetry message.
+        """
         cfg = self.config
         loop_dt = 1.0 / cfg.control_hz
-        next_control = self._now()
-        next_status = next_control
-        next_health = next_control
-        last_control = next_control
+        start = self._now()
+        self._next_control = start
+        next_status = start
+        next_health = start
+        last_control = start
         assert self.stop_event is not None
         while not self.stop_event.is_set():
+            self.vehicle.poll()  # every pending message; our heartbeat when due
+            if self._batched:  # the datagrams of the last period
+                self.transport.drain(BATCH_MAX)
             now = self._now()
             self._read_vehicle(now)
             if self.phase == "core":
@@ -432,13 +460,19 @@ class DroneProcess:
             deadline = self.core.next_deadline
             if deadline is not None and deadline <= now:
                 self.execute(self.core.tick(now))
+            next_control = self._next_control
+            assert next_control is not None
             if now >= next_control:
                 self._control_step(now, now - last_control)
                 last_control = now
-                next_control = max(next_control + loop_dt, now - loop_dt)
+                self._next_control = next_control = max(next_control + loop_dt, now - loop_dt)
             if now >= next_status:
                 self.write_status()
                 next_status = now + cfg.status_period_s
+            # what this wake-up sent (our own multicast echo on one host) and what arrived
+            # meanwhile is read now, not on one more wake-up
+            self.transport.drain()
+            self._choose_receive_mode()
             if self.stop_event.is_set():
                 break
             wake = next_control
@@ -447,6 +481,19 @@ class DroneProcess:
             if deadline is not None and deadline > now:  # a past one waits for a tick
                 wake = min(wake, deadline)
             await asyncio.sleep(min(max(wake - now, 0.002), 0.1))
+
+    def _choose_receive_mode(self) -> None:
+        """Read the group on every arrival while the allocation is in progress, in one
+        batch per control step while it is settled (see ``AgentConfig.batch_settled``)."""
+        batched = self.config.batch_settled and self.phase == "core" and self.core.settled
+        if batched == self._batched:
+            return
+        self._batched = batched
+        if batched:
+            self.transport.pause()
+        else:
+            self.transport.resume()
+        self.log.event("receive", mode="batched" if batched else "immediate")
 
     async def _shutdown(self) -> None:
         now = self._now()
@@ -481,6 +528,7 @@ class DroneProcess:
     async def run(self) -> int:
         """The whole life of the drone; returns the process exit status."""
         loop = asyncio.get_running_loop()
+        self._loop = loop
         self.stop_event = asyncio.Event()
         startup_stop = asyncio.Event()
 
@@ -496,7 +544,6 @@ class DroneProcess:
         await self.transport.start()
         self._t_started = self._now()
         self.vehicle.connect()
-        loop.add_reader(self.vehicle.fileno(), self.vehicle.poll)
         self.log.event(
             "start",
             group=f"{self.config.group.group}:{self.config.group.port}",
@@ -505,7 +552,6 @@ class DroneProcess:
             nonce=self.auth.nonce.hex(),
         )
         periodic = asyncio.create_task(self._periodic())
-        heartbeat = asyncio.create_task(self._vehicle_heartbeat())
         try:
             try:
                 await self._startup()
@@ -528,25 +574,15 @@ class DroneProcess:
             self.stop_event = asyncio.Event()  # let _set_mode waits run during shutdown
             await self._shutdown()
         finally:
-            heartbeat.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await heartbeat
             periodic.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await periodic
             self.write_status()
             self.log.event("exit", code=self.exit_code, status=self.status())
-            with contextlib.suppress(ValueError, OSError):
-                loop.remove_reader(self.vehicle.fileno())
             self.transport.close()
             self.vehicle.close()
             self.log.close()
         return self.exit_code
-
-    async def _vehicle_heartbeat(self) -> None:
-        while True:
-            self.vehicle.poll()  # also sends our own HEARTBEAT once a second
-            await asyncio.sleep(0.5)
 
 
 class TakeoffRefused(EncircleError):
