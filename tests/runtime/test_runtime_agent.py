@@ -176,3 +176,47 @@ def test_pose_message_highest_epoch_wins(tmp_path: Path) -> None:
         assert core.epoch == 2 and core.rejected == 1
     finally:
         agent.log.close()
+
+
+def test_a_climb_cut_short_is_finished_not_held(tmp_path: Path) -> None:
+    """The autopilot's take-off returned short of the take-off height the core judges
+    the climb by (a GUIDED velocity setpoint ends an ArduPilot take-off where it is): the
+    agent climbs on, straight up, instead of hovering there for good."""
+    from types import SimpleNamespace
+
+    from encircle.drone.phase import Phase
+    from encircle.runtime.agent import CLIMB_FINISH_MS
+    from encircle.vehicle.base import VelocitySetpoint
+
+    agent, sim, _ = _setup(tmp_path)
+    real = agent.vehicle
+    sent: list[object] = []
+
+    class Recorder:
+        def state(self) -> SimpleNamespace:
+            return SimpleNamespace(attitude_rad=np.array([0.0, 0.0, 0.3]))
+
+        def send(self, command: object) -> None:
+            sent.append(command)
+
+        def hold(self) -> None:
+            sent.append("hold")
+
+    agent.vehicle = Recorder()  # type: ignore[assignment]
+    core = agent.core
+    core.home_ned = np.array([0.0, 0.0, 3.0])
+    core.phase, core.climbed, agent._flying = Phase.TAKEOFF, False, True
+    try:
+        # home 3 m below C, take-off height 2 m: the climb's top is at down = 1 m
+        for z, expect in ((2.5, -CLIMB_FINISH_MS), (1.7, -0.7), (1.05, -0.05)):
+            core.position_ned = np.array([0.0, 0.0, z])
+            agent._control_step(0.0, 0.1)
+            cmd = sent[-1]
+            assert isinstance(cmd, VelocitySetpoint)
+            assert cmd.velocity_ned[:2].tolist() == [0.0, 0.0]
+            assert cmd.velocity_ned[2] == pytest.approx(expect)
+            assert cmd.yaw_rad == pytest.approx(0.3)
+    finally:
+        real.close()
+        sim.close()
+        agent.log.close()

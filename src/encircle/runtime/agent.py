@@ -75,11 +75,15 @@ from encircle.mission import Mission, load_mission
 from encircle.runtime.logs import JsonLinesLog
 from encircle.runtime.security import Authenticator, Opened
 from encircle.runtime.transport import BATCH_MAX, MulticastConfig, MulticastTransport
-from encircle.vehicle.base import Mode
+from encircle.vehicle.base import Mode, VelocitySetpoint
 from encircle.vehicle.mavlink import MavlinkConfig, MavlinkError, MavlinkVehicle
 from encircle.vehicle.sequences import SequenceError, arm, enter_mode, take_off
 
 FloatArray = NDArray[np.float64]
+
+
+#: Vertical speed (m/s) at which a drone finishes a climb its autopilot cut short.
+CLIMB_FINISH_MS = 1.0
 
 
 @dataclass(frozen=True)
@@ -416,13 +420,32 @@ class DroneProcess:
         if not self._flying:
             return
         if self.core.phase is Phase.TAKEOFF and not self.core.climbed:
-            self.vehicle.hold()  # the autopilot's take-off is done: hover until the core agrees
+            self._finish_climb()
             return
         actions = self.core.control(now, dt)
         if actions:
             self.execute(actions)
         elif self.core.phase is Phase.FAILSAFE or self.core.phase.flies_setpoints:
             self.vehicle.hold()  # position not trusted / no reference: hover in place
+
+    def _finish_climb(self) -> None:
+        """The autopilot's take-off returned but the core has not seen the climb done:
+        climb on to the take-off height (at most ``CLIMB_FINISH_MS``), straight up.
+
+        A velocity setpoint ends an ArduPilot GUIDED take-off where it is, and the core
+        judges the climb on the filtered position the autopilot reports; hovering in place
+        there could leave the drone just short of the take-off height for good.
+        """
+        top = self.core.takeoff_point_ned
+        here = self.core.position_ned
+        st = self.vehicle.state()
+        yaw = float(st.attitude_rad[2])
+        yaw = yaw if math.isfinite(yaw) else 0.0
+        if top is None or here is None or not np.all(np.isfinite(here)):
+            self.vehicle.hold()
+            return
+        vz = float(np.clip(top[2] - here[2], -CLIMB_FINISH_MS, CLIMB_FINISH_MS))
+        self.vehicle.send(VelocitySetpoint(np.array([0.0, 0.0, vz]), yaw))
 
     async def _periodic(self) -> None:
         """The host's one timer: MAVLink, core deadlines, control, status.
