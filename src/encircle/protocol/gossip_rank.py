@@ -33,6 +33,7 @@ from __future__ import annotations
 import bisect
 import random
 from collections import deque
+from collections.abc import Iterable
 from functools import lru_cache
 from typing import Any
 
@@ -291,6 +292,30 @@ class GossipRankAgent(Agent):
         self._dead_at.pop(token, None)
         self._add(token, seq, beat, now)
 
+    def _learn_many(self, facts: Iterable[tuple[int, int, int]], now: float) -> None:
+        """:meth:`_learn` of each ``(token, seq, beat)`` fact, inlined; the new keys are
+        added together and the view changes once (as many changes at one instant do)."""
+        members, own, dead = self._members, self._token, self._dead
+        new: list[tuple[int, int]] = []
+        digest = self._digest
+        for t, s, b in facts:
+            m = members.get(t)
+            if m is not None:
+                if b > m[1] and t != own:
+                    m[1] = b
+                continue
+            if t == own or b <= dead.get(t, -1):
+                continue
+            dead.pop(t, None)
+            self._dead_at.pop(t, None)
+            members[t] = [s, b]
+            new.append((s, t))
+            digest ^= _key_hash_cached(s, t)
+        if new:
+            _insert_sorted(self._keys, new)
+            self._digest = digest
+            self._changed(now)
+
     def _arm_repair(self, now: float) -> None:
         if self._repair_from is None and self._seq is not None:
             self._repair_from = now
@@ -519,10 +544,10 @@ class GossipRankAgent(Agent):
             board.flush(self)
         try:
             claims: list[ClaimMessage] = messages  # type: ignore[assignment]
-            members, dead, own = self._members, self._dead, self._token
-            new: list[tuple[int, int]] = []
-            digest = self._digest
             if self._seq is None:  # _learn_quiet of each, the keys sorted once
+                members, dead, own = self._members, self._dead, self._token
+                new: list[tuple[int, int]] = []
+                digest = self._digest
                 for m in claims:
                     t = m.token
                     if t == own or t in members or m.beat <= dead.get(t, -1):
@@ -534,26 +559,7 @@ class GossipRankAgent(Agent):
                     _insert_sorted(self._keys, new)
                     self._digest = digest
                 return []
-            for m in claims:
-                t = m.token
-                if t == own:
-                    continue
-                known = members.get(t)
-                if known is not None:
-                    if m.beat > known[1]:
-                        known[1] = m.beat
-                    continue
-                if m.beat <= dead.get(t, -1):
-                    continue
-                dead.pop(t, None)
-                self._dead_at.pop(t, None)
-                members[t] = [m.seq, m.beat]
-                new.append((m.seq, t))
-                digest ^= _key_hash_cached(m.seq, t)
-            if new:
-                _insert_sorted(self._keys, new)
-                self._digest = digest
-                self._changed(now)
+            self._learn_many([(m.token, m.seq, m.beat) for m in claims], now)
             return self._rekey_if_needed(now)
         finally:
             if board is not None:
@@ -574,28 +580,7 @@ class GossipRankAgent(Agent):
             self._board.flush_beats(self)
         before = self._version
         if not (msg.digest == self._digest and len(msg.entries) == len(self._keys)):
-            # _learn of each entry, inlined; the new keys are added together and the view
-            # changes once (as many changes at one instant)
-            members, own, dead = self._members, self._token, self._dead
-            new: list[tuple[int, int]] = []
-            digest = self._digest
-            for t, s, b in msg.entries:
-                m = members.get(t)
-                if m is not None:
-                    if b > m[1] and t != own:
-                        m[1] = b
-                    continue
-                if t == own or b <= dead.get(t, -1):
-                    continue
-                dead.pop(t, None)
-                self._dead_at.pop(t, None)
-                members[t] = [s, b]
-                new.append((s, t))
-                digest ^= _key_hash_cached(s, t)
-            if new:
-                _insert_sorted(self._keys, new)
-                self._digest = digest
-                self._changed(now)
+            self._learn_many(msg.entries, now)
         for t, b in msg.tombstones:
             if t == self._token:
                 if b >= self._beat:

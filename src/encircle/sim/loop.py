@@ -150,12 +150,7 @@ class ProtocolLoop:
                 continue
             if t_dl is None or t_dl > t_end:
                 return
-            _, _, node = heapq.heappop(self._heap)
-            self._scheduled.pop(node, None)
-            nd = fire(node, t_dl)
-            if nd is not None and nd <= t_dl:
-                nd = t_dl + self.respin_s
-            self.schedule(node, nd)
+            self._fire_next(fire, t_dl)
 
     def run_step(
         self,
@@ -176,14 +171,8 @@ class ProtocolLoop:
         """
         medium = self.medium
         if window is not None and isinstance(medium, BatchedMedium):
-            while True:
-                w = medium.peek(t_end)
-                if not len(w):
-                    break
-                done = window(w)
-                if done < 1:  # pragma: no cover - a host bug
-                    raise RuntimeError("window handler consumed nothing")
-                medium.consume(done)
+            while self._window(medium, t_end, window):
+                pass
         else:
             t_net = medium.next_time
             while t_net is not None and t_net <= t_end:
@@ -197,12 +186,30 @@ class ProtocolLoop:
             guard += 1
             if guard > 10_000_000:  # pragma: no cover - a protocol bug, not a user error
                 raise RuntimeError("protocol does not settle")
-            _, _, node = heapq.heappop(self._heap)
-            self._scheduled.pop(node, None)
-            nd = fire(node, t_end)
-            if nd is not None and nd <= t_end:
-                nd = t_end + self.respin_s
-            self.schedule(node, nd)
+            self._fire_next(fire, t_end)
+
+    def _fire_next(self, fire: Callable[[Hashable, float], float | None], now: float) -> None:
+        """Fire the node with the next deadline at ``now`` (s) and schedule the deadline it
+        returns (``respin_s`` after ``now`` when that is not in the future)."""
+        _, _, node = heapq.heappop(self._heap)
+        self._scheduled.pop(node, None)
+        nd = fire(node, now)
+        if nd is not None and nd <= now:
+            nd = now + self.respin_s
+        self.schedule(node, nd)
+
+    @staticmethod
+    def _window(medium: BatchedMedium, until: float, window: Callable[[Window], int]) -> bool:
+        """Hand the copies due by ``until`` (s) to ``window`` and consume what it took;
+        False when none was due."""
+        w = medium.peek(until)
+        if not len(w):
+            return False
+        done = window(w)
+        if done < 1:  # pragma: no cover - a host bug
+            raise RuntimeError("window handler consumed nothing")
+        medium.consume(done)
+        return True
 
     def _run_windows(
         self,
@@ -218,18 +225,8 @@ class ProtocolLoop:
                 raise RuntimeError("protocol does not settle")
             t_dl = self._next_deadline()
             bound = t_end if t_dl is None or t_dl > t_end else t_dl
-            w = medium.peek(bound)
-            if len(w):
-                done = window(w)
-                if done < 1:  # pragma: no cover - a host bug
-                    raise RuntimeError("window handler consumed nothing")
-                medium.consume(done)
+            if self._window(medium, bound, window):
                 continue
             if t_dl is None or t_dl > t_end:
                 return
-            _, _, node = heapq.heappop(self._heap)
-            self._scheduled.pop(node, None)
-            nd = fire(node, t_dl)
-            if nd is not None and nd <= t_dl:
-                nd = t_dl + self.respin_s
-            self.schedule(node, nd)
+            self._fire_next(fire, t_dl)

@@ -188,67 +188,32 @@ class BroadcastMedium:
     ) -> tuple[NDArray[np.int64], FloatArray] | None:
         """The copies of one broadcast: receiver rows and arrival times (s), in the order
         of the seeded draws (loss, then duplication, then delay, then the reorder draws:
-        one vector each, over the receivers in row order).  None: not sent at all."""
+        one vector each, over the receivers in row order; :meth:`_draw_many` of one
+        datagram).  None: not sent at all."""
         s = self._node(sender)
         if not self._live[s]:
             return None
         self._count_sent(sender, payload)
-        mask = self._live.copy()
-        mask[s] = False
-        if now < self._partition_until:
-            mask &= self._group == self._group[s]
-        receivers = np.flatnonzero(mask)
-        cfg = self.config
-        if cfg.range_m is not None and receivers.size:
-            self._grow_positions()
-            d = self._pos[receivers] - self._pos[s]
-            d2 = np.einsum("ij,ij->i", d, d)
-            receivers = receivers[~(d2 > cfg.range_m * cfg.range_m)]  # NaN: in range
-        n = receivers.size
-        if n == 0:
-            return receivers, np.zeros(0)
-        rng = self._rng
-        if cfg.loss > 0.0:
-            keep = rng.random(n) >= cfg.loss
-            self.stats.dropped += int(n - keep.sum())
-            receivers = receivers[keep]
-            n = receivers.size
-            if n == 0:
-                return receivers, np.zeros(0)
-        if cfg.duplicate > 0.0:
-            dup = receivers[rng.random(n) < cfg.duplicate]
-            self.stats.duplicated += int(dup.size)
-            receivers = np.concatenate([receivers, dup])
-            n = receivers.size
-        lo, hi = cfg.delay_s
-        delays = rng.uniform(lo, hi, n) if hi > lo else np.full(n, lo)
-        if cfg.reorder:
-            late = rng.random(n) < 0.2
-            delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
-        times = now + delays
-        if not cfg.reorder:
-            # FIFO per pair: never deliver before the previous copy from this sender.
-            row = self._fifo[s]
-            times = np.maximum(times, row[receivers])
-            np.maximum.at(row, receivers, times)
-            if cfg.total_order:
-                times = np.maximum(times, self._last_rx[receivers])
-                np.maximum.at(self._last_rx, receivers, times)
+        drawn = self._draw_many(np.array([s], dtype=np.int64), now)
+        if drawn is None:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        _, receivers, times = drawn
+        if self.config.total_order and not self.config.reorder:
+            times = np.maximum(times, self._last_rx[receivers])
+            np.maximum.at(self._last_rx, receivers, times)
         return receivers, times
 
-    def broadcast(self, sender: Hashable, payload: bytes, now: float) -> None:
-        """Send ``payload`` from ``sender`` at time ``now`` (s) to every other node."""
+    def broadcast(self, sender: Hashable, payload: bytes, now: float, tag: int = -1) -> None:
+        """Send ``payload`` from ``sender`` at time ``now`` (s) to every other node;
+        ``tag`` is handed back with every copy by :class:`BatchedMedium` (e.g. an index of
+        the decoded message) and ignored here."""
         payload = bytes(payload)
         drawn = self._draw(sender, payload, now)
         if drawn is None or drawn[0].size == 0:
             return
         receivers, times = drawn
-        heap = self._heap
-        c = self._counter
-        for t, r in zip(times.tolist(), receivers.tolist(), strict=True):
-            heapq.heappush(heap, (t, c, r, payload))
-            c += 1
-        self._counter = c
+        msg = np.zeros(receivers.size, dtype=np.int64)
+        self._enqueue_many([(sender, payload, tag)], [payload], msg, receivers, times, now)
 
     def broadcast_many(self, sends: Sequence[tuple[Hashable, bytes, int]], now: float) -> None:
         """Send several datagrams ``(sender, payload, tag)`` at ``now`` (s) at once.
@@ -259,13 +224,13 @@ class BroadcastMedium:
         row order within each), so the stream is consumed in another order than by one
         :meth:`broadcast` per datagram.  A sender's later datagrams in ``sends`` still
         reach each receiver after its earlier ones (FIFO; they are drawn in a second
-        round).  ``tag`` is kept by :class:`BatchedMedium` and ignored here.
+        round); ``tag`` as in :meth:`broadcast`.
         """
         if not sends:
             return
         if self.config.total_order:  # the order of every receiver's arrivals matters
             for sender, payload, tag in sends:
-                self._send_one(sender, payload, now, tag)
+                self.broadcast(sender, payload, now, tag)
             return
         seen: set[Hashable] = set()
         first: list[tuple[Hashable, bytes, int]] = []
@@ -287,9 +252,6 @@ class BroadcastMedium:
                 self._enqueue_many(first, payloads, drawn[0], drawn[1], drawn[2], now)
         if later:
             self.broadcast_many(later, now)
-
-    def _send_one(self, sender: Hashable, payload: bytes, now: float, tag: int) -> None:
-        self.broadcast(sender, payload, now)
 
     def _draw_many(
         self, rows: NDArray[np.int64], now: float
@@ -466,35 +428,6 @@ class BatchedMedium(BroadcastMedium):
     @property
     def pending(self) -> int:
         return self._pending
-
-    def broadcast(self, sender: Hashable, payload: bytes, now: float, tag: int = -1) -> None:
-        """Send ``payload`` from ``sender`` at ``now`` (s); ``tag`` is handed back with
-        every copy (e.g. an index of the decoded message)."""
-        payload = bytes(payload)
-        drawn = self._draw(sender, payload, now)
-        if drawn is None or drawn[0].size == 0:
-            return
-        receivers, times = drawn
-        n = receivers.size
-        bid = self._batch
-        self._batch += 1
-        self._payloads[bid] = payload
-        sent_at = self._sent_at
-        sent_at.append((now, bid))
-        while sent_at[0][0] < now - self._horizon:  # every copy of it was delivered
-            self._payloads.pop(sent_at.popleft()[1], None)
-        cols = np.empty((n, 5), dtype=np.int64)
-        cols[:, 0] = np.arange(self._counter, self._counter + n, dtype=np.int64)
-        cols[:, 1] = receivers
-        cols[:, 2] = tag
-        cols[:, 3] = bid
-        cols[:, 4] = len(payload)
-        self._counter += n
-        self._pending += n
-        self._file(times, cols)
-
-    def _send_one(self, sender: Hashable, payload: bytes, now: float, tag: int) -> None:
-        self.broadcast(sender, payload, now, tag)
 
     def _enqueue_many(
         self,
@@ -690,6 +623,13 @@ class HeardState:
     heard_s: FloatArray
 
 
+#: State copies in flight, one chunk per send: arrival times (K,) s, table rows (K,), pair
+#: keys (K,), the table's generation when they were sent, values (K, 6), slot/size (K, 2)
+_StateChunk = tuple[
+    FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
+]
+
+
 class StateChannel:
     """State datagrams (position, velocity, slot, fleet size) on the seeded link model,
     vectorised over the near pairs.
@@ -745,12 +685,7 @@ class StateChannel:
         self._gv: FloatArray = z((0, 6))
         self._gs = z((0, 2), dtype=np.int64)
         self._gh: FloatArray = z(0)
-        # copies in flight: (arrival s, pair index, key, generation, values, slot/size)
-        self._pending: deque[
-            tuple[
-                FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
-            ]
-        ] = deque()
+        self._pending: deque[_StateChunk] = deque()
 
     # ------------------------------------------------------------------ pairs
     def _refresh_pairs(self, ids: NDArray[np.int64], true_ned: FloatArray) -> None:
@@ -867,11 +802,7 @@ class StateChannel:
     def receive(self, now: float) -> None:
         """Deliver every pending copy due at or before ``now`` (s) into the table."""
         parts: list[tuple[FloatArray, NDArray[np.intp], FloatArray, NDArray[np.int64]]] = []
-        kept: deque[
-            tuple[
-                FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
-            ]
-        ] = deque()
+        kept: deque[_StateChunk] = deque()
         for chunk in self._pending:
             t, idx, key, gen, vv, ss = chunk
             due = t <= now
@@ -924,11 +855,7 @@ class StateChannel:
         self._th[gone] = -math.inf
         gone = np.isin(self._gk >> 32, ids) | np.isin(self._gk & 0xFFFFFFFF, ids)
         self._gh[gone] = -math.inf
-        kept: deque[
-            tuple[
-                FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
-            ]
-        ] = deque()
+        kept: deque[_StateChunk] = deque()
         for t, idx, key, gen, vv, ss in self._pending:
             k = ~np.isin(key >> 32, ids)
             kept.append((t[k], idx[k], key[k], gen, vv[k], ss[k]))

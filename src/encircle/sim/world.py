@@ -634,22 +634,7 @@ class World:
 
     def _deliver_one(self, d: Hashable, payload: bytes, now: float) -> None:
         """One copy, per-datagram: decoded (memoised), handed to the receiver's core."""
-        if not isinstance(d, int):
-            return  # the operator's node
-        core = self.cores.get(d)
-        if core is None or core.agent is None:
-            return
-        saved = self.time
-        self.time = max(now, saved)
-        try:
-            msg: Message | None = decode_cached(payload)
-        except ProtocolError:
-            msg = None
-        if d in self.taps:
-            self.taps[d].append(("datagram", self.time, payload))
-        self._execute(d, core.on_message(msg, payload, None, self.time))
-        self._reschedule(d)
-        self.time = saved
+        self._deliver_many(d, [payload], now)
 
     def _deliver_many(self, d: Hashable, payloads: list[bytes], now: float) -> None:
         """Copies seen by one receiver at one poll, in arrival order, handed to its core
@@ -696,16 +681,10 @@ class World:
         that copy and the receiver's later ones go to its core in arrival order, the
         receivers in row order (as :meth:`_deliver` does on the per-datagram path).
         Returns ``len(win)``."""
-        board = self._board
-        assert board is not None
         k = len(win)
         r, tags = win.receivers, win.tags
         times = np.full(k, self._poll_time)
-        ok_rows = self._bulk_ok
-        allowed = win.live & (r < ok_rows.size)
-        allowed &= ok_rows[np.where(allowed, r, 0)]
-        elig = allowed & board.eligible(r, tags, times)
-        elig |= (r == self._operator_row) | ~win.live  # change nothing
+        elig = self._bulk_eligible(win, times) | ~win.live  # a dropped copy: nothing
         if elig.all():
             self._apply_bulk(r, tags, times)
             return k
@@ -729,21 +708,28 @@ class World:
                 self._deliver_many(node, [win.payload(int(j)) for j in grp], self._poll_time)
         return k
 
+    def _bulk_eligible(self, win: Window, times: FloatArray) -> NDArray[np.bool_]:
+        """(K,) the copies of ``win`` (seen at ``times`` (K,) s) the board may take: to a
+        live, attached, untapped drone and changing nothing its core would see, or to the
+        operator (whose copies change nothing)."""
+        board = self._board
+        assert board is not None
+        r = win.receivers
+        ok_rows = self._bulk_ok
+        allowed = win.live & (r < ok_rows.size)
+        allowed &= ok_rows[np.where(allowed, r, 0)]
+        elig = allowed & board.eligible(r, win.tags, times)
+        return np.asarray(elig | (r == self._operator_row))
+
     def _deliver_window(self, win: Window) -> int:
         """Handle a prefix of ``win`` in order: runs of BEATs that change nothing go to
         the board at once, every other copy to its receiver's core (see
         :class:`~encircle.sim.loop.ProtocolLoop`); returns the number of copies handled."""
-        board = self._board
-        assert board is not None
         net = self._net
         assert isinstance(net, BatchedMedium)
         k = len(win)
         r, tags, times = win.receivers, win.tags, win.times
-        ok_rows = self._bulk_ok
-        allowed = win.live & (r < ok_rows.size)
-        allowed &= ok_rows[np.where(allowed, r, 0)]
-        elig = allowed & board.eligible(r, tags, times)
-        elig |= r == self._operator_row  # the operator's copies change nothing
+        elig = self._bulk_eligible(win, times)
         if elig.all():
             self._apply_bulk(r, tags, times)
             return k
