@@ -131,11 +131,13 @@ def _fingerprint(w: World) -> tuple[Any, ...]:
     )
 
 
-@pytest.mark.parametrize("state", ["direct", "medium"])
-def test_bulk_path_gives_the_per_datagram_results(state: str) -> None:
+@pytest.mark.parametrize(
+    ("state", "events"), [("direct", "step"), ("medium", "step"), ("medium", "exact")]
+)
+def test_bulk_path_gives_the_per_datagram_results(state: str, events: str) -> None:
     runs = {}
     for bulk in (True, False):
-        doc = _world_doc(state=state)
+        doc = _world_doc(state=state, events=events)
         doc["run"]["duration_s"] = 18.0  # re-converged after the join at 8 s
         w = World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
         s = w.run().summary
