@@ -5,12 +5,16 @@ commands (defined once in ``encircle.cli._common``) agree there."""
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import click
 import pytest
 from cli_edge import assert_one_line_error, run
 
 from encircle.cli import cli
+from encircle.geo import Reference
+from encircle.mission import Mission, save_mission
+from encircle.shapes import builtin
 
 
 def _commands(
@@ -152,3 +156,43 @@ def test_an_option_name_has_one_envvar_and_one_destination() -> None:
         assert len({str(option.envvar) for _, option in rows}) == 1, name
         if name not in ("--mission", "--out", "-o"):
             assert len({option.name for _, option in rows}) == 1, name
+
+
+def test_a_bad_group_names_the_option(tmp_path: Path) -> None:
+    """``--group`` is parsed by one function for the agent, the fleet and the station: a
+    bad address is click's usage error naming the option, before anything starts."""
+    mission = tmp_path / "m.toml"
+    save_mission(Mission(Reference(47.0, 8.0, 500.0), builtin("circle"), {}), mission)
+    key = tmp_path / "fleet.key"
+    assert run("keygen", "-o", str(key)).code == 0
+    common = ("--group", "239.1:99", "--mission", str(mission), "--key-file", str(key))
+    for args in (
+        ("station", *common),
+        ("agent", *common, "--mavlink", "udpin:127.0.0.1:14550"),
+    ):
+        r = run(*args)
+        assert_one_line_error(r)
+        assert "Invalid value for '--group'" in r.err, r.err
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("--gust-std-ms", "21"),
+        ("--gust-tau-s", "0"),
+        ("--gps-noise-m", "-0.1"),
+        ("--gps-bias-m", "nan"),
+        ("--gps-dropout-rate-hz", "11"),
+        ("--gps-dropout-s", "0"),
+        ("--battery-wh", "0"),
+    ],
+)
+def test_vehicle_sim_air_options_are_ranged(option: str, value: str) -> None:
+    """The air options of ``vehicle-sim`` state their range in --help and refuse values
+    outside it at once (the same bounds as the [wind]/[gps]/[battery] tables)."""
+    help_text = " ".join(run("vehicle-sim", "--help").out.split())
+    line = help_text.split(f"{option} FLOAT", 1)[1].split(" --", 1)[0]
+    assert "x" in line and ("<" in line or ">" in line), line  # e.g. [0.0<=x<=20.0]
+    r = run("vehicle-sim", option, value)
+    assert_one_line_error(r)
+    assert option in r.err

@@ -235,6 +235,17 @@ def mavlink_key_file_option() -> Callable[[F], F]:
     )
 
 
+def group_address(text: str) -> tuple[str, int]:
+    """The ``--group ADDR:PORT`` value as (address, port); a bad one is click's usage
+    error naming ``--group`` (exit 2)."""
+    from encircle.runtime.transport import TransportError, parse_group
+
+    try:
+        return parse_group(text)
+    except TransportError as exc:
+        raise click.BadParameter(str(exc), param_hint="'--group'") from None
+
+
 def group_option(
     help_text: str = "multicast group of the fleet", metavar: str | None = "ADDR:PORT"
 ) -> Callable[[F], F]:

@@ -29,6 +29,7 @@ from encircle.cli._common import (
     drones_option,
     echo_warning,
     exit_codes_epilog,
+    group_address,
     group_option,
     json_option,
     key_file_option,
@@ -90,15 +91,6 @@ FLEET_EXIT_CODES: tuple[tuple[int, str], ...] = (
 
 #: pymavlink connection schemes the agent accepts, and whether port 0 is allowed.
 _MAVLINK_SCHEMES = {"udpin:": True, "udpout:": False, "udp:": True, "tcp:": False, "tcpin:": True}
-
-
-def _group(text: str) -> tuple[str, int]:
-    from encircle.runtime.transport import TransportError, parse_group
-
-    try:
-        return parse_group(text)
-    except TransportError as exc:
-        raise click.BadParameter(str(exc)) from None
 
 
 @click.command("keygen", epilog=exit_codes_epilog(COMMON_EXIT_CODES))
@@ -286,7 +278,7 @@ def agent_cmd(
         ],
     )
     load_mission(mission)  # fail early, with the file and field named
-    addr, port = _group(group)
+    addr, port = group_address(group)
     key = read_key_file(key_file)
     mkey = read_key_file(mavlink_key_file) if mavlink_key_file is not None else None
     cfg = AgentConfig(
@@ -451,15 +443,38 @@ class _StartupProgress:
     "the options below override its keys",
 )
 @click.option("--wind", default=None, help="mean wind N,E (m/s, the velocity of the air)")
-@click.option("--gust-std-ms", type=float, default=None, help="gust std per axis (m/s)")
-@click.option("--gust-tau-s", type=float, default=None, help="gust time constant (s)")
-@click.option("--gps-noise-m", type=float, default=None, help="GPS white noise, horizontal (m)")
-@click.option("--gps-bias-m", type=float, default=None, help="GPS bias std (m)")
+@click.option("--gust-std-ms", type=Finite(0.0, 20.0), default=None, help="gust std per axis (m/s)")
 @click.option(
-    "--gps-dropout-rate-hz", type=float, default=None, help="GPS dropouts per second (mean)"
+    "--gust-tau-s",
+    type=Finite(0.0, None, min_open=True),
+    default=None,
+    help="gust time constant (s)",
 )
-@click.option("--gps-dropout-s", type=float, default=None, help="length of a GPS dropout (s)")
-@click.option("--battery-wh", type=float, default=None, help="battery capacity (Wh)")
+@click.option(
+    "--gps-noise-m",
+    type=Finite(0.0, 50.0),
+    default=None,
+    help="GPS white noise, horizontal (m)",
+)
+@click.option("--gps-bias-m", type=Finite(0.0, 50.0), default=None, help="GPS bias std (m)")
+@click.option(
+    "--gps-dropout-rate-hz",
+    type=Finite(0.0, 10.0),
+    default=None,
+    help="GPS dropouts per second (mean)",
+)
+@click.option(
+    "--gps-dropout-s",
+    type=Finite(0.0, 3600.0, min_open=True),
+    default=None,
+    help="length of a GPS dropout (s)",
+)
+@click.option(
+    "--battery-wh",
+    type=Finite(0.0, 1e5, min_open=True),
+    default=None,
+    help="battery capacity (Wh)",
+)
 @click.option(
     "--battery-pct",
     type=Finite(0.0, 100.0),
@@ -705,7 +720,7 @@ def fleet_cmd(
     from encircle.errors import EncircleError
     from encircle.runtime.security import read_key_file
 
-    addr, port = _group(group)
+    addr, port = group_address(group)
     if scenario_file is not None:
         ctx = click.get_current_context()
         given = [

@@ -16,6 +16,7 @@ from encircle._io import Output, check_outputs
 from encircle.cli._common import (
     Finite,
     OutPath,
+    group_address,
     group_option,
     json_option,
     key_file_option,
@@ -93,7 +94,7 @@ def station_cmd(
     """
     from encircle.mission import load_mission
     from encircle.runtime.security import read_key_file
-    from encircle.runtime.transport import MulticastConfig, TransportError, parse_group
+    from encircle.runtime.transport import MulticastConfig, TransportError
     from encircle.station import Station, StationConfig, load_replay
 
     host, port = parse_hostport(http, "--http")
@@ -121,7 +122,7 @@ def station_cmd(
             raise click.UsageError("a live station needs --mission and --key-file")
         mission = load_mission(mission_path)
         key = read_key_file(key_file)
-        addr, gport = parse_group(group)
+        addr, gport = group_address(group)
         try:
             mc = MulticastConfig(group=addr, port=gport, interface=interface, ttl=ttl)
         except TransportError as exc:

@@ -31,9 +31,7 @@ def _bar(it: Iterable[Any], total: int, desc: str) -> Iterator[Any]:
     is_flag=True,
     help="Run every task in this process, without Dask (tiny sweeps).",
 )
-@out_dir_option(
-    None, "Output directory [default: <spec name>-sweep]; rerunning into it resumes.", metavar=None
-)
+@out_dir_option(None, "Output directory [default: <spec name>-sweep]; rerunning into it resumes.")
 @click.option("--retry-failed", is_flag=True, help="Run failed runs again when resuming.")
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @json_option("Print the report as JSON.")
