@@ -228,3 +228,30 @@ def test_garbage_never_raises_and_never_commands(junk: list[bytes]) -> None:
         ap.receive(data, 0.5 + 0.01 * i)
     ap.step(1.0)
     assert not ap.armed and ap.mode == "STABILIZE" and ap.setpoints_received == 0
+
+
+def test_ardupilot_streams_a_null_position_before_its_first_fix() -> None:
+    """As ArduCopter (SITL) does: GLOBAL_POSITION_INT at lat = lon = 0 until the EKF has
+    an origin; the MAVLink backend takes it for no position, not a fix at 0°N 0°E (which
+    the drone core would call implausible: a failsafe on the ground at every boot)."""
+    from encircle.vehicle.mavlink import MavlinkConfig, MavlinkVehicle
+
+    g = Ground(SimAutopilot(SimCopterConfig(gps_fix_delay_s=1.0, seed=2)))
+    g.send(
+        g.enc.command_long_encode(
+            1, 1, mav2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 33, 1e5, 0, 0, 0, 0, 0
+        )
+    )
+    v = MavlinkVehicle(MavlinkConfig("udpin:127.0.0.1:1"))
+    early, late = [], []
+    while g.t < 2.0:
+        g.t += DT
+        for m in g.decode(g.ap.step(g.t)):
+            if m.get_type() in ("HEARTBEAT", "GLOBAL_POSITION_INT"):
+                v._handle(m, g.t)
+            if m.get_type() == "GLOBAL_POSITION_INT":
+                (early if g.t < 1.0 else late).append(m)
+    assert early and all(m.lat == 0 and m.lon == 0 for m in early)
+    assert late and all(m.lat != 0 for m in late)
+    assert v.telemetry.null_positions == len(early)
+    assert abs(v.telemetry.lat_deg - late[-1].lat * 1e-7) < 1e-12

@@ -16,7 +16,9 @@ It implements what a companion computer needs:
   consumed charge and energy, remaining %, time remaining, charge state), GPS_RAW_INT
   (3D fix after ``gps_fix_delay_s``; no fix during a GPS dropout), EKF_STATUS_REPORT
   (ArduPilot), EXTENDED_SYS_STATE (landed state), HOME_POSITION once the fix is there,
-  GLOBAL_POSITION_INT, LOCAL_POSITION_NED (not sent while there is no fix), ATTITUDE at
+  GLOBAL_POSITION_INT, LOCAL_POSITION_NED (not sent while there is no fix, but for the
+  ArduPilot flavour's GLOBAL_POSITION_INT with lat = lon = 0 before the first fix, as
+  ArduCopter sends it before its EKF has an origin), ATTITUDE at
   the requested rates (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM);
 * COMMAND_LONG DO_SET_MODE / SET_MODE, COMPONENT_ARM_DISARM, NAV_TAKEOFF, NAV_LAND,
   NAV_RETURN_TO_LAUNCH, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, each answered with a
@@ -676,6 +678,10 @@ class SimAutopilot:
         pos, vel = self._measured()
         if mid == mav2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             if not fix:
+                if not self.px4 and self.now - self.boot < self.config.gps_fix_delay_s:
+                    # ArduCopter streams it before its EKF has an origin, all zeros (as
+                    # SITL does: lat = lon = 0); PX4 sends none without a global position
+                    self.mav.global_position_int_send(boot_ms, 0, 0, 0, 0, 0, 0, 0, 65535)
                 return
             faulty = self.now - self.boot >= self.config.position_fault_at_s
             if faulty and self.config.position_fault == "stop":

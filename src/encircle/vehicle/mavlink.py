@@ -198,6 +198,7 @@ class Telemetry:
     last_position_s: float = -math.inf
     messages: int = 0
     bad_data: int = 0
+    null_positions: int = 0  # GLOBAL_POSITION_INT at lat = lon = 0 (no position yet)
 
 
 _EKF_POS_OK = mavlink2.EKF_ATTITUDE | mavlink2.EKF_VELOCITY_HORIZ | mavlink2.EKF_POS_HORIZ_ABS
@@ -356,6 +357,11 @@ class MavlinkVehicle(Vehicle):
         t.last_message_s = now
         t.messages += 1
         if mtype == "GLOBAL_POSITION_INT":
+            if msg.lat == 0 and msg.lon == 0:
+                # ArduPilot streams zeros until its EKF has an origin: no position (not a
+                # fix at 0°N 0°E, which would read as implausible)
+                t.null_positions += 1
+                return
             t.lat_deg = msg.lat * 1e-7
             t.lon_deg = msg.lon * 1e-7
             t.alt_m = msg.alt * 1e-3
