@@ -28,7 +28,7 @@ from encircle.drone import (
 )
 from encircle.geo import Reference
 from encircle.mission import Mission
-from encircle.protocol import PoseMessage, StateMessage, encode
+from encircle.protocol import ClaimMessage, PoseMessage, StateMessage, encode
 from encircle.shapes import Pose, builtin
 from encircle.sim.loop import ProtocolLoop
 from encircle.sim.network import BroadcastMedium, NetworkConfig
@@ -307,3 +307,36 @@ def test_failsafe_checks_stay_on_their_grid_when_ticked_late() -> None:
     k_state = (c._next_state - start) / 0.1
     assert abs(k_check - round(k_check)) < 1e-6
     assert abs(k_state - round(k_state)) < 1e-6
+
+
+@pytest.mark.parametrize("cap_s", [0.0, 0.5])
+def test_neighbours_are_avoided_where_their_last_state_says_they_are_now(
+    monkeypatch: pytest.MonkeyPatch, cap_s: float
+) -> None:
+    """A neighbour's state heard ``a`` s ago is avoided at ``p + v · min(a, cap)`` (the
+    same :func:`extrapolated` the simulator's heard rows use); a BEAT-like datagram in
+    between (any other datagram of that peer) does not reset the state's age."""
+    import encircle.drone.core as core_module
+    from encircle.control import ControllerConfig
+    from encircle.control.config import AvoidanceConfig
+
+    controller = ControllerConfig(avoidance=AvoidanceConfig(extrapolate_max_s=cap_s))
+    c = core(protocol="paper-static", fleet_size=1, controller=controller)
+    airborne(c)
+    p, v = (3.0, 4.0, -5.0), (1.0, -2.0, 0.5)
+    c.on_datagram(encode(StateMessage(p, v, None, None)), "peer", 1.0)
+    c.on_datagram(encode(ClaimMessage(7, 0, 1, 0.0)), "peer", 1.2)  # heard, no new state
+    assert c.neighbours["peer"].heard_s == 1.2 and c.neighbours["peer"].state_s == 1.0
+    seen: list[np.ndarray] = []
+    real = core_module.formation_step
+
+    def spy(*args: object, **kwargs: object) -> object:
+        seen.append(np.array(args[1]))  # positions (1 + K, 3)
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(core_module, "formation_step", spy)
+    for t, age in ((1.3, 0.3), (2.5, 1.5)):
+        c.on_vehicle(vstate(t, (0.0, 20.0, 5.0)), t)
+        assert c.control(t, 0.1)
+        want = np.array(p) + np.array(v) * min(age, cap_s)
+        np.testing.assert_allclose(seen[-1][1], want, rtol=0, atol=1e-12)

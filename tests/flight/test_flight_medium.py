@@ -220,12 +220,18 @@ def test_medium_state_is_what_each_drone_received() -> None:
         assert pos.shape == vel.shape == tgt.shape == (n + len(pairs), 3)
         assert len(pairs) > 0 and np.all(pairs[:, 0] < n)
         assert np.array_equal(pairs[:, 1], n + np.arange(len(pairs)))
-        # the guard's candidates: the heard rows within its radius (+ the margin)
+        # the guard's candidates: every heard row (dead-reckoned) within its radius, and
+        # no row heard beyond its radius + the margin + its dead-reckoning drift + the
+        # half margin its receiver may have moved since the row was tested
+        av = w.config.avoidance
         d = np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1)
-        cut = w.config.avoidance.guard_radius_m + w._heard.margin_m
-        inside = {tuple(x) for x in pairs[d <= cut - 1e-4].tolist()}
+        inside = {tuple(x) for x in pairs[d <= av.guard_radius_m - 1e-4].tolist()}
         listed = {tuple(x) for x in guard.tolist()}
-        assert inside <= listed <= {tuple(x) for x in pairs[d <= cut + 1e-4].tolist()}
+        c = len(pairs)
+        heard_d = np.linalg.norm(pos[pairs[:, 0]] - w._heard._hpos[:c], axis=1)
+        drift = av.extrapolate_max_s * np.linalg.norm(vel[n:], axis=1)
+        cut = av.guard_radius_m + 1.5 * w._heard.margin_m + drift
+        assert inside <= listed <= {tuple(x) for x in pairs[heard_d <= cut + 1e-4].tolist()}
         assert w.state_channel is not None
         h = w.state_channel.heard(w.time, 3.0)
         ids = w.fleet.ids.tolist()

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
+from encircle.control.avoidance import extrapolated
 from encircle.sim.heard import INERT_M, HeardRows
 from encircle.sim.network import NetworkConfig, StateChannel
 
@@ -22,8 +23,34 @@ def _targets(
     return np.where((slots >= 0)[:, None], out, np.nan)
 
 
+def _exact(
+    ch: StateChannel,
+    now: float,
+    ids: NDArray[np.int64],
+    own: NDArray[np.float64],
+    extrapolate_s: float,
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+    """The exact selection at ``now``: every entry heard within the timeout whose
+    (dead-reckoned) position is within RADIUS of its receiver; (table rows, receiver
+    rows, the positions in those within GUARD, the rows' positions)."""
+    table, recv, _ = ch.near(now, TIMEOUT, ids, own, 1e6)
+    hp, hv, _, _ = ch.rows(table)
+    p = extrapolated(hp, hv, now - ch.heard_times(table), extrapolate_s)
+    d = np.linalg.norm(p - own[recv], axis=1)
+    keep = d <= RADIUS
+    inner = np.flatnonzero(d[keep] <= GUARD)
+    return table[keep], recv[keep], inner, p[keep]
+
+
 def _run(
-    seed: int, drones: int, steps: int, loss: float, speed: float, leave_at: int, every: int = 7
+    seed: int,
+    drones: int,
+    steps: int,
+    loss: float,
+    speed: float,
+    leave_at: int,
+    every: int = 7,
+    extrapolate_s: float = 0.0,
 ) -> tuple[int, int]:
     rng = np.random.default_rng(seed)
     ids = np.arange(drones, dtype=np.int64) * 3 + 1
@@ -35,7 +62,9 @@ def _run(
     sizes = np.full(drones, drones, dtype=np.int64)
     epochs = np.zeros(drones, dtype=np.int64)
     ch = StateChannel(NetworkConfig(loss=loss, delay_s=(0.001, 0.03)), seed, reach_m=16.0)
-    heard = HeardRows(ch, RADIUS, GUARD, TIMEOUT, margin_m=2.0, every=every)
+    heard = HeardRows(
+        ch, RADIUS, GUARD, TIMEOUT, margin_m=2.0, every=every, extrapolate_s=extrapolate_s
+    )
     checked = 0
     dt = 0.02
     for step in range(steps):
@@ -63,15 +92,16 @@ def _run(
         assert np.array_equal(p[:n], own) and np.array_equal(v[:n], vel)
         assert np.array_equal(pairs[:, 1], n + np.arange(len(pairs)))
         # the exact selection of this step
-        table, recv, inner = ch.near(now, TIMEOUT, ids, own, RADIUS, GUARD)
-        hp, hv, hs, hz = ch.rows(table)
+        table, recv, inner, hp = _exact(ch, now, ids, own, extrapolate_s)
+        _, hv, hs, hz = ch.rows(table)
         ht = _targets(epochs[recv], hs, hz)
         # every exact entry is in the set, with its values (keyed by table row)
         where = {int(r): k for k, r in enumerate(heard._table[: len(heard)].tolist())}
         for e in range(table.size):
             k = where[int(table[e])]
             assert pairs[k, 0] == recv[e]
-            assert np.array_equal(p[n + k], hp[e]) and np.array_equal(v[n + k], hv[e])
+            np.testing.assert_allclose(p[n + k], hp[e], rtol=0, atol=1e-9)
+            assert np.array_equal(v[n + k], hv[e])
             assert np.array_equal(t[n + k], ht[e], equal_nan=True)
             checked += 1
         # the guard's candidates hold every exact guard entry
@@ -94,18 +124,28 @@ def _run(
     speed=st.sampled_from([0.5, 4.0, 9.0]),
     leave_at=st.integers(5, 80),
     every=st.sampled_from([7, 10_000]),  # 10 000: only motion and renumbering refresh
+    extrapolate_s=st.sampled_from([0.0, 0.5]),
 )
 def test_heard_rows_hold_every_exact_entry(
-    seed: int, drones: int, loss: float, speed: float, leave_at: int, every: int
+    seed: int,
+    drones: int,
+    loss: float,
+    speed: float,
+    leave_at: int,
+    every: int,
+    extrapolate_s: float,
 ) -> None:
-    _run(seed, drones, 120, loss, speed, leave_at, every)
+    """With or without dead reckoning of the heard entries (then the exact selection is
+    on the dead-reckoned positions, and the rows hold them)."""
+    _run(seed, drones, 120, loss, speed, leave_at, every, extrapolate_s)
 
 
 def test_heard_rows_check_something_and_refresh_rarely() -> None:
     """The property above is not vacuous, and the set is mostly kept between steps."""
-    checked, refreshes = _run(3, 14, 150, 0.2, 1.0, 60)
-    assert checked > 500
-    assert refreshes < 150 // 4
+    for extrapolate_s in (0.0, 0.5):
+        checked, refreshes = _run(3, 14, 150, 0.2, 1.0, 60, extrapolate_s=extrapolate_s)
+        assert checked > 500
+        assert refreshes < 150 // 4
 
 
 def test_a_receiver_flying_to_a_silent_neighbour_finds_it() -> None:

@@ -62,6 +62,24 @@ def repulsion_speed(
 MAX_CLOSING_MS = 10.0
 
 
+def extrapolated(
+    positions_ned: FloatArray, velocities_ned: FloatArray, age_s: FloatArray, max_s: float
+) -> FloatArray:
+    """Dead-reckoned neighbour positions (K, 3) m: ``p + v · clip(age, 0, max_s)``.
+
+    ``positions_ned``/``velocities_ned`` (K, 3) as a neighbour last reported them (m, m/s),
+    ``age_s`` (K,) the time since they were received (s; NaN or negative: 0, +inf:
+    ``max_s``).  With ``max_s`` = 0 the positions are returned as they are (a new
+    array).  The runtime's drone core and the simulator's heard rows both avoid these.
+    """
+    p = np.asarray(positions_ned, dtype=np.float64)
+    if max_s <= 0.0 or p.size == 0:
+        return p.copy()
+    a = np.nan_to_num(np.asarray(age_s, dtype=np.float64), nan=0.0, posinf=max_s)
+    np.clip(a, 0.0, max_s, out=a)
+    return p + np.asarray(velocities_ned, dtype=np.float64) * a[:, None]
+
+
 def search_radius(config: AvoidanceConfig, with_velocities: bool = True) -> float:
     """Neighbour search radius (m): D̄, plus ``lookahead_s · MAX_CLOSING_MS`` with
     velocities."""

@@ -166,7 +166,10 @@ class AvoidanceConfig:
     smallest threshold so used, ``target_fraction`` the fraction of the distance between
     the two targets.  ``lookahead_s`` (s) treats a pair closing at speed c as
     ``lookahead_s · c`` closer (needs the velocities).  ``guard_radius_m`` is the radius
-    of :func:`encircle.control.avoidance.nearest_guard` (0 disables it).  ``kdtree_above``
+    of :func:`encircle.control.avoidance.nearest_guard` (0 disables it).
+    ``extrapolate_max_s`` (s): a neighbour's state received ``a`` seconds ago is avoided
+    at its dead-reckoned position ``p + v · min(a, extrapolate_max_s)``
+    (:func:`encircle.control.avoidance.extrapolated`; 0: as last heard).  ``kdtree_above``
     is the fleet
     size from which neighbour search uses ``scipy.spatial.cKDTree`` instead of the dense
     O(N²) distance matrix.
@@ -183,6 +186,7 @@ class AvoidanceConfig:
     vertical_weight: float = 1.0
     lookahead_s: float = 0.5
     guard_radius_m: float = 2.5
+    extrapolate_max_s: float = 0.5
     kdtree_above: int = 64
 
     def __post_init__(self) -> None:
@@ -202,6 +206,7 @@ class AvoidanceConfig:
             "vertical_weight",
             "lookahead_s",
             "guard_radius_m",
+            "extrapolate_max_s",
         ):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0.0:

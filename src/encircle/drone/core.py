@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from encircle._io import jsonable
 from encircle.control import ControllerConfig, Obstacles, PositionLoopState, formation_step
+from encircle.control.avoidance import extrapolated
 from encircle.control.keepout import KeepOut
 from encircle.drone.actions import Action, Broadcast, Hold, Land, Log, ReturnHome, Setpoint, Takeoff
 from encircle.drone.phase import Failsafe, Phase
@@ -136,8 +137,9 @@ class Neighbour:
     velocity_ned: FloatArray  # (3,) m/s
     slot: int | None
     fleet_size: int | None
-    heard_s: float
+    heard_s: float  # s: the last datagram of any kind from this peer
     departed: bool = False
+    state_s: float = -math.inf  # s: when the position and velocity above were received
 
 
 class CommandKind:
@@ -915,8 +917,14 @@ class DroneCore:
         pos[0], vel[0] = self.position_ned, self.velocity_ned
         tgt[0] = priority[0]
         if live:
-            pos[1:] = np.array([n.position_ned for n in live])
             vel[1:] = np.array([n.velocity_ned for n in live])
+            # each neighbour where it is now by its last state (dead reckoning, capped)
+            pos[1:] = extrapolated(
+                np.array([n.position_ned for n in live]),
+                vel[1:],
+                now - np.array([n.state_s for n in live]),
+                self.config.controller.avoidance.extrapolate_max_s,
+            )
             tgt[1:] = self.neighbour_targets(live, now)
         if self._loop is None:
             self._loop = PositionLoopState.start((pos[:1] - self.centre_ned).reshape(1, 3))
@@ -1027,11 +1035,12 @@ class DroneCore:
         vel = np.array(values[3:], dtype=np.float64)
         nb = self.neighbours.get(sender)
         if nb is None:
-            self.neighbours[sender] = Neighbour(pos, vel, msg.slot, msg.fleet_size, now)
+            self.neighbours[sender] = Neighbour(pos, vel, msg.slot, msg.fleet_size, now, False, now)
         else:
             nb.position_ned, nb.velocity_ned = pos, vel
             nb.slot, nb.fleet_size, nb.heard_s = msg.slot, msg.fleet_size, now
             nb.departed = False
+            nb.state_s = now
         if len(self.neighbours) > 4096:  # a flood of senders: forget the stalest
             stale = min(self.neighbours, key=lambda k: self.neighbours[k].heard_s)
             del self.neighbours[stale]

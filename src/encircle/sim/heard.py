@@ -21,11 +21,18 @@ selected entry again, although at a step only the copies that just arrived chang
   new pair list, a drone forgotten, ghosts purged), the fleet changes, or a receiver's
   pose epoch changes (the heard slots' targets are the receiver's).
 
-Every entry within R of its receiver (and heard within the timeout) is in the set: one
-untouched since the refresh was within ``R + |o(t) - o_ref| <= R + margin / 2`` then, one
-rewritten at step t_a within ``R + |o(t) - o(t_a)| <= R + margin`` then (o the receiver's
-position).  The set may hold entries up to ``R + margin`` away: avoidance computes every
-pair's distance itself and a pair beyond its threshold D̄ contributes nothing unless it
+The rows are the entries *dead-reckoned* to the step's time, ``p + v · min(age,
+extrapolate_s)`` (:func:`encircle.control.avoidance.extrapolated`, as the runtime's drone
+core does), so each entry is tested against ``R + margin + extrapolate_s · |v|`` (its own
+drift) instead of ``R + margin``.
+
+Every entry within R of its receiver (dead-reckoned, and heard within the timeout) is in
+the set: its heard position is within ``R + extrapolate_s · |v|`` of the receiver now; one
+untouched since the refresh was then within ``R + extrapolate_s · |v| + |o(t) - o_ref| <=
+R + extrapolate_s · |v| + margin / 2`` of it, one rewritten at step t_a within
+``R + extrapolate_s · |v| + margin`` (o the receiver's position).  The set may hold
+entries up to ``R + margin`` (+ their drift) away: avoidance computes every pair's
+distance itself and a pair beyond its threshold D̄ contributes nothing unless it
 closes faster than :data:`encircle.control.avoidance.MAX_CLOSING_MS` (the speed the search
 radius R is drawn for), so the rows differ from an exact R cut only for such pairs.
 The same holds for the nearest guard's candidates (entries within its radius + margin).
@@ -39,6 +46,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from encircle.control.avoidance import extrapolated
 from encircle.sim.network import StateChannel
 
 FloatArray = NDArray[np.float64]
@@ -69,6 +77,9 @@ class HeardRows:
         The candidate set's margin (m) beyond R and the guard radius.
     every : int
         Refresh at least every this many steps (keeps the set tight).
+    extrapolate_s : float
+        The rows are the entries dead-reckoned to the step's time, by at most this (s)
+        (:func:`encircle.control.avoidance.extrapolated`; 0: as heard).
     """
 
     def __init__(
@@ -79,8 +90,10 @@ class HeardRows:
         timeout_s: float,
         margin_m: float = 2.0,
         every: int = 10,
+        extrapolate_s: float = 0.0,
     ) -> None:
         self.channel = channel
+        self.extrapolate_s = max(0.0, float(extrapolate_s))
         self.radius_m = float(radius_m)
         self.guard_m = float(guard_m)
         self.timeout_s = float(timeout_s)
@@ -98,6 +111,8 @@ class HeardRows:
         self._slots: NDArray[np.int64] = z(0, dtype=np.int64)
         self._sizes: NDArray[np.int64] = z(0, dtype=np.int64)
         self._expiry: FloatArray = z(0)  # heard time + timeout (s)
+        self._heard_t: FloatArray = z(0)  # heard time (s); +inf: inert
+        self._hpos: FloatArray = z((0, 3))  # (C, 3) positions as heard (m)
         self._guard: NDArray[np.bool_] = z(0, dtype=bool)  # guard candidates
         self._pos_of: IntArray = z(0, dtype=np.intp)  # listed table row -> set position
         self._pos: FloatArray = z((0, 3))  # (n + C, 3) buffers: own rows, then heard
@@ -139,6 +154,12 @@ class HeardRows:
             self._expire(now)
         c = self._c
         pos, vel, tgt = self._pos[: n + c], self._vel[: n + c], self._tgt[: n + c]
+        if self.extrapolate_s > 0.0 and c:
+            pos[n:] = extrapolated(
+                self._hpos[:c], vel[n:], now - self._heard_t[:c], self.extrapolate_s
+            )
+        else:
+            pos[n:] = self._hpos[:c]
         pos[:n] = own_ned
         vel[:n] = own_velocity_ned
         tgt[:n] = own_targets_ned
@@ -178,6 +199,8 @@ class HeardRows:
         self._expiry = grow(self._expiry, (cap,))
         self._guard = grow(self._guard, (cap,))
         self._pairs = grow(self._pairs, (cap, 2))
+        self._heard_t = grow(self._heard_t, (cap,))
+        self._hpos = grow(self._hpos, (cap, 3))
         self._pos = grow(self._pos, (n + cap, 3), n)
         self._vel = grow(self._vel, (n + cap, 3), n)
         self._tgt = grow(self._tgt, (n + cap, 3), n)
@@ -192,24 +215,31 @@ class HeardRows:
     ) -> None:
         ch = self.channel
         m = self.margin_m
+        drift = self.extrapolate_s * ch.speed_bound() if self.extrapolate_s > 0.0 else 0.0
         table, recv, inner = ch.near(
-            now, self.timeout_s, ids, own, self.radius_m + m, self.guard_m + m
+            now, self.timeout_s, ids, own, self.radius_m + m + drift, self.guard_m + m + drift
         )
         h_pos, h_vel, h_slot, h_size = ch.rows(table)
+        if drift > 0.0:  # each entry's own reach: R + margin + its drift by dead reckoning
+            keep, guard = self._reach(h_pos - own.take(recv, axis=0), h_vel)
+            inner = np.flatnonzero(guard[keep])
+            table, recv = table[keep], recv[keep]
+            h_pos, h_vel, h_slot, h_size = h_pos[keep], h_vel[keep], h_slot[keep], h_size[keep]
         n, c = ids.size, table.size
         self._c = 0
         self._allocate(n, c + c // 4 + 64)
         self._c = c
         self._table[:c], self._recv[:c] = table, recv
         self._slots[:c], self._sizes[:c] = h_slot, h_size
-        self._expiry[:c] = ch.heard_times(table) + self.timeout_s
+        self._heard_t[:c] = ch.heard_times(table)
+        self._expiry[:c] = self._heard_t[:c] + self.timeout_s
         self._guard[:c] = False
         self._guard[inner] = True
         listed = ch.listed_count
         self._pos_of = np.full(listed, -1, dtype=np.intp)
         in_list = table < listed
         self._pos_of[table[in_list]] = np.flatnonzero(in_list)
-        self._pos[n : n + c] = h_pos
+        self._hpos[:c] = h_pos
         self._vel[n : n + c] = h_vel
         self._tgt[n : n + c] = targets(epoch_rows.take(recv), h_slot, h_size)
         self._pairs[:c, 0] = recv
@@ -221,6 +251,20 @@ class HeardRows:
         self._age = 0
         self.refreshes += 1
 
+    def _reach(
+        self, offset: FloatArray, velocity: FloatArray
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """(K,) which entries (heard ``offset`` (K, 3) m from their receiver, moving at
+        ``velocity`` (K, 3) m/s) are within R + margin + their dead-reckoning drift, and
+        which within the guard radius + margin + drift."""
+        dd = np.einsum("ij,ij->i", offset, offset)
+        drift = self.margin_m
+        if self.extrapolate_s > 0.0:
+            drift = drift + self.extrapolate_s * np.sqrt(np.einsum("ij,ij->i", velocity, velocity))
+        reach = self.radius_m + drift
+        guard = self.guard_m + drift
+        return dd <= reach * reach, dd <= guard * guard
+
     def _expire(self, now: float) -> None:
         """Entries of the set not heard within the timeout become inert: their rows move
         :data:`INERT_M` away (beyond every threshold, so avoidance and the guard skip
@@ -229,7 +273,8 @@ class HeardRows:
         if not expiry.size or float(expiry.min()) >= now:
             return
         k = np.flatnonzero(expiry < now)
-        self._pos[self._ids.size + k] = INERT_M
+        self._hpos[k] = INERT_M
+        self._heard_t[k] = np.inf  # not dead-reckoned: it stays where no threshold reaches
         expiry[k] = np.inf
         self._guard[k] = False
 
@@ -247,14 +292,14 @@ class HeardRows:
         hit = k >= 0
         values = ch.values(w)  # (W, 8): position, velocity, slot, size
         recv = ch.receivers(w)
-        d = values[:, :3] - own.take(recv, axis=0)
-        dd = np.einsum("ij,ij->i", d, d)
-        near_g = dd <= (self.guard_m + self.margin_m) ** 2
-        expiry = ch.heard_times(w) + self.timeout_s
+        near_r, near_g = self._reach(values[:, :3] - own.take(recv, axis=0), values[:, 3:6])
+        heard_t = ch.heard_times(w)
+        expiry = heard_t + self.timeout_s
         kh = k[hit]
         vh = values[hit]
-        self._pos[n + kh] = vh[:, :3]
+        self._hpos[kh] = vh[:, :3]
         self._vel[n + kh] = vh[:, 3:6]
+        self._heard_t[kh] = heard_t[hit]
         self._expiry[kh] = expiry[hit]
         self._guard[kh] |= near_g[hit]
         slot, size = vh[:, 6].astype(np.int64), vh[:, 7].astype(np.int64)
@@ -265,7 +310,7 @@ class HeardRows:
             self._tgt[n + km] = targets(
                 epoch_rows.take(self._recv.take(km)), slot[moved], size[moved]
             )
-        join = np.flatnonzero(~hit & (dd <= (self.radius_m + self.margin_m) ** 2))
+        join = np.flatnonzero(~hit & near_r)
         if not join.size:
             return
         c, add = self._c, join.size
@@ -277,9 +322,10 @@ class HeardRows:
         self._table[new], self._recv[new] = rows, r
         self._slots[new], self._sizes[new] = slot, size
         self._expiry[new] = expiry.take(join)
+        self._heard_t[new] = heard_t.take(join)
         self._guard[new] = near_g.take(join)
         self._pos_of[rows] = np.arange(c, c + add, dtype=np.intp)
-        self._pos[n + c : n + c + add] = vj[:, :3]
+        self._hpos[new] = vj[:, :3]
         self._vel[n + c : n + c + add] = vj[:, 3:6]
         self._tgt[n + c : n + c + add] = targets(epoch_rows.take(r), slot, size)
         self._pairs[new, 0] = r

@@ -1015,6 +1015,15 @@ class StateChannel:
         """Rows of the Verlet list (table rows at or above are ghosts)."""
         return int(self._key.size)
 
+    def speed_bound(self) -> float:
+        """The largest speed (m/s) of any entry of the table (0 when empty)."""
+        best = 0.0
+        for v in (self._tv, self._gv):
+            if len(v):
+                w = v[:, 3:6]
+                best = max(best, float(np.max(np.einsum("ij,ij->i", w, w))))
+        return math.sqrt(best)
+
     def values(self, listed_rows: NDArray[np.intp]) -> FloatArray:
         """(K, 8) position, velocity, slot, fleet size of listed table rows."""
         return self._tv.take(listed_rows, axis=0)

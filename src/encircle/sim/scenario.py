@@ -189,6 +189,7 @@ PAPER_AVOIDANCE: Mapping[str, Any] = {
     "target_aware": False,
     "lookahead_s": 0.0,
     "guard_radius_m": 0.0,
+    "extrapolate_max_s": 0.0,
 }
 
 #: Minimum time (s) between two leaves under ``paper-dynamic`` in the flight simulator
@@ -579,6 +580,7 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
     swirl = r.number("swirl", d.swirl, low=0.0, high=2.0)
     aware = r.boolean("target_aware", d.target_aware)
     min_thr = r.number("min_threshold_m", min(d.min_threshold_m, thr), low=0.0, strict_low=True)
+    extrapolate = r.number("extrapolate_max_s", d.extrapolate_max_s, low=0.0, high=5.0)
     r.finish()
     return AvoidanceConfig(
         threshold_m=thr,
@@ -587,6 +589,7 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
         swirl=swirl,
         target_aware=aware,
         min_threshold_m=min(min_thr, thr),
+        extrapolate_max_s=extrapolate,
     )
 
 
@@ -1047,6 +1050,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "swirl": a.swirl,
             "target_aware": a.target_aware,
             "min_threshold_m": a.min_threshold_m,
+            "extrapolate_max_s": a.extrapolate_max_s,
         },
         "wind": {
             "mean_ms": list(s.wind.mean_ned[:2]),

@@ -307,7 +307,11 @@ class World:
             reach = self._state_radius + STATE_MARGIN_M
             self.state_channel = StateChannel(state_cfg, scenario.run.seed, reach_m=reach)
             self._heard = HeardRows(
-                self.state_channel, self._state_radius, av.guard_radius_m, NEIGHBOUR_TIMEOUT_S
+                self.state_channel,
+                self._state_radius,
+                av.guard_radius_m,
+                NEIGHBOUR_TIMEOUT_S,
+                extrapolate_s=av.extrapolate_max_s,
             )
         self._changed = False  # the fleet changed (rows added/removed): refresh all rows
         self._dirty: set[int] = set()  # drones whose core's decisions changed
