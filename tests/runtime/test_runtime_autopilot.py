@@ -255,3 +255,44 @@ def test_ardupilot_streams_a_null_position_before_its_first_fix() -> None:
     assert late and all(m.lat != 0 for m in late)
     assert v.telemetry.null_positions == len(early)
     assert abs(v.telemetry.lat_deg - late[-1].lat * 1e-7) < 1e-12
+
+
+def test_a_position_without_a_trusted_fix_is_not_a_fix() -> None:
+    """ArduCopter dead-reckons on after losing GNSS and keeps streaming
+    GLOBAL_POSITION_INT: the backend counts those as positions but not as fixes (the
+    drone core then holds after its position timeout) until GPS_RAW_INT reports a 3D fix
+    and the EKF an absolute horizontal position again."""
+    from encircle.vehicle.mavlink import MavlinkConfig, MavlinkVehicle
+
+    enc = mav2.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
+    dec = mav2.MAVLink(_Sink())
+    v = MavlinkVehicle(MavlinkConfig("udpin:127.0.0.1:1"))
+
+    def feed(msg: Any, t: float) -> None:
+        for m in dec.parse_buffer(msg.pack(enc)) or []:
+            v._handle(m, t)
+
+    ok = mav2.EKF_ATTITUDE | mav2.EKF_VELOCITY_HORIZ | mav2.EKF_POS_HORIZ_ABS
+    feed(
+        enc.heartbeat_encode(mav2.MAV_TYPE_QUADROTOR, mav2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 4),
+        0.0,
+    )
+    position = enc.global_position_int_encode(0, 473977000, 85456000, 500000, 0, 0, 0, 0, 0)
+    feed(position, 0.1)  # no GPS_RAW_INT nor EKF report yet: trusted (PX4-like)
+    assert v.telemetry.last_position_s == 0.1
+    steps = [
+        (enc.gps_raw_int_encode(0, 3, 0, 0, 0, 0, 0, 0, 0, 10), True),
+        (enc.ekf_status_report_encode(ok, 0, 0, 0, 0, 0), True),
+        (enc.gps_raw_int_encode(0, 1, 0, 0, 0, 0, 0, 0, 0, 0), False),  # GNSS lost
+        (enc.gps_raw_int_encode(0, 3, 0, 0, 0, 0, 0, 0, 0, 10), True),
+        (enc.ekf_status_report_encode(mav2.EKF_ATTITUDE, 0, 0, 0, 0, 0), False),  # EKF
+        (enc.ekf_status_report_encode(ok, 0, 0, 0, 0, 0), True),
+    ]
+    for k, (msg, trusted) in enumerate(steps):
+        t = 1.0 + k
+        before = v.telemetry.untrusted_positions
+        feed(msg, t)
+        feed(position, t + 0.5)
+        assert (v.telemetry.last_position_s == t + 0.5) is trusted, (k, v.telemetry)
+        assert v.telemetry.untrusted_positions == before + (not trusted)
+        assert abs(v.telemetry.lat_deg - 47.3977) < 1e-9  # the position is kept either way

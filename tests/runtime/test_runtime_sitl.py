@@ -53,8 +53,11 @@ REF = Reference(HOME[0], HOME[1], HOME[2] + 12.0)
 EAST_STEP_DEG = 6.0 / (111_320.0 * math.cos(math.radians(HOME[0])))
 
 
-def _start_sitl(instance: int, port: int, work: Path) -> subprocess.Popen[bytes]:
-    """One ArduCopter SITL vehicle sending its MAVLink to 127.0.0.1:``port``."""
+def _start_sitl(
+    instance: int, port: int, work: Path, control_port: int | None = None
+) -> subprocess.Popen[bytes]:
+    """One ArduCopter SITL vehicle sending its MAVLink to 127.0.0.1:``port`` (and, with
+    ``control_port``, a second link to the test on SERIAL1)."""
     work.mkdir(parents=True, exist_ok=True)
     lon = HOME[1] + instance * EAST_STEP_DEG
     cmd = [
@@ -73,6 +76,7 @@ def _start_sitl(instance: int, port: int, work: Path) -> subprocess.Popen[bytes]
         f"{HOME[0]},{lon},{HOME[2]},0",
         "--serial0",
         f"udpclient:127.0.0.1:{port}",
+        *(("--serial1", f"udpclient:127.0.0.1:{control_port}") if control_port else ()),
         "-w",
     ]
     with (work / "sitl.out").open("wb") as log:
@@ -195,3 +199,76 @@ def test_agents_fly_arducopter_sitl(tmp_path: Path, drones: int) -> None:
             assert not [r for r in records if r.get("event") == "failsafe"]
     finally:
         _stop(agents + sitls)
+
+
+def _wait_in_place(
+    agents: list[subprocess.Popen[bytes]], statuses: list[Path], work: Path, hold_s: float
+) -> list[dict[str, object]]:
+    """Until every agent flies its own slot within 1.5 m for ``hold_s`` (150 s at most)."""
+    drones = len(agents)
+    deadline = time.monotonic() + 150.0
+    held_since: float | None = None
+    last: list[dict[str, object] | None] = [None] * drones
+    while time.monotonic() < deadline:
+        for i, a in enumerate(agents):
+            assert a.poll() is None, (
+                f"agent {i} exited with {a.returncode}: "
+                + (work / f"agent{i}.err").read_text()[-2000:]
+            )
+        last = [_status(p) for p in statuses]
+        ok = all(st is not None and _in_place(st, 1.5) for st in last)
+        slots = {st.get("slot") for st in last if st is not None}
+        sizes = {st.get("fleet_size") for st in last if st is not None}
+        if ok and slots == set(range(drones)) and sizes == {drones}:
+            held_since = held_since if held_since is not None else time.monotonic()
+            if time.monotonic() - held_since >= hold_s:
+                return [st for st in last if st is not None]
+        else:
+            held_since = None
+        time.sleep(0.5)
+    pytest.fail(f"the formation was not held in time; last statuses: {last}")
+
+
+def test_gnss_loss_on_arducopter_sitl_stops_the_setpoints(tmp_path: Path) -> None:
+    """GNSS lost in flight (``SIM_GPS_DISABLE = 1`` set over a second link): ArduCopter
+    dead-reckons on and keeps streaming GLOBAL_POSITION_INT, but GPS_RAW_INT reports no
+    fix; the agent takes those positions for no fix, enters its position failsafe within
+    a few seconds and from then on commands only zero velocity (hover in place) while
+    the autopilot's own failsafes act."""
+    from pymavlink import mavutil
+
+    mission = tmp_path / "m.toml"
+    save_mission(Mission(REF, builtin("circle", pose=Pose(scale=10.0)), {}), mission)
+    key = tmp_path / "fleet.key"
+    subprocess.run([sys.executable, "-m", "encircle", "keygen", "-o", str(key)], check=True)
+    group = f"239.255.43.{(os.getpid() % 200) + 20}:{free_udp_port()}"
+    port, control = free_udp_port(), free_udp_port()
+    ctl = mavutil.mavlink_connection(f"udpin:127.0.0.1:{control}", source_system=250)
+    procs = [_start_sitl(0, port, tmp_path / "sitl0", control_port=control)]
+    try:
+        procs.append(_start_agent(0, port, group, mission, key, tmp_path))
+        status = tmp_path / "status0.json"
+        _wait_in_place(procs[1:], [status], tmp_path, 3.0)
+        assert ctl.wait_heartbeat(timeout=10) is not None
+        ctl.mav.param_set_send(1, 1, b"SIM_GPS_DISABLE", 1.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        lost = time.monotonic()
+        st: dict[str, object] | None = None
+        while time.monotonic() - lost < 15.0:
+            st = _status(status)
+            if st is not None and st.get("phase") == "failsafe":
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail(f"no failsafe within 15 s of the GNSS loss: {st}")
+        assert st is not None and st["failsafe"] == "position_stale", st
+        # from then on only holds: zero velocity (hover in place), no formation steering
+        for _ in range(15):
+            time.sleep(0.2)
+            later = _status(status)
+            assert later is not None and later["phase"] == "failsafe", later
+            assert later["last_setpoint_ned"] == [0.0, 0.0, 0.0], later["last_setpoint_ned"]
+        procs[1].send_signal(signal.SIGTERM)
+        procs[1].wait(timeout=60)
+    finally:
+        ctl.close()
+        _stop(procs)

@@ -326,6 +326,7 @@ class DroneProcess:
             "state_broadcasts": self.state_broadcasts,
             "state_rate_hz": rate,
             "setpoints_sent": self.vehicle.setpoints_sent,
+            "last_setpoint_ned": getattr(self.vehicle, "last_setpoint_ned", None),
             "wall_s": wall,
             "cpu_s": time.process_time() - self._cpu0,
         }

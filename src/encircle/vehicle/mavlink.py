@@ -199,6 +199,8 @@ class Telemetry:
     messages: int = 0
     bad_data: int = 0
     null_positions: int = 0  # GLOBAL_POSITION_INT at lat = lon = 0 (no position yet)
+    untrusted_positions: int = 0  # GLOBAL_POSITION_INT without a trusted fix (not a fix)
+    gps_seen: bool = False  # a GPS_RAW_INT has been received
 
 
 _EKF_POS_OK = mavlink2.EKF_ATTITUDE | mavlink2.EKF_VELOCITY_HORIZ | mavlink2.EKF_POS_HORIZ_ABS
@@ -222,6 +224,8 @@ class MavlinkVehicle(Vehicle):
         self._last_hb_sent = -math.inf
         self._boot = clock()
         self.setpoints_sent = 0
+        #: the last velocity setpoint sent (3,) m/s NED (NaN before the first)
+        self.last_setpoint_ned: NDArray[np.float64] = np.full(3, np.nan)
         self._last_state_fix = -math.inf
         self._pending: int | None = None  # the command of the latest request
         self._pending_what = ""
@@ -367,13 +371,19 @@ class MavlinkVehicle(Vehicle):
             t.alt_m = msg.alt * 1e-3
             t.relative_alt_m = msg.relative_alt * 1e-3
             t.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64) * 1e-2
-            t.last_position_s = now
+            if self.fix_trusted():
+                t.last_position_s = now
+            else:
+                # ArduCopter dead-reckons on after losing GNSS: a position, but not a fix
+                # to fly a formation on (the core holds once no fix came for its timeout)
+                t.untrusted_positions += 1
         elif mtype == "LOCAL_POSITION_NED":
             t.local_ned = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
         elif mtype == "ATTITUDE":
             t.attitude_rad = np.array([msg.roll, msg.pitch, msg.yaw], dtype=np.float64)
         elif mtype == "GPS_RAW_INT":
             t.gps_fix_type = int(msg.fix_type)
+            t.gps_seen = True
             t.satellites = int(msg.satellites_visible)
         elif mtype == "EKF_STATUS_REPORT":
             t.ekf_flags = int(msg.flags)
@@ -398,6 +408,14 @@ class MavlinkVehicle(Vehicle):
             del self.statustexts[:-50]
 
     # -- waits ---------------------------------------------------------------------
+    def fix_trusted(self) -> bool:
+        """The latest GPS_RAW_INT says 3D fix or better (none heard yet: trusted) and, on
+        ArduPilot, the EKF reports an absolute horizontal position."""
+        t = self.telemetry
+        if t.gps_seen and t.gps_fix_type < 3:
+            return False
+        return t.ekf_flags is None or (t.ekf_flags & _EKF_POS_OK) == _EKF_POS_OK
+
     def position_fix_ok(self) -> bool:
         """3D GPS fix, a global position, home set and (ArduPilot) EKF absolute position."""
         t = self.telemetry
@@ -531,6 +549,7 @@ class MavlinkVehicle(Vehicle):
             0.0,
         )
         self.setpoints_sent += 1
+        self.last_setpoint_ned = v
 
     def hold(self) -> None:
         """Zero velocity at the current yaw (hover in place)."""
