@@ -186,7 +186,7 @@ class AvoidanceConfig:
     vertical_weight: float = 1.0
     lookahead_s: float = 0.5
     guard_radius_m: float = 2.5
-    extrapolate_max_s: float = 0.5
+    extrapolate_max_s: float = 0.25
     kdtree_above: int = 64
 
     def __post_init__(self) -> None:
