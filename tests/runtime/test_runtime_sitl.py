@@ -54,11 +54,21 @@ EAST_STEP_DEG = 6.0 / (111_320.0 * math.cos(math.radians(HOME[0])))
 
 
 def _start_sitl(
-    instance: int, port: int, work: Path, control_port: int | None = None
+    instance: int,
+    port: int,
+    work: Path,
+    control_port: int | None = None,
+    params: dict[str, float] | None = None,
 ) -> subprocess.Popen[bytes]:
     """One ArduCopter SITL vehicle sending its MAVLink to 127.0.0.1:``port`` (and, with
-    ``control_port``, a second link to the test on SERIAL1)."""
+    ``control_port``, a second link to the test on SERIAL1; ``params`` on top of the
+    default parameters)."""
     work.mkdir(parents=True, exist_ok=True)
+    defaults = str(DEFAULTS)
+    if params:
+        extra = work / "extra.parm"
+        extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+        defaults += f",{extra}"
     lon = HOME[1] + instance * EAST_STEP_DEG
     cmd = [
         str(BINARY),
@@ -71,7 +81,7 @@ def _start_sitl(
         "--sysid",
         str(instance + 1),
         "--defaults",
-        str(DEFAULTS),
+        defaults,
         "--home",
         f"{HOME[0]},{lon},{HOME[2]},0",
         "--serial0",
@@ -271,4 +281,41 @@ def test_gnss_loss_on_arducopter_sitl_stops_the_setpoints(tmp_path: Path) -> Non
         procs[1].wait(timeout=60)
     finally:
         ctl.close()
+        _stop(procs)
+
+
+def test_battery_reserve_on_arducopter_sitl(tmp_path: Path) -> None:
+    """A small pack (``BATT_CAPACITY``): ArduCopter's own battery monitor reports the
+    charge falling in SYS_STATUS; at the agent's 25 % reserve it announces its LEAVE and
+    sends the copter home (RTL), then exits 0 (a planned stop)."""
+    mission = tmp_path / "m.toml"
+    save_mission(Mission(REF, builtin("circle", pose=Pose(scale=10.0)), {}), mission)
+    key = tmp_path / "fleet.key"
+    subprocess.run([sys.executable, "-m", "encircle", "keygen", "-o", str(key)], check=True)
+    group = f"239.255.44.{(os.getpid() % 200) + 20}:{free_udp_port()}"
+    port = free_udp_port()
+    procs = [_start_sitl(0, port, tmp_path / "sitl0", params={"BATT_CAPACITY": 150})]
+    try:
+        agent = _start_agent(0, port, group, mission, key, tmp_path)
+        procs.append(agent)
+        status = tmp_path / "status0.json"
+        charge: list[float] = []
+        deadline = time.monotonic() + 240.0
+        while agent.poll() is None and time.monotonic() < deadline:
+            st = _status(status)
+            if st is not None and isinstance(st.get("battery_pct"), (int, float)):
+                charge.append(float(st["battery_pct"]))  # type: ignore[arg-type]
+            time.sleep(0.5)
+        assert agent.poll() == 0, (tmp_path / "agent0.err").read_text()[-2000:]
+        records = [
+            json.loads(line)
+            for line in (tmp_path / "agent0.jsonl").read_text().splitlines()
+            if line.strip()
+        ]
+        events = [r.get("event") for r in records]
+        assert "battery_reserve" in events and "leave" in events, events[-20:]
+        modes = [r.get("mode") for r in records if r.get("event") == "exit_mode"]
+        assert modes == ["RTL"], modes
+        assert charge and max(charge) > 50.0 and min(charge) <= 25.0, charge[::10]
+    finally:
         _stop(procs)

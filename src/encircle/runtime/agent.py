@@ -302,6 +302,7 @@ class DroneProcess:
             "slot": core.slot,
             "fleet_size": core.fleet_size,
             "settled": core.settled,
+            "battery_pct": core.battery_pct,
             "epoch": core.epoch,
             "position_ned": None if pos is None else pos.tolist(),
             "target_ned": None if target is None else target.tolist(),
