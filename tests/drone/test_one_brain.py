@@ -2,7 +2,9 @@
 
 * differential: the inputs the simulator's formation step saw for one drone, fed to a
   runtime agent (its real datagram path, its core's N = 1 formation step, a recording
-  vehicle), give the same setpoint to 1e-9;
+  vehicle), give the same setpoint to 1e-9 - with lossless state, and with the state on
+  the lossy medium (the default), where the agent is fed the states the simulated drone
+  had heard at the times it heard them and avoidance acts on them dead-reckoned;
 * replay: a simulator run's inputs to one drone core (datagrams, timers, vehicle events),
   fed to a fresh core with the same seed, reproduce its decisions and its bytes;
 * the law is composed in one place (``formation_step``) and slot targets in one place
@@ -74,18 +76,15 @@ def _row(loop: PositionLoopState, r: int) -> PositionLoopState:
     return PositionLoopState(hs(loop.distance), hs(loop.bearing), pid)
 
 
-@pytest.mark.parametrize("row", [0, 3, 6])
-def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) -> None:
-    scen = parse_scenario(_doc(), origin="test")
-    world = World(scen, tap=[row])
-    world.run(until_s=24.0)
-    rec = world.last_control
-    ids = rec["ids"].tolist()
-    d = ids[row]
+def _agent_as(
+    world: World, rec: dict[str, Any], row: int, tmp_path: Path
+) -> tuple[DroneProcess, RecordingVehicle]:
+    """A runtime agent in the simulated drone's place at the tapped step: the same
+    allocation, own telemetry through the core's vehicle input, the same loop state; no
+    neighbours yet."""
+    scen = world.scenario
+    d = rec["ids"].tolist()[row]
     sim_core = world.cores[d]
-    assert sim_core.phase is Phase.FORMING  # flying to its slot, neighbours too
-
-    # the agent: its own core, fed through the runtime's own entry points
     mission = tmp_path / "m.toml"
     from encircle.mission import Mission, save_mission
 
@@ -114,6 +113,21 @@ def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) ->
         VehicleState(now, p[row].copy(), v[row].copy(), np.zeros(3), True, True, True), now
     )
     core._fresh = bool(rec["fresh"][row])
+    core._loop = _row(rec["loop"], row)
+    return agent, vehicle
+
+
+@pytest.mark.parametrize("row", [0, 3, 6])
+def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) -> None:
+    scen = parse_scenario(_doc(network={"loss": 0.1, "state": "direct"}), origin="test")
+    world = World(scen, tap=[row])
+    world.run(until_s=24.0)
+    rec = world.last_control
+    ids = rec["ids"].tolist()
+    assert world.cores[ids[row]].phase is Phase.FORMING  # flying to its slot, neighbours too
+    agent, vehicle = _agent_as(world, rec, row, tmp_path)
+    now = float(rec["time"])
+    p, v = rec["positions"], rec["velocities"]
     # neighbours through the runtime's datagram path (real bytes, one nonce each)
     for j, other in enumerate(ids):
         if j == row:
@@ -121,7 +135,45 @@ def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) ->
         oc = world.cores[other]
         msg = StateMessage(tuple(p[j]), tuple(v[j]), oc.slot, oc.fleet_size)
         agent._on_datagram(Opened(other.to_bytes(8, "big"), encode(msg), now, 1), now)
-    core._loop = _row(rec["loop"], row)
+    agent._control_step(now, world.dt)
+    assert len(vehicle.setpoints) == 1
+    vel, yaw = vehicle.setpoints[0]
+    np.testing.assert_allclose(vel, rec["velocity_ned"][row], rtol=0, atol=1e-9)
+    assert abs(yaw - float(rec["yaw_rad"][row])) < 1e-9
+
+
+@pytest.mark.parametrize(("row", "until_s"), [(2, 6.0), (4, 6.0), (3, 9.0)])
+def test_simulator_and_agent_avoid_what_was_heard_the_same_way(
+    tmp_path: Path, row: int, until_s: float
+) -> None:
+    """State on the lossy medium (the default): the states the simulated drone had heard,
+    fed to a runtime agent *at the times they were heard*, give the same setpoint while
+    avoidance acts on them (a heard neighbour within D̄, leaving the 3 m take-off grid):
+    both dead-reckon the same stale states the same way."""
+    scen = parse_scenario(_doc(network={"loss": 0.3}), origin="test")
+    assert scen.network.state == "medium"
+    world = World(scen, tap=[row])
+    world.run(until_s=until_s)
+    rec = world.last_control
+    assert world.cores[rec["ids"].tolist()[row]].phase is Phase.FORMING
+    pairs = rec["heard_pairs"]
+    mine = np.flatnonzero((pairs[:, 0] == row) & np.isfinite(rec["heard_times"]))
+    now = float(rec["time"])
+    ages = now - rec["heard_times"][mine]
+    gap = np.linalg.norm(rec["heard_positions"][mine] - rec["positions"][row], axis=1)
+    assert gap.min() < world.config.avoidance.threshold_m  # avoidance acts
+    assert ages.max() > 0.05  # some of what it avoids is stale (dead-reckoned)
+    agent, vehicle = _agent_as(world, rec, row, tmp_path)
+    for k in mine.tolist():
+        slot, size = int(rec["heard_slots"][k]), int(rec["heard_sizes"][k])
+        msg = StateMessage(
+            tuple(rec["heard_raw_positions"][k]),
+            tuple(rec["heard_velocities"][k]),
+            slot if slot >= 0 else None,
+            size if size > 0 else None,
+        )
+        t = float(rec["heard_times"][k])
+        agent._on_datagram(Opened(k.to_bytes(8, "big"), encode(msg), t, 1), t)
     agent._control_step(now, world.dt)
     assert len(vehicle.setpoints) == 1
     vel, yaw = vehicle.setpoints[0]

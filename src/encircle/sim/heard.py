@@ -166,6 +166,18 @@ class HeardRows:
         pairs = self._pairs[:c]
         return pos, vel, tgt, pairs, pairs.take(np.flatnonzero(self._guard[:c]), axis=0)
 
+    def snapshot(self) -> dict[str, Any]:
+        """Copies of the set's entries as heard (for a tap): ``heard_raw_positions``
+        (C, 3) m, ``heard_times`` (C,) s (+inf: inert), ``heard_slots`` and
+        ``heard_sizes`` (C,), in the order of the rows and pairs :meth:`update` returned."""
+        c = self._c
+        return {
+            "heard_raw_positions": self._hpos[:c].copy(),
+            "heard_times": self._heard_t[:c].copy(),
+            "heard_slots": self._slots[:c].copy(),
+            "heard_sizes": self._sizes[:c].copy(),
+        }
+
     # ------------------------------------------------------------------ internals
     def _stale(
         self, ids: NDArray[np.int64], own: FloatArray, epoch_rows: NDArray[np.int64]

@@ -1144,6 +1144,9 @@ class World:
                     "heard_positions": rows_p[n:].copy(),
                     "heard_velocities": rows_v[n:].copy(),
                     "heard_pairs": None if self.state_channel is None else np.array(pairs),
+                    # ... and as heard: positions, times, slots and fleet sizes (the rows
+                    # above are these dead-reckoned to the step's time)
+                    **({} if self.state_channel is None else self._heard.snapshot()),
                 }
             if not np.all(self._commanded):
                 vcmd = np.where(self._commanded[:, None], vcmd, 0.0)
