@@ -36,7 +36,7 @@ from encircle.protocol.messages import (
 )
 from encircle.shapes import Pose, builtin
 
-HEADER = "ec02"
+HEADER = "ec03"
 
 
 def test_state_with_new_fields_exact_bytes() -> None:

@@ -23,7 +23,7 @@ from encircle.protocol import (
     encode,
 )
 
-HEADER = "ec02"
+HEADER = "ec03"
 
 
 def test_static_exact_bytes() -> None:
@@ -87,6 +87,7 @@ def test_beat_leave_exact_bytes() -> None:
         + "0000000000000009"
         + "0003"
         + "00000001"
+        + "00"  # relayed levels
         + "05"
     )
     assert encode(beat) == expected
@@ -122,10 +123,10 @@ def test_state_and_pose_exact_bytes() -> None:
     [
         b"",
         b"\xec",
-        b"\xec\x02",
-        b"\xed\x02\x03" + bytes(18),  # bad magic
+        b"\xec\x03",
+        b"\xed\x03\x03" + bytes(18),  # bad magic
         b"\xec\x01\x03" + bytes(18),  # version 1 (before the state fields grew)
-        b"\xec\x02\x63",  # unknown kind
+        b"\xec\x03\x63",  # unknown kind
         bytes.fromhex(HEADER + "01" + "0002" + "0009" + "0102030405060708" + "0d"),  # short
         bytes.fromhex(HEADER + "01" + "0002" + "0009" + "0102030405060708" + "0d03"),  # bit 9
         bytes.fromhex(HEADER + "01" + "0009" + "0009" + "0102030405060708" + "0d01"),  # pos>=N

@@ -21,11 +21,17 @@ a CRDT (union of keys; a tombstone ``(token, beat)`` removes a key whose last kn
 heartbeat counter is not newer), so duplication and reordering are harmless.
 
 After a drone has been quiet for ``settle_s`` it is *settled* and starts heartbeats
-(BEAT: digest, size, largest seq and a bitset of the members it heard directly within its
-last two periods).  A member not heard - directly or vouched for by a heartbeat with the
-same digest - for ``lease_periods`` heartbeat periods is expired (a silent crash); an
-expired member comes back only with a newer heartbeat counter (a healed partition or a
-false suspicion).  A LEAVE removes a member for good.
+(BEAT: digest, size, largest seq, a bitset of the members it heard directly within its
+last two lease windows and, as cumulative bitsets, those it holds within 2, 3, ... hops).
+Each lease window keeps, per member, the smallest hop count at which the drone heard of
+it: 1 when heard directly, ``d + 1`` when a heartbeat with the same digest holds it
+within ``d`` hops.  A member is expired (a silent crash) when, over the last
+``lease_periods`` windows, it was never within ``relay_hops`` hops, or never within two
+hops and some smaller hop count holds no other member (a gap: the hops beyond it can only
+be relays of stale news - this bounds the count to infinity after a crash; in a fleet
+where everybody hears everybody it is the rule "heard directly or vouched for by a direct
+hearer").  An expired member comes back only with a newer heartbeat counter (a healed
+partition or a false suspicion).  A LEAVE removes a member for good.
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ from __future__ import annotations
 import bisect
 import random
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from functools import lru_cache
 from typing import Any
 
@@ -44,6 +50,7 @@ from encircle.protocol._order import stable_argsort_int
 from encircle.protocol.base import Agent
 from encircle.protocol.messages import (
     LEFT_BEAT,
+    MAX_RELAYED,
     BeatMessage,
     ClaimMessage,
     FullMessage,
@@ -83,6 +90,68 @@ def _insert_sorted(keys: list[tuple[int, int]], new: list[tuple[int, int]]) -> N
 _key_hash_cached = lru_cache(maxsize=1 << 16)(key_hash)
 
 
+def or_levels(acc: list[int], levels: Sequence[int], cap: int) -> None:
+    """OR the cumulative hop levels ``levels`` into ``acc`` in place.
+
+    Both are sequences of bitsets where a level beyond the last equals the last (an
+    empty ``acc`` is all zero); the result holds at most ``cap`` levels and no trailing
+    level equal to the one before it (its canonical form).
+    """
+    if not levels or cap <= 0:
+        return
+    la, lb = len(acc), len(levels)
+    if la == 1 and lb == 1:
+        acc[0] |= levels[0]
+        return
+    top_a = acc[-1] if la else 0
+    top_b = levels[-1]
+    n = min(max(la, lb), cap)
+    for j in range(n):
+        v = (acc[j] if j < la else top_a) | (levels[j] if j < lb else top_b)
+        if j < la:
+            acc[j] = v
+        else:
+            acc.append(v)
+    del acc[n:]
+    while len(acc) > 1 and acc[-1] == acc[-2]:
+        acc.pop()
+
+
+#: empty hop counts in a row that cut a lease's hop levels (beyond two hops)
+GAP_HOPS = 3
+
+
+def hold_mask(union: Sequence[int], hops: int, own: int, gap: int | None = None) -> int:
+    """The members a lease keeps.
+
+    ``union[k - 1]`` holds the members held within ``k`` hops in some window of the lease
+    (cumulative bitsets; a level beyond the last equals the last), ``own`` is the drone's
+    own bit.  A member within two hops is kept.  When some member lies exactly one hop
+    away and some exactly two, the fleet spreads over several hops: a member is also
+    kept within ``hops`` hops unless more than ``gap`` hop counts in a row below it hold
+    no member (only relays of stale news can be beyond such a gap: the count to infinity
+    after a crash stops there).  Otherwise (everybody within two hops) nothing beyond two
+    hops is kept.
+    """
+    if not union:
+        return 0
+    if gap is None:
+        gap = GAP_HOPS
+    below = own
+    keep = 0
+    empty = 0
+    for k, level in enumerate(union[:hops], start=1):
+        if level & ~below:
+            keep, empty = k, 0
+        else:
+            empty += 1
+            if k <= 2 or empty > gap:
+                break
+        below |= level
+    keep = min(max(keep, 2), len(union))
+    return union[keep - 1]
+
+
 class GossipRankAgent(Agent):
     """Anonymous slot allocation by ranking random claims; see the module docstring.
 
@@ -91,7 +160,9 @@ class GossipRankAgent(Agent):
     the repair window; ``settle_s`` quiet time before settling; ``beat_s`` heartbeat
     period; ``lease_periods`` heartbeat periods before a silent member is expired;
     ``tombstone_ttl_s`` how long tombstones are relayed; ``beat_start_s`` after a claim,
-    heartbeats start even if the drone has not settled yet (so it cannot be expired).
+    heartbeats start even if the drone has not settled yet (so it cannot be expired);
+    ``relay_hops`` (>= 2) the most hops over which liveness is relayed (2: only "heard
+    directly or vouched for by a direct hearer").
     ``fleet_size`` is accepted for interface compatibility and ignored (the fleet is
     discovered).
     """
@@ -115,8 +186,11 @@ class GossipRankAgent(Agent):
         lease_periods: int = 8,
         tombstone_ttl_s: float = 30.0,
         beat_start_s: float = 2.0,
+        relay_hops: int = 32,
     ) -> None:
         super().__init__(rng=rng, fleet_size=fleet_size, now=now)
+        if int(relay_hops) != relay_hops or not 2 <= relay_hops <= 2 + MAX_RELAYED:
+            raise ValueError(f"relay_hops must be an integer in [2, {2 + MAX_RELAYED}]")
         self._p_boot = boot_window_s
         self._p_delay = max_delay_s
         self._p_rbase = repair_base_s
@@ -128,6 +202,7 @@ class GossipRankAgent(Agent):
         self._p_lease = lease_periods
         self._p_ttl = tombstone_ttl_s
         self._p_beat_start = beat_start_s
+        self._p_hops = int(relay_hops)
         self._claimed_at = 0.0
 
         self._token = rng.getrandbits(64)
@@ -160,10 +235,19 @@ class GossipRankAgent(Agent):
         self._first_settled: float | None = None
         self._next_beat: float | None = None
         self._next_rotate: float | None = None
-        self._alive_cur = 0
-        self._direct_cur = 0
+        self._direct_cur = 0  # ranks heard directly in the current lease window
         self._direct_prev = 0
-        self._windows: deque[int] = deque()
+        # relayed hop levels of the current / previous window: [k - 2] holds the ranks a
+        # same-digest BEAT held within k - 1 hops (i.e. within k hops of this drone)
+        self._relay_cur: list[int] = []
+        self._relay_prev: list[int] = []
+        # closed windows: (within 1 hop, within 2 hops, ...) canonical hop levels
+        self._windows: deque[tuple[int, ...]] = deque()
+        # since the last change of the view: windows closed, the ranks held in any of
+        # them, the most hop levels one of them had
+        self._since = 0
+        self._held = 0
+        self._deep = 0
 
         #: Counters of broadcasts by kind (for reports).
         self.sent: dict[str, int] = {"claim": 0, "full": 0, "beat": 0, "leave": 0}
@@ -259,7 +343,10 @@ class GossipRankAgent(Agent):
         self._settled = False
         self._rank_of = None
         self._windows.clear()  # ranks moved: give everybody a fresh lease
-        self._alive_cur = self._direct_cur = self._direct_prev = 0
+        self._direct_cur = self._direct_prev = 0
+        self._relay_cur = []
+        self._relay_prev = []
+        self._since = self._held = self._deep = 0
         self._heard_equal = 0
         self._arm_repair(now)
 
@@ -395,6 +482,22 @@ class GossipRankAgent(Agent):
         n = len(self._keys)
         me = self._ranks()[self._token]
         alive = self._direct_cur | self._direct_prev | (1 << me)
+        relayed: list[int] = []
+        cur, prev = self._relay_cur, self._relay_prev
+        if cur or prev:
+            # within k hops in either window, k = 2 .. relay_hops - 1 (a receiver adds one)
+            depth = min(self._p_hops - 2, max(len(cur), len(prev)))
+            top_c = cur[-1] if cur else 0
+            top_p = prev[-1] if prev else 0
+            for j in range(depth):
+                v = (
+                    alive
+                    | (cur[j] if j < len(cur) else top_c)
+                    | (prev[j] if j < len(prev) else top_p)
+                )
+                relayed.append(v)
+            while relayed and relayed[-1] == (relayed[-2] if len(relayed) > 1 else alive):
+                relayed.pop()
         max_seq = self._keys[-1][0]
         self.sent["beat"] += 1
         return BeatMessage(
@@ -406,6 +509,7 @@ class GossipRankAgent(Agent):
             n,
             max_seq,
             int_to_bitset(alive, n),
+            tuple(relayed),
         )
 
     # ------------------------------------------------------------------ timers
@@ -460,18 +564,31 @@ class GossipRankAgent(Agent):
 
     def _rotate(self, now: float) -> None:
         self._next_rotate = now + 0.5 * self._p_beat
-        self._windows.append(self._alive_cur | self._direct_cur)
-        self._direct_prev = self._direct_cur
-        self._alive_cur = self._direct_cur = 0
+        d = self._direct_cur
+        window = [d, *(d | v for v in self._relay_cur)]
+        while len(window) > 1 and window[-1] == window[-2]:
+            window.pop()
+        self._windows.append(tuple(window))
+        self._since += 1
+        self._held |= window[-1]
+        self._deep = max(self._deep, len(window))
+        self._direct_prev = d
+        self._relay_prev = self._relay_cur
+        self._direct_cur = 0
+        self._relay_cur = []
         while len(self._windows) > self._p_lease:
             self._windows.popleft()
         if len(self._windows) == self._p_lease:
-            union = 0
+            union: list[int] = []
             for w in self._windows:
-                union |= w
-            ranks = self._ranks()
+                or_levels(union, w, self._p_hops)
+            own = 1 << self._ranks()[self._token]
             full = (1 << len(self._keys)) - 1
-            dead = full & ~union & ~(1 << ranks[self._token])
+            dead = full & ~hold_mask(union, self._p_hops, own) & ~own
+            if self._since < self._p_lease + 2 * max(0, self._deep - 2):
+                # news from d hops away takes up to two windows a hop to arrive after a
+                # change of the view: who was not held since then may still be on its way
+                dead &= self._held
             if dead:
                 if self._board is not None:
                     self._board.flush_beats(self)
@@ -529,7 +646,8 @@ class GossipRankAgent(Agent):
         elif isinstance(msg, BeatMessage):
             if msg.digest == self._digest and msg.count == len(self._keys):
                 if self._first_settled is not None:
-                    self._alive_cur |= bitset_to_int(msg.alive)
+                    levels = (bitset_to_int(msg.alive), *msg.relayed)
+                    or_levels(self._relay_cur, levels, self._p_hops - 1)
             else:
                 self._mismatch(now)
         return self._rekey_if_needed(now)
@@ -672,8 +790,13 @@ _REC_CAP = 1 << 14  # beat records kept for copies in flight (ring; a stale tag 
 def _bit_words(bits: tuple[bool, ...], words: int) -> NDArray[np.uint64]:
     """Pack ``bits`` (bit ``i`` = ``bits[i]``, as :func:`bitset_to_int`) into ``words``
     little-endian 64-bit words."""
-    data = packed_bits(bits).to_bytes(words * 8, "little")
-    return np.frombuffer(data, dtype="<u8").astype(np.uint64)
+    return _int_words(packed_bits(bits), words)
+
+
+def _int_words(value: int, words: int) -> NDArray[np.uint64]:
+    """The bitset ``value`` (bit ``i`` of the int) as ``words`` little-endian 64-bit
+    words."""
+    return np.frombuffer(value.to_bytes(words * 8, "little"), dtype="<u8").astype(np.uint64)
 
 
 def _full_words(counts: NDArray[np.int64], words: int) -> NDArray[np.uint64]:
@@ -714,14 +837,15 @@ class BeatBoard:
     A BEAT whose digest and count equal the receiver's view changes nothing the protocol
     can see at once: it only raises the sender's heartbeat counter in the receiver's
     table, sets the sender's "heard directly" bit and ORs the sender's ``alive`` bitset
-    into the receiver's current window (and, for a message from an older fleet, raises
-    the largest join sequence the receiver knows of).  :meth:`eligible` tests that
-    condition for many (receiver, BEAT) copies at once and :meth:`apply` records those
-    effects in numpy arrays; each agent applies them at the start of its next event (:meth:`flush`,
-    called by the agent itself) and its heartbeat counters when it next reads them
-    (:meth:`flush_beats`), so every agent goes through exactly the states the
-    per-datagram path gives it.  Equal digests and counts are taken as equal views (the
-    protocol's own assumption; a 64-bit hash collision is the exception).
+    and relayed hop levels into the receiver's current window (and, for a message from
+    an older fleet, raises the largest join sequence the receiver knows of).
+    :meth:`eligible` tests that condition for many (receiver, BEAT) copies at once and
+    :meth:`apply` records those effects in numpy arrays; each agent applies them at the
+    start of its next event (:meth:`flush`, called by the agent itself) and its heartbeat
+    counters when it next reads them (:meth:`flush_beats`), so every agent goes through
+    exactly the states the per-datagram path gives it.  Equal digests and counts are
+    taken as equal views (the protocol's own assumption; a 64-bit hash collision is the
+    exception).
 
     Rows are the host's indices (e.g. the medium's node rows); :meth:`attach` an agent to
     a row, :meth:`record` every BEAT when it is sent (its tag goes with the copies).
@@ -743,8 +867,13 @@ class BeatBoard:
         self.blind = z(0, dtype=bool)
         self.boot = z(0)
         self.slack = z(0)
-        self._alive = z((0, 1), dtype=np.uint64)
+        self._alive = z((0, 1), dtype=np.uint64)  # pending OR of the senders' alive bits
         self._direct = z((0, 1), dtype=np.uint64)
+        # relayed hop levels: ``_lv`` of them (the most any recorded BEAT carried), the
+        # pending ORs per receiver and each record's levels, a level beyond a BEAT's last
+        # holding its last (its alive bits when it has none)
+        self._lv = 0
+        self._relay = z((0, 0, 1), dtype=np.uint64)
         self._has_bits = z(0, dtype=bool)
         self._full = z(0, dtype=bool)  # the pending alive bits hold the whole view
         self._beats = z((0, 0), dtype=np.int64)  # [receiver, sender row] pending max beat
@@ -767,6 +896,7 @@ class BeatBoard:
         self._rec_beat = z(_REC_CAP, dtype=np.int64)
         self._rec_sender = z(_REC_CAP, dtype=np.int64)
         self._rec_alive = z((_REC_CAP, 1), dtype=np.uint64)
+        self._rec_relay = z((_REC_CAP, 0, 1), dtype=np.uint64)
         #: copies applied in bulk (the host's per-datagram counters are not incremented)
         self.bulk_delivered = 0
 
@@ -790,6 +920,7 @@ class BeatBoard:
         )
         self.boot, self.slack = grow(self.boot), grow(self.slack)
         self._alive, self._direct = grow(self._alive), grow(self._direct)
+        self._relay = grow(self._relay)
         self._has_bits, self._has_beats = grow(self._has_bits), grow(self._has_beats)
         self._full = grow(self._full)
         self._col_token, self._gmax = grow(self._col_token), grow(self._gmax, -1)
@@ -804,12 +935,24 @@ class BeatBoard:
         if words <= self._w:
             return
         w = max(words, 2 * self._w)
-        for name in ("_alive", "_direct", "_rec_alive"):
+        for name in ("_alive", "_direct", "_rec_alive", "_relay", "_rec_relay"):
             a = getattr(self, name)
-            b = np.zeros((a.shape[0], w), dtype=np.uint64)
-            b[:, : a.shape[1]] = a
+            b = np.zeros((*a.shape[:-1], w), dtype=np.uint64)
+            b[..., : a.shape[-1]] = a
             setattr(self, name, b)
         self._w = w
+
+    def _deepen(self, levels: int) -> None:
+        """Room for ``levels`` relayed levels; a new level repeats the last one (the
+        alive bits where there was none), as a level beyond a BEAT's last does."""
+        if levels <= self._lv:
+            return
+        extra = levels - self._lv
+        for name, base in (("_relay", "_alive"), ("_rec_relay", "_rec_alive")):
+            a = getattr(self, name)
+            top = a[:, -1:] if self._lv else getattr(self, base)[:, None, :]
+            setattr(self, name, np.concatenate([a, np.repeat(top, extra, axis=1)], axis=1))
+        self._lv = levels
 
     def attach(self, agent: GossipRankAgent, row: int) -> None:
         """Let ``agent`` (at host row ``row``) receive BEATs in bulk."""
@@ -943,7 +1086,16 @@ class BeatBoard:
         self._rec_rank[i] = bisect.bisect_left(a._keys, (a._seq, a._token))
         self._rec_beat[i] = msg.beat
         self._rec_sender[i] = sender_row
-        self._rec_alive[i] = _bit_words(msg.alive, self._w)
+        alive = _bit_words(msg.alive, self._w)
+        self._rec_alive[i] = alive
+        m = len(msg.relayed)
+        if m > self._lv:
+            self._deepen(m)
+        if self._lv:
+            lv = self._rec_relay[i]
+            for j, level in enumerate(msg.relayed):
+                lv[j] = _int_words(level, self._w)
+            lv[m:] = lv[m - 1] if m else alive
         return rid
 
     # ---------------------------------------------------------------- reception
@@ -1006,10 +1158,14 @@ class BeatBoard:
                 order = stable_argsort_int(rb)
                 rs = rb[order]
                 starts = np.flatnonzero(np.concatenate([[True], rs[1:] != rs[:-1]]))
-                words = np.bitwise_or.reduceat(self._rec_alive[ib[order]], starts, axis=0)
+                picked = ib[order]
+                words = np.bitwise_or.reduceat(self._rec_alive[picked], starts, axis=0)
                 rows = rs[starts]
                 alive = self._alive[rows] | words
                 self._alive[rows] = alive
+                if self._lv:
+                    lv = np.bitwise_or.reduceat(self._rec_relay[picked], starts, axis=0)
+                    self._relay[rows] |= lv
                 self._full[rows] = np.all(alive == self._full_words(self.count[rows]), axis=1)
         older = self._rec_age[i] > (times - self.boot[r]) + self.slack[r]
         if older.any():
@@ -1020,7 +1176,18 @@ class BeatBoard:
         """Apply the pending bits and join sequence of ``agent`` (before its next event)."""
         row = agent._row
         if self._has_bits[row]:
-            agent._alive_cur |= int.from_bytes(self._alive[row].tobytes(), "little")
+            levels = [int.from_bytes(self._alive[row].tobytes(), "little")]
+            if self._lv:
+                relay = self._relay[row]
+                # the levels up to the last that differs from the one before it
+                top = self._lv
+                while top > 0 and np.array_equal(
+                    relay[top - 1], relay[top - 2] if top > 1 else self._alive[row]
+                ):
+                    top -= 1
+                levels += [int.from_bytes(relay[j].tobytes(), "little") for j in range(top)]
+                relay[:] = 0
+            or_levels(agent._relay_cur, levels, agent._p_hops - 1)
             agent._direct_cur |= int.from_bytes(self._direct[row].tobytes(), "little")
             self._alive[row] = 0
             self._direct[row] = 0

@@ -4,7 +4,7 @@ Every datagram starts with a 3-byte header::
 
     offset  size  field
     0       1     magic 0xEC
-    1       1     version (WIRE_VERSION = 2)
+    1       1     version (WIRE_VERSION = 3)
     2       1     kind (see ``Kind``)
 
 followed by a kind-specific body.  All integers are big-endian (network order); floats
@@ -20,7 +20,7 @@ Kinds
 * ``DynamicMessage``  - paper Algorithms A2/A3: JOIN / LEAVE / UPDATE, position, array.
 * ``ClaimMessage``    - gossip-rank: a drone's first claim (token, join sequence, beat).
 * ``FullMessage``     - gossip-rank: the sender's whole membership view + tombstones.
-* ``BeatMessage``     - gossip-rank: heartbeat with view digest and liveness bitset.
+* ``BeatMessage``     - gossip-rank: heartbeat with view digest and liveness level bitsets.
 * ``LeaveMessage``    - gossip-rank: announced departure.
 * ``StateMessage``    - flight layer: position/velocity (NED) and slot, >= 5 Hz.
 * ``PoseMessage``     - flight layer: a new shape pose for the mission (highest epoch wins).
@@ -29,7 +29,8 @@ Kinds
   :mod:`encircle.protocol.commands` for the chunker and the reassembler.
 
 Version history: 1 - first layout; 2 - ``StateMessage`` carries mission epoch, flight
-phase, failsafe, battery and yaw; new kinds COMMAND (18) and MISSION_CHUNK (19).
+phase, failsafe, battery and yaw; new kinds COMMAND (18) and MISSION_CHUNK (19); 3 -
+``BeatMessage`` carries relayed liveness (hop levels after its ``alive`` bitset).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ import numpy as np
 from encircle.errors import ProtocolError
 
 MAGIC: Final = 0xEC
-WIRE_VERSION: Final = 2
+WIRE_VERSION: Final = 3
 #: Largest fleet / array size a datagram can describe (u16 counts).
 MAX_FLEET: Final = 65535
 #: Beat value that marks a permanent tombstone (an announced LEAVE).
@@ -268,8 +269,16 @@ class FullMessage:
 @dataclass(frozen=True, slots=True)
 class BeatMessage:
     """gossip-rank heartbeat: digest and size of the sender's view, its largest join
-    sequence, and ``alive``: bit ``r`` set when the sender heard the member of rank ``r``
-    (in the sender's view order) directly within its last two heartbeat periods."""
+    sequence, ``alive``: bit ``r`` set when the sender heard the member of rank ``r``
+    (in the sender's view order) directly within its last two lease windows (or ``r``
+    is the sender), and ``relayed``: hop levels of relayed liveness.
+
+    ``relayed[j]`` is a bitset (an int, bit ``r`` = rank ``r``) of the members the sender
+    holds within ``j + 2`` hops in its last two lease windows.  Levels are cumulative
+    (each a superset of the one before, ``relayed[0]`` of ``alive``) and the last differs
+    from the one before it (trailing equal levels are not sent: a level beyond the last
+    equals the last).  Empty when the sender holds nobody beyond its direct neighbours.
+    """
 
     token: int
     seq: int
@@ -279,6 +288,7 @@ class BeatMessage:
     count: int
     max_seq: int
     alive: tuple[bool, ...]
+    relayed: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -398,7 +408,10 @@ _CLAIM = struct.Struct(">QIIH")  # token, seq, beat, settled age (centiseconds, 
 _FULL_HEAD = struct.Struct(">QIIHQHH")  # token, seq, beat, age, digest, n_entries, n_tomb
 _ENTRY = struct.Struct(">QII")
 _TOMB = struct.Struct(">QI")
-_BEAT = struct.Struct(">QIIHQHI")  # token, seq, beat, age, digest, count, max_seq; bitset
+#: token, seq, beat, age, digest, count, max_seq, relayed levels; then the bitsets
+_BEAT = struct.Struct(">QIIHQHIB")
+#: Most relayed levels a BEAT may carry (u8 count).
+MAX_RELAYED: Final = 255
 _LEAVE = struct.Struct(">QII")
 _STATE = struct.Struct(">6diiIBBBH")
 _POSE = struct.Struct(">I9d")
@@ -419,6 +432,20 @@ def _age_cs(age_s: float) -> int:
 def _check_uint(value: int, top: int, what: str) -> None:
     if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= top:
         raise ProtocolError(f"{what} must be an integer in [0, {top}], got {value!r}")
+
+
+def _check_levels(alive: int, relayed: tuple[int, ...], count: int) -> None:
+    """A BEAT's relayed levels: ints of ``count`` bits, each a superset of the one before
+    (the first of ``alive``), the last not equal to the one before it."""
+    below = alive
+    for k, level in enumerate(relayed):
+        if not isinstance(level, int) or isinstance(level, bool) or level < 0 or level >> count:
+            raise ProtocolError(f"relayed level {k} must be a bitset of {count} bits")
+        if below & ~level:
+            raise ProtocolError(f"relayed level {k} must hold every member of the level below")
+        below = level
+    if relayed and relayed[-1] == (relayed[-2] if len(relayed) > 1 else alive):
+        raise ProtocolError("the last relayed level must differ from the one below it")
 
 
 def _check_array(positions: tuple[bool, ...], position: int) -> None:
@@ -503,6 +530,11 @@ def _encode(msg: Message) -> bytes:
         if len(msg.alive) != msg.count:
             raise ProtocolError("alive bitset length must equal count")
         _check_uint(msg.count, MAX_FLEET, "count")
+        if len(msg.relayed) > MAX_RELAYED:
+            raise ProtocolError(f"a beat carries at most {MAX_RELAYED} relayed levels")
+        size = (msg.count + 7) // 8
+        if msg.relayed:
+            _check_levels(packed_bits(msg.alive), msg.relayed, msg.count)
         body = _BEAT.pack(
             msg.token,
             msg.seq,
@@ -511,8 +543,12 @@ def _encode(msg: Message) -> bytes:
             msg.digest,
             msg.count,
             msg.max_seq,
+            len(msg.relayed),
         )
-        return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.BEAT) + body + _bits_to_bytes(msg.alive)
+        levels = b"".join(v.to_bytes(size, "little") for v in msg.relayed)
+        return (
+            _HEADER.pack(MAGIC, WIRE_VERSION, Kind.BEAT) + body + _bits_to_bytes(msg.alive) + levels
+        )
     if isinstance(msg, LeaveMessage):
         return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.LEAVE) + _LEAVE.pack(
             msg.token, msg.seq, msg.beat
@@ -639,10 +675,18 @@ def _decode_body(kind: int, body: bytes) -> Message:
     if kind == Kind.BEAT:
         if len(body) < _BEAT.size:
             raise ProtocolError("beat datagram too short")
-        token, seq, beat, age, digest, count, max_seq = _BEAT.unpack_from(body)
-        _expect(body, _BEAT.size + (count + 7) // 8, "beat")
-        alive = _bytes_to_bits(body[_BEAT.size :], count)
-        return BeatMessage(token, seq, beat, age / 100.0, digest, count, max_seq, alive)
+        token, seq, beat, age, digest, count, max_seq, n_lv = _BEAT.unpack_from(body)
+        size = (count + 7) // 8
+        _expect(body, _BEAT.size + (1 + n_lv) * size, "beat")
+        off = _BEAT.size
+        alive = _bytes_to_bits(body[off : off + size], count)
+        relayed = tuple(
+            int.from_bytes(body[off + k * size : off + (k + 1) * size], "little")
+            for k in range(1, n_lv + 1)
+        )
+        if relayed:
+            _check_levels(packed_bits(alive), relayed, count)
+        return BeatMessage(token, seq, beat, age / 100.0, digest, count, max_seq, alive, relayed)
     if kind == Kind.LEAVE:
         _expect(body, _LEAVE.size, "leave")
         return LeaveMessage(*_LEAVE.unpack(body))
