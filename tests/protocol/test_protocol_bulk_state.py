@@ -26,11 +26,14 @@ from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
 
 
-def _doc(drones: int, seed: int) -> dict[str, Any]:
+def _doc(drones: int, seed: int, range_m: float | None = None) -> dict[str, Any]:
+    network: dict[str, Any] = {"loss": 0.3, "duplicate": 0.05}
+    if range_m is not None:
+        network["range_m"] = range_m
     return {
         "shape": {"kind": "circle", "harmonics": 4, "scale_m": 40.0},
         "fleet": {"drones": drones, "takeoff": "grid", "spacing_m": 3.0},
-        "network": {"loss": 0.3, "duplicate": 0.05},
+        "network": network,
         "events": [
             {"t_s": 3.0, "leave": 2, "silent": True},
             {"t_s": 3.5, "leave": 1},
@@ -74,10 +77,14 @@ def _fleet_state(w: World) -> dict[int, tuple[Any, ...]]:
     return {d: _state(a) for d, a in sorted(w.agents.items()) if isinstance(a, GossipRankAgent)}
 
 
-@pytest.mark.parametrize("seed", [3, 11])
-def test_bulk_agents_match_per_datagram_agents_at_every_checkpoint(seed: int) -> None:
+@pytest.mark.parametrize(("seed", "range_m"), [(3, None), (11, None), (5, 9.0)])
+def test_bulk_agents_match_per_datagram_agents_at_every_checkpoint(
+    seed: int, range_m: float | None
+) -> None:
+    """With a radio range of 9 m the 3 m grid is two hops across and the fleet spreads
+    beyond it as it flies out: BEATs relay hop levels."""
     worlds = {
-        bulk: World(parse_scenario(_doc(24, seed), origin="t"), record=False, bulk=bulk)
+        bulk: World(parse_scenario(_doc(24, seed, range_m), origin="t"), record=False, bulk=bulk)
         for bulk in (True, False)
     }
     for t in (0.3, 0.6, 1.0, 1.5, 2.5, 3.6, 4.5, 7.0):
@@ -87,7 +94,11 @@ def test_bulk_agents_match_per_datagram_agents_at_every_checkpoint(seed: int) ->
             states[bulk] = _fleet_state(w)
         assert states[True] == states[False], f"agents differ at t = {t} s"
     board = worlds[True]._board
-    assert board is not None and board.bulk_delivered > 1000
+    assert board is not None and board.bulk_delivered > (1000 if range_m is None else 500)
+    if range_m is not None:
+        assert board._lv >= 2  # relayed levels went through the bulk path
+        agents = [a for a in worlds[True].agents.values() if isinstance(a, GossipRankAgent)]
+        assert any(len(w) > 2 for a in agents for w in a._windows)
 
 
 @settings(max_examples=100, deadline=None)
