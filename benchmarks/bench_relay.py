@@ -14,7 +14,8 @@ live drone agreed on one N with distinct slots at each sample, the first time th
 agreed on 40 after the drones reached the circle and whether they stayed so until the
 crash, the time from the crash until no live drone holds the crashed member any more
 (``crash_expiry_s``; the first and the last drone), agreement after the crash, distinct
-slots and collisions at the end, message counts and the wall time.
+slots and collisions at the end, the most relayed levels a BEAT carried (and its size),
+message counts and the wall time.
 """
 
 from __future__ import annotations
@@ -86,6 +87,7 @@ def main(argv: list[str]) -> int:
                 len(ns) == 1 and None not in ns and len(set(slots)) == len(slots) == len(live)
             )
     wall = time.perf_counter() - t0
+    board = w._board
     times = sorted(float(k) for k in agreed)
     before_crash = [k for k in times if k < crash_at]
     on_circle = [k for k in before_crash if k >= 60.0]
@@ -109,6 +111,10 @@ def main(argv: list[str]) -> int:
         "crash_expiry_s": {"first_drone": first_drop, "last_drone": last_drop},
         "agreed_39_from_10_s_after_expiry": bool(after)
         and all(agreed[f"{k:g}"] and sizes[f"{k:g}"] == {DRONES - 1: DRONES - 1} for k in after),
+        "deepest_beat_relayed_levels": board._lv if board is not None else None,
+        "largest_beat_bytes": 36 + (1 + board._lv) * ((DRONES + 7) // 8)
+        if board is not None
+        else None,
         "summary": {
             k: summary.get(k)
             for k in ("slots_distinct", "collisions", "messages", "min_separation_m")
