@@ -14,7 +14,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from encircle.errors import ProtocolError
-from encircle.protocol.gossip_rank import GAP_HOPS, GossipRankAgent, hold_mask, or_levels
+from encircle.protocol.gossip_rank import (
+    GAP_HOPS,
+    GossipRankAgent,
+    hold_mask,
+    or_levels,
+    union_levels,
+)
 from encircle.protocol.messages import BeatMessage, decode, encode, int_to_bitset
 from encircle.sim.allocation import AllocationHost
 from encircle.sim.network import BroadcastMedium, NetworkConfig
@@ -61,6 +67,15 @@ def test_or_levels_is_the_per_member_minimum_hop_count(
     or_levels(other, _levels(b), cap)
     or_levels(other, _levels(a), cap)
     assert other == acc  # commutative, one canonical form
+
+
+@given(st.lists(_dists, max_size=8))
+def test_union_of_windows_is_the_fold_of_or_levels(windows: list[list[int]]) -> None:
+    levels = [tuple(_levels(d)) for d in windows]
+    acc: list[int] = []
+    for w in levels:
+        or_levels(acc, w, 32)
+    assert union_levels(w for w in levels if w) == acc
 
 
 @given(_dists)

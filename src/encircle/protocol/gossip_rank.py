@@ -121,6 +121,24 @@ def or_levels(acc: list[int], levels: Sequence[int], cap: int) -> None:
 GAP_HOPS = 3
 
 
+def union_levels(windows: Iterable[tuple[int, ...]]) -> list[int]:
+    """The canonical OR of canonical hop levels (a level beyond a window's last equals
+    its last): what :func:`or_levels` of each gives, in one pass per level."""
+    ws = list(windows)
+    if not ws:
+        return []
+    depth = max(len(w) for w in ws)
+    out = []
+    for k in range(depth):
+        v = 0
+        for w in ws:
+            v |= w[k] if k < len(w) else w[-1]
+        out.append(v)
+    while len(out) > 1 and out[-1] == out[-2]:
+        out.pop()
+    return out
+
+
 def hold_mask(union: Sequence[int], hops: int, own: int, gap: int | None = None) -> int:
     """The members a lease keeps.
 
@@ -579,9 +597,7 @@ class GossipRankAgent(Agent):
         while len(self._windows) > self._p_lease:
             self._windows.popleft()
         if len(self._windows) == self._p_lease:
-            union: list[int] = []
-            for w in self._windows:
-                or_levels(union, w, self._p_hops)
+            union = union_levels(self._windows)
             own = 1 << self._ranks()[self._token]
             full = (1 << len(self._keys)) - 1
             dead = full & ~hold_mask(union, self._p_hops, own) & ~own
@@ -1179,13 +1195,12 @@ class BeatBoard:
             levels = [int.from_bytes(self._alive[row].tobytes(), "little")]
             if self._lv:
                 relay = self._relay[row]
-                # the levels up to the last that differs from the one before it
-                top = self._lv
-                while top > 0 and np.array_equal(
-                    relay[top - 1], relay[top - 2] if top > 1 else self._alive[row]
-                ):
-                    top -= 1
-                levels += [int.from_bytes(relay[j].tobytes(), "little") for j in range(top)]
+                if not self._full[row]:  # else every level is whole, as the alive bits
+                    raw, size = relay.tobytes(), 8 * self._w
+                    levels += [
+                        int.from_bytes(raw[k : k + size], "little")
+                        for k in range(0, len(raw), size)
+                    ]
                 relay[:] = 0
             or_levels(agent._relay_cur, levels, agent._p_hops - 1)
             agent._direct_cur |= int.from_bytes(self._direct[row].tobytes(), "little")
