@@ -25,13 +25,15 @@ After a drone has been quiet for ``settle_s`` it is *settled* and starts heartbe
 last two lease windows and, as cumulative bitsets, those it holds within 2, 3, ... hops).
 Each lease window keeps, per member, the smallest hop count at which the drone heard of
 it: 1 when heard directly, ``d + 1`` when a heartbeat with the same digest holds it
-within ``d`` hops.  A member is expired (a silent crash) when, over the last
-``lease_periods`` windows, it was never within ``relay_hops`` hops, or never within two
-hops and some smaller hop count holds no other member (a gap: the hops beyond it can only
-be relays of stale news - this bounds the count to infinity after a crash; in a fleet
-where everybody hears everybody it is the rule "heard directly or vouched for by a direct
-hearer").  An expired member comes back only with a newer heartbeat counter (a healed
-partition or a false suspicion).  A LEAVE removes a member for good.
+within ``d`` hops.  Over the last ``lease_periods`` windows a member is kept when it
+was within two hops; in a fleet spread over more hops (some member exactly one hop away
+and some exactly two) also when it was within ``relay_hops`` hops with no run of more
+than ``GAP_HOPS`` empty hop counts below it (beyond such a gap lie only relays of stale
+news: this cuts the count to infinity after a crash).  Any other member is expired (a
+silent crash).  Where everybody hears everybody this is the rule "heard directly or
+vouched for by a direct hearer".  An expired member comes back only with a newer
+heartbeat counter (a healed partition or a false suspicion).  A LEAVE removes a member
+for good.
 """
 
 from __future__ import annotations
