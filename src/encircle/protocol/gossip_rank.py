@@ -102,8 +102,11 @@ def or_levels(acc: list[int], levels: Sequence[int], cap: int) -> None:
     if not levels or cap <= 0:
         return
     la, lb = len(acc), len(levels)
-    if la == 1 and lb == 1:
-        acc[0] |= levels[0]
+    if lb == 1 and la < 2:  # the usual case: the alive bits only
+        if la:
+            acc[0] |= levels[0]
+        else:
+            acc.append(levels[0])
         return
     top_a = acc[-1] if la else 0
     top_b = levels[-1]
@@ -585,13 +588,23 @@ class GossipRankAgent(Agent):
     def _rotate(self, now: float) -> None:
         self._next_rotate = now + 0.5 * self._p_beat
         d = self._direct_cur
-        window = [d, *(d | v for v in self._relay_cur)]
-        while len(window) > 1 and window[-1] == window[-2]:
-            window.pop()
-        self._windows.append(tuple(window))
+        relay = self._relay_cur
+        window: tuple[int, ...]
+        if not relay:
+            window = (d,)
+        elif len(relay) == 1:  # everybody within two hops: the usual case
+            v = d | relay[0]
+            window = (d,) if v == d else (d, v)
+        else:
+            levels = [d, *(d | v for v in relay)]
+            while len(levels) > 1 and levels[-1] == levels[-2]:
+                levels.pop()
+            window = tuple(levels)
+        self._windows.append(window)
         self._since += 1
         self._held |= window[-1]
-        self._deep = max(self._deep, len(window))
+        if len(window) > self._deep:
+            self._deep = len(window)
         self._direct_prev = d
         self._relay_prev = self._relay_cur
         self._direct_cur = 0
@@ -885,15 +898,15 @@ class BeatBoard:
         self.blind = z(0, dtype=bool)
         self.boot = z(0)
         self.slack = z(0)
-        self._alive = z((0, 1), dtype=np.uint64)  # pending OR of the senders' alive bits
-        self._direct = z((0, 1), dtype=np.uint64)
-        # relayed hop levels: ``_lv`` of them (the most any recorded BEAT carried), the
-        # pending ORs per receiver and each record's levels, a level beyond a BEAT's last
-        # holding its last (its alive bits when it has none)
+        # [receiver, level, word] pending ORs of the senders' levels: 0 their alive bits,
+        # 1 + j their relayed level j; ``_lv`` relayed levels (the most any recorded BEAT
+        # carried; a level beyond a BEAT's last holds its last)
         self._lv = 0
-        self._relay = z((0, 0, 1), dtype=np.uint64)
+        self._alive = z((0, 1, 1), dtype=np.uint64)
+        self._direct = z((0, 1), dtype=np.uint64)
         self._has_bits = z(0, dtype=bool)
         self._full = z(0, dtype=bool)  # the pending alive bits hold the whole view
+        self._whole = z(0, dtype=bool)  # so do the pending relayed levels
         self._beats = z((0, 0), dtype=np.int64)  # [receiver, sender row] pending max beat
         self._has_beats = z(0, dtype=bool)
         self._col_token = z(0, dtype=np.uint64)  # sender row -> token its column is for
@@ -913,8 +926,7 @@ class BeatBoard:
         self._rec_rank = z(_REC_CAP, dtype=np.int64)
         self._rec_beat = z(_REC_CAP, dtype=np.int64)
         self._rec_sender = z(_REC_CAP, dtype=np.int64)
-        self._rec_alive = z((_REC_CAP, 1), dtype=np.uint64)
-        self._rec_relay = z((_REC_CAP, 0, 1), dtype=np.uint64)
+        self._rec_alive = z((_REC_CAP, 1, 1), dtype=np.uint64)  # [record, level, word]
         #: copies applied in bulk (the host's per-datagram counters are not incremented)
         self.bulk_delivered = 0
 
@@ -938,9 +950,8 @@ class BeatBoard:
         )
         self.boot, self.slack = grow(self.boot), grow(self.slack)
         self._alive, self._direct = grow(self._alive), grow(self._direct)
-        self._relay = grow(self._relay)
         self._has_bits, self._has_beats = grow(self._has_bits), grow(self._has_beats)
-        self._full = grow(self._full)
+        self._full, self._whole = grow(self._full), grow(self._whole)
         self._col_token, self._gmax = grow(self._col_token), grow(self._gmax, -1)
         beats = np.zeros((cap, cap), dtype=np.int64)
         beats[:old, :old] = self._beats
@@ -953,7 +964,7 @@ class BeatBoard:
         if words <= self._w:
             return
         w = max(words, 2 * self._w)
-        for name in ("_alive", "_direct", "_rec_alive", "_relay", "_rec_relay"):
+        for name in ("_alive", "_direct", "_rec_alive"):
             a = getattr(self, name)
             b = np.zeros((*a.shape[:-1], w), dtype=np.uint64)
             b[..., : a.shape[-1]] = a
@@ -966,10 +977,9 @@ class BeatBoard:
         if levels <= self._lv:
             return
         extra = levels - self._lv
-        for name, base in (("_relay", "_alive"), ("_rec_relay", "_rec_alive")):
+        for name in ("_alive", "_rec_alive"):
             a = getattr(self, name)
-            top = a[:, -1:] if self._lv else getattr(self, base)[:, None, :]
-            setattr(self, name, np.concatenate([a, np.repeat(top, extra, axis=1)], axis=1))
+            setattr(self, name, np.concatenate([a, np.repeat(a[:, -1:], extra, axis=1)], axis=1))
         self._lv = levels
 
     def attach(self, agent: GossipRankAgent, row: int) -> None:
@@ -1104,16 +1114,18 @@ class BeatBoard:
         self._rec_rank[i] = bisect.bisect_left(a._keys, (a._seq, a._token))
         self._rec_beat[i] = msg.beat
         self._rec_sender[i] = sender_row
-        alive = _bit_words(msg.alive, self._w)
-        self._rec_alive[i] = alive
         m = len(msg.relayed)
         if m > self._lv:
             self._deepen(m)
-        if self._lv:
-            lv = self._rec_relay[i]
-            for j, level in enumerate(msg.relayed):
-                lv[j] = _int_words(level, self._w)
-            lv[m:] = lv[m - 1] if m else alive
+        size = 8 * self._w
+        data = packed_bits(msg.alive).to_bytes(size, "little")
+        if m:
+            data += b"".join(v.to_bytes(size, "little") for v in msg.relayed)
+        levels = np.frombuffer(data, dtype="<u8").reshape(m + 1, self._w)
+        rec = self._rec_alive[i]
+        rec[: m + 1] = levels
+        if m < self._lv:
+            rec[m + 1 :] = levels[m]
         return rid
 
     # ---------------------------------------------------------------- reception
@@ -1177,14 +1189,28 @@ class BeatBoard:
                 rs = rb[order]
                 starts = np.flatnonzero(np.concatenate([[True], rs[1:] != rs[:-1]]))
                 picked = ib[order]
-                words = np.bitwise_or.reduceat(self._rec_alive[picked], starts, axis=0)
                 rows = rs[starts]
-                alive = self._alive[rows] | words
-                self._alive[rows] = alive
+                full = self._full_words(self.count[rows])
+                words = np.bitwise_or.reduceat(self._rec_alive[picked, 0], starts, axis=0)
+                alive = self._alive[rows, 0] | words
+                self._alive[rows, 0] = alive
+                self._full[rows] = np.all(alive == full, axis=1)
                 if self._lv:
-                    lv = np.bitwise_or.reduceat(self._rec_relay[picked], starts, axis=0)
-                    self._relay[rows] |= lv
-                self._full[rows] = np.all(alive == self._full_words(self.count[rows]), axis=1)
+                    # the relayed levels, but for receivers whose pending relayed levels
+                    # are already whole (supersets of the alive bits: soon whole too)
+                    deep = ~self._whole[rows]
+                    if deep.any():
+                        first = np.repeat(deep, np.diff(np.append(starts, rs.size)))
+                        rs2 = rs[first]
+                        starts2 = np.flatnonzero(np.concatenate([[True], rs2[1:] != rs2[:-1]]))
+                        rows2 = rs2[starts2]
+                        words2 = np.bitwise_or.reduceat(
+                            self._rec_alive[picked[first], 1:], starts2, axis=0
+                        )
+                        lv = self._alive[rows2, 1:] | words2
+                        self._alive[rows2, 1:] = lv
+                        whole = full[deep] if full.shape[0] > 1 else full
+                        self._whole[rows2] = np.all(lv[:, 0] == whole, axis=1)
         older = self._rec_age[i] > (times - self.boot[r]) + self.slack[r]
         if older.any():
             np.maximum.at(self._gmax, r[older], self._rec_top[i[older]])
@@ -1194,22 +1220,25 @@ class BeatBoard:
         """Apply the pending bits and join sequence of ``agent`` (before its next event)."""
         row = agent._row
         if self._has_bits[row]:
-            levels = [int.from_bytes(self._alive[row].tobytes(), "little")]
-            if self._lv:
-                relay = self._relay[row]
-                if not self._full[row]:  # else every level is whole, as the alive bits
-                    raw, size = relay.tobytes(), 8 * self._w
-                    levels += [
-                        int.from_bytes(raw[k : k + size], "little")
-                        for k in range(0, len(raw), size)
-                    ]
-                relay[:] = 0
+            pending = self._alive[row]
+            if not self._lv or self._full[row]:  # whole alive bits: so is every level above
+                levels = [int.from_bytes(pending[0].tobytes(), "little")]
+            elif self._whole[row]:
+                levels = [
+                    int.from_bytes(pending[0].tobytes(), "little"),
+                    (1 << int(self.count[row])) - 1,
+                ]
+            else:
+                raw, size = pending.tobytes(), 8 * self._w
+                levels = [
+                    int.from_bytes(raw[k : k + size], "little") for k in range(0, len(raw), size)
+                ]
             or_levels(agent._relay_cur, levels, agent._p_hops - 1)
             agent._direct_cur |= int.from_bytes(self._direct[row].tobytes(), "little")
             self._alive[row] = 0
             self._direct[row] = 0
             self._has_bits[row] = False
-            self._full[row] = False
+            self._full[row] = self._whole[row] = False
         g = int(self._gmax[row])
         if g >= 0:
             if agent._group_max is None or g > agent._group_max:
