@@ -126,6 +126,7 @@ def test_state_and_pose_exact_bytes() -> None:
         b"\xec\x03",
         b"\xed\x03\x03" + bytes(18),  # bad magic
         b"\xec\x01\x03" + bytes(18),  # version 1 (before the state fields grew)
+        b"\xec\x02\x05" + bytes(33),  # version 2 (a BEAT before relayed liveness)
         b"\xec\x03\x63",  # unknown kind
         bytes.fromhex(HEADER + "01" + "0002" + "0009" + "0102030405060708" + "0d"),  # short
         bytes.fromhex(HEADER + "01" + "0002" + "0009" + "0102030405060708" + "0d03"),  # bit 9
