@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from encircle.cli import main
+from encircle.drone.core import RELIEF_ABOVE_M
 from encircle.drone.phase import Phase
 from encircle.reproduce.endurance import endurance_document
 from encircle.sim.scenario import parse_scenario
-from encircle.sim.world import RELIEF_ABOVE_M, World
+from encircle.sim.world import World
 
 
 def test_a_relief_takes_the_slot_over_and_no_other_drone_changes_slot() -> None:
@@ -33,8 +34,9 @@ def test_a_relief_takes_the_slot_over_and_no_other_drone_changes_slot() -> None:
             flying = core.phase in (Phase.FORMING, Phase.FOLLOWING)
             if flying and core.slot is not None and core.fleet_size == 5:
                 seen.setdefault(d, set()).add(core.slot)
-        for s, t in w._reliefs.items():
-            if w.cores[s].phase is Phase.HOLDING and t in w.cores:
+        for s in w._reliefs:
+            duty = w.cores[s].relief
+            if w.cores[s].phase is Phase.HOLDING and duty is not None and duty.sender in w.cores:
                 row = list(w.fleet.ids).index(s)
                 waiting_heights.append(float(w.fleet.quad.position_ned[row, 2]))
         handed |= {int(e.split()[1]) for _, e in w.event_log if "takes over" in e}

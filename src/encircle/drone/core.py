@@ -26,6 +26,8 @@ C (the frame never moves); a pose update that moves C moves ``centre_ned`` inste
 
 from __future__ import annotations
 
+import bisect
+import enum
 import math
 import random
 from collections.abc import Hashable
@@ -91,6 +93,10 @@ class CoreConfig:
     jumps beyond what this speed allows are refused.  obstacles: static obstacles (NED).
     reserve_pct: at or below this battery charge (%) the drone leaves the fleet and
     returns to its take-off point to land (None: batteries are not watched).
+    swap_pct: at or below this charge (%) a member hands its slot over to a relief that
+    holds at its relief point (:meth:`DroneCore.relieve`); a relief picks the drone it
+    relieves among those at or below it (None: no hand-over; a relief then picks the
+    lowest charge it hears).
     spacing: ``"bearing"`` or ``"arc"`` (see :func:`encircle.shapes.targets.slot_targets`).
     keep_out_margin_m: keep out of the shape's interior less this margin (m), going round
     along an offset of the curve (None: no keep-out).
@@ -111,6 +117,7 @@ class CoreConfig:
     link_hold_s: float = 5.0
     failsafe_land_s: float = 30.0
     reserve_pct: float | None = None
+    swap_pct: float | None = None
     spacing: str = "bearing"
     keep_out_margin_m: float | None = None
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -138,6 +145,9 @@ class Neighbour:
     fleet_size: int | None
     heard_s: float
     departed: bool = False
+    phase: FlightPhase = FlightPhase.UNKNOWN
+    battery_pct: int | None = None
+    epoch: int = 0
 
 
 class CommandKind:
@@ -241,6 +251,61 @@ _RETURNING = PHASE_CODES[Phase.RETURNING]
 _LANDING = PHASE_CODES[Phase.LANDING]
 #: A returning drone descends once it is this close (m, horizontally) to its home.
 HOME_RADIUS_M = 1.5
+
+#: A relief waits this far (m) above the slot target of the drone it relieves: beyond the
+#: avoidance threshold D̄ (6 m), so neither pushes the other, and out of the way of the
+#: relieved drone, which descends to its transit height on its way home.
+RELIEF_ABOVE_M = 7.0
+#: The relieved drone hands over once its relief holds this close (m) to its relief point
+RELIEF_READY_M = 1.5
+#: ... and moves slower than this (m/s): a relief passing by on its way is no signal.
+RELIEF_STILL_MS = 1.0
+#: A relief chooses among the states heard within this long (s) ...
+RELIEF_FRESH_S = 0.35
+#: ... and its member is gone when unheard this long (s).
+RELIEF_GONE_S = 1.5
+#: A relief with nobody to relieve this long (s) after its climb joins as a joiner.
+RELIEF_PATIENCE_S = 10.0
+#: Hysteresis (m) of a relief's choice against another relief nearer to the same point.
+RELIEF_MARGIN_M = 1.0
+#: A member hands over only once its slot and fleet size have stood this long (s): a
+#: relief waiting above a slot that a re-spacing just gave it waits for another drone.
+RELIEF_SETTLE_S = 2.0
+#: A hand-over's LEAVE goes out this many more times, this far apart (s): the relief
+#: takes the slot over when it hears one (a lost LEAVE would leave it waiting).
+HAND_OVER_COPIES = 3
+HAND_OVER_COPY_S = 0.2
+#: Period (s) of a relief's decision.
+RELIEF_PERIOD_S = 0.1
+#: Phases (as broadcast) of a member a relief may relieve.
+_RELIEVABLE = (
+    FlightPhase.FORMING,
+    FlightPhase.FOLLOWING,
+    FlightPhase.HOLDING,
+    FlightPhase.FAILSAFE,
+)
+
+
+class ReliefStatus(enum.Enum):
+    """Where a relief is in its duty (:meth:`DroneCore.relieve`)."""
+
+    WAITING = "waiting"  # climbing, flying to or holding at the relief point
+    TOOK_OVER = "took_over"  # claimed beside the relieved drone's key
+    JOINED = "joined"  # nobody to relieve: joined as an ordinary joiner
+
+
+@dataclass
+class Relief:
+    """A relief's duty: since when (s), the member it relieves (the host's sender id of
+    its state broadcasts, None until chosen), that member's protocol key ``(seq, token)``
+    in this drone's view (None until the views agree), since when it found nobody (s)."""
+
+    since_s: float
+    status: ReliefStatus = ReliefStatus.WAITING
+    sender: Hashable | None = None
+    key: tuple[int, int] | None = None
+    idle_since: float | None = None
+    arrived: bool = False  # within 2 RELIEF_READY_M of the member's relief point
 
 
 def references_for(
@@ -391,6 +456,12 @@ class DroneCore:
         self._next_pose: float | None = None
         self._next_check: float | None = None
         self._last_alloc: tuple[int | None, int | None] = (None, None)
+        self._alloc_since = now  # when slot or fleet size last changed (s)
+        self._leave_copies: tuple[Broadcast, int] | None = None  # a hand-over's LEAVE
+        self._next_leave: float | None = None
+        #: this drone's relief duty (None: not a relief, see :meth:`relieve`)
+        self.relief: Relief | None = None
+        self._next_relief: float | None = None
 
     # ------------------------------------------------------------------ read-only views
 
@@ -419,6 +490,8 @@ class DroneCore:
                 self._next_state,
                 self._next_pose,
                 self._next_check,
+                self._next_relief,
+                self._next_leave,
             )
             if t is not None
         ]
@@ -628,6 +701,8 @@ class DroneCore:
         self.heard_any = True
         if isinstance(msg, StateMessage):
             self._on_state(msg, sender, now)
+            if msg.slot is None and msg.phase is FlightPhase.HOLDING:  # a relief, maybe
+                self._check_relieved(sender, now, out)
             return out
         nb = self.neighbours.get(sender)
         if nb is not None:
@@ -664,6 +739,8 @@ class DroneCore:
             self.messages_in += 1
             self._emit(self.agent.receive(msg, now), out)
             self._check_allocation(now, out)
+            if isinstance(msg, LeaveMessage) and self.relief is not None:
+                self._relief_heard_leave(msg, sender, now, out)
         return out
 
     def on_vehicle(self, state: VehicleState, now: float) -> list[Action]:
@@ -755,37 +832,228 @@ class DroneCore:
 
     # ------------------------------------------------------------------ battery relief
 
-    def relieve_at(self, point_ned: FloatArray, now: float) -> list[Action]:
-        """A relief waiting to take over a slot: once climbed, fly to ``point_ned`` (m NED)
-        and hold there, unallocated, until :meth:`take_over` (or :meth:`join_instead`).
+    def relieve(self, now: float) -> list[Action]:
+        """Become a relief: take a tired member's slot over instead of joining.
 
-        The host calls it right after :meth:`start` (before the agent's first tick, so that
-        it never claims) and again whenever the point moves.  Only a ``gossip-rank`` agent
-        can wait: with another protocol nothing happens (the drone joins as it would).
+        The host calls it right after :meth:`start` (before the agent's first tick, so
+        that it never claims).  The agent defers its claim and keeps learning the view;
+        every :data:`RELIEF_PERIOD_S` the core picks, from the state broadcasts it hears,
+        the member to relieve (:meth:`relief_choice`), flies to :data:`RELIEF_ABOVE_M`
+        above that member's slot target and holds there (phase HOLDING, no slot).  The
+        member hands over when it sees that (:meth:`_check_relieved`: its LEAVE), and the
+        relief takes over when it hears that LEAVE (:meth:`take_over`).  With nobody to
+        relieve for :data:`RELIEF_PATIENCE_S` after the climb, or when its member
+        vanishes without a LEAVE (crashed, unheard), it joins as an ordinary joiner
+        (:meth:`join_instead`).  Only a ``gossip-rank`` agent can wait: with another
+        protocol nothing happens (the drone joins as it would).
         """
-        out: list[Action] = []
         agent = self.agent
         if not isinstance(agent, GossipRankAgent) or agent.slot is not None:
-            return out
-        agent.defer_claim()
-        if self.phase is Phase.TAKEOFF and not self.climbed:
-            return out  # climb first, over the take-off point
-        if self.phase in (Phase.TAKEOFF, Phase.HOLDING) and self.stop_reason is None:
-            p = np.asarray(point_ned, dtype=np.float64).reshape(3)
-            if self.hold_point_ned is None or not np.array_equal(self.hold_point_ned, p):
-                self.hold_point_ned = p.copy()
-                self.revision += 1
-            self._set_phase(Phase.HOLDING, now, out)
-        return out
+            return []
+        if self.relief is None:
+            agent.defer_claim()
+            self.relief = Relief(since_s=now)
+            self._next_relief = now
+        return [Log("relief", {"swap_pct": self.config.swap_pct})]
 
-    def relief_key(self) -> tuple[int, int] | None:
-        """This member's protocol key ``(seq, token)``, None when it has no slot (or its
-        agent is not ``gossip-rank``): what a relief needs to take its slot over."""
-        agent = self.agent
-        slot = self.slot
-        if not isinstance(agent, GossipRankAgent) or slot is None:
+    def relief_point(self, slot: int, fleet_size: int, now: float) -> FloatArray:
+        """Where a relief of ``slot`` (of ``fleet_size``) waits: :data:`RELIEF_ABOVE_M`
+        above that slot's target (m NED, this drone's epoch and bearing offset)."""
+        p = self._slot_target(slot, fleet_size, self.bearing_offset_rad(now)).copy()
+        p[2] -= RELIEF_ABOVE_M
+        return p
+
+    def relief_choice(self, now: float) -> tuple[Hashable, Neighbour, FloatArray] | None:
+        """The member this relief should relieve, from what it heard: (sender, its
+        neighbour entry, the relief point m NED), None when there is none.
+
+        Candidates: members heard within :data:`RELIEF_FRESH_S` that did not announce a
+        departure, with a slot, this drone's mission epoch, a reported battery at or below
+        ``swap_pct`` (any charge without one), in a phase of the formation.  The reliefs
+        heard (no slot, HOLDING, as fresh) and this one share them out the same way on
+        every relief: the nearest (relief, relief point) pair first, then the nearest of
+        the rest, and so on (this drone's distance to its current point counts
+        :data:`RELIEF_MARGIN_M` less, so that a near tie does not flip back and forth).  A
+        relief flying to its point gets nearer to it than to any other, so the sharing
+        stands as the reliefs fly, and two reliefs do not wait for the same member.
+        """
+        if self.position_ned is None:
             return None
-        return agent.view[slot]
+        horizon = now - RELIEF_FRESH_S
+        swap = self.config.swap_pct
+        live = [
+            (s, n)
+            for s, n in self.neighbours.items()
+            if not n.departed and n.heard_s >= horizon and math.isfinite(float(n.position_ned[0]))
+        ]
+        cands: list[tuple[Hashable, Neighbour, FloatArray]] = []
+        for sender, nb in live:
+            slot, size, pct = nb.slot, nb.fleet_size, nb.battery_pct
+            if slot is None or not size or not 0 <= slot < size or pct is None:
+                continue
+            if nb.epoch != self.epoch or nb.phase not in _RELIEVABLE:
+                continue
+            if swap is None or pct <= swap:
+                cands.append((sender, nb, self.relief_point(slot, size, now)))
+        if not cands:
+            return None
+        reliefs = np.array(
+            [self.position_ned]
+            + [n.position_ned for _, n in live if n.slot is None and n.phase is FlightPhase.HOLDING]
+        ).reshape(-1, 3)
+        points = np.array([c[2] for c in cands]).reshape(-1, 3)
+        gaps = np.linalg.norm(reliefs[:, None, :] - points[None, :, :], axis=2)  # (R, C)
+        current = self.relief.sender if self.relief is not None else None
+        for j, c in enumerate(cands):
+            if c[0] == current:
+                gaps[0, j] -= RELIEF_MARGIN_M
+        for _ in range(min(gaps.shape)):
+            i, j = divmod(int(np.argmin(gaps)), gaps.shape[1])
+            if i == 0:
+                sender, nb, point = cands[j]
+                return sender, nb, point
+            gaps[i, :] = np.inf  # that relief's member
+            gaps[:, j] = np.inf
+        return None
+
+    def _relief_step(self, now: float, out: list[Action]) -> None:
+        """A relief's periodic decision (see :meth:`relieve`)."""
+        r = self.relief
+        agent = self.agent
+        if (
+            r is None
+            or r.status is not ReliefStatus.WAITING
+            or not isinstance(agent, GossipRankAgent)
+        ):
+            self._next_relief = None
+            return
+        if self.stop_reason is not None or self.phase not in (Phase.TAKEOFF, Phase.HOLDING):
+            return  # a failsafe, a skewed clock: wait
+        if self.phase is Phase.TAKEOFF and not self.climbed:
+            return  # climb first, over the take-off point
+        if r.sender is not None and self._relief_member_gone(r.sender, now):
+            if r.arrived:
+                # gone without a LEAVE we heard (it crashed, or the LEAVE was lost: then
+                # our view, which takes no repairs before it claims, still holds its key)
+                self._relief_join("relieved_drone_gone", now, out)
+                return
+            r.sender, r.key = None, None  # on the way: choose again
+        choice = self.relief_choice(now)
+        if choice is None:
+            if r.idle_since is None:
+                r.idle_since = now
+            if now - r.idle_since > RELIEF_PATIENCE_S:
+                self._relief_join("nobody_to_relieve", now, out)
+                return
+            if self.phase is Phase.TAKEOFF:
+                self.hold_point_ned = self._here()
+                self._set_phase(Phase.HOLDING, now, out)
+            return
+        sender, nb, point = choice
+        r.idle_since = None
+        assert nb.slot is not None and nb.fleet_size is not None
+        if sender != r.sender:
+            r.sender, r.key, r.arrived = sender, None, False
+            out.append(
+                Log(
+                    "relief_target",
+                    {"slot": nb.slot, "fleet_size": nb.fleet_size, "battery_pct": nb.battery_pct},
+                )
+            )
+        view = agent.view
+        if len(view) == nb.fleet_size:  # our view agrees with the member's: its key
+            r.key = view[nb.slot]
+        if self.hold_point_ned is None or not np.array_equal(self.hold_point_ned, point):
+            self.hold_point_ned = point
+            self.revision += 1
+        here = self.position_ned
+        r.arrived = here is not None and float(np.linalg.norm(here - point)) < 2 * RELIEF_READY_M
+        self._set_phase(Phase.HOLDING, now, out)
+
+    def _relief_member_gone(self, sender: Hashable, now: float) -> bool:
+        """The member a relief waits for is silent (:data:`RELIEF_GONE_S`), announced
+        its departure, lost its slot or is on its way down."""
+        nb = self.neighbours.get(sender)
+        return (
+            nb is None
+            or nb.departed
+            or nb.heard_s < now - RELIEF_GONE_S
+            or nb.slot is None
+            or nb.phase in (FlightPhase.RETURNING, FlightPhase.LANDING, FlightPhase.LEFT)
+        )
+
+    def _relief_heard_leave(
+        self, msg: LeaveMessage, sender: Hashable, now: float, out: list[Action]
+    ) -> None:
+        """A LEAVE reached a relief: the member it waits for -> take its slot over."""
+        r = self.relief
+        if r is None or r.status is not ReliefStatus.WAITING or self.stop_reason is not None:
+            return
+        if self._relieving(msg, sender):
+            self._relief_takes_over((msg.seq, msg.token), now, out)
+
+    def _relief_takes_over(self, key: tuple[int, int], now: float, out: list[Action]) -> None:
+        r = self.relief
+        assert r is not None
+        r.status = ReliefStatus.TOOK_OVER
+        self._next_relief = None
+        out.append(Log("take_over", {"seq": key[0], "since_relief_s": now - r.since_s}))
+        out += self.take_over(key, now)
+
+    def _relieving(self, msg: LeaveMessage, sender: Hashable) -> bool:
+        """Is ``msg`` (just handed to the agent) the LEAVE of the member we relieve?
+
+        Its key is the one we mapped the member's slot to, or it comes from the member's
+        sender, or (the views agreed only now) the key that left ranked at the member's
+        slot in a view of the member's fleet size.
+        """
+        r = self.relief
+        assert r is not None and isinstance(self.agent, GossipRankAgent)
+        if r.key is not None and r.key[1] == msg.token:
+            return True
+        if r.sender is None:
+            return False
+        if sender is not None and sender == r.sender:
+            return True
+        nb = self.neighbours.get(r.sender)
+        view = self.agent.view  # the LEAVE is out of it
+        return (
+            nb is not None
+            and nb.fleet_size == len(view) + 1
+            and nb.slot == bisect.bisect_left(view, (msg.seq, msg.token))
+        )
+
+    def _relief_join(self, why: str, now: float, out: list[Action]) -> None:
+        r = self.relief
+        assert r is not None
+        r.status = ReliefStatus.JOINED
+        self._next_relief = None
+        out.append(Log("relief_joins", {"reason": why}))
+        out += self.join_instead(now)
+
+    def _check_relieved(self, sender: Hashable, now: float, out: list[Action]) -> None:
+        """A member at its swap charge hands over when ``sender`` (just heard) is a relief
+        waiting for it: no slot, HOLDING, nearly still (:data:`RELIEF_STILL_MS`) within
+        :data:`RELIEF_READY_M` of this drone's relief point, in this drone's epoch, and
+        this drone's slot has stood :data:`RELIEF_SETTLE_S`."""
+        swap = self.config.swap_pct
+        pct = self.battery_pct
+        if swap is None or pct is None or pct > swap or self.stop_reason is not None:
+            return
+        if self.phase not in (Phase.FORMING, Phase.FOLLOWING):
+            return
+        if now - self._alloc_since < RELIEF_SETTLE_S:
+            return
+        nb = self.neighbours.get(sender)
+        target = self.target_ned(now)
+        if nb is None or target is None or nb.epoch != self.epoch:
+            return
+        target[2] -= RELIEF_ABOVE_M
+        if float(np.linalg.norm(nb.position_ned - target)) >= RELIEF_READY_M:
+            return
+        if float(np.linalg.norm(nb.velocity_ned)) >= RELIEF_STILL_MS:
+            return
+        out += self.hand_over(now)
 
     def take_over(self, key: tuple[int, int], now: float) -> list[Action]:
         """The relief claims the key right after ``key`` (the relieved drone's, which
@@ -815,10 +1083,16 @@ class DroneCore:
         return out
 
     def hand_over(self, now: float) -> list[Action]:
-        """The relieved drone: announce the departure (LEAVE) and fly home, its slot taken
-        over by the relief that claims beside its key at the same time."""
-        out: list[Action] = [Log("hand_over", {"slot": self.slot})]
+        """The relieved drone: announce the departure (LEAVE) and fly home; the relief
+        that waits above its slot claims beside its key when it hears the LEAVE."""
+        out: list[Action] = [Log("hand_over", {"slot": self.slot, "battery_pct": self.battery_pct})]
         self._stop("battery_swap", now, out, home=True)
+        leaves = [
+            a for a in out if isinstance(a, Broadcast) and isinstance(a.message, LeaveMessage)
+        ]
+        if leaves:  # the relief must hear it: copies (a receiver drops the duplicates)
+            self._leave_copies = (leaves[0], HAND_OVER_COPIES)
+            self._next_leave = now + HAND_OVER_COPY_S
         return out
 
     def on_link(self, alive: bool, now: float) -> list[Action]:
@@ -874,7 +1148,22 @@ class DroneCore:
             # drift the checks off the broadcasts' instants (one wake-up serves both)
             self._next_check = max(self._next_check + 0.1, now - 0.1)
             self._check_failsafes(now, out)
+        if self._next_relief is not None and now >= self._next_relief:
+            self._next_relief = max(self._next_relief + RELIEF_PERIOD_S, now - RELIEF_PERIOD_S)
+            self._relief_step(now, out)
+        if self._next_leave is not None and now >= self._next_leave:
+            self._copy_leave(now, out)
         return out
+
+    def _copy_leave(self, now: float, out: list[Action]) -> None:
+        """One more copy of a hand-over's LEAVE (:data:`HAND_OVER_COPIES` in all)."""
+        assert self._leave_copies is not None
+        leave, left = self._leave_copies
+        out.append(leave)
+        self.messages_out += 1
+        left -= 1
+        self._leave_copies = (leave, left) if left > 0 else None
+        self._next_leave = now + HAND_OVER_COPY_S if left > 0 else None
 
     def leave(self, now: float) -> list[Action]:
         """Announce the departure (the protocol's LEAVE); no more setpoints after it."""
@@ -887,6 +1176,7 @@ class DroneCore:
         self._next_state = None
         self._next_pose = None
         self._next_check = None
+        self._next_relief = None
         return out
 
     # ------------------------------------------------------------------ control (N = 1)
@@ -1008,6 +1298,7 @@ class DroneCore:
         alloc = (self.slot, self.fleet_size)
         if alloc != self._last_alloc:
             self._last_alloc = alloc
+            self._alloc_since = now
             self.revision += 1
             out.append(Log("slot", {"slot": alloc[0], "fleet_size": alloc[1]}))
         if self.skew_hold:
@@ -1027,11 +1318,22 @@ class DroneCore:
         vel = np.array(values[3:], dtype=np.float64)
         nb = self.neighbours.get(sender)
         if nb is None:
-            self.neighbours[sender] = Neighbour(pos, vel, msg.slot, msg.fleet_size, now)
+            self.neighbours[sender] = Neighbour(
+                pos,
+                vel,
+                msg.slot,
+                msg.fleet_size,
+                now,
+                False,
+                msg.phase,
+                msg.battery_pct,
+                msg.mission_epoch,
+            )
         else:
             nb.position_ned, nb.velocity_ned = pos, vel
             nb.slot, nb.fleet_size, nb.heard_s = msg.slot, msg.fleet_size, now
             nb.departed = False
+            nb.phase, nb.battery_pct, nb.epoch = msg.phase, msg.battery_pct, msg.mission_epoch
         if len(self.neighbours) > 4096:  # a flood of senders: forget the stalest
             stale = min(self.neighbours, key=lambda k: self.neighbours[k].heard_s)
             del self.neighbours[stale]

@@ -58,7 +58,12 @@ from encircle.drone import (
     OperatorCommand,
     Phase,
 )
-from encircle.drone.core import HOME_RADIUS_M, PHASE_CODES, references_for
+from encircle.drone.core import (
+    HOME_RADIUS_M,
+    PHASE_CODES,
+    ReliefStatus,
+    references_for,
+)
 from encircle.errors import ProtocolError
 from encircle.geo import geodetic_to_ned
 from encircle.mission import Mission
@@ -72,7 +77,7 @@ from encircle.protocol import (
 )
 from encircle.protocol._order import stable_argsort_float, stable_argsort_int
 from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent
-from encircle.protocol.messages import BeatMessage, decode_cached
+from encircle.protocol.messages import BeatMessage, FlightPhase, StateMessage, decode_cached
 from encircle.shapes import AnyShape, Pose
 from encircle.shapes.targets import slot_targets
 from encircle.sim.heard import HeardRows
@@ -99,13 +104,6 @@ from encircle.vehicle.model import (
     QuadrotorParams,
     QuadState,
 )
-
-#: A relief waits this far (m) above the slot target of the drone it relieves: beyond the
-#: avoidance threshold D̄ (6 m), so neither pushes the other, and out of the way of the
-#: relieved drone, which descends to its transit height on its way home.
-RELIEF_ABOVE_M = 7.0
-#: The hand-over happens once the relief is this close (m) to its waiting point.
-RELIEF_READY_M = 1.5
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -258,6 +256,7 @@ class World:
             neighbour_timeout_s=None,
             position_timeout_s=None,
             reserve_pct=self.energy.reserve_pct if self.energy is not None else None,
+            swap_pct=self.energy.swap_pct if self.energy is not None else None,
             spacing=scenario.shape_spec.spacing,
             keep_out_margin_m=(
                 scenario.shape_spec.keep_out_margin_m if scenario.shape_spec.keep_out else None
@@ -268,8 +267,8 @@ class World:
         self._battery: BatteryState | None = None
         self._told_reserve = np.zeros(0, dtype=bool)
         self._told_swap = np.zeros(0, dtype=bool)
-        #: relief drone id -> the id of the drone whose slot it flies to take over
-        self._reliefs: dict[int, int] = {}
+        #: drones flying as reliefs (DroneCore.relieve) that have not taken a slot yet
+        self._reliefs: set[int] = set()
         self.hand_overs = 0
         self.spares_ready = self.energy.spares if self.energy is not None else 0
         self._recharging: list[float] = []  # times at which landed drones are charged
@@ -1182,7 +1181,7 @@ class World:
             relieve = flying & ~self._told_swap & (pct <= self.energy.swap_pct)
             for r in np.flatnonzero(relieve).tolist():
                 self._told_swap[r] = True
-                self._launch_spare(relieve=int(f.ids[r]))
+                self._launch_spare(relief=True)
             if self._reliefs:
                 self._tend_reliefs()
             f = self.fleet
@@ -1221,13 +1220,13 @@ class World:
         if self.spares_ready > 0 and members < self.slot_target:
             self._launch_spare()
 
-    def _launch_spare(self, relieve: int | None = None) -> None:
+    def _launch_spare(self, relief: bool = False) -> None:
         """A charged spare takes off from the staging area (if one is ready).
 
-        Without ``relieve`` it joins at once (a vacated slot).  With ``relieve`` (the id of
-        a drone at its swap charge) it is that drone's relief: it waits unallocated
-        (:meth:`DroneCore.relieve_at`) while it flies to :data:`RELIEF_ABOVE_M` above the
-        drone's slot target, where :meth:`_tend_reliefs` hands the slot over.
+        Without ``relief`` it joins at once (a vacated slot).  With ``relief`` (a drone
+        reached its swap charge) it flies as a relief (:meth:`DroneCore.relieve`): its core
+        picks the drone to relieve from the states it hears and takes the slot over when
+        that drone hands over (:meth:`_tend_reliefs` only carries the states).
         """
         if self.energy is None or self.spares_ready <= 0:
             return
@@ -1236,58 +1235,83 @@ class World:
         self.event_log.append((self.time, "spare takes off"))
         self._spawn(1)
         d = self._next_id - 1
-        if relieve is not None and self.allocation == "protocol":
-            self._reliefs[d] = relieve
-            self._tend_reliefs()
+        if relief and self.allocation == "protocol":
+            actions = self.cores[d].relieve(self.time)
+            if self.cores[d].relief is not None:
+                self._reliefs.add(d)
+            self._execute(d, actions)
+            self._reschedule(d)
         if d not in self._reliefs:
             self._mark_change()
 
     def _tend_reliefs(self) -> None:
-        """Fly each relief to above its drone's slot; hand the slot over once it is there.
+        """The host's side of the hand-over: state between the reliefs and the drones.
 
-        The hand-over: the relieved drone announces its departure and flies home
-        (:meth:`DroneCore.hand_over`) while the relief claims the key beside its own
-        (:meth:`DroneCore.take_over`), so the view keeps its size and every other drone
-        its slot; the relief descends :data:`RELIEF_ABOVE_M` into the slot.  A relief
-        whose drone is no longer in the formation (it reached its reserve first, crashed)
-        joins as an ordinary joiner instead.
+        Every state period (:data:`STATE_PERIOD_S`) each relief's core gets its own fix
+        and charge and the state of every other drone (as its state broadcasts would
+        carry it: GPS fix, slot, fleet size, epoch, phase, charge), and every drone at its
+        swap charge its charge and the state of the reliefs; the decisions are the cores'
+        (:meth:`DroneCore.relieve`): whom to relieve, where to wait, when to hand over and
+        to take over.  A relief that took a slot over counts a hand-over; one that joined
+        instead marks a change of the formation.
         """
-        index = {d: r for r, d in enumerate(self.fleet.ids.tolist())}
-        position = self.fleet.gps.position_ned
-        for s, t in list(self._reliefs.items()):
-            rs, rt = index.get(s), index.get(t)
-            relief = self.cores.get(s)
-            if rs is None or relief is None:
-                del self._reliefs[s]
+        ids = self.fleet.ids.tolist()
+        rows = {d: r for r, d in enumerate(ids)}
+        for s in sorted(self._reliefs):
+            core = self.cores.get(s)
+            duty = core.relief if core is not None else None
+            if s not in rows or duty is None:
+                self._reliefs.discard(s)
                 continue
-            tired = self.cores.get(t)
-            key = tired.relief_key() if tired is not None else None
-            ok = (
-                rt is not None
-                and tired is not None
-                and key is not None
-                and tired.phase in (Phase.FORMING, Phase.FOLLOWING)
-                and bool(np.all(np.isfinite(self.targets[rt])))
-            )
-            if not ok or relief.slot is not None:
-                del self._reliefs[s]
-                self._execute(s, relief.join_instead(self.time))
-                self._reschedule(s)
-                self._mark_change()
+            if duty.status is ReliefStatus.WAITING:
                 continue
-            assert rt is not None and tired is not None and key is not None
-            point = self.targets[rt] - np.array([0.0, 0.0, RELIEF_ABOVE_M])
-            self._execute(s, relief.relieve_at(point, self.time))
-            self._reschedule(s)
-            there = float(np.linalg.norm(position[rs] - point)) < RELIEF_READY_M
-            if relief.phase is Phase.HOLDING and there:
-                del self._reliefs[s]
-                self._execute(t, tired.hand_over(self.time))
-                self._reschedule(t)
-                self._execute(s, relief.take_over(key, self.time))
-                self._reschedule(s)
+            self._reliefs.discard(s)
+            if duty.status is ReliefStatus.TOOK_OVER:
                 self.hand_overs += 1
-                self.event_log.append((self.time, f"drone {s} takes over drone {t}'s slot"))
+                self.event_log.append(
+                    (self.time, f"drone {s} takes over drone {duty.sender}'s slot")
+                )
+            else:
+                self._mark_change()
+        if not self._reliefs or self.step_index % self._state_every or self._battery is None:
+            return
+        pct = self._battery.remaining_pct
+        gps = self.fleet.gps
+        states: dict[int, StateMessage] = {}
+        silent = (Phase.GROUND, Phase.RETURNING, Phase.LANDING, Phase.LEFT)
+        for r, d in enumerate(ids):
+            c = self.cores[d]
+            p, v = gps.position_ned[r], gps.velocity_ned[r]
+            if c.phase in silent:  # no state broadcasts after the LEAVE
+                continue
+            states[d] = StateMessage(
+                (float(p[0]), float(p[1]), float(p[2])),
+                (float(v[0]), float(v[1]), float(v[2])),
+                c.slot,
+                c.fleet_size,
+                c.epoch,
+                FlightPhase[c.phase.name],
+                battery_pct=int(min(max(float(pct[r]), 0.0), 100.0)),
+            )
+            if d in self._reliefs or self._told_swap[r]:
+                st = replace(self._vehicle_state(r), battery_pct=float(pct[r]))
+                if d in self.taps:
+                    self.taps[d].append(("vehicle", self.time, st))
+                self._execute(d, c.on_vehicle(st, self.time))
+                self._dirty.add(d)  # its climb flag may have changed
+        waiting = [(s, states[s]) for s in sorted(self._reliefs)]
+        flying = (Phase.FORMING, Phase.FOLLOWING)
+        for r, d in enumerate(ids):
+            c = self.cores[d]
+            if d in self._reliefs:
+                heard = [(o, m) for o, m in states.items() if o != d]
+            elif self._told_swap[r] and c.phase in flying:
+                heard = waiting
+            else:
+                continue
+            for o, m in heard:
+                self._execute(d, c.on_message(m, b"", o, self.time))
+            self._reschedule(d)
 
     def _flying_rows(self) -> NDArray[np.bool_]:
         codes = [PHASE_CODES[p] for p in (Phase.FORMING, Phase.FOLLOWING, Phase.HOLDING)]
