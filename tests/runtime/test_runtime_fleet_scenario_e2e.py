@@ -93,3 +93,37 @@ def test_battery_swap_on_real_processes(tmp_path: Path) -> None:
     assert all(_verdict(s).values()), s
     sim = World(scenario, record=False).run().summary
     assert sim["swaps"] == 1 and sim["drones_final"] == 3 and all(_verdict(sim).values())
+
+
+def _events(path: Path) -> list[str]:
+    return [json.loads(line)["event"] for line in path.read_text().splitlines() if line.strip()]
+
+
+@pytest.mark.timeout(150)
+def test_battery_hand_over_on_real_processes(tmp_path: Path) -> None:
+    """Small packs and a swap charge: drone 0 reaches 45 %, a spare takes off as its
+    relief (``--relief``), waits 7 m above drone 0's slot; drone 0 hands over (its LEAVE,
+    it returns and lands) and the relief takes the slot: no other drone changes slot."""
+    scenario = load_scenario(EXAMPLES / "fleet-battery-handover.toml")
+    work = tmp_path / "w"
+    run = run_scenario(scenario, workdir=str(work), port=free_udp_port())
+    s = run.summary
+    what = [w for _, w in run.events]
+    assert s["swaps"] == 1 and s["extra"]["hand_overs"] == 1, (s, what)
+    assert any(w.startswith("spare 3 takes off as a relief (0 at") for w in what), what
+    assert "drone 0 leaves (relieved)" in what and any(w.startswith("relief 3 in") for w in what)
+    tired, relief = _events(work / "agent-0.jsonl"), _events(work / "agent-3.jsonl")
+    assert "hand_over" in tired and "leave" in tired and "battery_reserve" not in tired
+    assert "relief_target" in relief and "take_over" in relief and "relief_joins" not in relief
+    # every drone held one slot in the views of the full fleet: the relief drone 0's
+    slots: dict[int, set[int]] = {}
+    for smp in run.samples:
+        for d, slot, size in zip(smp.drones, smp.slots, smp.sizes, strict=True):
+            if size == 3 and slot >= 0:
+                slots.setdefault(int(d), set()).add(int(slot))
+    assert all(len(v) == 1 for v in slots.values()), slots
+    assert slots[3] == slots[0] and {1, 2, 3} <= set(slots), slots
+    assert s["drones_final"] == 3 and all(_verdict(s).values()), s
+    sim = World(scenario, record=False)
+    summary = sim.run().summary
+    assert sim.hand_overs == 1 and summary["swaps"] == 1 and all(_verdict(summary).values())

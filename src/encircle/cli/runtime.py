@@ -232,6 +232,21 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     "return to launch and land",
 )
 @click.option(
+    "--swap-pct",
+    type=Finite(0.0, 100.0),
+    default=None,
+    help="at or below this charge (%, above --reserve-pct) hand the slot over to a relief "
+    "that holds 7 m above it (LEAVE, return to launch, land) [default: no hand-over]",
+)
+@click.option(
+    "--relief",
+    is_flag=True,
+    default=False,
+    help="fly as a relief: do not join; take over the slot of the member at or below "
+    "--swap-pct (the lowest charge heard without it) once it hands over, or join as an "
+    "ordinary joiner when there is none (gossip-rank only)",
+)
+@click.option(
     "--obstacle",
     "obstacles",
     multiple=True,
@@ -259,6 +274,8 @@ def agent_cmd(
     follow_at_s: float | None,
     follow_rate_deg_s: float,
     reserve_pct: float,
+    swap_pct: float | None,
+    relief: bool,
     obstacles: tuple[str, ...],
 ) -> None:
     """Fly one drone: join the fleet over signed multicast and drive the autopilot.
@@ -269,6 +286,7 @@ def agent_cmd(
     checked before anything is started.
     """
     from encircle.mission import load_mission
+    from encircle.protocol import DEFAULT_PROTOCOL
     from encircle.runtime.agent import AgentConfig, run_agent
     from encircle.runtime.security import read_key_file
     from encircle.runtime.transport import MulticastConfig
@@ -276,6 +294,16 @@ def agent_cmd(
 
     if protocol is not None:
         check_protocol(protocol)
+    if swap_pct is not None and swap_pct <= reserve_pct:
+        raise click.BadParameter(
+            f"{swap_pct:g} % is not above --reserve-pct ({reserve_pct:g} %): the drone would "
+            "leave at its reserve before handing over",
+            param_hint="--swap-pct",
+        )
+    if relief and (protocol or DEFAULT_PROTOCOL) != "gossip-rank":
+        raise click.BadParameter(
+            f"a relief needs the gossip-rank protocol, not {protocol!r}", param_hint="--relief"
+        )
     _check_mavlink_url(mavlink_url)
     check_outputs(
         [Output("--log", log_path, "append"), Output("--status-file", status_file)],
@@ -307,6 +335,8 @@ def agent_cmd(
         follow_at_s=follow_at_s,
         follow_rate_deg_s=follow_rate_deg_s,
         reserve_pct=reserve_pct,
+        swap_pct=swap_pct,
+        relief=relief,
         obstacles=tuple(_obstacle(o) for o in obstacles),
     )
     progress: _StartupProgress | None = None

@@ -101,6 +101,9 @@ class AgentConfig:
     status_path: JSON status file rewritten every ``status_period_s`` and at exit
     (``None``: none); protocol: the allocation protocol's name (default protocol);
     seed: seed of the protocol agent's random generator (None: from the OS).
+    reserve_pct / swap_pct: the battery charges (%) at which the drone leaves and lands,
+    and at which it hands its slot over to a relief (:attr:`CoreConfig.swap_pct`);
+    relief: fly as a relief (:meth:`DroneCore.relieve`) instead of joining.
     batch_settled: while the protocol agent is settled, read the group once per control
     step (the datagrams of the last period, in arrival order) instead of on every
     arrival: the process then wakes once per period instead of once per datagram
@@ -132,6 +135,8 @@ class AgentConfig:
     seed: int | None = None
     position_timeout_s: float = 1.0
     reserve_pct: float | None = 25.0
+    swap_pct: float | None = None
+    relief: bool = False
     follow_at_s: float | None = None
     follow_rate_deg_s: float = 0.0
     obstacles: tuple[tuple[float, float, float, float], ...] = ()
@@ -161,6 +166,7 @@ def core_config_for(config: AgentConfig) -> CoreConfig:
         isolation_hold_s=config.isolation_hold_s,
         position_timeout_s=config.position_timeout_s,
         reserve_pct=config.reserve_pct,
+        swap_pct=config.swap_pct,
         link_hold_s=config.link_hold_s,
         on_exit=config.on_exit,
         controller=config.controller,
@@ -241,7 +247,7 @@ class DroneProcess:
                     self.vehicle.hold()
             elif isinstance(a, (Land, ReturnHome)):
                 self.stop_reason = self.stop_reason or a.reason or "stop"
-                planned = self.core.stop_reason in (None, "battery_reserve")
+                planned = self.core.stop_reason in (None, "battery_reserve", "battery_swap")
                 if not planned and self.exit_code == 0:
                     self.exit_code = 1  # a failsafe ended the flight
                 if self.stop_event is not None:
@@ -392,6 +398,8 @@ class DroneProcess:
         self.phase = "core"
         t_join = self._now()
         actions = self.core.start(t_join)
+        if self.config.relief:  # before the agent's first tick: it must not claim
+            actions += self.core.relieve(t_join)
         # the control steps on the core's state-broadcast grid (same start, same period
         # at the default rates): one wake-up per period serves both
         self._next_control = t_join

@@ -193,6 +193,8 @@ class Fleet:
             self.key = read_key_file(self.key_path)
         self.drones: list[Drone] = []
         self.observations: dict[bytes, Observation] = {}
+        #: sender nonce -> when its announced departure (a LEAVE) was first heard (s)
+        self.departures: dict[bytes, float] = {}
         # the latest genuine datagrams seen (material for replay injection)
         self.captured: collections.deque[bytes] = collections.deque(maxlen=200)
         self.datagrams_seen = 0  # genuine datagrams the observer received
@@ -436,6 +438,8 @@ class Fleet:
                 self.observations[opened.nonce] = Observation(
                     np.asarray(msg.position_ned, dtype=np.float64), msg.slot, msg.fleet_size, now
                 )
+            elif proto.is_leave(msg):
+                self.departures.setdefault(opened.nonce, now)
 
     def target_ned(self, slot: int, fleet_size: int) -> FloatArray:
         """Target point (3,) m NED of ``slot`` in a fleet of ``fleet_size`` (no floor)."""

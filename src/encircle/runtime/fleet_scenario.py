@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import json
 import math
 import random
 import signal
@@ -207,6 +208,12 @@ class _Runner:
         energy = scenario.energy
         self.spares_left = energy.spares if energy is not None else 0
         self.swaps = 0
+        self.swap_pct = energy.swap_pct if energy is not None else None
+        if energy is not None and self.swap_pct is not None and self.swap_pct <= energy.reserve_pct:
+            self.swap_pct = None  # the reserve comes first: no hand-over
+        #: members a relief was launched for, and the reliefs not yet in the formation
+        self.relieved: set[int] = set()
+        self.reliefs: set[int] = set()
         self.slot_target = scenario.fleet.drones
         self.slot_gap_s = 0.0
         self._gap_since: float | None = None
@@ -225,6 +232,8 @@ class _Runner:
             args += ["--obstacle", f"{n!r},{e!r},{d!r},{ob.radius_m!r}"]
         if sc.energy is not None:
             args += ["--reserve-pct", repr(sc.energy.reserve_pct)]
+        if self.swap_pct is not None:
+            args += ["--swap-pct", repr(self.swap_pct)]
         fe = self.follow_events.get(drone)
         if fe is not None and fe.t_s < sc.run.duration_s:
             args += [
@@ -235,7 +244,7 @@ class _Runner:
             ]
         return tuple(args)
 
-    def launch(self, count: int, now_s: float) -> None:
+    def launch(self, count: int, now_s: float, *, relief: bool = False) -> None:
         fl = self.sc.fleet
         start = len(self.fleet.drones)
         pts = takeoff_positions(
@@ -249,13 +258,14 @@ class _Runner:
         )
         for k in range(count):
             d = start + k
+            extra = ("--relief",) if relief else ()
             self.fleet.add_drone(
                 spawn_ne=(float(pts[k, 0]), float(pts[k, 1])),
-                agent_args=self.agent_args(d, now_s),
+                agent_args=self.agent_args(d, now_s) + extra,
                 sim_args=self.sim_args + self._battery_args(d),
             )
             self.launched_at[d] = now_s
-            self.in_fleet.add(d)
+            (self.reliefs if relief else self.in_fleet).add(d)
 
     def _battery_args(self, drone: int) -> tuple[str, ...]:
         """The copter's pack: the scenario's capacity and charge (first take-off spread)."""
@@ -281,6 +291,54 @@ class _Runner:
         first = len(self.fleet.drones)
         self.launch(1, now_s)
         self.event_log.append((now_s, f"spare {first} takes off"))
+
+    def launch_reliefs(self, charges: dict[int, float], now_s: float) -> None:
+        """A spare takes off as a relief (``--relief``) for each member whose copter
+        reports a charge at or below ``swap_pct`` (once per member).  Whom it relieves is
+        the relief's own decision (:meth:`encircle.drone.DroneCore.relieve`)."""
+        if self.swap_pct is None:
+            return
+        for d in sorted(self.in_fleet - self.relieved):
+            pct = charges.get(d)
+            if pct is None or pct > self.swap_pct or self.spares_left <= 0:
+                continue
+            self.relieved.add(d)
+            self.spares_left -= 1
+            self.swaps += 1
+            first = len(self.fleet.drones)
+            self.launch(1, now_s, relief=True)
+            self.event_log.append(
+                (now_s, f"spare {first} takes off as a relief ({d} at {pct:g} %)")
+            )
+
+    def tend_reliefs(self, now_mono: float, now_s: float) -> None:
+        """A relieved member that announced its LEAVE is out of the formation; a relief
+        whose broadcasts carry a slot is in it."""
+        drone_of = self.nonce_of
+        for nonce in self.fleet.departures:
+            d = drone_of.get(nonce)
+            if d is not None and d in self.in_fleet and d in self.relieved:
+                self.in_fleet.discard(d)
+                self.leaving.add(d)
+                self.event_log.append((now_s, f"drone {d} leaves (relieved)"))
+        for nonce, ob in self.fleet.observations.items():
+            d = drone_of.get(nonce)
+            if d in self.reliefs and ob.slot is not None and now_mono - ob.time_s < STATE_FRESH_S:
+                self.reliefs.discard(d)
+                self.in_fleet.add(d)
+                self.event_log.append((now_s, f"relief {d} in the formation (slot {ob.slot})"))
+
+    def hand_overs(self) -> int:
+        """Take-overs the reliefs logged (``take_over`` events in their agents' logs)."""
+        count = 0
+        for dr in self.fleet.drones:
+            with contextlib.suppress(OSError):
+                text = dr.agent_log.read_text(encoding="utf-8", errors="replace")
+                for line in text.splitlines():
+                    with contextlib.suppress(ValueError):
+                        record = json.loads(line)
+                        count += isinstance(record, dict) and record.get("event") == "take_over"
+        return count
 
     # -- events ------------------------------------------------------------------
     def fire(self, ev: Event, now_s: float) -> None:
@@ -357,6 +415,17 @@ class _Runner:
             self.launch_spare(now_s)
 
     # -- sampling ----------------------------------------------------------------
+    def _learn_nonces(self) -> None:
+        """Sender nonce -> drone id, from the status files of members and reliefs."""
+        known = set(self.nonce_of.values())
+        for d in self.fleet.drones:
+            if d.index in known or d.index not in self.in_fleet | self.reliefs:
+                continue
+            status = self.fleet._last_status(d)
+            if status and isinstance(status.get("nonce"), str):
+                with contextlib.suppress(ValueError):
+                    self.nonce_of[bytes.fromhex(status["nonce"])] = d.index
+
     def _slots(self, now_mono: float, pos: dict[int, FloatArray]) -> dict[int, tuple[int, int]]:
         """Drone id -> (slot, fleet size) from the fresh broadcasts.
 
@@ -365,14 +434,7 @@ class _Runner:
         one member copter's true position, which no other broadcast claims).
         """
         fleet = self.fleet
-        known = set(self.nonce_of.values())
-        for d in fleet.drones:
-            if d.index in known or d.index not in self.in_fleet:
-                continue
-            status = fleet._last_status(d)
-            if status and isinstance(status.get("nonce"), str):
-                with contextlib.suppress(ValueError):
-                    self.nonce_of[bytes.fromhex(status["nonce"])] = d.index
+        self._learn_nonces()
         out: dict[int, tuple[int, int]] = {}
         unmatched: list[tuple[FloatArray, tuple[int, int]]] = []
         for nonce, ob in fleet.observations.items():
@@ -395,6 +457,15 @@ class _Runner:
     def sample(self, now_s: float) -> None:
         states = self.fleet.sample_vehicles()
         now_mono = time.monotonic()
+        if self.swap_pct is not None:
+            charges = {
+                d: float(st["battery_remaining_pct"])
+                for d, st in states.items()
+                if isinstance(st.get("battery_remaining_pct"), (int, float))
+            }
+            self.launch_reliefs(charges, now_s)
+            self._learn_nonces()
+            self.tend_reliefs(now_mono, now_s)
         ref: Reference = self.sc.reference
         pos: dict[int, FloatArray] = {}
         air: list[int] = []
@@ -488,6 +559,7 @@ class _Runner:
             "collision_pairs": sorted(list(pair) for pair in self.collisions),
             "launched": len(self.fleet.drones),
             "unexpected_exits": list(self.unexpected_exits),
+            "hand_overs": self.hand_overs(),
             "samples": len(self.samples),
             "wall_s": wall_s,
         }
