@@ -5,13 +5,15 @@ staging area, gusty wind (6 m/s mean, 2 m/s gusts), 20 % loss on the protocol an
 state datagrams, GPS σ 0.5 m, one hour of simulated time.  Each drone flies on a 74 Wh
 pack (about 24 min of hover), starts with a seeded charge between 40 % and 100 % (a fleet
 that launched together would otherwise reach its reserve together).  At 32 % it sends a
-spare up as its relief: the relief waits, unallocated, 7 m above the drone's slot, and
-there takes the slot over (a hand-over: the tired drone announces its LEAVE as the relief
-claims the protocol key beside its own, so the fleet size and every other drone's slot
-stay as they are, see :meth:`encircle.sim.world.World._tend_reliefs`); the tired drone
-flies back to its staging point and lands, the crew swaps its pack in 3 minutes and it
-waits as a spare again.  A drone that reaches its 25 % reserve before its relief is there
-leaves anyway (its relief then joins as a joiner: the formation re-spaces).
+spare up as its relief: the relief picks the drone it relieves from the state it hears,
+waits, unallocated, 7 m above that drone's slot, and there takes the slot over (a
+hand-over, decided by the two drone cores, see :meth:`encircle.drone.DroneCore.relieve`:
+the tired drone sees its relief there and announces its LEAVE, the relief hears it and
+claims the protocol key beside the tired drone's, so the fleet size and every other
+drone's slot stay as they are); the tired drone flies back to its staging point and
+lands, the crew swaps its pack in 3 minutes and it waits as a spare again.  A drone that
+reaches its 25 % reserve before its relief is there leaves anyway (its relief takes the
+slot over at that LEAVE, or joins as a joiner if it missed it: the formation re-spaces).
 
 Why 12 spares: a relief is out of the pool from its launch until the drone it relieved
 has landed and been recharged (about 4 min), and in the first cycle the seeded start

@@ -26,8 +26,16 @@ What a scenario becomes on real processes:
 * ``[battery]`` and ``[spares]``: every copter flies the scenario's pack (capacity and
   charge, the first take-off's seeded spread included) and every agent its reserve
   (``--reserve-pct``): at the reserve it leaves, returns and lands; a spare then takes off
-  into the vacated slot (a landed drone is not recharged here: each spare flies once;
-  ``swap_pct`` is not applied);
+  into the vacated slot (a landed drone is not recharged here: each spare flies once).
+  With ``swap_pct`` (above the reserve) every agent gets ``--swap-pct`` and a member whose
+  copter reports that charge sends a spare up as its relief (``--relief``): the hand-over
+  of the drone core (:meth:`encircle.drone.DroneCore.relieve`), decided by the relief and
+  the tired drone from each other's state broadcasts: the tired drone announces its
+  LEAVE, returns and lands, the relief takes its slot and no other drone changes slot.
+  The launcher counts the tired drone out of the formation at its LEAVE and the relief in
+  once its broadcasts carry a slot; ``extra.hand_overs`` counts the reliefs'
+  ``take_over`` log events.  A drone at its reserve without a relief there leaves as
+  above (its relief, if one is up, then takes over its slot at that LEAVE);
 * ``[wind]``, ``[gps]`` and ``[baro]``: every copter's ``--air`` file (the scenario file
   itself when given, else those tables written to ``air.toml``), read by the same reader
   as the simulator's (:func:`encircle.vehicle.air.parse_air`).

@@ -248,8 +248,9 @@ class EnergySpec:
     reserve all at once); ``spares``: charged drones waiting at the staging
     area, one of which takes off when a slot is vacated or a drone reaches its reserve;
     ``recharge_s``: a drone that landed is a charged spare again after this long;
-    ``swap_pct``: at or below this charge (above the reserve) a spare already takes off to
-    relieve the drone, which leaves at its reserve (None: spares only fill vacated slots).
+    ``swap_pct``: at or below this charge (above the reserve) a spare already takes off as
+    the drone's relief, which takes the slot over when the drone hands it over
+    (:meth:`encircle.drone.DroneCore.relieve`; None: spares only fill vacated slots).
     """
 
     battery: BatteryConfig
