@@ -470,6 +470,8 @@ COMMANDS: dict[str, Command] = {
             "--follow-rate-deg-s": bad_float(-90.0, 90.0),
             "--obstacle": st.sampled_from(["", "1,2,3", "1,2,3,nan", "a,b,c,d", "0,0,0,-1"]),
             "--reserve-pct": bad_float(0.0, 99.0),
+            # (at or below the default 25 % reserve: it would never hand over)
+            "--swap-pct": bad_float(0.0, 100.0) | st.sampled_from(["10", "25"]),
         },
     ),
     "vehicle-sim": Command(

@@ -78,6 +78,8 @@ def test_agent_argument_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str
         [*base, "--key-file", str(key), "--group", "10.0.0.1:5000"],
         [*base, "--key-file", str(key), "--control-hz", "5"],
         [*base, "--key-file", str(key), "--state-hz", "2"],
+        [*base, "--key-file", str(key), "--swap-pct", "20", "--reserve-pct", "25"],
+        [*base, "--key-file", str(key), "--relief", "--protocol", "paper-dynamic"],
     ]
     for args in cases:
         assert main(args) == 2, args
@@ -85,6 +87,8 @@ def test_agent_argument_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert len(err) == len(cases)
     assert all(line.startswith("encircle: error: ") for line in err)
     assert "bad.toml" in err[0] and "missing.key" in err[1] and "multicast" in err[2]
+    assert "--swap-pct" in err[5] and "not above --reserve-pct" in err[5]
+    assert "--relief" in err[6] and "gossip-rank" in err[6]
     os.chmod(key, 0o644)
     assert main([*base, "--key-file", str(key)]) == 2
     assert "chmod 600" in capsys.readouterr().err
