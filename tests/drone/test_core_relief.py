@@ -232,3 +232,27 @@ def test_two_reliefs_share_two_tired_drones_out() -> None:
     assert all(g.cores[d].relief.status is ReliefStatus.TOOK_OVER for d in (3, 4))  # type: ignore[union-attr]
     assert sorted(g.cores[d].slot for d in (2, 3, 4)) == [0, 1, 2]  # type: ignore[type-var]
     assert {g.cores[d].fleet_size for d in (2, 3, 4)} == {3}
+
+
+def test_a_leave_it_cannot_tie_is_its_members_when_the_member_falls_silent_with_it() -> None:
+    g = Group()
+    formed(g)
+    g.add(3, 100.0, (0.0, 40.0, 10.0), relief=True)
+    relief = g.cores[3]
+    while relief.relief is None or not relief.relief.arrived:
+        g.step()
+    duty = relief.relief
+    assert duty.sender == 1 and not g.events(1, "hand_over")
+    # a LEAVE of a key the relief's view does not hold, from an unknown sender: member 1
+    # keeps broadcasting, so it is somebody else's
+    relief.on_datagram(encode(LeaveMessage(12345, 0, 0)), "x", g.t)
+    assert duty.pending is not None
+    g.battery[1] = 60.0  # (member 1 must not hand over meanwhile)
+    g.run(0.5)
+    assert duty.status is ReliefStatus.WAITING and duty.pending is None
+    # now one that comes as member 1 falls silent (its LEAVE seen as an unknown key)
+    g.silent.add(1)
+    relief.on_datagram(encode(LeaveMessage(777, 0, 0)), "y", g.t)
+    g.run(0.5)
+    assert duty.status is ReliefStatus.TOOK_OVER and g.events(3, "take_over")
+    assert relief.agent is not None and relief.agent.token == 778  # type: ignore[attr-defined]

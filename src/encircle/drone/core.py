@@ -275,6 +275,10 @@ RELIEF_SETTLE_S = 2.0
 #: takes the slot over when it hears one (a lost LEAVE would leave it waiting).
 HAND_OVER_COPIES = 3
 HAND_OVER_COPY_S = 0.2
+#: A LEAVE a relief that has arrived cannot tie to its member (its view, which takes no
+#: repairs before it claims, may hold a key too many) is its member's when the member's
+#: state broadcasts stop with it: checked this long (s) after the LEAVE.
+RELIEF_SILENT_S = 0.3
 #: Period (s) of a relief's decision.
 RELIEF_PERIOD_S = 0.1
 #: Phases (as broadcast) of a member a relief may relieve.
@@ -306,6 +310,8 @@ class Relief:
     key: tuple[int, int] | None = None
     idle_since: float | None = None
     arrived: bool = False  # within 2 RELIEF_READY_M of the member's relief point
+    #: a LEAVE (seq, token, heard at s) not tied to the member, heard once arrived
+    pending: tuple[int, int, float] | None = None
 
 
 def references_for(
@@ -931,6 +937,15 @@ class DroneCore:
             return  # a failsafe, a skewed clock: wait
         if self.phase is Phase.TAKEOFF and not self.climbed:
             return  # climb first, over the take-off point
+        if r.pending is not None:  # a LEAVE we could not tie to our member: is it silent?
+            seq, token, heard = r.pending
+            if now < heard + RELIEF_SILENT_S:
+                return
+            r.pending = None
+            nb = self.neighbours.get(r.sender) if r.sender is not None else None
+            if nb is not None and nb.heard_s < heard + RELIEF_PERIOD_S:
+                self._relief_takes_over((seq, token), now, out)  # it fell silent at once
+                return
         if r.sender is not None and self._relief_member_gone(r.sender, now):
             if r.arrived:
                 # gone without a LEAVE we heard (it crashed, or the LEAVE was lost: then
@@ -991,6 +1006,8 @@ class DroneCore:
             return
         if self._relieving(msg, sender):
             self._relief_takes_over((msg.seq, msg.token), now, out)
+        elif r.arrived and r.pending is None:
+            r.pending = (msg.seq, msg.token, now)  # ours if our member falls silent now
 
     def _relief_takes_over(self, key: tuple[int, int], now: float, out: list[Action]) -> None:
         r = self.relief
