@@ -256,3 +256,26 @@ def test_a_leave_it_cannot_tie_is_its_members_when_the_member_falls_silent_with_
     g.run(0.5)
     assert duty.status is ReliefStatus.TOOK_OVER and g.events(3, "take_over")
     assert relief.agent is not None and relief.agent.token == 778  # type: ignore[attr-defined]
+
+
+def test_once_there_a_relief_waits_for_its_members_late_leave() -> None:
+    g = Group(swap_pct=65.0)  # drone 0 (60 %) is tired too: the relief could go there
+    formed(g)
+    g.battery[0] = 70.0  # ... but not yet: the relief goes to drone 1 (30 %)
+    g.add(3, 100.0, (0.0, 40.0, 10.0), relief=True)
+    relief = g.cores[3]
+    while relief.relief is None or not relief.relief.arrived:
+        g.step()
+    duty = relief.relief
+    assert duty.sender == 1 and not g.events(1, "hand_over")
+    member = g.cores[1]
+    assert member.agent is not None and member.slot is not None
+    seq, token = member.agent.view[member.slot]  # type: ignore[attr-defined]
+    g.battery[0] = 60.0
+    g.silent.add(1)  # its states stop; its first LEAVE copies are lost
+    g.run(1.0)
+    assert duty.sender == 1 and duty.status is ReliefStatus.WAITING  # no other choice
+    out = relief.on_datagram(encode(LeaveMessage(token, seq, 0)), 1, g.t)  # a late copy
+    assert duty.status is ReliefStatus.TOOK_OVER and any(
+        isinstance(a, Log) and a.event == "take_over" for a in out
+    )

@@ -953,6 +953,13 @@ class DroneCore:
                 self._relief_join("relieved_drone_gone", now, out)
                 return
             r.sender, r.key = None, None  # on the way: choose again
+        if r.sender is not None and r.arrived:
+            # there: stay with this member (its LEAVE and copies may still be on the way
+            # when its states stop), following its slot while it broadcasts one
+            nb = self.neighbours[r.sender]
+            if nb.heard_s >= now - RELIEF_FRESH_S and nb.epoch == self.epoch:
+                self._relief_wait_for(r.sender, nb, now, out)
+            return
         choice = self.relief_choice(now)
         if choice is None:
             if r.idle_since is None:
@@ -964,20 +971,30 @@ class DroneCore:
                 self.hold_point_ned = self._here()
                 self._set_phase(Phase.HOLDING, now, out)
             return
-        sender, nb, point = choice
         r.idle_since = None
-        assert nb.slot is not None and nb.fleet_size is not None
+        self._relief_wait_for(choice[0], choice[1], now, out)
+
+    def _relief_wait_for(
+        self, sender: Hashable, nb: Neighbour, now: float, out: list[Action]
+    ) -> None:
+        """Wait for member ``sender`` (its state ``nb``): its key in our view, the hold
+        point above its slot target."""
+        r = self.relief
+        assert r is not None and isinstance(self.agent, GossipRankAgent)
+        slot, size = nb.slot, nb.fleet_size
+        assert slot is not None and size is not None
         if sender != r.sender:
             r.sender, r.key, r.arrived = sender, None, False
             out.append(
                 Log(
                     "relief_target",
-                    {"slot": nb.slot, "fleet_size": nb.fleet_size, "battery_pct": nb.battery_pct},
+                    {"slot": slot, "fleet_size": size, "battery_pct": nb.battery_pct},
                 )
             )
-        view = agent.view
-        if len(view) == nb.fleet_size:  # our view agrees with the member's: its key
-            r.key = view[nb.slot]
+        view = self.agent.view
+        if len(view) == size:  # our view agrees with the member's: its key
+            r.key = view[slot]
+        point = self.relief_point(slot, size, now)
         if self.hold_point_ned is None or not np.array_equal(self.hold_point_ned, point):
             self.hold_point_ned = point
             self.revision += 1
