@@ -1299,7 +1299,7 @@ class World:
                     self.taps[d].append(("vehicle", self.time, st))
                 self._execute(d, c.on_vehicle(st, self.time))
                 self._dirty.add(d)  # its climb flag may have changed
-        waiting = [(s, states[s]) for s in sorted(self._reliefs)]
+        waiting = [(s, states[s]) for s in sorted(self._reliefs) if s in states]
         flying = (Phase.FORMING, Phase.FOLLOWING)
         for r, d in enumerate(ids):
             c = self.cores[d]
