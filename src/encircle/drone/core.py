@@ -7,6 +7,7 @@ happened (``now``, s, the host's monotonic clock); outputs are lists of
     core = DroneCore(mission, config, rng=random.Random(seed), now=0.0)
     core.on_vehicle(state, now)            # vehicle telemetry (VehicleState)
     core.start(now)                        # join the fleet, take off
+    core.relieve(now)                      # (a relief: take a tired drone's slot over)
     core.on_datagram(payload, sender, now) # a datagram from the group (sender: any id)
     core.on_command(command, now)          # an operator command
     core.tick(now); core.next_deadline     # timers (protocol, broadcasts, failsafes)
@@ -14,7 +15,8 @@ happened (``now``, s, the host's monotonic clock); outputs are lists of
 
 The core owns the protocol agent, the neighbour table (with staleness), the mission and
 its epoch (pose updates), the flight phase (:class:`~encircle.drone.phase.Phase`) with its
-failsafes, border following and the slot -> target mapping
+failsafes, the battery hand-over (:meth:`DroneCore.relieve`), border following and the
+slot -> target mapping
 (:func:`encircle.shapes.targets.slot_targets`).  The continuous control law is
 :func:`encircle.control.formation_step`: the simulator calls it for all drones at once
 with the targets the cores decided (:meth:`DroneCore.reference_ned`), a real drone's host
