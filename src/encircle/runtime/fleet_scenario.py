@@ -329,6 +329,8 @@ class _Runner:
                 self.in_fleet.discard(d)
                 self.leaving.add(d)
                 self.event_log.append((now_s, f"drone {d} leaves (relieved)"))
+                if not self.reliefs:  # nobody up to take its slot: a spare joins
+                    self.launch_spare(now_s)
         for nonce, ob in self.fleet.observations.items():
             d = drone_of.get(nonce)
             if d in self.reliefs and ob.slot is not None and now_mono - ob.time_s < STATE_FRESH_S:
