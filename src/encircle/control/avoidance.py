@@ -63,21 +63,32 @@ MAX_CLOSING_MS = 10.0
 
 
 def extrapolated(
-    positions_ned: FloatArray, velocities_ned: FloatArray, age_s: FloatArray, max_s: float
+    positions_ned: FloatArray,
+    velocities_ned: FloatArray,
+    age_s: FloatArray,
+    max_s: float,
+    out: FloatArray | None = None,
 ) -> FloatArray:
     """Dead-reckoned neighbour positions (K, 3) m: ``p + v · clip(age, 0, max_s)``.
 
     ``positions_ned``/``velocities_ned`` (K, 3) as a neighbour last reported them (m, m/s),
     ``age_s`` (K,) the time since they were received (s; NaN or negative: 0, +inf:
-    ``max_s``).  With ``max_s`` = 0 the positions are returned as they are (a new
-    array).  The runtime's drone core and the simulator's heard rows both avoid these.
+    ``max_s``).  With ``max_s`` = 0 the positions are returned as they are.  Written into
+    ``out`` (K, 3) when given (it must not be one of the inputs), else a new array.  The
+    runtime's drone core and the simulator's heard rows both avoid these.
     """
     p = np.asarray(positions_ned, dtype=np.float64)
+    if out is None:
+        out = np.empty(p.shape)
     if max_s <= 0.0 or p.size == 0:
-        return p.copy()
-    a = np.nan_to_num(np.asarray(age_s, dtype=np.float64), nan=0.0, posinf=max_s)
-    np.clip(a, 0.0, max_s, out=a)
-    return p + np.asarray(velocities_ned, dtype=np.float64) * a[:, None]
+        out[...] = p
+        return out
+    # fmax drops NaN (-> 0) and -inf, fmin caps +inf: no separate NaN pass
+    a = np.fmax(np.asarray(age_s, dtype=np.float64), 0.0)
+    np.fmin(a, max_s, out=a)
+    np.multiply(np.asarray(velocities_ned, dtype=np.float64), a[:, None], out=out)
+    out += p
+    return out
 
 
 def search_radius(config: AvoidanceConfig, with_velocities: bool = True) -> float:

@@ -155,8 +155,8 @@ class HeardRows:
         c = self._c
         pos, vel, tgt = self._pos[: n + c], self._vel[: n + c], self._tgt[: n + c]
         if self.extrapolate_s > 0.0 and c:
-            pos[n:] = extrapolated(
-                self._hpos[:c], vel[n:], now - self._heard_t[:c], self.extrapolate_s
+            extrapolated(
+                self._hpos[:c], vel[n:], now - self._heard_t[:c], self.extrapolate_s, pos[n:]
             )
         else:
             pos[n:] = self._hpos[:c]
