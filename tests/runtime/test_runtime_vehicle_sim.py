@@ -75,10 +75,10 @@ def test_vehicle_sim_reports_its_battery(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "fragment"),
     [
-        (["--gps-noise-m", "-1"], "[gps] noise_m: must be >= 0"),
+        (["--gps-noise-m", "-1"], "--gps-noise-m must be in [0, 50]"),
         (["--wind", "1"], "--wind needs 2 comma-separated numbers"),
-        (["--gust-tau-s", "0"], "[wind] gust_tau_s: must be > 0"),
-        (["--battery-wh", "0"], "[battery] capacity_wh: must be > 0"),
+        (["--gust-tau-s", "0"], "--gust-tau-s must be in (0, inf)"),
+        (["--battery-wh", "0"], "--battery-wh must be in (0, 100000]"),
         (["--battery-pct", "101"], "101"),
         (["--air", "missing.toml"], "--air: cannot read"),
     ],
