@@ -150,65 +150,13 @@ def _in_place(st: dict[str, object], tol_m: float) -> bool:
     return st.get("phase") == "forming" and math.dist(pos, tgt) < tol_m
 
 
-@pytest.mark.parametrize("drones", [2])
-def test_agents_fly_arducopter_sitl(tmp_path: Path, drones: int) -> None:
-    """Two agents, two ArduCopter SITL vehicles: both take off in GUIDED, agree on two
-    distinct slots of a 10 m circle over the loopback group, hold them within 1.5 m for
-    5 s, and stop cleanly on SIGTERM (LEAVE, LAND accepted, exit status 0)."""
-    mission = tmp_path / "m.toml"
+def _mission_and_key(work: Path) -> tuple[Path, Path]:
+    """A 10 m circle around C and a fleet key, in ``work``."""
+    mission = work / "m.toml"
     save_mission(Mission(REF, builtin("circle", pose=Pose(scale=10.0)), {}), mission)
-    key = tmp_path / "fleet.key"
+    key = work / "fleet.key"
     subprocess.run([sys.executable, "-m", "encircle", "keygen", "-o", str(key)], check=True)
-    group = f"239.255.42.{(os.getpid() % 200) + 20}:{free_udp_port()}"
-    ports = [free_udp_port() for _ in range(drones)]
-    sitls = [_start_sitl(i, ports[i], tmp_path / f"sitl{i}") for i in range(drones)]
-    agents: list[subprocess.Popen[bytes]] = []
-    try:
-        agents = [_start_agent(i, ports[i], group, mission, key, tmp_path) for i in range(drones)]
-        statuses = [tmp_path / f"status{i}.json" for i in range(drones)]
-        deadline = time.monotonic() + 150.0
-        held_since: float | None = None
-        last: list[dict[str, object] | None] = [None] * drones
-        while time.monotonic() < deadline:
-            for i, a in enumerate(agents):
-                assert a.poll() is None, (
-                    f"agent {i} exited with {a.returncode}: "
-                    + (tmp_path / f"agent{i}.err").read_text()[-2000:]
-                )
-            last = [_status(p) for p in statuses]
-            ok = all(st is not None and _in_place(st, 1.5) for st in last)
-            slots = {st.get("slot") for st in last if st is not None}
-            sizes = {st.get("fleet_size") for st in last if st is not None}
-            if ok and slots == set(range(drones)) and sizes == {drones}:
-                held_since = held_since if held_since is not None else time.monotonic()
-                if time.monotonic() - held_since >= 5.0:
-                    break
-            else:
-                held_since = None
-            time.sleep(0.5)
-        else:
-            pytest.fail(f"the formation was not held in time; last statuses: {last}")
-        for st in last:
-            assert st is not None
-            assert st["autopilot"] == "ardupilot" and st["mode"] == "GUIDED" and st["armed"]
-        for a in agents:
-            a.send_signal(signal.SIGTERM)
-        codes = [a.wait(timeout=60) for a in agents]
-        assert codes == [0] * drones, [
-            (tmp_path / f"agent{i}.err").read_text() for i in range(drones)
-        ]
-        for i in range(drones):
-            records = [
-                json.loads(line)
-                for line in (tmp_path / f"agent{i}.jsonl").read_text().splitlines()
-                if line.strip()
-            ]
-            modes = [r.get("mode") for r in records if r.get("event") == "exit_mode"]
-            assert modes == ["LAND"], [r.get("event") for r in records][-20:]
-            # ArduCopter's null positions before its EKF origin are no failsafe
-            assert not [r for r in records if r.get("event") == "failsafe"]
-    finally:
-        _stop(agents + sitls)
+    return mission, key
 
 
 def _wait_in_place(
@@ -239,6 +187,42 @@ def _wait_in_place(
     pytest.fail(f"the formation was not held in time; last statuses: {last}")
 
 
+@pytest.mark.parametrize("drones", [2])
+def test_agents_fly_arducopter_sitl(tmp_path: Path, drones: int) -> None:
+    """Two agents, two ArduCopter SITL vehicles: both take off in GUIDED, agree on two
+    distinct slots of a 10 m circle over the loopback group, hold them within 1.5 m for
+    5 s, and stop cleanly on SIGTERM (LEAVE, LAND accepted, exit status 0)."""
+    mission, key = _mission_and_key(tmp_path)
+    group = f"239.255.42.{(os.getpid() % 200) + 20}:{free_udp_port()}"
+    ports = [free_udp_port() for _ in range(drones)]
+    sitls = [_start_sitl(i, ports[i], tmp_path / f"sitl{i}") for i in range(drones)]
+    agents: list[subprocess.Popen[bytes]] = []
+    try:
+        agents = [_start_agent(i, ports[i], group, mission, key, tmp_path) for i in range(drones)]
+        statuses = [tmp_path / f"status{i}.json" for i in range(drones)]
+        last = _wait_in_place(agents, statuses, tmp_path, 5.0)
+        for st in last:
+            assert st["autopilot"] == "ardupilot" and st["mode"] == "GUIDED" and st["armed"]
+        for a in agents:
+            a.send_signal(signal.SIGTERM)
+        codes = [a.wait(timeout=60) for a in agents]
+        assert codes == [0] * drones, [
+            (tmp_path / f"agent{i}.err").read_text() for i in range(drones)
+        ]
+        for i in range(drones):
+            records = [
+                json.loads(line)
+                for line in (tmp_path / f"agent{i}.jsonl").read_text().splitlines()
+                if line.strip()
+            ]
+            modes = [r.get("mode") for r in records if r.get("event") == "exit_mode"]
+            assert modes == ["LAND"], [r.get("event") for r in records][-20:]
+            # ArduCopter's null positions before its EKF origin are no failsafe
+            assert not [r for r in records if r.get("event") == "failsafe"]
+    finally:
+        _stop(agents + sitls)
+
+
 def test_gnss_loss_on_arducopter_sitl_stops_the_setpoints(tmp_path: Path) -> None:
     """GNSS lost in flight (``SIM_GPS_DISABLE = 1`` set over a second link): ArduCopter
     dead-reckons on and keeps streaming GLOBAL_POSITION_INT, but GPS_RAW_INT reports no
@@ -247,10 +231,7 @@ def test_gnss_loss_on_arducopter_sitl_stops_the_setpoints(tmp_path: Path) -> Non
     the autopilot's own failsafes act."""
     from pymavlink import mavutil
 
-    mission = tmp_path / "m.toml"
-    save_mission(Mission(REF, builtin("circle", pose=Pose(scale=10.0)), {}), mission)
-    key = tmp_path / "fleet.key"
-    subprocess.run([sys.executable, "-m", "encircle", "keygen", "-o", str(key)], check=True)
+    mission, key = _mission_and_key(tmp_path)
     group = f"239.255.43.{(os.getpid() % 200) + 20}:{free_udp_port()}"
     port, control = free_udp_port(), free_udp_port()
     ctl = mavutil.mavlink_connection(f"udpin:127.0.0.1:{control}", source_system=250)
@@ -288,10 +269,7 @@ def test_battery_reserve_on_arducopter_sitl(tmp_path: Path) -> None:
     """A small pack (``BATT_CAPACITY``): ArduCopter's own battery monitor reports the
     charge falling in SYS_STATUS; at the agent's 25 % reserve it announces its LEAVE and
     sends the copter home (RTL), then exits 0 (a planned stop)."""
-    mission = tmp_path / "m.toml"
-    save_mission(Mission(REF, builtin("circle", pose=Pose(scale=10.0)), {}), mission)
-    key = tmp_path / "fleet.key"
-    subprocess.run([sys.executable, "-m", "encircle", "keygen", "-o", str(key)], check=True)
+    mission, key = _mission_and_key(tmp_path)
     group = f"239.255.44.{(os.getpid() % 200) + 20}:{free_udp_port()}"
     port = free_udp_port()
     procs = [_start_sitl(0, port, tmp_path / "sitl0", params={"BATT_CAPACITY": 150})]
