@@ -234,9 +234,11 @@ class HeardRows:
         h_pos, h_vel, h_slot, h_size = ch.rows(table)
         if drift > 0.0:  # each entry's own reach: R + margin + its drift by dead reckoning
             keep, guard = self._reach(h_pos - own.take(recv, axis=0), h_vel)
-            inner = np.flatnonzero(guard[keep])
-            table, recv = table[keep], recv[keep]
-            h_pos, h_vel, h_slot, h_size = h_pos[keep], h_vel[keep], h_slot[keep], h_size[keep]
+            k = np.flatnonzero(keep)
+            inner = np.flatnonzero(guard.take(k))
+            table, recv = table.take(k), recv.take(k)
+            h_slot, h_size = h_slot.take(k), h_size.take(k)
+            h_pos, h_vel = h_pos.take(k, axis=0), h_vel.take(k, axis=0)
         n, c = ids.size, table.size
         self._c = 0
         self._allocate(n, c + c // 4 + 64)
