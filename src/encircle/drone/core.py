@@ -889,13 +889,8 @@ class DroneCore:
         """
         if self.position_ned is None:
             return None
-        horizon = now - RELIEF_FRESH_S
         swap = self.config.swap_pct
-        live = [
-            (s, n)
-            for s, n in self.neighbours.items()
-            if not n.departed and n.heard_s >= horizon and math.isfinite(float(n.position_ned[0]))
-        ]
+        live = self._heard_since(now - RELIEF_FRESH_S)
         cands: list[tuple[Hashable, Neighbour, FloatArray]] = []
         for sender, nb in live:
             slot, size, pct = nb.slot, nb.fleet_size, nb.battery_pct
@@ -1223,9 +1218,14 @@ class DroneCore:
         """Neighbours heard within the timeout that did not announce a departure."""
         timeout = self.config.neighbour_timeout_s
         horizon = now - timeout if timeout is not None else -math.inf
+        return [n for _, n in self._heard_since(horizon)]
+
+    def _heard_since(self, horizon: float) -> list[tuple[Hashable, Neighbour]]:
+        """(sender, neighbour) of the peers heard at or after ``horizon`` (s) that did not
+        announce a departure and whose position is known."""
         return [
-            n
-            for n in self.neighbours.values()
+            (s, n)
+            for s, n in self.neighbours.items()
             if not n.departed and n.heard_s >= horizon and math.isfinite(float(n.position_ned[0]))
         ]
 
