@@ -279,9 +279,14 @@ class SimAutopilot:
         return self.config.autopilot is Autopilot.PX4
 
     @property
+    def first_fix_due(self) -> bool:
+        """Still within the boot delay before the first GPS fix (no EKF origin yet)."""
+        return self.now - self.boot < self.config.gps_fix_delay_s
+
+    @property
     def has_fix(self) -> bool:
         """A GPS position: the boot delay is over and the receiver is not in a dropout."""
-        if self.now - self.boot < self.config.gps_fix_delay_s:
+        if self.first_fix_due:
             return False
         return not self.config.gps_noise or bool(self.gps.has_fix[0])
 
@@ -678,7 +683,7 @@ class SimAutopilot:
         pos, vel = self._measured()
         if mid == mav2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             if not fix:
-                if not self.px4 and self.now - self.boot < self.config.gps_fix_delay_s:
+                if not self.px4 and self.first_fix_due:
                     # ArduCopter streams it before its EKF has an origin, all zeros (as
                     # SITL does: lat = lon = 0); PX4 sends none without a global position
                     self.mav.global_position_int_send(boot_ms, 0, 0, 0, 0, 0, 0, 0, 65535)
@@ -714,7 +719,7 @@ class SimAutopilot:
         elif mid == mav2.MAVLINK_MSG_ID_GPS_RAW_INT:
             raw = self.gps.fix_ned[0] if self.config.gps_noise else pos  # the receiver's fix
             g = [float(x) for x in ned_to_geodetic(raw, self.home)] if fix else [0.0, 0.0, 0.0]
-            booted = self.now - self.boot >= self.config.gps_fix_delay_s
+            booted = not self.first_fix_due
             self.mav.gps_raw_int_send(
                 int((self.now - self.boot) * 1e6),
                 3 if fix else (1 if booted else 0),

@@ -421,7 +421,7 @@ class MavlinkVehicle(Vehicle):
         t = self.telemetry
         if t.gps_fix_type < 3 or not math.isfinite(t.lat_deg) or not t.home_received:
             return False
-        return t.ekf_flags is None or (t.ekf_flags & _EKF_POS_OK) == _EKF_POS_OK
+        return self.fix_trusted()
 
     def command_nowait(self, command: int, *params: float) -> None:
         """COMMAND_LONG without waiting (for use from an event loop)."""
