@@ -18,6 +18,7 @@ from encircle.drone.core import (
     RELIEF_GONE_S,
     RELIEF_PATIENCE_S,
     RELIEF_SETTLE_S,
+    Relief,
     ReliefStatus,
 )
 from encircle.geo import Reference
@@ -101,6 +102,18 @@ def formed(g: Group) -> None:
     g.run(15.0)
     assert sorted(g.cores[d].slot for d in range(3)) == [0, 1, 2]  # type: ignore[type-var]
     assert all(g.cores[d].phase is Phase.FORMING for d in range(3))
+
+
+def arrived_relief(g: Group) -> tuple[DroneCore, Relief]:
+    """Send relief 3 up (from (0, 40, 10)) and step until it has arrived at its relief
+    point; it relieves drone 1, which has not handed over yet."""
+    g.add(3, 100.0, (0.0, 40.0, 10.0), relief=True)
+    relief = g.cores[3]
+    while relief.relief is None or not relief.relief.arrived:
+        g.step()
+    duty = relief.relief
+    assert duty.sender == 1 and not g.events(1, "hand_over")
+    return relief, duty
 
 
 def test_a_relief_takes_the_slot_of_the_drone_at_its_swap_charge_and_nobody_else_moves() -> None:
@@ -194,14 +207,10 @@ def logs_of(actions: list[object]) -> list[str]:
 def test_a_relief_joins_when_its_drone_vanishes_without_a_leave() -> None:
     g = Group()
     formed(g)
-    g.add(3, 100.0, (0.0, 40.0, 10.0), relief=True)
-    relief = g.cores[3]
-    while relief.relief is None or not relief.relief.arrived:  # nearly there
-        g.step()
-    assert relief.relief.sender == 1 and not g.events(1, "hand_over")
+    relief, _ = arrived_relief(g)  # nearly there
     g.silent.add(1)  # crashed: silent, no LEAVE
     g.run(RELIEF_GONE_S + 0.5)
-    assert relief.relief.status is ReliefStatus.JOINED
+    assert relief.relief is not None and relief.relief.status is ReliefStatus.JOINED
     assert [e.fields["reason"] for e in g.events(3, "relief_joins")] == ["relieved_drone_gone"]
     assert relief.phase is Phase.FORMING and relief.slot is not None
 
@@ -237,12 +246,7 @@ def test_two_reliefs_share_two_tired_drones_out() -> None:
 def test_a_leave_it_cannot_tie_is_its_members_when_the_member_falls_silent_with_it() -> None:
     g = Group()
     formed(g)
-    g.add(3, 100.0, (0.0, 40.0, 10.0), relief=True)
-    relief = g.cores[3]
-    while relief.relief is None or not relief.relief.arrived:
-        g.step()
-    duty = relief.relief
-    assert duty.sender == 1 and not g.events(1, "hand_over")
+    relief, duty = arrived_relief(g)
     # a LEAVE of a key the relief's view does not hold, from an unknown sender: member 1
     # keeps broadcasting, so it is somebody else's
     relief.on_datagram(encode(LeaveMessage(12345, 0, 0)), "x", g.t)
@@ -262,12 +266,7 @@ def test_once_there_a_relief_waits_for_its_members_late_leave() -> None:
     g = Group(swap_pct=65.0)  # drone 0 (60 %) is tired too: the relief could go there
     formed(g)
     g.battery[0] = 70.0  # ... but not yet: the relief goes to drone 1 (30 %)
-    g.add(3, 100.0, (0.0, 40.0, 10.0), relief=True)
-    relief = g.cores[3]
-    while relief.relief is None or not relief.relief.arrived:
-        g.step()
-    duty = relief.relief
-    assert duty.sender == 1 and not g.events(1, "hand_over")
+    relief, duty = arrived_relief(g)
     member = g.cores[1]
     assert member.agent is not None and member.slot is not None
     seq, token = member.agent.view[member.slot]  # type: ignore[attr-defined]
