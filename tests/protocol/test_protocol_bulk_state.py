@@ -65,6 +65,9 @@ def _state(a: GossipRankAgent) -> tuple[Any, ...]:
         list(a._windows),
         a._group_max,
         a._repair_from,
+        a._repair_u,
+        a._last_change,
+        a._first_settled,
         a._heard_equal,
         a._settled,
         a._next_beat,
@@ -95,6 +98,8 @@ def test_bulk_agents_match_per_datagram_agents_at_every_checkpoint(
         assert states[True] == states[False], f"agents differ at t = {t} s"
     board = worlds[True]._board
     assert board is not None and board.bulk_delivered > (1000 if range_m is None else 500)
+    claims = worlds[True]._claims  # the boot's CLAIMs went through the claim board
+    assert claims is not None and claims.bulk_delivered > 150
     if range_m is not None:
         assert board._lv >= 2  # relayed levels went through the bulk path
         agents = [a for a in worlds[True].agents.values() if isinstance(a, GossipRankAgent)]

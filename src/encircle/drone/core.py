@@ -698,6 +698,18 @@ class DroneCore:
             k += 1
         return out
 
+    def on_claims_heard(self, count: int, now: float) -> list[Action]:
+        """``count`` CLAIMs that the host's claim board handed to the agent in bulk (the
+        simulator's :class:`~encircle.protocol.gossip_rank.ClaimBoard`): counted, then
+        the allocation checked, as :meth:`on_messages` of them does."""
+        out: list[Action] = []
+        if self.agent is None:
+            return out
+        self.heard_any = True
+        self.messages_in += count
+        self._check_allocation(now, out)
+        return out
+
     def on_message(
         self, msg: Message | None, payload: bytes, sender: Hashable, now: float
     ) -> list[Action]:

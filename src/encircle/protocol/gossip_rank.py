@@ -1317,3 +1317,216 @@ class BeatBoard:
                 if m is not None and beat > m:
                     a._members[tok] = beat
         column[rows] = 0
+
+
+# ------------------------------------------------------------------ bulk boot claims
+
+#: the most drones a :class:`ClaimBoard` takes (its (rows, drones) bool matrix: 16 MiB)
+CLAIM_BOARD_MAX = 4096
+
+
+class ClaimBoard:
+    """Bulk reception of the first CLAIMs of a fleet that boots together (the simulator).
+
+    At boot every drone of the initial cohort claims ``(0, token)`` once, and each drone
+    hears about N claims before it hears anything else: the per-datagram path learns them
+    one at a time (a membership test, two dict inserts, a sorted insert and a hash each,
+    per receiver: N² facts).  Until a drone hears anything but such a CLAIM, beats, or
+    changes its token, its view is exactly the set of cohort keys it has heard (plus its
+    own once claimed).  The board keeps that set as a row of a (rows, N) bool matrix whose
+    columns are the cohort's keys in sorted order, and takes a poll's CLAIM copies for
+    every such receiver at once: new keys are found in numpy, the digest XORs are
+    reduced per receiver in numpy, and each receiver's agent gets its new members by
+    C-level dict updates and its sorted view rebuilt from its row, then one
+    ``_changed`` (once claimed) - the state that :meth:`GossipRankAgent._on_messages`'
+    fast path (or one ``_on_message`` per CLAIM) gives it.
+
+    Lifecycle: :meth:`attach` the cohort's agents (before any is claimed), then
+    :meth:`record` every CLAIM when it is sent (its tag goes with the copies: ``-2 - i``
+    for cohort key ``i``); a host asks :meth:`take` which copies of a poll the board may
+    take (every live copy of their receiver must be a cohort CLAIM), :meth:`apply` them
+    and :meth:`materialise` each receiver, in the order the per-datagram path would
+    deliver to it.  :meth:`quit` a receiver that gets anything through the per-datagram
+    path: it never comes back.  A cohort larger than :data:`CLAIM_BOARD_MAX` is not
+    taken (:attr:`active` is False).
+    """
+
+    def __init__(self) -> None:
+        self._open = True
+        self._attached: list[tuple[int, GossipRankAgent]] = []
+        self.active = False
+        self._agents: list[GossipRankAgent | None] = []
+        self._mode = np.zeros(0, dtype=bool)  # row -> in claim mode
+        self._own = np.zeros(0, dtype=np.int64)  # row -> its cohort key (column)
+        self._own_token: list[int] = []
+        self._count = np.zeros(0, dtype=np.int64)  # row -> keys set in its row
+        self._known = np.zeros((0, 0), dtype=bool)  # [row, column]
+        self._col_of: dict[int, int] = {}  # token -> column
+        self._tok = np.zeros(0, dtype=object)  # column -> token (Python int)
+        self._key = np.zeros(0, dtype=object)  # column -> (0, token)
+        self._hash = np.zeros(0, dtype=np.uint64)  # column -> key_hash(0, token)
+        self._beat = np.zeros(0, dtype=np.int64)  # column -> its CLAIM's beat (-1: none yet)
+        self._beat_obj = np.zeros(0, dtype=object)
+        # the last apply, per receiver: (first, end) into the new columns
+        self._new_cols = np.zeros(0, dtype=np.int64)
+        self._span: dict[int, tuple[int, int, int]] = {}
+        self._digests: list[int] = []  # the last apply, per receiver: XOR of its new keys
+        #: copies taken in bulk
+        self.bulk_delivered = 0
+
+    def attach(self, agent: GossipRankAgent, row: int) -> None:
+        """Count ``agent`` (at host row ``row``) in the cohort, if it has not claimed yet
+        and no CLAIM was recorded yet (the cohort is then closed)."""
+        if self._open and agent._seq is None and not agent._members:
+            self._attached.append((row, agent))
+
+    def _close(self) -> None:
+        self._open = False
+        cohort = self._attached
+        self._attached = []
+        tokens = sorted(a._token for _, a in cohort)
+        if not cohort or len(cohort) > CLAIM_BOARD_MAX or len(set(tokens)) != len(tokens):
+            return
+        m = len(tokens)
+        rows = 1 + max(r for r, _ in cohort)
+        self._col_of = {t: i for i, t in enumerate(tokens)}
+        self._tok = np.empty(m, dtype=object)
+        self._tok[:] = tokens
+        self._key = np.empty(m, dtype=object)
+        for i, t in enumerate(tokens):  # element by element: a list of pairs would be 2-D
+            self._key[i] = (0, t)
+        self._hash = np.array([key_hash(0, t) for t in tokens], dtype=np.uint64)
+        self._beat = np.full(m, -1, dtype=np.int64)
+        self._beat_obj = np.empty(m, dtype=object)
+        self._agents = [None] * rows
+        self._own = np.full(rows, -1, dtype=np.int64)
+        self._own_token = [-1] * rows
+        self._mode = np.zeros(rows, dtype=bool)
+        self._count = np.zeros(rows, dtype=np.int64)
+        self._known = np.zeros((rows, m), dtype=bool)
+        for r, a in cohort:
+            self._agents[r] = a
+            self._own[r] = self._col_of[a._token]
+            self._own_token[r] = a._token
+            self._mode[r] = True
+        self.active = True
+
+    def record(self, msg: ClaimMessage, sender_row: int) -> int:
+        """Register a CLAIM about to be broadcast from ``sender_row``; returns the tag of
+        its copies (``-2 - column`` for a cohort member's first claim, -1 otherwise)."""
+        if self._open:
+            self._close()
+        if not self.active or not 0 <= sender_row < len(self._agents):
+            return -1
+        col = self._col_of.get(msg.token, -1)
+        if col < 0 or col != self._own[sender_row] or msg.seq != 0 or msg.settled_age_s:
+            return -1
+        b = int(self._beat[col])
+        if b < 0:
+            self._beat[col] = msg.beat
+            self._beat_obj[col] = msg.beat
+        elif b != msg.beat:
+            return -1
+        return -2 - col
+
+    def quit(self, row: int) -> None:
+        """The agent at ``row`` got something through the per-datagram path: its view
+        is no longer the board's row."""
+        if 0 <= row < self._mode.size:
+            self._mode[row] = False
+
+    def _fits(self, row: int) -> bool:
+        """Whether the agent at ``row`` is still in claim mode (checked before each take:
+        its view is its row, and a CLAIM would take the fast path)."""
+        a = self._agents[row]
+        if a is None or not self._mode[row]:
+            return False
+        own = int(self._own[row])
+        if a._seq is not None and not self._known[row, own]:
+            self._known[row, own] = True  # it claimed (a tick): its own key is in its view
+            self._count[row] += 1
+        ok = (
+            not a._left
+            and a._first_settled is None
+            and a._group_max is None
+            and a._token == self._own_token[row]
+            and not a._dead
+            and len(a._members) == self._count[row]
+            and len(a._keys) == self._count[row]
+        )
+        if not ok:
+            self._mode[row] = False
+        return ok
+
+    def take(
+        self, receivers: NDArray[np.int64], tags: NDArray[np.int64], live: NDArray[np.bool_]
+    ) -> NDArray[np.bool_]:
+        """(K,) mask of the copies of a poll (receiver row, tag, receiver live) the board
+        takes: all live copies of receivers whose every live copy is a cohort CLAIM and
+        whose agent is in claim mode."""
+        r = np.asarray(receivers, dtype=np.int64)
+        g = np.asarray(tags, dtype=np.int64)
+        claim = live & (g <= -2) & (r < self._mode.size)
+        if not self.active or not claim.any():
+            return np.zeros(r.size, dtype=bool)
+        claim &= self._mode[np.where(claim, r, 0)]
+        other = live & ~claim
+        if other.any():
+            claim &= ~np.isin(r, r[other])
+        if claim.any():
+            rows = np.unique(r[claim])
+            bad = [row for row in rows.tolist() if not self._fits(row)]
+            if bad:
+                claim &= ~np.isin(r, np.array(bad, dtype=np.int64))
+        return np.asarray(claim)
+
+    def apply(self, receivers: NDArray[np.int64], tags: NDArray[np.int64]) -> list[tuple[int, int]]:
+        """Record the copies that :meth:`take` accepted; returns their receivers (sorted)
+        with the number of copies each, each to :meth:`materialise` (in the host's
+        delivery order)."""
+        r = np.asarray(receivers, dtype=np.int64)
+        self._span = {}
+        if not r.size:
+            return []
+        self.bulk_delivered += int(r.size)
+        cols = -2 - np.asarray(tags, dtype=np.int64)
+        m = self._known.shape[1]
+        mine = cols == self._own[r]  # its own CLAIM looped back: ignored, as by the agent
+        flat = np.unique((r * m + cols)[~mine])  # by receiver, then column: the key order
+        known = self._known.reshape(-1)
+        new = flat[~known[flat]]
+        known[new] = True
+        nr, nc = new // m, new % m
+        rows, first, counts = np.unique(nr, return_index=True, return_counts=True)
+        self._count[rows] += counts
+        self._new_cols = nc
+        self._digests = np.bitwise_xor.reduceat(self._hash[nc], first).tolist() if nc.size else []
+        self._span = {
+            row: (int(a), int(a + c), k)
+            for k, (row, a, c) in enumerate(zip(rows.tolist(), first, counts, strict=True))
+        }
+        got, copies = np.unique(r, return_counts=True)
+        return list(zip(got.tolist(), copies.tolist(), strict=True))
+
+    def materialise(self, row: int, now: float) -> None:
+        """Give the agent at ``row`` the keys the last :meth:`apply` found new for it."""
+        a = self._agents[row]
+        if a is None:
+            return
+        a._now = max(a._now, now)
+        board = a._board
+        if board is not None:  # as at every event of the agent: pending BEAT effects first
+            board.flush(a)
+        span = self._span.get(row)
+        if span is not None:
+            lo, hi, k = span
+            cols = self._new_cols[lo:hi]
+            tokens = self._tok[cols].tolist()
+            a._members.update(zip(tokens, self._beat_obj[cols].tolist(), strict=True))
+            a._seqs.update(dict.fromkeys(tokens, 0))
+            a._keys = self._key[np.flatnonzero(self._known[row])].tolist()
+            a._digest ^= int(self._digests[k])
+            if a._seq is not None:
+                a._changed(a._now)
+        if board is not None:
+            board.touch(row)

@@ -76,8 +76,14 @@ from encircle.protocol import (
     encode,
 )
 from encircle.protocol._order import stable_argsort_float, stable_argsort_int
-from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent
-from encircle.protocol.messages import BeatMessage, FlightPhase, StateMessage, decode_cached
+from encircle.protocol.gossip_rank import BeatBoard, ClaimBoard, GossipRankAgent
+from encircle.protocol.messages import (
+    BeatMessage,
+    ClaimMessage,
+    FlightPhase,
+    StateMessage,
+    decode_cached,
+)
 from encircle.shapes import AnyShape, Pose
 from encircle.shapes.targets import slot_targets
 from encircle.sim.heard import HeardRows
@@ -236,6 +242,7 @@ class World:
         self._poll_time = 0.0
         self._outbox: list[tuple[Hashable, bytes, int]] = []  # sent during a poll
         self._board: BeatBoard | None = None
+        self._claims: ClaimBoard | None = None  # the initial cohort's CLAIMs in bulk
         self._operator_row = -1  # the medium row of the operator node
         self._mrow: dict[int, int] = {}  # drone -> medium row (drones seen by _execute)
         self._bulk_ok = np.zeros(0, dtype=bool)  # medium row -> may take the bulk path
@@ -398,6 +405,8 @@ class World:
             self.medium = BatchedMedium(cfg, seed=self.scenario.run.seed, bucket_s=bucket)
             if name == GossipRankAgent.name:
                 self._board = BeatBoard()
+                if self._step_events:
+                    self._claims = ClaimBoard()
         else:
             self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
         self.medium.add_node(OPERATOR)
@@ -596,6 +605,8 @@ class World:
             cnt[: self._bulk_in.size] = self._bulk_in
             self._bulk_ok, self._bulk_in = ok, cnt
         self._bulk_ok[row] = drone not in self.taps
+        if self._claims is not None and drone not in self.taps:
+            self._claims.attach(agent, row)
 
     def _send(self, sender: Hashable, payload: bytes, message: Message | None = None) -> None:
         """Broadcast ``payload``; a BEAT is decoded once here and tagged for the board.
@@ -613,13 +624,15 @@ class World:
             and sender in self._mrow
         ):
             msg = message
-            if not isinstance(msg, BeatMessage):  # none given, or another kind: decode
+            if not isinstance(msg, (BeatMessage, ClaimMessage)):  # none, or another kind
                 try:
                     msg = decode_cached(payload)
                 except ProtocolError:
                     msg = None
             if isinstance(msg, BeatMessage):
                 tag = board.record(msg, self._mrow[sender])
+            elif isinstance(msg, ClaimMessage) and self._claims is not None:
+                tag = self._claims.record(msg, self._mrow[sender])
         if self._step_events:
             self._outbox.append((sender, payload, tag))
         elif isinstance(net, BatchedMedium):
@@ -652,6 +665,10 @@ class World:
         core = self.cores.get(d)
         if core is None or core.agent is None:
             return
+        if self._claims is not None:
+            row = self._mrow.get(d)
+            if row is not None:
+                self._claims.quit(row)
         saved = self.time
         self.time = max(now, saved)
         tap = self.taps.get(d)
@@ -684,22 +701,34 @@ class World:
 
     def _poll_window(self, win: Window) -> int:
         """A poll (``[network] events = "step"``): every copy of ``win`` is seen at the
-        poll time.  Per receiver, the copies before its first one that the board cannot
-        take (a BEAT with another digest, a CLAIM, a FULL ...) go to the board in bulk;
-        that copy and the receiver's later ones go to its core in arrival order, the
-        receivers in row order (as :meth:`_deliver` does on the per-datagram path).
-        ``win`` may come in any order (the bulk effects commute); the rest is put in
-        arrival order first.  Returns ``len(win)``."""
+        poll time.  Receivers whose every copy is a CLAIM of the initial cohort that the
+        claim board can take get them in bulk (:class:`~encircle.protocol.gossip_rank.
+        ClaimBoard`).  Per other receiver, the copies before its first one that the BEAT
+        board cannot take (a BEAT with another digest, a CLAIM, a FULL ...) go to the
+        board in bulk; that copy and the receiver's later ones go to its core in arrival
+        order.  The receivers are handled in row order (as :meth:`_deliver` does on the
+        per-datagram path).  ``win`` may come in any order (the bulk effects commute);
+        the rest is put in arrival order first.  Returns ``len(win)``."""
         k = len(win)
         r, tags = win.receivers, win.tags
+        live = win.live
+        claimed: list[tuple[int, int]] = []
+        claims = self._claims
+        if claims is not None and claims.active:
+            taken = claims.take(r, tags, live)
+            if taken.any():
+                claimed = claims.apply(r[taken], tags[taken])
+                live = live & ~taken
         times = np.full(k, self._poll_time)
-        elig = self._bulk_eligible(win, times) | ~win.live  # a dropped copy: nothing
+        elig = self._bulk_eligible(win, times) | ~live  # a dropped copy: nothing
         if elig.all():
-            self._apply_bulk(r, tags, times)
+            sel = live if claimed else slice(None)
+            self._apply_bulk(r[sel], tags[sel], times[sel])
+            self._claims_heard(claimed)
             return k
         order = stable_argsort_float(win.times)  # the delivery order
         r, tags, elig = r[order], tags[order], elig[order]
-        live, win_batches = win.live[order], win.batches[order]
+        live, win_batches = live[order], win.batches[order]
         bad = np.flatnonzero(~elig)
         rows, first = np.unique(r[bad], return_index=True)
         cut = np.full(int(r.max()) + 1, k, dtype=np.int64)
@@ -711,6 +740,7 @@ class World:
         rest = np.flatnonzero(~bulk & live)
         rest = rest[stable_argsort_int(r[rest])]
         if not rest.size:
+            self._claims_heard(claimed)
             return k
         nodes = self._net._nodes
         rr = r[rest]
@@ -718,10 +748,39 @@ class World:
         payloads = win.payloads
         batches = win_batches[rest].tolist()
         bounds = [0, *cuts.tolist(), rest.size]
+        pending = iter(claimed)  # claim receivers, merged in row order with the rest
+        nxt = next(pending, None)
         for a, b, row in zip(bounds[:-1], bounds[1:], rr[bounds[:-1]].tolist(), strict=True):
+            while nxt is not None and nxt[0] < row:
+                self._claims_heard([nxt])
+                nxt = next(pending, None)
             if b > a:
                 self._deliver_many(nodes[row], [payloads[x] for x in batches[a:b]], self._poll_time)
+        if nxt is not None:
+            self._claims_heard([nxt, *pending])
         return k
+
+    def _claims_heard(self, claimed: list[tuple[int, int]]) -> None:
+        """Hand each receiver (medium row, copies) of the claim board's last apply its
+        new keys, then let its core see them (as :meth:`_deliver_many` does)."""
+        if not claimed:
+            return
+        claims = self._claims
+        assert claims is not None
+        nodes = self._net._nodes
+        now = self._poll_time
+        saved = self.time
+        self.time = max(now, saved)
+        for row, count in claimed:
+            d = nodes[row]
+            core = self.cores.get(d) if isinstance(d, int) else None
+            if core is None or core.agent is None:
+                continue
+            assert isinstance(d, int)
+            claims.materialise(row, self.time)
+            self._execute(d, core.on_claims_heard(count, self.time))
+            self._reschedule(d)
+        self.time = saved
 
     def _bulk_eligible(self, win: Window, times: FloatArray) -> NDArray[np.bool_]:
         """(K,) the copies of ``win`` (seen at ``times`` (K,) s) the board may take: to a
