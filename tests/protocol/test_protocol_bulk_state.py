@@ -106,6 +106,46 @@ def test_bulk_agents_match_per_datagram_agents_at_every_checkpoint(
         assert any(len(w) > 2 for a in agents for w in a._windows)
 
 
+@settings(max_examples=12, deadline=None)
+@given(
+    st.integers(0, 2**16),
+    st.integers(3, 30),
+    st.sampled_from([0.0, 0.2, 0.5]),
+    st.sampled_from([0.0, 0.15]),
+    st.sampled_from([None, 0.1, 0.3, 0.6]),
+)
+def test_claim_board_boot_matches_per_datagram_boot(
+    seed: int, drones: int, loss: float, duplicate: float, event_s: float | None
+) -> None:
+    """The initial cohort's CLAIMs in bulk (:class:`ClaimBoard`) leave every agent in the
+    per-datagram state through the boot, with joiners and a leave and a crash while the
+    cohort is still claiming (their messages end a receiver's claim mode)."""
+    doc = _doc(drones, seed)
+    doc["network"] = {"loss": loss, "duplicate": duplicate, "delay_ms": [1.0, 40.0]}
+    doc["events"] = (
+        []
+        if event_s is None
+        else [
+            {"t_s": event_s, "join": 2},
+            {"t_s": event_s + 0.05, "leave": 1},
+            {"t_s": event_s + 0.1, "leave": 1, "silent": True},
+        ]
+    )
+    doc["run"]["duration_s"] = 2.5
+    worlds = {
+        bulk: World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
+        for bulk in (True, False)
+    }
+    for t in (0.1, 0.25, 0.4, 0.55, 0.7, 1.0, 1.6, 2.5):
+        states = {}
+        for bulk, w in worlds.items():
+            w.run(until_s=t)
+            states[bulk] = _fleet_state(w)
+        assert states[True] == states[False], f"agents differ at t = {t} s"
+    claims = worlds[True]._claims
+    assert claims is not None and (claims.bulk_delivered > 0 or drones < 10)
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.integers(0, 2**32), st.integers(0, 3000), st.sampled_from([3, 300, 65_000, 70_000]))
 def test_radix_argsort_is_the_stable_argsort(seed: int, size: int, span: int) -> None:
