@@ -98,7 +98,7 @@ def test_autopilot_link_lost_leaves_fleet(tmp_path: Path, agent_rig: AgentRig) -
     async def scenario() -> int:
         async def cut_link() -> None:
             for _ in range(400):  # until airborne (bounded: 20 s)
-                if agent.phase == "flying":
+                if agent._flying:
                     break
                 await asyncio.sleep(0.05)
             await asyncio.sleep(0.5)
