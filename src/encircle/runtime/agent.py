@@ -95,6 +95,7 @@ class AgentConfig:
     min_height_m: targets are never below home + this; on_exit: ``"land"`` or ``"rtl"``;
     neighbour_timeout_s: a neighbour's state older than this is forgotten;
     isolation_hold_s / link_hold_s: hold times of the two failsafes (see module doc);
+    failsafe_land_s: how long (s) the position failsafe holds before the drone leaves and lands;
     startup_timeout_s: heartbeat + fix + take-off must succeed within this;
     listen_s: the group is listened to at least this long before joining, so that another
     fleet or a skewed clock is heard before take-off;
@@ -125,6 +126,7 @@ class AgentConfig:
     neighbour_timeout_s: float = 3.0
     isolation_hold_s: float = 10.0
     link_hold_s: float = 5.0
+    failsafe_land_s: float = 30.0
     exit_timeout_s: float = 30.0
     startup_timeout_s: float = 90.0
     listen_s: float = 2.0
@@ -168,6 +170,7 @@ def core_config_for(config: AgentConfig) -> CoreConfig:
         reserve_pct=config.reserve_pct,
         swap_pct=config.swap_pct,
         link_hold_s=config.link_hold_s,
+        failsafe_land_s=config.failsafe_land_s,
         on_exit=config.on_exit,
         controller=config.controller,
         obstacles=obstacles,
