@@ -1367,8 +1367,10 @@ class ClaimBoard:
         self._hash = np.zeros(0, dtype=np.uint64)  # column -> key_hash(0, token)
         self._beat = np.zeros(0, dtype=np.int64)  # column -> its CLAIM's beat (-1: none yet)
         self._beat_obj = np.zeros(0, dtype=object)
-        # the last apply, per receiver: (first, end) into the new columns
-        self._new_cols = np.zeros(0, dtype=np.int64)
+        # the last apply: the new keys' tokens and beats, and per receiver its (first,
+        # end) into them and its index among the receivers
+        self._new_tokens: list[int] = []
+        self._new_beats: list[int] = []
         self._span: dict[int, tuple[int, int, int]] = {}
         self._digests: list[int] = []  # the last apply, per receiver: XOR of its new keys
         #: copies taken in bulk
@@ -1466,9 +1468,13 @@ class ClaimBoard:
         whose agent is in claim mode."""
         r = np.asarray(receivers, dtype=np.int64)
         g = np.asarray(tags, dtype=np.int64)
-        claim = live & (g <= -2) & (r < self._mode.size)
-        if not self.active or not claim.any():
+        if not self.active:
             return np.zeros(r.size, dtype=bool)
+        claim = live & (g <= -2) & (r < self._mode.size)
+        if not claim.any():
+            if not self._mode.any():
+                self.active = False  # nobody left in claim mode: the board is done
+            return claim
         claim &= self._mode[np.where(claim, r, 0)]
         other = live & ~claim
         if other.any():
@@ -1499,7 +1505,8 @@ class ClaimBoard:
         nr, nc = new // m, new % m
         rows, first, counts = np.unique(nr, return_index=True, return_counts=True)
         self._count[rows] += counts
-        self._new_cols = nc
+        self._new_tokens = self._tok[nc].tolist()  # Python ints, sliced per receiver
+        self._new_beats = self._beat_obj[nc].tolist()
         self._digests = np.bitwise_xor.reduceat(self._hash[nc], first).tolist() if nc.size else []
         self._span = {
             row: (int(a), int(a + c), k)
@@ -1520,11 +1527,10 @@ class ClaimBoard:
         span = self._span.get(row)
         if span is not None:
             lo, hi, k = span
-            cols = self._new_cols[lo:hi]
-            tokens = self._tok[cols].tolist()
-            a._members.update(zip(tokens, self._beat_obj[cols].tolist(), strict=True))
+            tokens = self._new_tokens[lo:hi]
+            a._members.update(zip(tokens, self._new_beats[lo:hi], strict=True))
             a._seqs.update(dict.fromkeys(tokens, 0))
-            a._keys = self._key[np.flatnonzero(self._known[row])].tolist()
+            a._keys = self._key[self._known[row]].tolist()
             a._digest ^= int(self._digests[k])
             if a._seq is not None:
                 a._changed(a._now)
