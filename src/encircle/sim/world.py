@@ -777,9 +777,14 @@ class World:
             if core is None or core.agent is None:
                 continue
             assert isinstance(d, int)
+            claimed_before = core.agent.slot is not None
             claims.materialise(row, self.time)
-            self._execute(d, core.on_claims_heard(count, self.time))
-            self._reschedule(d)
+            out = core.on_claims_heard(count, self.time)
+            if claimed_before or out or self._revisions.get(d) != core.revision:
+                self._execute(d, out)
+                self._reschedule(d)
+            # else: a drone that has not claimed yet only learnt keys - no action, no
+            # decision, the same deadline (its claim time): nothing to carry out
         self.time = saved
 
     def _bulk_eligible(self, win: Window, times: FloatArray) -> NDArray[np.bool_]:
