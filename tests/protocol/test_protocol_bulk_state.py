@@ -80,29 +80,38 @@ def _fleet_state(w: World) -> dict[int, tuple[Any, ...]]:
     return {d: _state(a) for d, a in sorted(w.agents.items()) if isinstance(a, GossipRankAgent)}
 
 
+def _bulk_world_after_checkpoints(doc: dict[str, Any], checkpoints: tuple[float, ...]) -> World:
+    """Fly ``doc`` with the bulk paths and with the per-datagram path side by side;
+    assert every agent's state is the same at each checkpoint (s); the bulk world."""
+    worlds = {
+        bulk: World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
+        for bulk in (True, False)
+    }
+    for t in checkpoints:
+        states = {}
+        for bulk, w in worlds.items():
+            w.run(until_s=t)
+            states[bulk] = _fleet_state(w)
+        assert states[True] == states[False], f"agents differ at t = {t} s"
+    return worlds[True]
+
+
 @pytest.mark.parametrize(("seed", "range_m"), [(3, None), (11, None), (5, 9.0)])
 def test_bulk_agents_match_per_datagram_agents_at_every_checkpoint(
     seed: int, range_m: float | None
 ) -> None:
     """With a radio range of 9 m the 3 m grid is two hops across and the fleet spreads
     beyond it as it flies out: BEATs relay hop levels."""
-    worlds = {
-        bulk: World(parse_scenario(_doc(24, seed, range_m), origin="t"), record=False, bulk=bulk)
-        for bulk in (True, False)
-    }
-    for t in (0.3, 0.6, 1.0, 1.5, 2.5, 3.6, 4.5, 7.0):
-        states = {}
-        for bulk, w in worlds.items():
-            w.run(until_s=t)
-            states[bulk] = _fleet_state(w)
-        assert states[True] == states[False], f"agents differ at t = {t} s"
-    board = worlds[True]._board
+    world = _bulk_world_after_checkpoints(
+        _doc(24, seed, range_m), (0.3, 0.6, 1.0, 1.5, 2.5, 3.6, 4.5, 7.0)
+    )
+    board = world._board
     assert board is not None and board.bulk_delivered > (1000 if range_m is None else 500)
-    claims = worlds[True]._claims  # the boot's CLAIMs went through the claim board
+    claims = world._claims  # the boot's CLAIMs went through the claim board
     assert claims is not None and claims.bulk_delivered > 150
     if range_m is not None:
         assert board._lv >= 2  # relayed levels went through the bulk path
-        agents = [a for a in worlds[True].agents.values() if isinstance(a, GossipRankAgent)]
+        agents = [a for a in world.agents.values() if isinstance(a, GossipRankAgent)]
         assert any(len(w) > 2 for a in agents for w in a._windows)
 
 
@@ -132,17 +141,8 @@ def test_claim_board_boot_matches_per_datagram_boot(
         ]
     )
     doc["run"]["duration_s"] = 2.5
-    worlds = {
-        bulk: World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
-        for bulk in (True, False)
-    }
-    for t in (0.1, 0.25, 0.4, 0.55, 0.7, 1.0, 1.6, 2.5):
-        states = {}
-        for bulk, w in worlds.items():
-            w.run(until_s=t)
-            states[bulk] = _fleet_state(w)
-        assert states[True] == states[False], f"agents differ at t = {t} s"
-    claims = worlds[True]._claims
+    world = _bulk_world_after_checkpoints(doc, (0.1, 0.25, 0.4, 0.55, 0.7, 1.0, 1.6, 2.5))
+    claims = world._claims
     assert claims is not None and (claims.bulk_delivered > 0 or drones < 10)
 
 
