@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import random
 import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ import pytest
 from encircle.control import PIDState, PositionLoopState
 from encircle.control.smoothing import HoltState
 from encircle.drone import Broadcast, DroneCore, Phase
+from encircle.drone.core import ReliefStatus
 from encircle.protocol import StateMessage, encode
 from encircle.runtime.agent import AgentConfig, DroneProcess
 from encircle.runtime.security import Opened
@@ -34,6 +36,7 @@ from encircle.vehicle.base import VehicleState
 from encircle.vehicle.mavlink import MavlinkConfig
 
 SRC = Path(__file__).resolve().parents[2] / "src" / "encircle"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "scenarios"
 
 
 def _doc(**over: Any) -> dict[str, Any]:
@@ -181,6 +184,36 @@ def test_simulator_and_agent_avoid_what_was_heard_the_same_way(
     assert abs(yaw - float(rec["yaw_rad"][row])) < 1e-9
 
 
+def _replay(
+    world: World, log: list[tuple[str, float, Any]]
+) -> tuple[DroneCore, list[bytes], list[tuple[int | None, int | None]]]:
+    """A fresh core fed a tapped drone's inputs (``World.taps``) in order: the core, the
+    datagrams it sent and its (slot, fleet size) after each input."""
+    seed, first = log[0][2]
+    fresh = DroneCore(world.mission, world.core_config, rng=random.Random(seed), now=log[0][1])
+    out_bytes: list[bytes] = []
+    slots: list[tuple[int | None, int | None]] = []
+    for kind, t, data in log:
+        if kind == "boot":
+            actions = fresh.on_vehicle(first, t)
+        elif kind == "start":
+            actions = fresh.start(t)
+        elif kind == "datagram":
+            actions = fresh.on_datagram(data, None, t)
+        elif kind == "tick":
+            actions = fresh.tick(t)
+        elif kind == "relieve":
+            actions = fresh.relieve(t)
+        elif kind == "state":
+            sender, msg = data
+            actions = fresh.on_message(msg, b"", sender, t)
+        else:
+            actions = fresh.on_vehicle(data, t)
+        out_bytes += [a.payload for a in actions if isinstance(a, Broadcast)]
+        slots.append((fresh.slot, fresh.fleet_size))
+    return fresh, out_bytes, slots
+
+
 def test_replay_reproduces_a_cores_decisions() -> None:
     scen = parse_scenario(
         _doc(
@@ -199,29 +232,32 @@ def test_replay_reproduces_a_cores_decisions() -> None:
     assert {"boot", "start", "datagram", "tick", "vehicle"} <= kinds
     original = world.cores[tapped]
 
-    seed, first = log[0][2]
-    fresh = DroneCore(world.mission, world.core_config, rng=random.Random(seed), now=log[0][1])
-    out_bytes: list[bytes] = []
-    slots: list[tuple[int | None, int | None]] = []
-    for kind, t, data in log:
-        if kind == "boot":
-            actions = fresh.on_vehicle(first, t)
-        elif kind == "start":
-            actions = fresh.start(t)
-        elif kind == "datagram":
-            actions = fresh.on_datagram(data, None, t)
-        elif kind == "tick":
-            actions = fresh.tick(t)
-        else:
-            actions = fresh.on_vehicle(data, t)
-        out_bytes += [a.payload for a in actions if isinstance(a, Broadcast)]
-        slots.append((fresh.slot, fresh.fleet_size))
+    fresh, out_bytes, slots = _replay(world, log)
     assert (fresh.slot, fresh.fleet_size) == (original.slot, original.fleet_size)
     assert fresh.phase is original.phase and fresh.epoch == original.epoch
     assert fresh.messages_out == original.messages_out > 0
     assert len(out_bytes) == original.messages_out
     # the allocation changed during the run (leaves, a join) and the replay followed it
     assert len(set(slots)) > 2
+
+
+def test_replay_of_a_relief_reproduces_its_hand_over() -> None:
+    """A spare flown as a relief (battery hand-over): its core's inputs, including the
+    host's relief call and the states handed to it, replayed into a fresh core give
+    the same take-over, slot and messages."""
+    doc = tomllib.loads((EXAMPLES / "fleet-battery-handover.toml").read_text())
+    world = World(parse_scenario(doc, origin="test"), tap=[3])  # 3: the spare
+    world.run()
+    assert world.hand_overs == 1
+    log = world.taps[3]
+    assert {"relieve", "state"} <= {k for k, _, _ in log}
+    original = world.cores[3]
+    fresh, out_bytes, _ = _replay(world, log)
+    assert original.relief is not None and fresh.relief is not None
+    assert fresh.relief.status is original.relief.status is ReliefStatus.TOOK_OVER
+    assert (fresh.slot, fresh.fleet_size) == (original.slot, original.fleet_size)
+    assert fresh.phase is original.phase
+    assert len(out_bytes) == fresh.messages_out == original.messages_out > 0
 
 
 def _code_files() -> list[Path]:

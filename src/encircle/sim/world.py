@@ -171,7 +171,10 @@ class World:
         Verlet list for large fleets (see :class:`encircle.sim.neighbours.VerletList`).
     tap : iterable of int
         Drones whose core inputs are recorded in :attr:`taps` (they always take the
-        per-datagram path).
+        per-datagram path): ``("boot", t, (seed, first vehicle state))``, ``("start", t,
+        None)``, ``("datagram", t, payload)``, ``("tick", t, None)``, ``("vehicle", t,
+        state)``, and for a relief ``("relieve", t, None)`` and the states the host hands
+        it, ``("state", t, (sender, StateMessage))``.
     bulk : bool
         True (default): the batched medium, and gossip-rank BEATs that change nothing
         applied to all their receivers at once (:class:`~encircle.protocol.gossip_rank.
@@ -1307,6 +1310,8 @@ class World:
         self._spawn(1)
         d = self._next_id - 1
         if relief and self.allocation == "protocol":
+            if d in self.taps:
+                self.taps[d].append(("relieve", self.time, None))
             actions = self.cores[d].relieve(self.time)
             if self.cores[d].relief is not None:
                 self._reliefs.add(d)
@@ -1380,7 +1385,10 @@ class World:
                 heard = waiting
             else:
                 continue
+            tap = self.taps.get(d)
             for o, m in heard:
+                if tap is not None:
+                    tap.append(("state", self.time, (o, m)))
                 self._execute(d, c.on_message(m, b"", o, self.time))
             self._reschedule(d)
 
