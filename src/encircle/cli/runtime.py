@@ -740,10 +740,12 @@ def fleet_cmd(
     With --scenario S.toml the fleet flies the scenario file of `encircle simulate`
     for its [run] duration_s: shape and pose, [fleet] size and take-off layout, the
     events leave, leave silent (SIGKILL of agent and copter), join, pose (signed
-    PoseMessage as an operator sends it), obstacles at t_s = 0, follow, and [wind]
-    and [gps] (the copters' --air); it prints the same summary keys as `encircle
-    simulate`.  A scenario with [network] or [avoidance] settings, [battery] or
-    [spares], an obstacle after t_s = 0, two follow events for one drone or a static
+    PoseMessage as an operator sends it), obstacles at t_s = 0, follow, [wind], [gps]
+    and [baro] (the copters' --air), and [battery] and [spares] (the copters' packs,
+    the agents' reserve and swap charge; a spare takes a vacated slot or flies up as a
+    relief and takes the slot over at the tired drone's LEAVE); it prints the same
+    summary keys as `encircle simulate`.  A scenario with [network] or [avoidance]
+    settings, an obstacle after t_s = 0, two follow events for one drone or a static
     protocol is refused (exit 2): the processes have no such knob.  [run] dt_s and
     log_rate_hz are ignored.
     """
