@@ -469,7 +469,7 @@ class _StartupProgress:
     "air_file",
     default=None,
     metavar="FILE",
-    help="TOML file (e.g. a scenario) whose [wind], [gps] and [battery] tables to fly in; "
+    help="TOML file (e.g. a scenario) whose [wind], [gps], [baro] and [battery] tables to fly in; "
     "the options below override its keys",
 )
 @click.option("--wind", default=None, help="mean wind N,E (m/s, the velocity of the air)")
