@@ -294,6 +294,10 @@ def test_battery_reserve_on_arducopter_sitl(tmp_path: Path) -> None:
         assert "battery_reserve" in events and "leave" in events, events[-20:]
         modes = [r.get("mode") for r in records if r.get("event") == "exit_mode"]
         assert modes == ["RTL"], modes
-        assert charge and max(charge) > 50.0 and min(charge) <= 25.0, charge[::10]
+        # the charge fell from a full pack (status samples) to the reserve, where the
+        # agent acted (its log: the status poll may miss the last second before exit)
+        at = [r["battery_pct"] for r in records if r.get("event") == "battery_reserve"]
+        assert charge and max(charge) > 50.0 and min(charge) < 50.0, charge[::10]
+        assert len(at) == 1 and at[0] <= 25.0, at
     finally:
         _stop(procs)
