@@ -139,6 +139,8 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
             "ground_below_m",
         ),
         ("[[events]]\nt_s = 1.0\npose = {scale_m = 40.0, tilt = {angle_deg = 80.0}}\n", "pose"),
+        # an elliptic shape cannot be bearing-spaced: refused at load, not mid-flight
+        ('[shape]\nkind = "pear"\nshape_kind = "elliptic"\nspacing = "bearing"\n', "spacing"),
     ],
 )
 def test_errors_name_the_key_and_file(tmp_path: Path, text: str, key: str) -> None:

@@ -868,6 +868,7 @@ def parse_scenario(
     if shape_spec.polygon is not None and "reference" not in doc:
         reference = _polygon_reference(shape_spec, base, origin)
     shape = build_shape(shape_spec, base, origin, reference, paper=paper.reproduction)
+    _check_spacing(shape, shape_spec.spacing, origin)
     _check_above_ground(shape, fleet.ground_below_m, origin, "[shape] tilt")
     for k, ev in enumerate(events):
         if ev.kind == "pose" and ev.pose is not None:
@@ -920,6 +921,17 @@ def _carry_pose_forward(
         base = _parse_pose_table(pr, base)
         out.append(replace(ev, pose=base.pose, reference=reference))
     return out
+
+
+def _check_spacing(shape: AnyShape, spacing: str, origin: str) -> None:
+    """The ``[shape] spacing`` must suit the shape built (bearing spacing needs a polar
+    one); refused here rather than when the first slot target is computed mid-flight."""
+    from encircle.shapes.spacing import check_spacing
+
+    try:
+        check_spacing(shape, spacing)
+    except EncircleError as exc:
+        raise ScenarioError(f"{origin}: [shape] spacing: {exc}") from None
 
 
 def _check_above_ground(shape: AnyShape, ground_below_m: float, origin: str, where: str) -> None:
