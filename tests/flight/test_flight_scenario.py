@@ -139,6 +139,18 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
             "ground_below_m",
         ),
         ("[[events]]\nt_s = 1.0\npose = {scale_m = 40.0, tilt = {angle_deg = 80.0}}\n", "pose"),
+        # a named drone must be flying: not yet launched, or already gone by name
+        ("[fleet]\ndrones = 5\n[[events]]\nt_s = 1.0\nleave = 1\ndrones = [7]\n", "drone 7"),
+        (
+            "[fleet]\ndrones = 5\n[[events]]\nt_s = 1.0\nleave = 1\ndrones = [2]\n"
+            "[[events]]\nt_s = 2.0\nleave = 1\ndrones = [2]\n",
+            "drone 2 has already left",
+        ),
+        (
+            "[fleet]\ndrones = 5\n[[events]]\nt_s = 1.0\nleave = 1\ndrones = [0]\n"
+            "[[events]]\nt_s = 2.0\nfollow = {drone = 0}\n",
+            "follow.drone",
+        ),
         # an elliptic shape cannot be bearing-spaced: refused at load, not mid-flight
         ('[shape]\nkind = "pear"\nshape_kind = "elliptic"\nspacing = "bearing"\n', "spacing"),
     ],
@@ -169,4 +181,14 @@ def test_explicit_takeoff() -> None:
     with pytest.raises(ScenarioError, match="drones"):
         parse_scenario(
             {"fleet": {"takeoff": "explicit", "drones": 3, "positions_m": [[0, 0], [0, 5]]}}
+        )
+
+
+def test_a_joiner_can_be_named_in_a_later_leave() -> None:
+    events = [{"t_s": 1.0, "join": 2}, {"t_s": 5.0, "leave": 1, "drones": [6]}]
+    s = parse_scenario({"fleet": {"drones": 5}, "events": events})
+    assert s.events[1].drones == (6,)
+    with pytest.raises(ScenarioError, match="drone 7 has not taken off"):
+        parse_scenario(
+            {"fleet": {"drones": 5}, "events": [*events[:1], {**events[1], "drones": [7]}]}
         )

@@ -845,21 +845,31 @@ def parse_scenario(
             f"{most * duration * log_rate:.3g} trajectory rows; at most {MAX_TRAJECTORY_ROWS:g} "
             "(lower log_rate_hz or duration_s)"
         )
-    # fleet-size bookkeeping: more leaves than drones is an error
+    # fleet-size bookkeeping: more leaves than drones is an error, and so is naming a
+    # drone (leave.drones, follow.drone) that has not taken off yet or has already left
+    # by name (the world would silently skip it)
     present = fleet.drones
-    for k, ev in enumerate(events):
+    launched = fleet.drones  # drones 0 .. launched - 1 have taken off (joiners numbered on)
+    named_gone: set[int] = set()
+    for ev in events:
         if ev.kind == "leave":
             if ev.count > present:
                 raise ScenarioError(
                     f"{origin}: [events] leave: {ev.count} drones leave at t_s = {ev.t_s:g} "
                     f"but only {present} are flying"
                 )
+            for d in ev.drones:
+                if d >= launched or d in named_gone:
+                    why = "has already left" if d in named_gone else "has not taken off"
+                    raise ScenarioError(
+                        f"{origin}: [events] leave.drones: drone {d} {why} at t_s = {ev.t_s:g}"
+                    )
+            named_gone.update(ev.drones)
             present -= ev.count
         elif ev.kind == "join":
             present += ev.count
-        elif ev.kind == "follow" and ev.drone >= fleet.drones + sum(
-            e.count for e in events[:k] if e.kind == "join"
-        ):
+            launched += ev.count
+        elif ev.kind == "follow" and (ev.drone >= launched or ev.drone in named_gone):
             raise ScenarioError(f"{origin}: [events] follow.drone: no drone {ev.drone}")
     paper = _parse_paper(_section(doc, "paper", origin))
     if paper.reproduction:
