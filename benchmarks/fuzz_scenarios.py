@@ -46,7 +46,6 @@ import tempfile
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from copy import deepcopy
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +84,7 @@ def _shape(r: random.Random) -> tuple[Doc, Doc | None]:
             params = BUILTIN_PARAMS[kind](r)
             if params:
                 shape["params"] = params
-        shape["scale_m"] = round(r.uniform(14.0, 35.0), 2)
+        shape["scale_m"] = round(r.uniform(14.0, 35.0) / (3.0 if kind == "shell" else 1.0), 2)
         if r.random() < 0.25:
             shape["shape_kind"] = r.choice(["polar", "elliptic"])
     elif source == "polygon":
@@ -106,7 +105,8 @@ def _shape(r: random.Random) -> tuple[Doc, Doc | None]:
         shape["scale_m"] = round(r.uniform(0.004, 0.008), 4)
     if r.random() < 0.6:
         if r.random() < 0.7:
-            shape["harmonics"] = r.choice([4, 8, 16, 40, 100, 250])
+            few = source == "samples"  # 40 samples: at most 20 harmonics (Nyquist)
+            shape["harmonics"] = r.choice([4, 8, 16] if few else [4, 8, 16, 40, 100, 250])
         else:
             shape["threshold"] = r.choice([1e-4, 1e-3, 1e-2])
     elliptic = shape.get("shape_kind") == "elliptic" or "fingers" in shape.get("polygon", "")
@@ -188,7 +188,7 @@ def valid_document(seed: int) -> Doc:
     doc: Doc = {"shape": shape}
     if reference is not None:
         doc["reference"] = reference
-    elif r.random() < 0.3:
+    elif r.random() < 0.3 and "polygon" not in shape:  # a lon/lat polygon's C: its centroid
         doc["reference"] = {
             "lat": round(r.uniform(-80, 80), 4),
             "lon": round(r.uniform(-179, 179), 4),
@@ -212,6 +212,8 @@ def valid_document(seed: int) -> Doc:
     protocol = r.choices([None, "gossip-rank", "paper-static", "paper-dynamic"], [6, 2, 1, 1])[0]
     if paper and protocol == "gossip-rank":
         protocol = None
+    if paper and (shape.get("shape_kind") == "elliptic" or "fingers" in shape.get("polygon", "")):
+        paper = False  # eq. (3) is a polar synthesis: refused with an elliptic shape
     if protocol is not None:
         fleet["protocol"] = protocol
     doc["fleet"] = fleet
@@ -328,6 +330,138 @@ def valid_document(seed: int) -> Doc:
     if paper:
         doc["paper"] = {"reproduction": True}
     return doc
+
+
+#: Valid values at (or near) the edge of their range: ``edge_document`` pushes 1-3.
+EXTREMES: list[tuple[str, str, Any]] = [
+    ("network", "loss", 0.95),
+    ("network", "duplicate", 0.95),
+    ("network", "delay_ms", [0.0, 0.0]),
+    ("network", "delay_ms", [0.0, 800.0]),
+    ("network", "range_m", 1.0),
+    ("network", "range_m", 1e-3),
+    ("gps", "rate_hz", 100.0),
+    ("gps", "rate_hz", 0.2),
+    ("gps", "noise_m", 50.0),
+    ("gps", "bias_m", 50.0),
+    ("gps", "bias_tau_s", 1e-3),
+    ("gps", "velocity_noise_ms", 10.0),
+    ("gps", "dropout_rate_hz", 10.0),
+    ("gps", "dropout_duration_s", 3600.0),
+    ("baro", "noise_m", 50.0),
+    ("baro", "drift_m", 100.0),
+    ("baro", "drift_tau_s", 1e-3),
+    ("baro", "rate_hz", 1000.0),
+    ("wind", "gust_std_ms", 20.0),
+    ("wind", "gust_tau_s", 1e-3),
+    ("wind", "vertical_fraction", 1.0),
+    ("wind", "mean_ms", [30.0, -30.0]),
+    ("avoidance", "threshold_m", 100.0),
+    ("avoidance", "threshold_m", 1e-3),
+    ("avoidance", "max_speed_ms", 1e-3),
+    ("avoidance", "max_speed_ms", 1e3),
+    ("avoidance", "swirl", 2.0),
+    ("avoidance", "extrapolate_max_s", 5.0),
+    ("avoidance", "min_threshold_m", 1e-3),
+    ("shape", "keep_out_margin_m", 100.0),
+    ("shape", "keep_out", True),
+    ("shape", "harmonics", 1),
+    ("shape", "threshold", 0.9),
+    ("fleet", "spacing_m", 1e-3),
+    ("fleet", "ground_below_m", 1e3),
+    ("fleet", "origin_m", [5000.0, 0.0]),
+    ("run", "dt_s", 0.1),
+    ("run", "dt_s", 0.001),
+    ("run", "log_rate_hz", 100.0),
+    ("run", "formation_tolerance_m", 1e-6),
+    ("battery", "capacity_wh", 1e-3),
+    ("battery", "hover_power_w", 1e6),
+    ("battery", "reserve_pct", 99.0),
+    ("battery", "cells", 24),
+    ("spares", "count", 40),
+    ("spares", "recharge_s", 0.0),
+    ("events", "leave_all_but_one", None),
+    ("events", "everything_at_zero", None),
+    ("events", "at_the_end", None),
+    ("events", "big_obstacle", None),
+    ("events", "tiny_pose", None),
+    ("events", "join_many", None),
+]
+
+
+def edge_document(seed: int) -> tuple[Doc, str]:
+    """A valid document with 1-3 values pushed to the edge of their range."""
+    r = random.Random(f"edge-{seed}")
+    doc = valid_document(r.randint(0, 10**9))
+    done = []
+    for table, key, value in r.sample(EXTREMES, r.randint(1, 3)):
+        if table in ("battery", "spares") and "battery" not in doc:
+            doc["battery"] = {"capacity_wh": 10.0, "reserve_pct": 20.0}
+        if table == "battery" and key == "reserve_pct":
+            doc["battery"].update(start_pct=100.0, start_spread_pct=0.0)
+            doc.get("spares", {}).pop("swap_pct", None)
+        if table == "events":
+            _edge_event(r, doc, key)
+        else:
+            target = doc.setdefault(table, {})
+            if key == "harmonics":
+                target.pop("threshold", None)
+            if key == "threshold":
+                target.pop("harmonics", None)
+            if key == "gust_std_ms":
+                target.pop("turbulence_intensity", None)
+            if key == "gust_tau_s":
+                target.pop("scale_length_m", None)
+            if key == "threshold_m":
+                av = doc["avoidance"]
+                av["safety_radius_m"] = min(av.get("safety_radius_m", 1.0), value / 2)
+                if "min_threshold_m" in av:
+                    av["min_threshold_m"] = min(av["min_threshold_m"], value)
+            if key == "dt_s" and value < 0.01:
+                doc["run"]["duration_s"] = min(doc["run"]["duration_s"], 20.0)
+            if key == "log_rate_hz":
+                doc["run"]["duration_s"] = min(doc["run"]["duration_s"], 30.0)
+            target[key] = value
+        done.append(f"{table}.{key}={value!r}" if value is not None else f"{table}.{key}")
+    return doc, "; ".join(done)
+
+
+def _edge_event(r: random.Random, doc: Doc, how: str) -> None:
+    fleet = doc["fleet"]
+    drones = int(fleet.get("drones", len(fleet.get("positions_m", []))))
+    duration = float(doc["run"]["duration_s"])
+    events: list[Doc] = []
+    if fleet.get("protocol") == "paper-dynamic" or doc.get("paper"):
+        fleet["protocol"] = "paper-static" if how != "join_many" else "paper-dynamic"
+    if how == "leave_all_but_one":
+        events.append({"t_s": round(r.uniform(0, duration), 1), "leave": drones - 1})
+        fleet.pop("protocol", None)
+        doc.pop("paper", None)
+    elif how == "everything_at_zero":
+        events += [
+            {"t_s": 0.0, "leave": 1, "silent": True},
+            {"t_s": 0.0, "join": 2},
+            {"t_s": 0.0, "pose": {"rotation_deg": 90.0}},
+            {"t_s": 0.0, "obstacle": {"position_m": [0.0, 0.0, 0.0], "radius_m": 1.0}},
+            {"t_s": 0.0, "follow": {"drone": drones - 1, "rate_deg_s": 10.0}},
+        ]
+        fleet.pop("protocol", None)
+        doc.pop("paper", None)
+    elif how == "at_the_end":
+        events += [{"t_s": duration, "join": 1}, {"t_s": duration, "leave": 2}]
+        fleet.pop("protocol", None)
+        doc.pop("paper", None)
+    elif how == "big_obstacle":
+        events.append({"t_s": 1.0, "obstacle": {"position_m": [0.0, 0.0, 0.0], "radius_m": 500.0}})
+    elif how == "tiny_pose":
+        events.append({"t_s": round(r.uniform(0, duration), 1), "pose": {"scale_m": 1e-3}})
+    else:
+        events.append({"t_s": round(r.uniform(0, duration), 1), "join": 30})
+    doc["events"] = [
+        ev
+        for ev in doc.get("events", [])
+        if not {"leave", "follow"} & set(ev) or how not in ("leave_all_but_one",)
+    ] + events
 
 
 # ------------------------------------------------------------------- invalid documents
@@ -569,8 +703,9 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
         leave_duplicate_id, leave_twice, follow_unknown, follow_left, two_kinds, no_time,
         event_after_end, paper_swirl, paper_aware, paper_gossip, dynamic_silent, dynamic_many,
         dynamic_close, spares_alone, swap_below_reserve, spread_to_reserve, cells_crossed,
-        safety_above, bearing_elliptic, delay_crossed, gust_both, length_calm, harmonics_threshold, two_sources,
-        params_samples, missing_file, local_polygon, polar_fingers, bad_param, unknown_param,
+        safety_above, bearing_elliptic, delay_crossed, gust_both, length_calm,
+        harmonics_threshold, two_sources, params_samples, missing_file, local_polygon,
+        polar_fingers, bad_param, unknown_param,
         zero_axis, underground, pose_underground, too_many_steps, log_zero, seed_huge,
         too_many_drones, joins_too_many, obstacle_negative, unknown_protocol, paper_not_table,
         events_table, range_zero, loss_one, dt_big, reference_pole,
@@ -689,7 +824,7 @@ def invalid_document(seed: int) -> tuple[Doc, str]:
 
 
 #: Kinds reported but not counted as failures (metrics undefined while re-forming).
-NOTES = ("nonfinite_unsettled",)
+NOTES = ("nonfinite_unsettled", "edge_refused")
 
 
 class RunTimeout(Exception):
@@ -756,8 +891,11 @@ def _calm_lossless(doc: Doc) -> bool:
     return calm and lossless and plain and not paper and not obstacles
 
 
-def run_valid(doc: Doc, path: Path, timeout_s: float) -> dict[str, Any]:
-    """Fly one valid document in this process; ``{"problems": [...], ...}``."""
+def run_valid(doc: Doc, path: Path, timeout_s: float, *, edge: bool = False) -> dict[str, Any]:
+    """Fly one valid document in this process; ``{"problems": [...], ...}``.
+
+    ``edge``: a document with values at the edge of their range; a refusal is only noted
+    (``edge_refused``), and the duplicate-slot and calm-air checks are off."""
     from encircle.errors import EncircleError
     from encircle.sim.scenario import controller_config, load_scenario, scenario_warnings
     from encircle.sim.world import World
@@ -774,9 +912,10 @@ def run_valid(doc: Doc, path: Path, timeout_s: float) -> dict[str, Any]:
         out["problems"].append(("hang", str(exc)))
         return out
     except EncircleError as exc:
-        out["problems"].append(("valid_refused", str(exc).splitlines()[0]))
+        kind = "edge_refused" if edge else "valid_refused"
+        out["problems"].append((kind, str(exc).splitlines()[0]))
         return out
-    except Exception as exc:  # noqa: BLE001 - a crash is what this looks for
+    except Exception as exc:  # a crash is what this looks for
         tb = traceback.extract_tb(exc.__traceback__)[-1]
         where = f"{Path(tb.filename).name}:{tb.lineno}"
         out["problems"].append(("crash", f"{type(exc).__name__}: {exc} at {where}"))
@@ -793,6 +932,16 @@ def run_valid(doc: Doc, path: Path, timeout_s: float) -> dict[str, Any]:
         # once it has settled
         kind = "nonfinite_metric" if settled and formed else "nonfinite_unsettled"
         out["problems"].append((kind, ", ".join(bad)))
+    out["checked"] = {
+        "settled": settled and formed and not warnings,
+        "calm_lossless": _calm_lossless(doc),
+    }
+    if edge:
+        out["checked"] = {"settled": False, "calm_lossless": False}
+        nan = [b for b in bad if "nan" in b]
+        if nan and not (settled and formed):
+            out["problems"].append(("nan_metric", ", ".join(nan)))
+        return out
     if not summary["slots_distinct"] and not warnings and settled and formed:
         out["problems"].append(
             ("duplicate_slots", f"drones_final={summary['drones_final']} at {duration:g} s")
@@ -814,23 +963,40 @@ def run_cli(path: Path, out_dir: Path, timeout_s: float) -> tuple[int | None, st
     return proc.returncode, proc.stdout, proc.stderr
 
 
-def check_cli_valid(code: int | None, stdout: str, stderr: str) -> list[tuple[str, str]]:
+#: Summary keys that a seeded run must reproduce exactly in the CLI (not the timings).
+SAME_IN_CLI = ("drones_final", "collisions", "messages", "slots_distinct", "swaps")
+
+
+def check_cli_valid(
+    code: int | None, stdout: str, stderr: str, in_process: dict[str, Any] | None
+) -> list[tuple[str, str]]:
+    """Exit 0, a JSON summary with the contract's keys, and (when the in-process run
+    finished) the same seeded outcome as it."""
+    from encircle.cli.flight import SUMMARY_KEYS
+
     if code is None:
         return [("cli_hang", "timeout")]
+    if in_process is None:  # refused or crashed in process: the CLI must refuse cleanly
+        lines = stderr.strip().splitlines()
+        if code == 2 and len(lines) == 1 and "Traceback" not in stderr:
+            return []
+        return [("cli_unclean_refusal", f"exit {code}: {lines[-1:]}")]
     if code != 0 or "Traceback" in stderr:
         return [("cli_valid_failed", f"exit {code}: {stderr.strip().splitlines()[-1:]}")]
     try:
         doc = json.loads(stdout)
     except json.JSONDecodeError as exc:
         return [("cli_bad_json", str(exc))]
-    nulls = [k for k in ("min_separation_m", "realtime_factor") if doc.get(k) is None]
-    nulls += [f"formation_error_m.{k}" for k, v in doc["formation_error_m"].items() if v is None]
-    return [("cli_null_metric", ", ".join(nulls))] if nulls else []
+    if [k for k in doc if k != "warnings"] != list(SUMMARY_KEYS):
+        return [("cli_keys", ", ".join(doc))]
+    differ = [k for k in SAME_IN_CLI if doc[k] != in_process[k]]
+    if differ:
+        what = ", ".join(f"{k}: {in_process[k]} / {doc[k]}" for k in differ)
+        return [("cli_differs", what)]
+    return []
 
 
-def check_cli_invalid(
-    code: int | None, stderr: str, out_dir: Path
-) -> list[tuple[str, str]]:
+def check_cli_invalid(code: int | None, stderr: str, out_dir: Path) -> list[tuple[str, str]]:
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     first = lines[0] if lines else ""
     if code is None:
@@ -854,19 +1020,31 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--valid", type=int, default=150)
     ap.add_argument("--invalid", type=int, default=150)
     ap.add_argument("--cli-valid", type=int, default=20)
+    ap.add_argument("--edge", type=int, default=50, help="valid documents at range edges")
     ap.add_argument("--seed", type=int, default=0, help="first document index")
     ap.add_argument("--timeout-s", type=float, default=120.0)
     ap.add_argument("--keep", type=Path, default=None, help="copy failing documents here")
-    ap.add_argument("--show", nargs=2, metavar=("KIND", "INDEX"), default=None)
+    ap.add_argument(
+        "--show",
+        nargs=2,
+        metavar=("KIND", "INDEX"),
+        default=None,
+        help="print one document: KIND valid, edge or invalid",
+    )
     args = ap.parse_args(argv)
     if args.show is not None:
         kind, index = args.show[0], int(args.show[1])
-        doc = valid_document(index) if kind == "valid" else invalid_document(index)[0]
+        make = {"valid": lambda i: (valid_document(i), ""), "edge": edge_document}
+        doc, how = make.get(kind, invalid_document)(index)
+        if how:
+            sys.stdout.write(f"# {how}\n")
         sys.stdout.write(tomli_w.dumps(doc))
         return 0
     started = time.perf_counter()
     failures: dict[str, list[dict[str, Any]]] = {}
-    counts = {"valid": 0, "valid_cli": 0, "invalid_cli": 0, "invalid_kinds": {}}
+    counts: dict[str, Any] = {"valid": 0, "valid_flown": 0, "valid_settled": 0}
+    counts.update(valid_calm_lossless=0, valid_cli=0, edge=0, edge_flown=0)
+    counts.update(invalid_cli=0, invalid_kinds={})
     walls: list[float] = []
 
     def fail(kind: str, what: str, index: int, detail: str, path: Path) -> None:
@@ -884,18 +1062,31 @@ def main(argv: list[str]) -> int:
             path.write_text(tomli_w.dumps(doc))
             res = run_valid(doc, path, args.timeout_s)
             counts["valid"] += 1
+            counts["valid_flown"] += int("summary" in res)
             if "wall_s" in res:
                 walls.append(res["wall_s"])
+            for name, on in res.get("checked", {}).items():
+                counts[f"valid_{name}"] += int(on)
             for kind, detail in res["problems"]:
                 fail(kind, "valid", i, detail, path)
             if i - args.seed < args.cli_valid:
                 out_dir = work / f"out-valid-{i}"
                 code, stdout, stderr = run_cli(path, out_dir, args.timeout_s * 2)
                 counts["valid_cli"] += 1
-                for kind, detail in check_cli_valid(code, stdout, stderr):
+                for kind, detail in check_cli_valid(code, stdout, stderr, res.get("summary")):
                     fail(kind, "valid", i, detail, path)
                 shutil.rmtree(out_dir, ignore_errors=True)
             print(f"valid {i}: {res.get('wall_s')} s {len(res['problems'])}", file=sys.stderr)
+        for i in range(args.seed, args.seed + args.edge):
+            path = work / f"edge-{i}.toml"
+            doc, how = edge_document(i)
+            path.write_text(tomli_w.dumps(doc))
+            res = run_valid(doc, path, args.timeout_s, edge=True)
+            counts["edge"] += 1
+            counts["edge_flown"] += int("summary" in res)
+            for kind, detail in res["problems"]:
+                fail(kind, "edge", i, f"{how}: {detail}", path)
+            print(f"edge {i}: {res.get('wall_s')} s {len(res['problems'])}", file=sys.stderr)
         for i in range(args.seed, args.seed + args.invalid):
             path = work / f"invalid-{i}.toml"
             doc, how = invalid_document(i)
