@@ -59,3 +59,14 @@ def test_a_too_small_mission_warns() -> None:
     assert "scale >=" in text and "at most" in text
     roomy = {"shape": {"kind": "pear", "harmonics": 16, "scale_m": 30.0}, "fleet": {"drones": 8}}
     assert scenario_warnings(parse_scenario(roomy, origin="t")) == []
+
+
+def test_a_pose_event_that_shrinks_the_shape_too_far_warns() -> None:
+    from encircle.sim.scenario import scenario_warnings
+
+    roomy = {"shape": {"kind": "pear", "harmonics": 16, "scale_m": 30.0}, "fleet": {"drones": 8}}
+    shrunk = {**roomy, "events": [{"t_s": 20.0, "pose": {"scale_m": 1.0}}]}
+    (text,) = scenario_warnings(parse_scenario(shrunk, origin="t"))
+    assert text.startswith("after the pose at t_s = 20: ") and "scale 1 m" in text
+    grown = {**roomy, "events": [{"t_s": 20.0, "pose": {"scale_m": 40.0}}]}
+    assert scenario_warnings(parse_scenario(grown, origin="t")) == []

@@ -1139,8 +1139,10 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     """One-line warnings about a scenario that will not fly well (empty when none).
 
     Feasibility: the smallest distance between neighbouring slot targets of the fleet (its
-    largest size over the events) is compared with the avoidance's guard radius; the
-    warning says what to do (a larger scale, or fewer drones).
+    largest size over the events) is compared with the avoidance's guard radius, on the
+    shape as posed by ``[shape]`` and as posed by each ``pose`` event (one warning each,
+    the latter naming the event's time); the warning says what to do (a larger scale, or
+    fewer drones).
     """
     from encircle.shapes.feasibility import feasibility_warning
 
@@ -1149,8 +1151,18 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
         n += ev.count if ev.kind == "join" else -ev.count if ev.kind == "leave" else 0
         most = max(most, n)
     safety = scenario.avoidance.guard_radius_m or scenario.avoidance.min_threshold_m
-    try:
-        text = feasibility_warning(scenario.shape, most, scenario.shape_spec.spacing, safety)
-    except EncircleError:
-        return []
-    return [text] if text else []
+    posed: list[tuple[str, AnyShape]] = [("", scenario.shape)]
+    posed += [
+        (f"after the pose at t_s = {ev.t_s:g}: ", scenario.shape.with_pose(ev.pose))
+        for ev in scenario.events
+        if ev.kind == "pose" and ev.pose is not None
+    ]
+    out: list[str] = []
+    for prefix, shape in posed:
+        try:
+            text = feasibility_warning(shape, most, scenario.shape_spec.spacing, safety)
+        except EncircleError:
+            continue
+        if text:
+            out.append(prefix + text)
+    return out
