@@ -134,6 +134,7 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
         ('[shape]\nsamples = "missing.csv"\n', "missing.csv"),
         ("[weather]\nrain = 1\n", "weather"),
         ("[run]\nseed = 1.5\n", "seed"),
+        ("[run]\nseed = 4294967296\n", "seed"),  # above MAX_SEED, as every --seed option
         (
             "[shape]\nscale_m = 40.0\ntilt = {axis = [1, 0, 0], angle_deg = 80.0}\n",
             "ground_below_m",

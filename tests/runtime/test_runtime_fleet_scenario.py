@@ -177,6 +177,20 @@ def test_agent_arguments_carry_obstacles_follow_and_climb() -> None:
     assert not any(a.startswith("--follow") or a == "--obstacle" for a in plain.agent_args(0, 0))
 
 
+def test_agent_seeds_stay_in_the_agents_seed_range() -> None:
+    from encircle.limits import MAX_SEED
+
+    # the largest [run] seed: seed * 1000 + drone would overflow the agent's --seed range
+    r = _Runner(_scenario(f"seed = {MAX_SEED}\n"), _NoFleet(), 5.0)  # type: ignore[arg-type]
+    seeds = []
+    for d in range(64):
+        args = list(r.agent_args(d, 0.0))
+        seeds.append(int(args[args.index("--seed") + 1]))
+    assert all(0 <= v <= MAX_SEED for v in seeds) and len(set(seeds)) == 64
+    small = _Runner(_scenario("seed = 7\n"), _NoFleet(), 5.0)  # type: ignore[arg-type]
+    assert small.agent_args(2, 0.0)[1] == "7002"  # unchanged below the limit
+
+
 def test_takeoff_layout_is_the_simulators() -> None:
     s = load_scenario(EXAMPLES / "fleet-rotation-10.toml")
     world = World(s, record=False)

@@ -79,6 +79,7 @@ from numpy.typing import NDArray
 
 from encircle.errors import ScenarioError
 from encircle.geo import Reference, geodetic_to_ned
+from encircle.limits import MAX_SEED
 from encircle.mission import Mission, save_mission
 from encircle.protocol import PROTOCOLS
 from encircle.runtime import proto
@@ -232,7 +233,9 @@ class _Runner:
     # -- launching ---------------------------------------------------------------
     def agent_args(self, drone: int, now_s: float) -> tuple[str, ...]:
         sc = self.sc
-        args = ["--seed", str(sc.run.seed * 1000 + drone), "--takeoff-m", repr(_climb_m(sc))]
+        # one seed per drone, within the agent's --seed range (distinct for 1000 drones)
+        seed = (sc.run.seed * 1000 + drone) % (MAX_SEED + 1)
+        args = ["--seed", str(seed), "--takeoff-m", repr(_climb_m(sc))]
         if sc.fleet.protocol is not None:
             args += ["--protocol", sc.fleet.protocol]
         for ob in self.obstacles:

@@ -31,6 +31,7 @@ from encircle.limits import (
     MAX_ANGLE_DEG,
     MAX_DURATION_S,
     MAX_SCALE_M,
+    MAX_SEED,
     MAX_SIM_DRONES,
     MAX_SIM_STEPS,
     MAX_TRAJECTORY_ROWS,
@@ -311,7 +312,9 @@ class _Reader:
             raise self.fail(key, f"must be <= {high:g}, got {value!r}")
         return v
 
-    def integer(self, key: str, default: int, *, low: int | None = None) -> int:
+    def integer(
+        self, key: str, default: int, *, low: int | None = None, high: int | None = None
+    ) -> int:
         if key not in self.table:
             return default
         value = self.raw(key)
@@ -319,6 +322,8 @@ class _Reader:
             raise self.fail(key, f"must be an integer, got {value!r}")
         if low is not None and value < low:
             raise self.fail(key, f"must be >= {low}, got {value!r}")
+        if high is not None and value > high:
+            raise self.fail(key, f"must be <= {high}, got {value!r}")
         return int(value)
 
     def boolean(self, key: str, default: bool) -> bool:
@@ -815,7 +820,7 @@ def parse_scenario(
     rr = _section(doc, "run", origin)
     duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=MAX_DURATION_S)
     dt = rr.number("dt_s", 0.02, low=MIN_DT_S, high=0.1)
-    seed = rr.integer("seed", 1, low=0)
+    seed = rr.integer("seed", 1, low=0, high=MAX_SEED)  # as every --seed option
     log_rate = rr.number("log_rate_hz", 10.0, low=0.0, high=100.0)
     if duration / dt > MAX_SIM_STEPS:
         raise rr.fail(
