@@ -152,6 +152,16 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
             "[[events]]\nt_s = 2.0\nfollow = {drone = 0}\n",
             "follow.drone",
         ),
+        # drones standing closer than the safety radius would "collide" before take-off
+        ("[fleet]\nspacing_m = 0.8\n", "spacing_m"),
+        (
+            '[fleet]\ntakeoff = "grid"\nspacing_m = 2.0\n[avoidance]\nsafety_radius_m = 2.5\n',
+            "2.00 m",
+        ),
+        (
+            '[fleet]\ntakeoff = "explicit"\npositions_m = [[0, 0], [5, 0], [0, 0.5]]\n',
+            "positions_m",
+        ),
         # an elliptic shape cannot be bearing-spaced: refused at load, not mid-flight
         ('[shape]\nkind = "pear"\nshape_kind = "elliptic"\nspacing = "bearing"\n', "spacing"),
     ],
@@ -192,4 +202,16 @@ def test_a_joiner_can_be_named_in_a_later_leave() -> None:
     with pytest.raises(ScenarioError, match="drone 7 has not taken off"):
         parse_scenario(
             {"fleet": {"drones": 5}, "events": [*events[:1], {**events[1], "drones": [7]}]}
+        )
+
+
+def test_take_off_layouts_at_the_safety_radius_are_accepted() -> None:
+    s = parse_scenario({"fleet": {"drones": 30, "takeoff": "grid", "spacing_m": 1.0}})
+    assert s.fleet.spacing_m == 1.0  # exactly the 1 m safety radius apart: no collision
+    with pytest.raises(ScenarioError, match="joiners of join event #1"):
+        parse_scenario(
+            {
+                "fleet": {"takeoff": "explicit", "positions_m": [[0, 0], [9, 0]], "spacing_m": 0.5},
+                "events": [{"t_s": 5.0, "join": 2}],  # beyond the list: a line 0.5 m apart
+            }
         )

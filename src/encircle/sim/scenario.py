@@ -876,6 +876,7 @@ def parse_scenario(
             launched += ev.count
         elif ev.kind == "follow" and (ev.drone >= launched or ev.drone in named_gone):
             raise ScenarioError(f"{origin}: [events] follow.drone: no drone {ev.drone}")
+    _check_takeoff_clearance(fleet, events, avoidance.safety_radius_m, seed, origin)
     paper = _parse_paper(_section(doc, "paper", origin))
     if paper.reproduction:
         avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events)
@@ -936,6 +937,40 @@ def _carry_pose_forward(
         base = _parse_pose_table(pr, base)
         out.append(replace(ev, pose=base.pose, reference=reference))
     return out
+
+
+def _check_takeoff_clearance(
+    fleet: FleetSpec, events: Sequence[Event], safety_radius_m: float, seed: int, origin: str
+) -> None:
+    """No two drones of one take-off batch (the initial fleet, each join event) may stand
+    closer than the safety radius on the ground: the metrics would count a collision
+    before anything flew.  The batches are laid out as both hosts lay them out (the
+    ``random`` jitter drawn from the run's seed)."""
+    from encircle.sim.metrics import nearest_distances
+    from encircle.sim.takeoff import takeoff_positions
+
+    batches = [fleet.drones] + [ev.count for ev in events if ev.kind == "join"]
+    start = 0
+    for k, count in enumerate(batches):
+        ground = takeoff_positions(
+            fleet.takeoff,
+            count,
+            fleet.spacing_m,
+            start=start,
+            origin_m=fleet.origin_m,
+            explicit=fleet.positions_m,
+            seed=seed,
+        )
+        start += count
+        closest = float(np.min(nearest_distances(ground), initial=math.inf))
+        if closest < safety_radius_m:
+            key = "positions_m" if fleet.takeoff == "explicit" else "spacing_m"
+            who = "the initial fleet" if k == 0 else f"the joiners of join event #{k}"
+            raise ScenarioError(
+                f"{origin}: [fleet] {key}: two drones of {who} start {closest:.2f} m apart on "
+                f"the ground, closer than [avoidance] safety_radius_m ({safety_radius_m:g} m): "
+                "a collision before take-off"
+            )
 
 
 def _check_spacing(shape: AnyShape, spacing: str, origin: str) -> None:
