@@ -162,6 +162,13 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
             '[fleet]\ntakeoff = "explicit"\npositions_m = [[0, 0], [5, 0], [0, 0.5]]\n',
             "positions_m",
         ),
+        # paper-static's fleet size is fixed: a joiner (or a spare) would take a held slot
+        ('[fleet]\nprotocol = "paper-static"\n[[events]]\nt_s = 5.0\njoin = 2\n', "join"),
+        (
+            '[fleet]\nprotocol = "paper-static"\n[battery]\ncapacity_wh = 9.0\n'
+            "[spares]\ncount = 1\n",
+            "[spares] count",
+        ),
         # an elliptic shape cannot be bearing-spaced: refused at load, not mid-flight
         ('[shape]\nkind = "pear"\nshape_kind = "elliptic"\nspacing = "bearing"\n', "spacing"),
     ],

@@ -668,6 +668,31 @@ def _check_paper_dynamic(origin: str, fleet: FleetSpec, events: Sequence[Event])
         last = ev.t_s
 
 
+def _check_static_joiners(
+    origin: str, fleet: FleetSpec, events: Sequence[Event], energy: EnergySpec | None
+) -> None:
+    """A static protocol (``paper-static``: every agent is given the initial fleet size)
+    has no room for a drone launched later: a joiner takes a slot another drone holds
+    (two drones fly to one target).  Refuse join events and spares with it."""
+    from encircle.protocol import DEFAULT_PROTOCOL, PROTOCOLS
+
+    name = fleet.protocol or DEFAULT_PROTOCOL
+    if not PROTOCOLS[name].needs_fleet_size:
+        return
+    fix = "use gossip-rank or paper-dynamic"
+    for ev in events:
+        if ev.kind == "join":
+            raise ScenarioError(
+                f"{origin}: [events] join at t_s = {ev.t_s:g}: {name} has a fixed fleet size "
+                f"({fleet.drones}), a joiner would take a slot another drone holds; {fix}"
+            )
+    if energy is not None and energy.spares > 0:
+        raise ScenarioError(
+            f"{origin}: [spares] count: a spare takes off as a joiner, and {name} has a "
+            f"fixed fleet size ({fleet.drones}); {fix}"
+        )
+
+
 def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
     """``[battery]`` (the pack, via :func:`encircle.vehicle.air.parse_battery`, plus
     ``reserve_pct`` and ``start_pct``) and ``[spares]`` (``count``, ``recharge_s``)."""
@@ -881,6 +906,7 @@ def parse_scenario(
     if paper.reproduction:
         avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events)
     _check_paper_dynamic(origin, fleet, events)
+    _check_static_joiners(origin, fleet, events, energy)
     if shape_spec.polygon is not None and "reference" not in doc:
         reference = _polygon_reference(shape_spec, base, origin)
     shape = build_shape(shape_spec, base, origin, reference, paper=paper.reproduction)
