@@ -212,6 +212,7 @@ def valid_document(seed: int) -> Doc:
     protocol = r.choices([None, "gossip-rank", "paper-static", "paper-dynamic"], [6, 2, 1, 1])[0]
     if paper and protocol == "gossip-rank":
         protocol = None
+    static = protocol == "paper-static"  # a fixed fleet size: no joins, no spares
     if paper and (shape.get("shape_kind") == "elliptic" or "fingers" in shape.get("polygon", "")):
         paper = False  # eq. (3) is a polar synthesis: refused with an elliptic shape
     if protocol is not None:
@@ -283,7 +284,7 @@ def valid_document(seed: int) -> Doc:
         if r.random() < 0.3:
             baro.update(drift_m=round(r.uniform(0, 3), 2), drift_tau_s=round(r.uniform(10, 3000)))
         doc["baro"] = baro
-    if r.random() < 0.3:
+    if r.random() < 0.3 and not static:
         reserve = round(r.uniform(15, 40), 1)
         start = round(r.uniform(reserve + 30, 100), 1)
         battery: Doc = {
@@ -304,6 +305,8 @@ def valid_document(seed: int) -> Doc:
                 spares["swap_pct"] = round(r.uniform(reserve, min(100.0, reserve + 30)), 1)
             doc["spares"] = spares
     events = _events(r, drones, duration, protocol, paper)
+    if static:
+        events = [ev for ev in events if "join" not in ev]
     scale = shape.get("scale_m", 20.0)
     for ev in events:
         pose = ev.get("pose")
@@ -431,8 +434,8 @@ def _edge_event(r: random.Random, doc: Doc, how: str) -> None:
     drones = int(fleet.get("drones", len(fleet.get("positions_m", []))))
     duration = float(doc["run"]["duration_s"])
     events: list[Doc] = []
-    if fleet.get("protocol") == "paper-dynamic" or doc.get("paper"):
-        fleet["protocol"] = "paper-static" if how != "join_many" else "paper-dynamic"
+    if how == "join_many" and fleet.get("protocol") == "paper-static":
+        fleet["protocol"] = "paper-dynamic"
     if how == "leave_all_but_one":
         events.append({"t_s": round(r.uniform(0, duration), 1), "leave": drones - 1})
         fleet.pop("protocol", None)
@@ -558,9 +561,20 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
     def no_time(d: Doc) -> None:
         events(d).append({"join": 1})
 
-    def event_after_end(d: Doc) -> None:
-        duration = d.get("run", {}).get("duration_s", 180.0)
-        events(d).append({"t_s": duration + 10.0, "join": 1})
+    def static_join(d: Doc) -> None:
+        fleet(d)["protocol"] = "paper-static"
+        d.pop("paper", None)
+        events(d).append({"t_s": 3.0, "join": 1})
+
+    def static_spares(d: Doc) -> None:
+        fleet(d)["protocol"] = "paper-static"
+        d.pop("paper", None)
+        battery(d)
+        d["spares"] = {"count": 2}
+
+    def takeoff_too_close(d: Doc) -> None:
+        fleet(d).pop("positions_m", None)
+        fleet(d).update(takeoff="line", spacing_m=0.5)
 
     def paper_swirl(d: Doc) -> None:
         d["paper"] = {"reproduction": True}
@@ -701,7 +715,8 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
     return [(f.__name__, lambda r, d, f=f: f(d)) for f in (  # type: ignore[misc]
         explicit, positions_not_explicit, explicit_count, too_many_leaves, leave_unknown_id,
         leave_duplicate_id, leave_twice, follow_unknown, follow_left, two_kinds, no_time,
-        event_after_end, paper_swirl, paper_aware, paper_gossip, dynamic_silent, dynamic_many,
+        static_join, static_spares, takeoff_too_close, paper_swirl, paper_aware, paper_gossip,
+        dynamic_silent, dynamic_many,
         dynamic_close, spares_alone, swap_below_reserve, spread_to_reserve, cells_crossed,
         safety_above, bearing_elliptic, delay_crossed, gust_both, length_calm,
         harmonics_threshold, two_sources, params_samples, missing_file, local_polygon,
