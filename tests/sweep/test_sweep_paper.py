@@ -49,6 +49,10 @@ def test_paper_section_selects_the_paper_configuration() -> None:
         {**SMALL, "paper": {"reproduction": True}, "events": [{"t_s": 1.0, "leave": 1}]}
     )
     assert with_leave.fleet.protocol == "paper-dynamic"
+    # spares take off as joiners: the dynamic protocol (paper-static refuses them)
+    spares = {"battery": {"capacity_wh": 20.0}, "spares": {"count": 1}}
+    with_spares = parse_scenario({**SMALL, "paper": {"reproduction": True}, **spares})
+    assert with_spares.fleet.protocol == "paper-dynamic"
     again = parse_scenario(tomllib.loads(dump_scenario(paper)))
     assert again.paper.reproduction and again.avoidance == paper.avoidance
 

@@ -177,8 +177,8 @@ class PaperSpec:
     * avoidance: the plain eq. (16–18): no look-ahead, no nearest guard, no target-aware
       threshold, no swirl (:data:`PAPER_AVOIDANCE`), and no speed cap or avoidance
       priority in the position loop (:func:`controller_config`);
-    * protocols: ``paper-dynamic`` (A2/A3) when the scenario has joins or leaves,
-      ``paper-static`` (A1 + timeout) otherwise.
+    * protocols: ``paper-dynamic`` (A2/A3) when the scenario has joins or leaves (or
+      spares, which take off as joiners), ``paper-static`` (A1 + timeout) otherwise.
     """
 
     reproduction: bool = False
@@ -611,8 +611,11 @@ def _apply_paper(
     avoidance: AvoidanceConfig,
     fleet: FleetSpec,
     events: Sequence[Event],
+    energy: EnergySpec | None = None,
 ) -> tuple[AvoidanceConfig, FleetSpec]:
-    """The avoidance and fleet specs of ``[paper] reproduction = true``."""
+    """The avoidance and fleet specs of ``[paper] reproduction = true`` (``paper-dynamic``
+    when drones join or leave: join or leave events, or spares, which take off as
+    joiners)."""
     given = doc.get("avoidance", {})
     if given.get("swirl", 0.0) != 0.0:
         raise ScenarioError(f"{origin}: [avoidance] swirl: the paper's law has none ([paper])")
@@ -622,7 +625,8 @@ def _apply_paper(
             "threshold ([paper])"
         )
     plain = replace(avoidance, **PAPER_AVOIDANCE)
-    changes = any(ev.kind in ("join", "leave") for ev in events)
+    spares = energy is not None and energy.spares > 0
+    changes = spares or any(ev.kind in ("join", "leave") for ev in events)
     protocol = "paper-dynamic" if changes else "paper-static"
     if fleet.protocol is not None and fleet.protocol not in ("paper-static", "paper-dynamic"):
         raise ScenarioError(
@@ -904,7 +908,7 @@ def parse_scenario(
     _check_takeoff_clearance(fleet, events, avoidance.safety_radius_m, seed, origin)
     paper = _parse_paper(_section(doc, "paper", origin))
     if paper.reproduction:
-        avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events)
+        avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events, energy)
     _check_paper_dynamic(origin, fleet, events)
     _check_static_joiners(origin, fleet, events, energy)
     if shape_spec.polygon is not None and "reference" not in doc:
