@@ -882,8 +882,12 @@ def _nonfinite(summary: dict[str, Any]) -> list[str]:
 
 def _last_change_s(doc: Doc) -> float:
     """The time of the last leave, join or pose event (0 without), and +inf with spares
-    (a battery swap may happen at any time)."""
+    (a battery swap may happen at any time) or when paper-static loses a drone (a static
+    protocol never re-spaces: the others keep the initial fleet size, by design)."""
     if "battery" in doc:
+        return math.inf
+    static = doc.get("fleet", {}).get("protocol") == "paper-static"
+    if static and any("leave" in ev for ev in doc.get("events", [])):
         return math.inf
     times = [ev["t_s"] for ev in doc.get("events", []) if not {"obstacle", "follow"} & set(ev)]
     return max(times, default=0.0)
