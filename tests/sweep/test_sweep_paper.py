@@ -93,6 +93,23 @@ def test_paper_dynamic_flight_refuses_what_it_cannot_survive(
     parse_scenario({**doc, "fleet": SMALL["fleet"]})
 
 
+@pytest.mark.parametrize(
+    ("network", "message"),
+    [({"loss": 0.1}, "no loss repair"), ({"reorder": True}, "one delivery order")],
+)
+def test_paper_dynamic_flight_refuses_a_lossy_or_reordering_medium(
+    network: dict[str, object], message: str
+) -> None:
+    # with 10 % loss, 29 drones all kept N = 30 after one announced leave (a lasting hole)
+    fleet = {**SMALL["fleet"], "protocol": "paper-dynamic"}
+    doc = {**SMALL, "fleet": fleet, "events": [{"t_s": 1.0, "leave": 1}], "network": network}
+    with pytest.raises(ScenarioError, match=message) as info:
+        parse_scenario(doc)
+    assert "[network]" in str(info.value) and "\n" not in str(info.value)
+    parse_scenario({**doc, "network": {"duplicate": 0.1, "range_m": 100.0}})  # still taken
+    parse_scenario({**doc, "fleet": SMALL["fleet"]})  # gossip-rank takes any medium
+
+
 def test_simulate_paper_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     f = tmp_path / "s.toml"
     f.write_text(

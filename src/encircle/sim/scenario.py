@@ -637,16 +637,31 @@ def _apply_paper(
     return plain, replace(fleet, protocol=chosen)
 
 
-def _check_paper_dynamic(origin: str, fleet: FleetSpec, events: Sequence[Event]) -> None:
+def _check_paper_dynamic(
+    origin: str, fleet: FleetSpec, events: Sequence[Event], network: NetworkSpec
+) -> None:
     """``paper-dynamic`` in the flight simulator: refuse what it cannot survive.
 
     The protocol assumes one change at a time on a reliable, totally ordered medium
-    (§3.2).  The flight simulator serialises joins for it, not leaves: several drones
-    leaving at once (or within :data:`PAPER_DYNAMIC_LEAVE_GAP_S`) or a silent crash
-    never re-form, so such a scenario is refused here.
+    (§3.2).  The flight simulator gives it a totally ordered medium and serialises joins
+    for it, not leaves: several drones leaving at once (or within
+    :data:`PAPER_DYNAMIC_LEAVE_GAP_S`) or a silent crash never re-form, and neither does
+    a lost LEAVE or UPDATE (it has no loss repair) or reordered delivery (``reorder``
+    turns the total order off), so such a scenario is refused here.
     """
     if fleet.protocol != "paper-dynamic":
         return
+    if network.loss > 0.0:
+        raise ScenarioError(
+            f"{origin}: [network] loss: paper-dynamic assumes reliable links (§3.2) and has "
+            f"no loss repair, a lost LEAVE or UPDATE never re-forms; use loss = 0 or "
+            "gossip-rank"
+        )
+    if network.reorder:
+        raise ScenarioError(
+            f"{origin}: [network] reorder: paper-dynamic assumes one delivery order for "
+            "every drone (§3.2); use reorder = false or gossip-rank"
+        )
     last: float | None = None
     for ev in events:
         if ev.kind != "leave":
@@ -909,7 +924,7 @@ def parse_scenario(
     paper = _parse_paper(_section(doc, "paper", origin))
     if paper.reproduction:
         avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events, energy)
-    _check_paper_dynamic(origin, fleet, events)
+    _check_paper_dynamic(origin, fleet, events, network)
     _check_static_joiners(origin, fleet, events, energy)
     if shape_spec.polygon is not None and "reference" not in doc:
         reference = _polygon_reference(shape_spec, base, origin)
