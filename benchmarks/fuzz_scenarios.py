@@ -234,6 +234,9 @@ def valid_document(seed: int) -> Doc:
         network["state"] = r.choice(["medium", "direct"])
     if r.random() < 0.15 and drones <= 20:
         network["events"] = "exact"
+    if protocol == "paper-dynamic" or paper:  # reliable links assumed (refused otherwise)
+        network.pop("reorder", None)
+        network["loss"] = 0.0
     if network:
         doc["network"] = network
     if r.random() < 0.5:
@@ -605,6 +608,11 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
         d.pop("events", None)
         events(d).extend([{"t_s": 5.0, "leave": 1}, {"t_s": 6.0, "leave": 1}])
 
+    def dynamic_lossy(d: Doc) -> None:
+        fleet(d)["protocol"] = "paper-dynamic"
+        d.pop("paper", None)
+        d.setdefault("network", {})["loss"] = 0.2
+
     def spares_alone(d: Doc) -> None:
         d.pop("battery", None)
         d["spares"] = {"count": 2}
@@ -716,7 +724,7 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
         explicit, positions_not_explicit, explicit_count, too_many_leaves, leave_unknown_id,
         leave_duplicate_id, leave_twice, follow_unknown, follow_left, two_kinds, no_time,
         static_join, static_spares, takeoff_too_close, paper_swirl, paper_aware, paper_gossip,
-        dynamic_silent, dynamic_many,
+        dynamic_silent, dynamic_many, dynamic_lossy,
         dynamic_close, spares_alone, swap_below_reserve, spread_to_reserve, cells_crossed,
         safety_above, bearing_elliptic, delay_crossed, gust_both, length_calm,
         harmonics_threshold, two_sources, params_samples, missing_file, local_polygon,
