@@ -26,9 +26,18 @@ following.  Runs are short (10-40 drones, 20-60 s simulated).
   run through ``encircle simulate FILE --json --out DIR`` in a subprocess and must exit 2
   with exactly one line on stderr, no traceback, and no output directory.
 
-Prints one JSON document: the command, the counts of runs, the failures by kind (each
-with its seed, its mutation and the first line of the problem) and the wall time.  One
-process at a time; the generator is deterministic per ``(--seed, kind, index)``.
+* **edge** documents (``--edge``) are valid ones with 1-3 values pushed to the edge of
+  their range (95 % loss, 1 mm radio range, 50 m GPS noise, 30 m/s wind, a 1 mWh
+  battery, everything at t = 0, ...); they must not crash, hang or give a NaN metric.
+
+Prints one JSON document: the command; ``runs`` (documents generated and flown, how many
+valid runs the duplicate-slot check (``valid_settled``) and the calm-air collision check
+(``valid_calm_lossless``) applied to, CLI runs, invalid documents by mutation family);
+``failures`` by kind; ``notes`` (kinds that are not failures: metrics of the last 10 s
+undefined because the fleet had not settled, an edge document refused with one line);
+``details`` (each with its document index, its mutation and the first line of the
+problem) and the wall time.  One process at a time; every document is deterministic in
+its kind and index (``--show KIND INDEX`` prints it).
 """
 
 from __future__ import annotations
@@ -825,22 +834,22 @@ def invalid_document(seed: int) -> tuple[Doc, str]:
         target[key] = value
         return doc, f"{how}:{table}.{key}={value!r}"
     paths = list(_tables(doc))
-    path, table = r.choice(paths)
+    path, chosen = r.choice(paths)
     where = ".".join(map(str, path))
     if how == "unknown":
         if r.random() < 0.25:
             doc[r.choice(["weather", "Shape", "fleets", "gps_"])] = {"x": 1}
             return doc, "unknown:table"
         name = r.choice(["colour", "Scale_m", "drone", "seeds", "loss_"])
-        table[name] = 1.0
+        chosen[name] = 1.0
         return doc, f"unknown:{where}.{name}"
-    keys = [k for k, v in table.items() if not isinstance(v, dict)]
+    keys = [k for k, v in chosen.items() if not isinstance(v, dict)]
     if not keys:
-        table["bogus"] = True
+        chosen["bogus"] = True
         return doc, f"unknown:{where}.bogus"
     key = r.choice(keys)
-    table[key] = _wrong_type(r, table[key])
-    return doc, f"type:{where}.{key}={table[key]!r}"
+    chosen[key] = _wrong_type(r, chosen[key])
+    return doc, f"type:{where}.{key}={chosen[key]!r}"
 
 
 # ---------------------------------------------------------------------------- running
