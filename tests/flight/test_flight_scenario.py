@@ -134,11 +134,43 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
         ('[shape]\nsamples = "missing.csv"\n', "missing.csv"),
         ("[weather]\nrain = 1\n", "weather"),
         ("[run]\nseed = 1.5\n", "seed"),
+        ("[run]\nseed = 4294967296\n", "seed"),  # above MAX_SEED, as every --seed option
         (
             "[shape]\nscale_m = 40.0\ntilt = {axis = [1, 0, 0], angle_deg = 80.0}\n",
             "ground_below_m",
         ),
         ("[[events]]\nt_s = 1.0\npose = {scale_m = 40.0, tilt = {angle_deg = 80.0}}\n", "pose"),
+        # a named drone must be flying: not yet launched, or already gone by name
+        ("[fleet]\ndrones = 5\n[[events]]\nt_s = 1.0\nleave = 1\ndrones = [7]\n", "drone 7"),
+        (
+            "[fleet]\ndrones = 5\n[[events]]\nt_s = 1.0\nleave = 1\ndrones = [2]\n"
+            "[[events]]\nt_s = 2.0\nleave = 1\ndrones = [2]\n",
+            "drone 2 has already left",
+        ),
+        (
+            "[fleet]\ndrones = 5\n[[events]]\nt_s = 1.0\nleave = 1\ndrones = [0]\n"
+            "[[events]]\nt_s = 2.0\nfollow = {drone = 0}\n",
+            "follow.drone",
+        ),
+        # drones standing closer than the safety radius would "collide" before take-off
+        ("[fleet]\nspacing_m = 0.8\n", "spacing_m"),
+        (
+            '[fleet]\ntakeoff = "grid"\nspacing_m = 2.0\n[avoidance]\nsafety_radius_m = 2.5\n',
+            "2.00 m",
+        ),
+        (
+            '[fleet]\ntakeoff = "explicit"\npositions_m = [[0, 0], [5, 0], [0, 0.5]]\n',
+            "positions_m",
+        ),
+        # paper-static's fleet size is fixed: a joiner (or a spare) would take a held slot
+        ('[fleet]\nprotocol = "paper-static"\n[[events]]\nt_s = 5.0\njoin = 2\n', "join"),
+        (
+            '[fleet]\nprotocol = "paper-static"\n[battery]\ncapacity_wh = 9.0\n'
+            "[spares]\ncount = 1\n",
+            "[spares] count",
+        ),
+        # an elliptic shape cannot be bearing-spaced: refused at load, not mid-flight
+        ('[shape]\nkind = "pear"\nshape_kind = "elliptic"\nspacing = "bearing"\n', "spacing"),
     ],
 )
 def test_errors_name_the_key_and_file(tmp_path: Path, text: str, key: str) -> None:
@@ -167,4 +199,26 @@ def test_explicit_takeoff() -> None:
     with pytest.raises(ScenarioError, match="drones"):
         parse_scenario(
             {"fleet": {"takeoff": "explicit", "drones": 3, "positions_m": [[0, 0], [0, 5]]}}
+        )
+
+
+def test_a_joiner_can_be_named_in_a_later_leave() -> None:
+    events = [{"t_s": 1.0, "join": 2}, {"t_s": 5.0, "leave": 1, "drones": [6]}]
+    s = parse_scenario({"fleet": {"drones": 5}, "events": events})
+    assert s.events[1].drones == (6,)
+    with pytest.raises(ScenarioError, match="drone 7 has not taken off"):
+        parse_scenario(
+            {"fleet": {"drones": 5}, "events": [*events[:1], {**events[1], "drones": [7]}]}
+        )
+
+
+def test_take_off_layouts_at_the_safety_radius_are_accepted() -> None:
+    s = parse_scenario({"fleet": {"drones": 30, "takeoff": "grid", "spacing_m": 1.0}})
+    assert s.fleet.spacing_m == 1.0  # exactly the 1 m safety radius apart: no collision
+    with pytest.raises(ScenarioError, match="joiners of join event #1"):
+        parse_scenario(
+            {
+                "fleet": {"takeoff": "explicit", "positions_m": [[0, 0], [9, 0]], "spacing_m": 0.5},
+                "events": [{"t_s": 5.0, "join": 2}],  # beyond the list: a line 0.5 m apart
+            }
         )

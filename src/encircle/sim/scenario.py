@@ -31,6 +31,7 @@ from encircle.limits import (
     MAX_ANGLE_DEG,
     MAX_DURATION_S,
     MAX_SCALE_M,
+    MAX_SEED,
     MAX_SIM_DRONES,
     MAX_SIM_STEPS,
     MAX_TRAJECTORY_ROWS,
@@ -176,8 +177,8 @@ class PaperSpec:
     * avoidance: the plain eq. (16–18): no look-ahead, no nearest guard, no target-aware
       threshold, no swirl (:data:`PAPER_AVOIDANCE`), and no speed cap or avoidance
       priority in the position loop (:func:`controller_config`);
-    * protocols: ``paper-dynamic`` (A2/A3) when the scenario has joins or leaves,
-      ``paper-static`` (A1 + timeout) otherwise.
+    * protocols: ``paper-dynamic`` (A2/A3) when the scenario has joins or leaves (or
+      spares, which take off as joiners), ``paper-static`` (A1 + timeout) otherwise.
     """
 
     reproduction: bool = False
@@ -311,7 +312,9 @@ class _Reader:
             raise self.fail(key, f"must be <= {high:g}, got {value!r}")
         return v
 
-    def integer(self, key: str, default: int, *, low: int | None = None) -> int:
+    def integer(
+        self, key: str, default: int, *, low: int | None = None, high: int | None = None
+    ) -> int:
         if key not in self.table:
             return default
         value = self.raw(key)
@@ -319,6 +322,8 @@ class _Reader:
             raise self.fail(key, f"must be an integer, got {value!r}")
         if low is not None and value < low:
             raise self.fail(key, f"must be >= {low}, got {value!r}")
+        if high is not None and value > high:
+            raise self.fail(key, f"must be <= {high}, got {value!r}")
         return int(value)
 
     def boolean(self, key: str, default: bool) -> bool:
@@ -606,8 +611,11 @@ def _apply_paper(
     avoidance: AvoidanceConfig,
     fleet: FleetSpec,
     events: Sequence[Event],
+    energy: EnergySpec | None = None,
 ) -> tuple[AvoidanceConfig, FleetSpec]:
-    """The avoidance and fleet specs of ``[paper] reproduction = true``."""
+    """The avoidance and fleet specs of ``[paper] reproduction = true`` (``paper-dynamic``
+    when drones join or leave: join or leave events, or spares, which take off as
+    joiners)."""
     given = doc.get("avoidance", {})
     if given.get("swirl", 0.0) != 0.0:
         raise ScenarioError(f"{origin}: [avoidance] swirl: the paper's law has none ([paper])")
@@ -617,7 +625,8 @@ def _apply_paper(
             "threshold ([paper])"
         )
     plain = replace(avoidance, **PAPER_AVOIDANCE)
-    changes = any(ev.kind in ("join", "leave") for ev in events)
+    spares = energy is not None and energy.spares > 0
+    changes = spares or any(ev.kind in ("join", "leave") for ev in events)
     protocol = "paper-dynamic" if changes else "paper-static"
     if fleet.protocol is not None and fleet.protocol not in ("paper-static", "paper-dynamic"):
         raise ScenarioError(
@@ -628,16 +637,31 @@ def _apply_paper(
     return plain, replace(fleet, protocol=chosen)
 
 
-def _check_paper_dynamic(origin: str, fleet: FleetSpec, events: Sequence[Event]) -> None:
+def _check_paper_dynamic(
+    origin: str, fleet: FleetSpec, events: Sequence[Event], network: NetworkSpec
+) -> None:
     """``paper-dynamic`` in the flight simulator: refuse what it cannot survive.
 
     The protocol assumes one change at a time on a reliable, totally ordered medium
-    (§3.2).  The flight simulator serialises joins for it, not leaves: several drones
-    leaving at once (or within :data:`PAPER_DYNAMIC_LEAVE_GAP_S`) or a silent crash
-    never re-form, so such a scenario is refused here.
+    (§3.2).  The flight simulator gives it a totally ordered medium and serialises joins
+    for it, not leaves: several drones leaving at once (or within
+    :data:`PAPER_DYNAMIC_LEAVE_GAP_S`) or a silent crash never re-form, and neither does
+    a lost LEAVE or UPDATE (it has no loss repair) or reordered delivery (``reorder``
+    turns the total order off), so such a scenario is refused here.
     """
     if fleet.protocol != "paper-dynamic":
         return
+    if network.loss > 0.0:
+        raise ScenarioError(
+            f"{origin}: [network] loss: paper-dynamic assumes reliable links (§3.2) and has "
+            f"no loss repair, a lost LEAVE or UPDATE never re-forms; use loss = 0 or "
+            "gossip-rank"
+        )
+    if network.reorder:
+        raise ScenarioError(
+            f"{origin}: [network] reorder: paper-dynamic assumes one delivery order for "
+            "every drone (§3.2); use reorder = false or gossip-rank"
+        )
     last: float | None = None
     for ev in events:
         if ev.kind != "leave":
@@ -661,6 +685,31 @@ def _check_paper_dynamic(origin: str, fleet: FleetSpec, events: Sequence[Event])
                 "at a time); space them or use gossip-rank"
             )
         last = ev.t_s
+
+
+def _check_static_joiners(
+    origin: str, fleet: FleetSpec, events: Sequence[Event], energy: EnergySpec | None
+) -> None:
+    """A static protocol (``paper-static``: every agent is given the initial fleet size)
+    has no room for a drone launched later: a joiner takes a slot another drone holds
+    (two drones fly to one target).  Refuse join events and spares with it."""
+    from encircle.protocol import DEFAULT_PROTOCOL, PROTOCOLS
+
+    name = fleet.protocol or DEFAULT_PROTOCOL
+    if not PROTOCOLS[name].needs_fleet_size:
+        return
+    fix = "use gossip-rank or paper-dynamic"
+    for ev in events:
+        if ev.kind == "join":
+            raise ScenarioError(
+                f"{origin}: [events] join at t_s = {ev.t_s:g}: {name} has a fixed fleet size "
+                f"({fleet.drones}), a joiner would take a slot another drone holds; {fix}"
+            )
+    if energy is not None and energy.spares > 0:
+        raise ScenarioError(
+            f"{origin}: [spares] count: a spare takes off as a joiner, and {name} has a "
+            f"fixed fleet size ({fleet.drones}); {fix}"
+        )
 
 
 def _parse_energy(doc: Mapping[str, Any], origin: str) -> EnergySpec | None:
@@ -815,7 +864,7 @@ def parse_scenario(
     rr = _section(doc, "run", origin)
     duration = rr.number("duration_s", 180.0, low=0.0, strict_low=True, high=MAX_DURATION_S)
     dt = rr.number("dt_s", 0.02, low=MIN_DT_S, high=0.1)
-    seed = rr.integer("seed", 1, low=0)
+    seed = rr.integer("seed", 1, low=0, high=MAX_SEED)  # as every --seed option
     log_rate = rr.number("log_rate_hz", 10.0, low=0.0, high=100.0)
     if duration / dt > MAX_SIM_STEPS:
         raise rr.fail(
@@ -845,29 +894,42 @@ def parse_scenario(
             f"{most * duration * log_rate:.3g} trajectory rows; at most {MAX_TRAJECTORY_ROWS:g} "
             "(lower log_rate_hz or duration_s)"
         )
-    # fleet-size bookkeeping: more leaves than drones is an error
+    # fleet-size bookkeeping: more leaves than drones is an error, and so is naming a
+    # drone (leave.drones, follow.drone) that has not taken off yet or has already left
+    # by name (the world would silently skip it)
     present = fleet.drones
-    for k, ev in enumerate(events):
+    launched = fleet.drones  # drones 0 .. launched - 1 have taken off (joiners numbered on)
+    named_gone: set[int] = set()
+    for ev in events:
         if ev.kind == "leave":
             if ev.count > present:
                 raise ScenarioError(
                     f"{origin}: [events] leave: {ev.count} drones leave at t_s = {ev.t_s:g} "
                     f"but only {present} are flying"
                 )
+            for d in ev.drones:
+                if d >= launched or d in named_gone:
+                    why = "has already left" if d in named_gone else "has not taken off"
+                    raise ScenarioError(
+                        f"{origin}: [events] leave.drones: drone {d} {why} at t_s = {ev.t_s:g}"
+                    )
+            named_gone.update(ev.drones)
             present -= ev.count
         elif ev.kind == "join":
             present += ev.count
-        elif ev.kind == "follow" and ev.drone >= fleet.drones + sum(
-            e.count for e in events[:k] if e.kind == "join"
-        ):
+            launched += ev.count
+        elif ev.kind == "follow" and (ev.drone >= launched or ev.drone in named_gone):
             raise ScenarioError(f"{origin}: [events] follow.drone: no drone {ev.drone}")
+    _check_takeoff_clearance(fleet, events, avoidance.safety_radius_m, seed, origin)
     paper = _parse_paper(_section(doc, "paper", origin))
     if paper.reproduction:
-        avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events)
-    _check_paper_dynamic(origin, fleet, events)
+        avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events, energy)
+    _check_paper_dynamic(origin, fleet, events, network)
+    _check_static_joiners(origin, fleet, events, energy)
     if shape_spec.polygon is not None and "reference" not in doc:
         reference = _polygon_reference(shape_spec, base, origin)
     shape = build_shape(shape_spec, base, origin, reference, paper=paper.reproduction)
+    _check_spacing(shape, shape_spec.spacing, origin)
     _check_above_ground(shape, fleet.ground_below_m, origin, "[shape] tilt")
     for k, ev in enumerate(events):
         if ev.kind == "pose" and ev.pose is not None:
@@ -920,6 +982,51 @@ def _carry_pose_forward(
         base = _parse_pose_table(pr, base)
         out.append(replace(ev, pose=base.pose, reference=reference))
     return out
+
+
+def _check_takeoff_clearance(
+    fleet: FleetSpec, events: Sequence[Event], safety_radius_m: float, seed: int, origin: str
+) -> None:
+    """No two drones of one take-off batch (the initial fleet, each join event) may stand
+    closer than the safety radius on the ground: the metrics would count a collision
+    before anything flew.  The batches are laid out as both hosts lay them out (the
+    ``random`` jitter drawn from the run's seed)."""
+    from encircle.sim.metrics import nearest_distances
+    from encircle.sim.takeoff import takeoff_positions
+
+    batches = [fleet.drones] + [ev.count for ev in events if ev.kind == "join"]
+    start = 0
+    for k, count in enumerate(batches):
+        ground = takeoff_positions(
+            fleet.takeoff,
+            count,
+            fleet.spacing_m,
+            start=start,
+            origin_m=fleet.origin_m,
+            explicit=fleet.positions_m,
+            seed=seed,
+        )
+        start += count
+        closest = float(np.min(nearest_distances(ground), initial=math.inf))
+        if closest < safety_radius_m:
+            key = "positions_m" if fleet.takeoff == "explicit" else "spacing_m"
+            who = "the initial fleet" if k == 0 else f"the joiners of join event #{k}"
+            raise ScenarioError(
+                f"{origin}: [fleet] {key}: two drones of {who} start {closest:.2f} m apart on "
+                f"the ground, closer than [avoidance] safety_radius_m ({safety_radius_m:g} m): "
+                "a collision before take-off"
+            )
+
+
+def _check_spacing(shape: AnyShape, spacing: str, origin: str) -> None:
+    """The ``[shape] spacing`` must suit the shape built (bearing spacing needs a polar
+    one); refused here rather than when the first slot target is computed mid-flight."""
+    from encircle.shapes.spacing import check_spacing
+
+    try:
+        check_spacing(shape, spacing)
+    except EncircleError as exc:
+        raise ScenarioError(f"{origin}: [shape] spacing: {exc}") from None
 
 
 def _check_above_ground(shape: AnyShape, ground_below_m: float, origin: str, where: str) -> None:
@@ -1117,8 +1224,10 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     """One-line warnings about a scenario that will not fly well (empty when none).
 
     Feasibility: the smallest distance between neighbouring slot targets of the fleet (its
-    largest size over the events) is compared with the avoidance's guard radius; the
-    warning says what to do (a larger scale, or fewer drones).
+    largest size over the events) is compared with the avoidance's guard radius, on the
+    shape as posed by ``[shape]`` and as posed by each ``pose`` event (one warning each,
+    the latter naming the event's time); the warning says what to do (a larger scale, or
+    fewer drones).
     """
     from encircle.shapes.feasibility import feasibility_warning
 
@@ -1127,8 +1236,18 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
         n += ev.count if ev.kind == "join" else -ev.count if ev.kind == "leave" else 0
         most = max(most, n)
     safety = scenario.avoidance.guard_radius_m or scenario.avoidance.min_threshold_m
-    try:
-        text = feasibility_warning(scenario.shape, most, scenario.shape_spec.spacing, safety)
-    except EncircleError:
-        return []
-    return [text] if text else []
+    posed: list[tuple[str, AnyShape]] = [("", scenario.shape)]
+    posed += [
+        (f"after the pose at t_s = {ev.t_s:g}: ", scenario.shape.with_pose(ev.pose))
+        for ev in scenario.events
+        if ev.kind == "pose" and ev.pose is not None
+    ]
+    out: list[str] = []
+    for prefix, shape in posed:
+        try:
+            text = feasibility_warning(shape, most, scenario.shape_spec.spacing, safety)
+        except EncircleError:
+            continue
+        if text:
+            out.append(prefix + text)
+    return out
