@@ -171,6 +171,11 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
         ),
         # an elliptic shape cannot be bearing-spaced: refused at load, not mid-flight
         ('[shape]\nkind = "pear"\nshape_kind = "elliptic"\nspacing = "bearing"\n', "spacing"),
+        # the paper's eq. (3) is polar only: the refusal names [paper]
+        (
+            '[shape]\nkind = "pear"\nshape_kind = "elliptic"\n[paper]\nreproduction = true\n',
+            "[paper]",
+        ),
     ],
 )
 def test_errors_name_the_key_and_file(tmp_path: Path, text: str, key: str) -> None:

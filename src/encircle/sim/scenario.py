@@ -491,7 +491,9 @@ def build_shape(
     except ScenarioError:
         raise
     except EncircleError as exc:
-        raise ScenarioError(f"{origin}: [shape]: {exc}") from None
+        # under [paper] the shape is designed by eq. (3) (polar only): say so
+        where = "[shape] under [paper] reproduction (eq. 3)" if paper else "[shape]"
+        raise ScenarioError(f"{origin}: {where}: {exc}") from None
     return design.shape
 
 
