@@ -134,6 +134,10 @@ def test_geojson_polygon_around_reference() -> None:
     auto = parse_polygon(json.dumps({"type": "FeatureCollection", "features": [doc]}), "s")
     assert auto.reference is not None
     assert abs(auto.reference.lat_deg - ref.lat_deg) < 1e-6
+    # a reference point far from the polygon (e.g. a wrong [reference]) is named as such
+    far = Reference(ref.lat_deg + 4.0, ref.lon_deg, 40.0)
+    with pytest.raises(ShapeError, match=r"lies 44\d\.\d km from the reference point"):
+        parse_polygon(json.dumps(doc), "site.geojson", far)
     assert abs(auto.reference.lon_deg - ref.lon_deg) < 1e-6
 
 

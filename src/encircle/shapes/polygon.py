@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from encircle.errors import ShapeError
 from encircle.geo import Reference, geodetic_to_ned, ned_to_geodetic
+from encircle.limits import MAX_SCALE_M
 from encircle.shapes.samples import SampledSignature
 
 TWO_PI = 2.0 * math.pi
@@ -191,9 +192,18 @@ def parse_polygon(
         lat_a, lon_a = np.asarray(lat), np.asarray(lon)
         if np.any(np.abs(lat_a) > 90) or np.any(np.abs(lon_a) > 180):
             raise ShapeError(f"{where}: positions must be [lon, lat] in degrees")
+        given = reference is not None
         if reference is None:
             reference = _centroid_reference(lat_a, lon_a, where)
         ned = geodetic_to_ned(lat_a, lon_a, np.full(lat_a.shape, reference.alt_m), reference)
+        far = float(np.min(np.hypot(ned[:, 0], ned[:, 1])))
+        if given and far > MAX_SCALE_M:
+            raise ShapeError(
+                f"{where}: the polygon lies {far / 1000.0:.1f} km from the reference point "
+                f"C ({reference.lat_deg:.6f}, {reference.lon_deg:.6f}); a perimeter is "
+                f"designed around C, at most {MAX_SCALE_M / 1000.0:g} km away: check the "
+                "reference or the polygon's coordinates ([lon, lat])"
+            )
         return LocalPolygon(ned[:, 0], ned[:, 1], reference)
     return _parse_local_csv(text, where)
 
