@@ -95,7 +95,6 @@ from encircle.sim.metrics import (
     spacing_error,
 )
 from encircle.sim.scenario import Event, NetworkSpec, Scenario
-from encircle.sim.takeoff import takeoff_positions
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -256,17 +255,8 @@ class _Runner:
         return tuple(args)
 
     def launch(self, count: int, now_s: float, *, relief: bool = False) -> None:
-        fl = self.sc.fleet
         start = len(self.fleet.drones)
-        pts = takeoff_positions(
-            fl.takeoff,
-            count,
-            fl.spacing_m,
-            start=start,
-            origin_m=fl.origin_m,
-            explicit=fl.positions_m,
-            seed=self.sc.run.seed,
-        )
+        pts = self.sc.fleet.ground_positions(count, start, self.sc.run.seed)
         for k in range(count):
             d = start + k
             extra = ("--relief",) if relief else ()

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import tomli_w
+from numpy.typing import NDArray
 
 from encircle._io import read_input_bytes, read_input_text
 from encircle.control.config import AvoidanceConfig, ControllerConfig, PositionLoopConfig
@@ -99,6 +100,23 @@ class FleetSpec:
     ground_below_m: float = 20.0
     positions_m: tuple[tuple[float, float], ...] = ()
     protocol: str | None = None
+
+    def ground_positions(self, count: int, start: int, seed: int) -> NDArray[np.float64]:
+        """(count, 2) north/east ground positions (m, relative to C) of drones
+        ``start .. start + count - 1`` in this take-off layout
+        (:func:`encircle.sim.takeoff.takeoff_positions`; ``seed``: the run's, for the
+        ``random`` jitter) - where both hosts put them."""
+        from encircle.sim.takeoff import takeoff_positions
+
+        return takeoff_positions(
+            self.takeoff,
+            count,
+            self.spacing_m,
+            start=start,
+            origin_m=self.origin_m,
+            explicit=self.positions_m,
+            seed=seed,
+        )
 
 
 #: How avoidance gets neighbour state (``[network] state``).
@@ -994,20 +1012,11 @@ def _check_takeoff_clearance(
     before anything flew.  The batches are laid out as both hosts lay them out (the
     ``random`` jitter drawn from the run's seed)."""
     from encircle.sim.metrics import nearest_distances
-    from encircle.sim.takeoff import takeoff_positions
 
     batches = [fleet.drones] + [ev.count for ev in events if ev.kind == "join"]
     start = 0
     for k, count in enumerate(batches):
-        ground = takeoff_positions(
-            fleet.takeoff,
-            count,
-            fleet.spacing_m,
-            start=start,
-            origin_m=fleet.origin_m,
-            explicit=fleet.positions_m,
-            seed=seed,
-        )
+        ground = fleet.ground_positions(count, start, seed)
         start += count
         closest = float(np.min(nearest_distances(ground), initial=math.inf))
         if closest < safety_radius_m:

@@ -430,16 +430,7 @@ class World:
         )
 
     def _spawn(self, count: int) -> None:
-        fl = self.scenario.fleet
-        home = takeoff_positions(
-            fl.takeoff,
-            count,
-            fl.spacing_m,
-            start=self._launched,
-            origin_m=fl.origin_m,
-            explicit=fl.positions_m,
-            seed=self.scenario.run.seed,
-        )
+        home = self.scenario.fleet.ground_positions(count, self._launched, self.scenario.run.seed)
         self._launched += count
         ids = np.arange(self._next_id, self._next_id + count, dtype=np.int64)
         self._next_id += count
