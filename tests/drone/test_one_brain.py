@@ -120,6 +120,23 @@ def _agent_as(
     return agent, vehicle
 
 
+def _assert_same_setpoint(
+    agent: DroneProcess,
+    vehicle: RecordingVehicle,
+    world: World,
+    rec: dict[str, Any],
+    row: int,
+    now: float,
+) -> None:
+    """One control step of the agent at ``now`` (s) sends the simulated drone's recorded
+    setpoint (velocity and yaw, to 1e-9)."""
+    agent._control_step(now, world.dt)
+    assert len(vehicle.setpoints) == 1
+    vel, yaw = vehicle.setpoints[0]
+    np.testing.assert_allclose(vel, rec["velocity_ned"][row], rtol=0, atol=1e-9)
+    assert abs(yaw - float(rec["yaw_rad"][row])) < 1e-9
+
+
 @pytest.mark.parametrize("row", [0, 3, 6])
 def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) -> None:
     scen = parse_scenario(_doc(network={"loss": 0.1, "state": "direct"}), origin="test")
@@ -138,11 +155,7 @@ def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) ->
         oc = world.cores[other]
         msg = StateMessage(tuple(p[j]), tuple(v[j]), oc.slot, oc.fleet_size)
         agent._on_datagram(Opened(other.to_bytes(8, "big"), encode(msg), now, 1), now)
-    agent._control_step(now, world.dt)
-    assert len(vehicle.setpoints) == 1
-    vel, yaw = vehicle.setpoints[0]
-    np.testing.assert_allclose(vel, rec["velocity_ned"][row], rtol=0, atol=1e-9)
-    assert abs(yaw - float(rec["yaw_rad"][row])) < 1e-9
+    _assert_same_setpoint(agent, vehicle, world, rec, row, now)
 
 
 @pytest.mark.parametrize(("row", "until_s"), [(2, 6.0), (4, 6.0), (3, 9.0)])
@@ -177,11 +190,7 @@ def test_simulator_and_agent_avoid_what_was_heard_the_same_way(
         )
         t = float(rec["heard_times"][k])
         agent._on_datagram(Opened(k.to_bytes(8, "big"), encode(msg), t, 1), t)
-    agent._control_step(now, world.dt)
-    assert len(vehicle.setpoints) == 1
-    vel, yaw = vehicle.setpoints[0]
-    np.testing.assert_allclose(vel, rec["velocity_ned"][row], rtol=0, atol=1e-9)
-    assert abs(yaw - float(rec["yaw_rad"][row])) < 1e-9
+    _assert_same_setpoint(agent, vehicle, world, rec, row, now)
 
 
 def _replay(
