@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from encircle.protocol._order import stable_argsort_float, stable_argsort_int
-from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent, _bit_words, _full_words
+from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent, _full_words, _int_words
 from encircle.protocol.messages import FullMessage, bitset_to_int, int_to_bitset, packed_bits
 from encircle.sim.network import BatchedMedium, NetworkConfig
 from encircle.sim.scenario import parse_scenario
@@ -164,7 +164,7 @@ def test_fast_float_argsort_is_the_stable_argsort(seed: int, size: int, ties: bo
 @given(st.integers(0, 300))
 def test_full_words_are_the_packed_full_bitset(count: int) -> None:
     words = (count + 63) // 64 + 1
-    want = _bit_words(tuple([True] * count), words)
+    want = _int_words((1 << count) - 1, words)
     assert _full_words(np.array([count]), words)[0].tolist() == want.tolist()
 
 

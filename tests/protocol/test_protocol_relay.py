@@ -21,7 +21,7 @@ from encircle.protocol.gossip_rank import (
     or_levels,
     union_levels,
 )
-from encircle.protocol.messages import BeatMessage, decode, encode, int_to_bitset
+from encircle.protocol.messages import BeatMessage, decode, encode
 from encircle.sim.allocation import AllocationHost
 from encircle.sim.network import BroadcastMedium, NetworkConfig
 
@@ -112,7 +112,7 @@ def test_a_fleet_within_two_hops_keeps_what_heard_directly_or_vouched_keeps() ->
 
 
 def test_beat_with_relayed_levels_round_trips_and_is_checked() -> None:
-    alive = int_to_bitset(0b011, 5)
+    alive = 0b011
     beat = BeatMessage(7, 0, 3, 1.5, 99, 5, 0, alive, (0b0111, 0b11111))
     data = encode(beat)
     assert len(data) == 3 + 33 + 3 * 1  # header, fixed part, alive + two levels

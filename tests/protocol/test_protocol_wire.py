@@ -22,6 +22,7 @@ from encircle.protocol import (
     decode,
     encode,
 )
+from encircle.protocol.messages import bitset_to_int
 
 HEADER = "ec03"
 
@@ -76,7 +77,7 @@ def test_full_exact_bytes() -> None:
 
 
 def test_beat_leave_exact_bytes() -> None:
-    beat = BeatMessage(1, 0, 4, 2.25, 9, 3, 1, (True, False, True))
+    beat = BeatMessage(1, 0, 4, 2.25, 9, 3, 1, 0b101)
     expected = bytes.fromhex(
         HEADER
         + "05"
@@ -92,6 +93,12 @@ def test_beat_leave_exact_bytes() -> None:
     )
     assert encode(beat) == expected
     assert decode(expected) == beat
+    # the alive bitset is an int of ``count`` bits, checked both ways
+    for bad_alive in (0b1000, -1, True):
+        with pytest.raises(ProtocolError, match="alive"):
+            encode(BeatMessage(1, 0, 4, 2.25, 9, 3, 1, bad_alive))
+    with pytest.raises(ProtocolError, match="beyond its length"):
+        decode(expected[:-1] + bytes([0b1101]))
     leave = LeaveMessage(1, 2, 3)
     assert encode(leave) == bytes.fromhex(
         HEADER + "06" + "0000000000000001" + "00000002" + "00000003"
@@ -182,7 +189,14 @@ def messages(draw: st.DrawFn) -> object:
     if kind == "beat":
         b = draw(bits)
         return BeatMessage(
-            draw(u64), draw(u32), draw(u32), draw(age), draw(u64), len(b), draw(u32), b
+            draw(u64),
+            draw(u32),
+            draw(u32),
+            draw(age),
+            draw(u64),
+            len(b),
+            draw(u32),
+            bitset_to_int(b),
         )
     if kind == "leave":
         return LeaveMessage(draw(u64), draw(u32), draw(u32))

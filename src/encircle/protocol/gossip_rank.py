@@ -58,9 +58,6 @@ from encircle.protocol.messages import (
     FullMessage,
     LeaveMessage,
     Message,
-    bitset_to_int,
-    int_to_bitset,
-    packed_bits,
 )
 
 _U64 = (1 << 64) - 1
@@ -531,7 +528,7 @@ class GossipRankAgent(Agent):
             self._digest,
             n,
             max_seq,
-            int_to_bitset(alive, n),
+            alive,
             tuple(relayed),
         )
 
@@ -677,7 +674,7 @@ class GossipRankAgent(Agent):
         elif isinstance(msg, BeatMessage):
             if msg.digest == self._digest and msg.count == len(self._keys):
                 if self._first_settled is not None:
-                    levels = (bitset_to_int(msg.alive), *msg.relayed)
+                    levels = (msg.alive, *msg.relayed)
                     or_levels(self._relay_cur, levels, self._p_hops - 1)
             else:
                 self._mismatch(now)
@@ -818,12 +815,6 @@ class GossipRankAgent(Agent):
 _REC_CAP = 1 << 14  # beat records kept for copies in flight (ring; a stale tag is refused)
 
 
-def _bit_words(bits: tuple[bool, ...], words: int) -> NDArray[np.uint64]:
-    """Pack ``bits`` (bit ``i`` = ``bits[i]``, as :func:`bitset_to_int`) into ``words``
-    little-endian 64-bit words."""
-    return _int_words(packed_bits(bits), words)
-
-
 def _int_words(value: int, words: int) -> NDArray[np.uint64]:
     """The bitset ``value`` (bit ``i`` of the int) as ``words`` little-endian 64-bit
     words."""
@@ -832,7 +823,7 @@ def _int_words(value: int, words: int) -> NDArray[np.uint64]:
 
 def _full_words(counts: NDArray[np.int64], words: int) -> NDArray[np.uint64]:
     """(K, words) the bitsets with the low ``counts[k]`` bits set (64-bit words, little
-    endian as :func:`_bit_words`)."""
+    endian as :func:`_int_words`)."""
     left = np.clip(counts[:, None] - 64 * np.arange(words)[None, :], 0, 64).astype(np.uint64)
     ones = np.uint64(0xFFFFFFFFFFFFFFFF)
     # a shift by 64 is undefined: full words apart, the complement of ones << left
@@ -1118,7 +1109,7 @@ class BeatBoard:
         if m > self._lv:
             self._deepen(m)
         size = 8 * self._w
-        data = packed_bits(msg.alive).to_bytes(size, "little")
+        data = msg.alive.to_bytes(size, "little")
         if m:
             data += b"".join(v.to_bytes(size, "little") for v in msg.relayed)
         levels = np.frombuffer(data, dtype="<u8").reshape(m + 1, self._w)

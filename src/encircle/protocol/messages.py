@@ -269,9 +269,10 @@ class FullMessage:
 @dataclass(frozen=True, slots=True)
 class BeatMessage:
     """gossip-rank heartbeat: digest and size of the sender's view, its largest join
-    sequence, ``alive``: bit ``r`` set when the sender heard the member of rank ``r``
-    (in the sender's view order) directly within its last two lease windows (or ``r``
-    is the sender), and ``relayed``: hop levels of relayed liveness.
+    sequence, ``alive``: a bitset of ``count`` bits (an int, as the relayed levels), bit
+    ``r`` set when the sender heard the member of rank ``r`` (in the sender's view order)
+    directly within its last two lease windows (or ``r`` is the sender), and
+    ``relayed``: hop levels of relayed liveness.
 
     ``relayed[j]`` is a bitset (an int, bit ``r`` = rank ``r``) of the members the sender
     holds within ``j + 2`` hops in its last two lease windows.  Levels are cumulative
@@ -287,7 +288,7 @@ class BeatMessage:
     digest: int
     count: int
     max_seq: int
-    alive: tuple[bool, ...]
+    alive: int
     relayed: tuple[int, ...] = ()
 
 
@@ -527,14 +528,15 @@ def _encode(msg: Message) -> bytes:
         parts.extend(_TOMB.pack(*t) for t in msg.tombstones)
         return b"".join(parts)
     if isinstance(msg, BeatMessage):
-        if len(msg.alive) != msg.count:
-            raise ProtocolError("alive bitset length must equal count")
         _check_uint(msg.count, MAX_FLEET, "count")
+        alive = msg.alive
+        if not isinstance(alive, int) or isinstance(alive, bool) or alive < 0 or alive >> msg.count:
+            raise ProtocolError(f"alive must be a bitset of count = {msg.count} bits")
         if len(msg.relayed) > MAX_RELAYED:
             raise ProtocolError(f"a beat carries at most {MAX_RELAYED} relayed levels")
         size = (msg.count + 7) // 8
         if msg.relayed:
-            _check_levels(packed_bits(msg.alive), msg.relayed, msg.count)
+            _check_levels(alive, msg.relayed, msg.count)
         body = _BEAT.pack(
             msg.token,
             msg.seq,
@@ -547,7 +549,10 @@ def _encode(msg: Message) -> bytes:
         )
         levels = b"".join(v.to_bytes(size, "little") for v in msg.relayed)
         return (
-            _HEADER.pack(MAGIC, WIRE_VERSION, Kind.BEAT) + body + _bits_to_bytes(msg.alive) + levels
+            _HEADER.pack(MAGIC, WIRE_VERSION, Kind.BEAT)
+            + body
+            + alive.to_bytes(size, "little")
+            + levels
         )
     if isinstance(msg, LeaveMessage):
         return _HEADER.pack(MAGIC, WIRE_VERSION, Kind.LEAVE) + _LEAVE.pack(
@@ -679,13 +684,15 @@ def _decode_body(kind: int, body: bytes) -> Message:
         size = (count + 7) // 8
         _expect(body, _BEAT.size + (1 + n_lv) * size, "beat")
         off = _BEAT.size
-        alive = _bytes_to_bits(body[off : off + size], count)
+        alive = int.from_bytes(body[off : off + size], "little")
+        if alive >> count:
+            raise ProtocolError("bitset has bits set beyond its length")
         relayed = tuple(
             int.from_bytes(body[off + k * size : off + (k + 1) * size], "little")
             for k in range(1, n_lv + 1)
         )
         if relayed:
-            _check_levels(packed_bits(alive), relayed, count)
+            _check_levels(alive, relayed, count)
         return BeatMessage(token, seq, beat, age / 100.0, digest, count, max_seq, alive, relayed)
     if kind == Kind.LEAVE:
         _expect(body, _LEAVE.size, "leave")
