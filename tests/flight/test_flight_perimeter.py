@@ -70,3 +70,27 @@ def test_a_pose_event_that_shrinks_the_shape_too_far_warns() -> None:
     assert text.startswith("after the pose at t_s = 20: ") and "scale 1 m" in text
     grown = {**roomy, "events": [{"t_s": 20.0, "pose": {"scale_m": 40.0}}]}
     assert scenario_warnings(parse_scenario(grown, origin="t")) == []
+
+
+def test_events_after_the_last_step_warn_and_do_not_count_in_the_fleet() -> None:
+    from encircle.sim.scenario import scenario_warnings
+
+    roomy = {
+        "shape": {"kind": "pear", "harmonics": 16, "scale_m": 12.0},
+        "fleet": {"drones": 8},
+        "run": {"duration_s": 40.0, "dt_s": 0.02},
+    }
+    # 40 joiners would crowd the shape, but they come after the run: one warning, about them
+    late = {**roomy, "events": [{"t_s": 40.0, "join": 40}]}
+    (text,) = scenario_warnings(parse_scenario(late, origin="t"))
+    assert text == (
+        "the run ends at [run] duration_s = 40 s: join at t_s = 40 will not happen "
+        "(lengthen the run or drop it)"
+    )
+    # the last step is at 39.98 s: an event there happens, and then crowds the shape
+    last = {**roomy, "events": [{"t_s": 39.98, "join": 40}]}
+    (text,) = scenario_warnings(parse_scenario(last, origin="t"))
+    assert "48 drones" in text and "will not happen" not in text
+    many = {**roomy, "events": [{"t_s": 41.0 + k, "leave": 1} for k in range(5)]}
+    (text,) = scenario_warnings(parse_scenario(many, origin="t"))
+    assert "leave at t_s = 43 and 2 more will not happen (lengthen the run or drop them)" in text

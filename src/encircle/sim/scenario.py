@@ -1239,21 +1239,35 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     shape as posed by ``[shape]`` and as posed by each ``pose`` event (one warning each,
     the latter naming the event's time); the warning says what to do (a larger scale, or
     fewer drones).
+
+    Events after the last control step (``t_s > duration_s - dt_s``) never happen in
+    either host: one warning names them, and they do not count in the fleet's size.
     """
     from encircle.shapes.feasibility import feasibility_warning
 
+    last_step_s = scenario.run.duration_s - scenario.run.dt_s + 1e-9
+    events = [ev for ev in scenario.events if ev.t_s <= last_step_s]
+    late = [ev for ev in scenario.events if ev.t_s > last_step_s]
+    out: list[str] = []
+    if late:
+        listed = ", ".join(f"{ev.kind} at t_s = {ev.t_s:g}" for ev in late[:3])
+        more = f" and {len(late) - 3} more" if len(late) > 3 else ""
+        out.append(
+            f"the run ends at [run] duration_s = {scenario.run.duration_s:g} s: "
+            f"{listed}{more} will not happen (lengthen the run or drop "
+            f"{'it' if len(late) == 1 else 'them'})"
+        )
     n = most = scenario.fleet.drones
-    for ev in scenario.events:
+    for ev in events:
         n += ev.count if ev.kind == "join" else -ev.count if ev.kind == "leave" else 0
         most = max(most, n)
     safety = scenario.avoidance.guard_radius_m or scenario.avoidance.min_threshold_m
     posed: list[tuple[str, AnyShape]] = [("", scenario.shape)]
     posed += [
         (f"after the pose at t_s = {ev.t_s:g}: ", scenario.shape.with_pose(ev.pose))
-        for ev in scenario.events
+        for ev in events
         if ev.kind == "pose" and ev.pose is not None
     ]
-    out: list[str] = []
     for prefix, shape in posed:
         try:
             text = feasibility_warning(shape, most, scenario.shape_spec.spacing, safety)
