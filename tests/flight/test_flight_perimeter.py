@@ -94,3 +94,24 @@ def test_events_after_the_last_step_warn_and_do_not_count_in_the_fleet() -> None
     many = {**roomy, "events": [{"t_s": 41.0 + k, "leave": 1} for k in range(5)]}
     (text,) = scenario_warnings(parse_scenario(many, origin="t"))
     assert "leave at t_s = 43 and 2 more will not happen (lengthen the run or drop them)" in text
+
+
+def test_runs_event_is_the_simulators_own_rule() -> None:
+    from encircle.sim.scenario import runs_event
+
+    doc = {
+        "shape": {"kind": "pear", "harmonics": 16, "scale_m": 30.0},
+        "fleet": {"drones": 3},
+        "network": {"loss": 0.0},
+        "run": {"duration_s": 1.0, "dt_s": 0.02},
+        "events": [
+            {"t_s": t, "obstacle": {"position_m": [50.0, 0.0, 0.0], "radius_m": 1.0}}
+            for t in (0.5, 0.98, 0.985, 1.0, 3.0)
+        ],
+    }
+    sc = parse_scenario(doc, origin="t")
+    world = World(sc, record=False)
+    world.run()
+    fired = [ev not in world._pending_events for ev in sc.events]
+    assert fired == [True, True, False, False, False]
+    assert [runs_event(sc, ev) for ev in sc.events] == fired

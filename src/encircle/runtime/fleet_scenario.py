@@ -94,7 +94,7 @@ from encircle.sim.metrics import (
     slots_distinct,
     spacing_error,
 )
-from encircle.sim.scenario import Event, NetworkSpec, Scenario
+from encircle.sim.scenario import Event, NetworkSpec, Scenario, runs_event
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -136,7 +136,7 @@ def check_runnable(scenario: Scenario) -> None:
         )
     followers: set[int] = set()
     for ev in scenario.events:
-        if ev.t_s >= scenario.run.duration_s:
+        if not runs_event(scenario, ev):
             continue
         if ev.kind == "obstacle" and ev.t_s > 0.0:
             raise ScenarioError(
@@ -245,7 +245,7 @@ class _Runner:
         if self.swap_pct is not None:
             args += ["--swap-pct", repr(self.swap_pct)]
         fe = self.follow_events.get(drone)
-        if fe is not None and fe.t_s < sc.run.duration_s:
+        if fe is not None and runs_event(sc, fe):
             args += [
                 "--follow-at-s",
                 repr(max(0.0, fe.t_s - now_s)),
@@ -612,7 +612,7 @@ def run_scenario(
         air_file = str(write_air_file(scenario, fleet.workdir / "air.toml"))
     runner = _Runner(scenario, fleet, sample_hz, air_file)
     duration = scenario.run.duration_s
-    events = [e for e in scenario.events if e.t_s < duration]
+    events = [e for e in scenario.events if runs_event(scenario, e)]
     started = time.monotonic()
     try:
         fleet.start(launch=False)

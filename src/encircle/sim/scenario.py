@@ -1231,6 +1231,13 @@ def dump_scenario(s: Scenario) -> str:
     return tomli_w.dumps(scenario_to_dict(s))
 
 
+def runs_event(scenario: Scenario, event: Event) -> bool:
+    """Whether ``event`` happens in the run: at or before its last control step
+    (``t_s <= duration_s - dt_s``; the simulator's last step starts there, and the
+    fleet on real processes runs the same events)."""
+    return event.t_s <= scenario.run.duration_s - scenario.run.dt_s + 1e-9
+
+
 def scenario_warnings(scenario: Scenario) -> list[str]:
     """One-line warnings about a scenario that will not fly well (empty when none).
 
@@ -1245,9 +1252,8 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     """
     from encircle.shapes.feasibility import feasibility_warning
 
-    last_step_s = scenario.run.duration_s - scenario.run.dt_s + 1e-9
-    events = [ev for ev in scenario.events if ev.t_s <= last_step_s]
-    late = [ev for ev in scenario.events if ev.t_s > last_step_s]
+    events = [ev for ev in scenario.events if runs_event(scenario, ev)]
+    late = [ev for ev in scenario.events if not runs_event(scenario, ev)]
     out: list[str] = []
     if late:
         listed = ", ".join(f"{ev.kind} at t_s = {ev.t_s:g}" for ev in late[:3])
