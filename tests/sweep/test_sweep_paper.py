@@ -106,8 +106,25 @@ def test_paper_dynamic_flight_refuses_a_lossy_or_reordering_medium(
     with pytest.raises(ScenarioError, match=message) as info:
         parse_scenario(doc)
     assert "[network]" in str(info.value) and "\n" not in str(info.value)
-    parse_scenario({**doc, "network": {"duplicate": 0.1, "range_m": 100.0}})  # still taken
+    parse_scenario({**doc, "network": {"duplicate": 0.1}})  # still taken
     parse_scenario({**doc, "fleet": SMALL["fleet"]})  # gossip-rank takes any medium
+
+
+def test_paper_dynamic_flight_refuses_a_radio_range_with_changes() -> None:
+    # 16 drones on a 40 m circle, range 60 m: a leave and a join left two drones on one slot
+    fleet = {**SMALL["fleet"], "protocol": "paper-dynamic"}
+    ranged = {**SMALL, "fleet": fleet, "network": {"range_m": 60.0}}
+    for extra, what in (
+        ({"events": [{"t_s": 1.0, "leave": 1}]}, "misses the leave at t_s = 1 for good"),
+        ({"events": [{"t_s": 2.0, "join": 1}]}, "misses the join at t_s = 2 for good"),
+        ({"battery": {}, "spares": {"count": 1}}, "misses a spare's join for good"),
+    ):
+        with pytest.raises(ScenarioError, match=what) as info:
+            parse_scenario({**ranged, **extra})
+        assert "[network] range_m" in str(info.value) and "\n" not in str(info.value)
+        parse_scenario({**ranged, **extra, "fleet": SMALL["fleet"]})  # gossip-rank relays
+    # no change after take-off: the allocation happens on the compact grid, and holds
+    assert parse_scenario(ranged).network.range_m == 60.0
 
 
 def test_simulate_paper_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -658,7 +658,11 @@ def _apply_paper(
 
 
 def _check_paper_dynamic(
-    origin: str, fleet: FleetSpec, events: Sequence[Event], network: NetworkSpec
+    origin: str,
+    fleet: FleetSpec,
+    events: Sequence[Event],
+    network: NetworkSpec,
+    energy: EnergySpec | None = None,
 ) -> None:
     """``paper-dynamic`` in the flight simulator: refuse what it cannot survive.
 
@@ -667,7 +671,11 @@ def _check_paper_dynamic(
     for it, not leaves: several drones leaving at once (or within
     :data:`PAPER_DYNAMIC_LEAVE_GAP_S`) or a silent crash never re-form, and neither does
     a lost LEAVE or UPDATE (it has no loss repair) or reordered delivery (``reorder``
-    turns the total order off), so such a scenario is refused here.
+    turns the total order off), so such a scenario is refused here.  So is a radio range
+    with joins, leaves or spares: the first allocation happens on the compact take-off
+    grid, but once the formation has spread, a drone out of range of a change misses it
+    for good (16 drones on a 40 m circle with ``range_m = 60``: a leave and a join left
+    two drones on one slot).
     """
     if fleet.protocol != "paper-dynamic":
         return
@@ -681,6 +689,14 @@ def _check_paper_dynamic(
         raise ScenarioError(
             f"{origin}: [network] reorder: paper-dynamic assumes one delivery order for "
             "every drone (§3.2); use reorder = false or gossip-rank"
+        )
+    changes = [ev for ev in events if ev.kind in ("leave", "join")]
+    if network.range_m is not None and (changes or (energy is not None and energy.spares)):
+        what = f"the {changes[0].kind} at t_s = {changes[0].t_s:g}" if changes else "a spare's join"
+        raise ScenarioError(
+            f"{origin}: [network] range_m: paper-dynamic assumes every drone hears every "
+            f"change (§3.2), and with a radio range a drone out of range misses {what} "
+            "for good; drop range_m or use gossip-rank"
         )
     last: float | None = None
     for ev in events:
@@ -944,7 +960,7 @@ def parse_scenario(
     paper = _parse_paper(_section(doc, "paper", origin))
     if paper.reproduction:
         avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events, energy)
-    _check_paper_dynamic(origin, fleet, events, network)
+    _check_paper_dynamic(origin, fleet, events, network, energy)
     _check_static_joiners(origin, fleet, events, energy)
     if shape_spec.polygon is not None and "reference" not in doc:
         reference = _polygon_reference(shape_spec, base, origin)
