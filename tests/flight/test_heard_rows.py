@@ -4,6 +4,7 @@ entry an exact pass would select, with the same values, at every step."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
@@ -172,3 +173,32 @@ def test_a_receiver_flying_to_a_silent_neighbour_finds_it() -> None:
         found |= exact.size > 0
         pos = pos + np.array([[0.15, 0.0, 0.0], [0.0, 0.0, 0.0]])  # 7.5 m/s towards it
     assert found and heard.refreshes > 3
+
+
+@pytest.mark.parametrize("left", [[1], [1, 2]])
+def test_a_copy_in_flight_when_the_fleet_shrinks_below_two_is_filed_by_the_new_rows(
+    left: list[int],
+) -> None:
+    """Drone 1 sends, then leaves (crashes) before its copy arrives: the fleet is drone 2
+    alone (or, after drone 2 too, nobody), and the copy's arrival must not be filed
+    under the rows of the old fleet (it used to be, and the rows then indexed past the
+    fleet: a scenario whose batteries emptied at once crashed the simulator)."""
+    ids = np.array([1, 2], dtype=np.int64)
+    pos = np.array([[0.0, 0.0, -5.0], [3.0, 0.0, -5.0]])
+    zero = np.zeros(2, dtype=np.int64)
+    ch = StateChannel(NetworkConfig(delay_s=(0.05, 0.06)), 0, reach_m=16.0)
+    heard = HeardRows(ch, RADIUS, GUARD, 3.0, margin_m=2.0)
+    for step in range(10):
+        now = step * 0.02
+        if step == 1:  # the copy of step 0 is in flight until 0.05-0.06 s
+            keep = ~np.isin(ids, left)
+            ids, pos, zero = ids[keep], pos[keep], zero[keep]
+        n = ids.size
+        ch.send(now, ids, pos, np.full(n, step == 0), pos, np.zeros((n, 3)), zero, zero + 2)
+        ch.receive(now)
+        p, _, _, pairs, guard = heard.update(
+            now, ids, pos, np.zeros((n, 3)), np.zeros((n, 3)), zero, _targets
+        )
+        assert np.all(pairs[:, 0] < n) and np.all(guard[:, 0] < n)
+        assert len(p) == n + len(pairs)
+    assert ch.stats.delivered >= 1  # the copies of step 0 did arrive after the leave

@@ -190,6 +190,8 @@ class HeardRows:
             return True
         if not np.array_equal(epoch_rows, self._epochs):
             return True
+        if ids.size == 0:  # nobody flies: nothing moved
+            return False
         moved = own - self._own_at
         return bool(np.max(np.einsum("ij,ij->i", moved, moved)) > (0.5 * self.margin_m) ** 2)
 

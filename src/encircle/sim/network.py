@@ -819,10 +819,10 @@ class StateChannel:
         (-1: none)."""
         nsend = int(np.count_nonzero(sending))
         self.stats.sent += nsend
-        if len(ids) < 2:
-            return
+        # renumbered even for a fleet of one or none: copies still in flight are filed
+        # by the rows of these ids when they arrive
         self._refresh_pairs(ids, true_ned)
-        if nsend == 0:
+        if nsend == 0 or len(ids) < 2:
             return
         # the senders' pairs are contiguous runs of the sender-major list
         due = np.flatnonzero(sending)
