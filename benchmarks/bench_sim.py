@@ -16,7 +16,9 @@ measured figures and a ``pass`` boolean per target:
 * speed at dt = 0.02 s on one core, the protocol on first: 200 drones >= 10× real time
   and 1000 drones >= 1× with the gossip-rank agents over the seeded medium at 20 % loss
   and the state datagrams on it (``[network] state = "medium"``), each reaching distinct
-  slots with 0 collisions; then, labelled physics and control only (slots handed out
+  slots with 0 collisions (and again over 60 s and 30 s, ``protocol_on_long``, the run
+  lengths of the issue's own table, where the boot weighs less); then, labelled physics
+  and control only (slots handed out
   directly, no messages), 1000 drones >= 10× and 10 000 drones >= 1×.  Each speed run is
   made ``--runs`` times (default 2) and the load average of the machine is printed with
   it, because a shared machine slows every figure down.
@@ -261,6 +263,12 @@ def speed_section(runs: int, quick: bool) -> dict[str, Any]:
         "protocol_on": {
             "200": speed_runs(runs, 10.0, 200, 20.0 / short, "protocol", loss=0.2, state="medium"),
             "1000": speed_runs(runs, 1.0, 1000, 10.0 / short, "protocol", loss=0.2, state="medium"),
+        },
+        # the same at the run lengths of the issue's own table (60 s at 200 drones, 30 s
+        # at 500): the boot (the first second, ~3 s of CPU at 1000 drones) weighs less
+        "protocol_on_long": {
+            "200": speed_runs(runs, 10.0, 200, 60.0 / short, "protocol", loss=0.2, state="medium"),
+            "1000": speed_runs(runs, 1.0, 1000, 30.0 / short, "protocol", loss=0.2, state="medium"),
         },
         "physics_and_control_only": {
             "1000": speed_runs(runs, 10.0, 1000, 20.0 / short, "direct"),
