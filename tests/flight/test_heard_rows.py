@@ -52,6 +52,7 @@ def _run(
     leave_at: int,
     every: int = 7,
     extrapolate_s: float = 0.0,
+    gone: int = 1,
 ) -> tuple[int, int]:
     rng = np.random.default_rng(seed)
     ids = np.arange(drones, dtype=np.int64) * 3 + 1
@@ -70,11 +71,13 @@ def _run(
     dt = 0.02
     for step in range(steps):
         now = step * dt
-        if step == leave_at and ids.size > 3:  # a drone leaves silently; another changes slot
-            keep = np.arange(ids.size) != 1
+        if step == leave_at and ids.size > 1:  # drones leave silently; another changes slot
+            # one: the second row; more: the first ``gone`` rows (all of them, or all but one)
+            keep = np.arange(ids.size) != 1 if gone == 1 else np.arange(ids.size) >= gone
             ids, pos, vel = ids[keep], pos[keep], vel[keep]
             slots, sizes, epochs = slots[keep], sizes[keep] - 1, epochs[keep]
-            slots[0] = (slots[0] + 1) % ids.size
+            if ids.size:
+                slots[0] = (slots[0] + 1) % ids.size
         if step == steps // 2:
             epochs = epochs.copy()
             epochs[::2] = 1  # some drones change pose epoch
@@ -126,6 +129,7 @@ def _run(
     leave_at=st.integers(5, 80),
     every=st.sampled_from([7, 10_000]),  # 10 000: only motion and renumbering refresh
     extrapolate_s=st.sampled_from([0.0, 0.5]),
+    gone=st.sampled_from([1, 1, -1, 0]),  # 0: every drone leaves, -1: all but one
 )
 def test_heard_rows_hold_every_exact_entry(
     seed: int,
@@ -135,10 +139,13 @@ def test_heard_rows_hold_every_exact_entry(
     leave_at: int,
     every: int,
     extrapolate_s: float,
+    gone: int,
 ) -> None:
     """With or without dead reckoning of the heard entries (then the exact selection is
-    on the dead-reckoned positions, and the rows hold them)."""
-    _run(seed, drones, 120, loss, speed, leave_at, every, extrapolate_s)
+    on the dead-reckoned positions, and the rows hold them), and through a leave of one
+    drone, of all but one, or of all (copies still in flight)."""
+    left = {1: 1, -1: drones - 1, 0: drones}[gone]
+    _run(seed, drones, 120, loss, speed, leave_at, every, extrapolate_s, left)
 
 
 def test_heard_rows_check_something_and_refresh_rarely() -> None:
