@@ -245,6 +245,7 @@ def valid_document(seed: int) -> Doc:
         network["events"] = "exact"
     if protocol == "paper-dynamic" or paper:  # reliable links assumed (refused otherwise)
         network.pop("reorder", None)
+        network.pop("range_m", None)  # every drone hears every change (refused otherwise)
         network["loss"] = 0.0
     if network:
         doc["network"] = network
@@ -448,6 +449,8 @@ def _edge_event(r: random.Random, doc: Doc, how: str) -> None:
     events: list[Doc] = []
     if how == "join_many" and fleet.get("protocol") == "paper-static":
         fleet["protocol"] = "paper-dynamic"
+    if how == "join_many" and fleet.get("protocol") == "paper-dynamic":
+        doc.get("network", {}).pop("range_m", None)  # refused with changes
     if how == "leave_all_but_one":
         events.append({"t_s": round(r.uniform(0, duration), 1), "leave": drones - 1})
         fleet.pop("protocol", None)
@@ -622,6 +625,13 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
         d.pop("paper", None)
         d.setdefault("network", {})["loss"] = 0.2
 
+    def dynamic_ranged(d: Doc) -> None:
+        fleet(d)["protocol"] = "paper-dynamic"
+        d.pop("paper", None)
+        d.pop("events", None)
+        d["network"] = {"loss": 0.0, "range_m": 60.0}
+        events(d).append({"t_s": 5.0, "join": 1})
+
     def spares_alone(d: Doc) -> None:
         d.pop("battery", None)
         d["spares"] = {"count": 2}
@@ -733,7 +743,7 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
         explicit, positions_not_explicit, explicit_count, too_many_leaves, leave_unknown_id,
         leave_duplicate_id, leave_twice, follow_unknown, follow_left, two_kinds, no_time,
         static_join, static_spares, takeoff_too_close, paper_swirl, paper_aware, paper_gossip,
-        dynamic_silent, dynamic_many, dynamic_lossy,
+        dynamic_silent, dynamic_many, dynamic_lossy, dynamic_ranged,
         dynamic_close, spares_alone, swap_below_reserve, spread_to_reserve, cells_crossed,
         safety_above, bearing_elliptic, delay_crossed, gust_both, length_calm,
         harmonics_threshold, two_sources, params_samples, missing_file, local_polygon,
