@@ -58,10 +58,12 @@ from encircle.protocol import (
     Message,
     PoseMessage,
     StateMessage,
+    check_options,
     create_agent,
     decode,
     encode,
 )
+from encircle.protocol.parameters import Options
 from encircle.protocol.commands import MissionAdopted, MissionReassembler, OperatorEpochs
 from encircle.protocol.gossip_rank import GossipRankAgent
 from encircle.protocol.messages import (
@@ -85,7 +87,10 @@ class CoreConfig:
     """Settings of a drone core (SI units).
 
     protocol / fleet_size: the allocation protocol (default protocol when None) and, for
-    static protocols, the fleet size.  takeoff_m: climb height above the take-off point
+    static protocols, the fleet size.  protocol_options: that protocol's parameters,
+    ``((name, value), ...)``, passed to its agent (checked here against the protocol's
+    table, :func:`encircle.protocol.check_options`; the simulator's ``[protocol]`` table
+    and ``encircle agent --protocol-option``).  takeoff_m: climb height above the take-off point
     before flying to the slot; reached_m: within this of the take-off height the climb is
     done.  min_height_m: targets never lie lower than home + this (None: no floor).
     state_period_s: period of the state broadcast (None: the host shares state itself, as
@@ -107,6 +112,7 @@ class CoreConfig:
 
     protocol: str | None = None
     fleet_size: int | None = None
+    protocol_options: Options = ()
     takeoff_m: float = 5.0
     reached_m: float = 0.6
     min_height_m: float | None = 2.0
@@ -131,6 +137,11 @@ class CoreConfig:
         if name not in PROTOCOLS and name != "direct":
             known = ", ".join(sorted(PROTOCOLS))
             raise EncircleError(f"unknown protocol {name!r} (known: {known})")
+        if self.protocol_options:
+            if name == "direct":
+                raise EncircleError("the direct allocation takes no protocol options")
+            checked = check_options(name, dict(self.protocol_options))
+            object.__setattr__(self, "protocol_options", checked)
         if self.on_exit not in ("land", "rtl"):
             raise EncircleError(f"on_exit must be 'land' or 'rtl', got {self.on_exit!r}")
         for name_, value in (("takeoff_m", self.takeoff_m), ("max_speed_ms", self.max_speed_ms)):
@@ -654,7 +665,13 @@ class DroneCore:
         if self.agent is None:
             name = self.config.protocol or DEFAULT_PROTOCOL
             size = self.config.fleet_size if PROTOCOLS[name].needs_fleet_size else None
-            self.agent = create_agent(name, rng=self.rng, fleet_size=size, now=now)
+            self.agent = create_agent(
+                name,
+                rng=self.rng,
+                fleet_size=size,
+                now=now,
+                **dict(self.config.protocol_options),
+            )
         self._set_phase(Phase.TAKEOFF, now, out)
         out.append(Takeoff(self.config.takeoff_m))
         if self.config.state_period_s is not None:

@@ -6,6 +6,7 @@
     out = agent.receive(datagram, now)       # bytes or Message; never raises
     out = agent.leave(now)                   # announced departure; inert afterwards
     agent.slot, agent.fleet_size, agent.settled, agent.next_deadline, agent.rejected
+    options = check_options("gossip-rank", {"relay_hops": 4})   # ((name, value), ...)
 
 Slot ``k`` of a fleet of ``N`` flies at bearing ``β = 2πk/N`` (see
 ``encircle.shapes.slot_bearings``).  Protocols:
@@ -19,11 +20,12 @@ Slot ``k`` of a fleet of ``N`` flies at bearing ``β = 2πk/N`` (see
 from __future__ import annotations
 
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from encircle.errors import ProtocolError
+from encircle.protocol import gossip_rank, paper_dynamic, paper_static
 from encircle.protocol.base import Agent
 from encircle.protocol.gossip_rank import GossipRankAgent
 from encircle.protocol.messages import (
@@ -44,12 +46,21 @@ from encircle.protocol.messages import (
 )
 from encircle.protocol.paper_dynamic import PaperDynamicAgent
 from encircle.protocol.paper_static import PaperStaticAgent
+from encircle.protocol.parameters import (
+    OptionError,
+    Options,
+    OptionValue,
+    Parameter,
+    check_table,
+)
 
 
 @dataclass(frozen=True)
 class ProtocolInfo:
     """Registry entry: ``needs_fleet_size`` for static protocols; ``handles_faults`` when
-    the protocol is designed for loss, crashes and partitions."""
+    the protocol is designed for loss, crashes and partitions; ``parameters``: the
+    agent's tunable keyword parameters (name -> :class:`Parameter`, the table every host
+    checks options against, see :func:`check_options`)."""
 
     name: str
     factory: Callable[..., Agent]
@@ -57,6 +68,7 @@ class ProtocolInfo:
     dynamic: bool
     handles_faults: bool
     summary: str
+    parameters: Mapping[str, Parameter]
 
     @property
     def assumes_total_order(self) -> bool:
@@ -73,6 +85,7 @@ PROTOCOLS: dict[str, ProtocolInfo] = {
         dynamic=True,
         handles_faults=True,
         summary="rank of random claims in a gossiped, leased view (default; all faults)",
+        parameters=gossip_rank.PARAMETERS,
     ),
     "paper-static": ProtocolInfo(
         "paper-static",
@@ -81,6 +94,7 @@ PROTOCOLS: dict[str, ProtocolInfo] = {
         dynamic=False,
         handles_faults=False,
         summary="paper Algorithm A1 + §3.1 timeout (known N; survives loss)",
+        parameters=paper_static.PARAMETERS,
     ),
     "paper-dynamic": ProtocolInfo(
         "paper-dynamic",
@@ -89,10 +103,44 @@ PROTOCOLS: dict[str, ProtocolInfo] = {
         dynamic=True,
         handles_faults=False,
         summary="paper Algorithms A2/A3, JOIN/LEAVE/UPDATE (reliable links assumed)",
+        parameters=paper_dynamic.PARAMETERS,
     ),
 }
 
 DEFAULT_PROTOCOL = "gossip-rank"
+
+
+def check_options(name: str, options: Mapping[str, object]) -> Options:
+    """The options ``options`` of protocol ``name`` checked against its parameter table.
+
+    Returns ``((name, value), ...)`` sorted by name, each value as the agent takes it
+    (``int`` for an integer parameter, else ``float``).  Raises :class:`OptionError`
+    (``str``: ``"KEY: why"``; ``.key`` and ``.what``) for a name the protocol does not
+    have or a value of the wrong type or out of bounds, and :class:`ProtocolError` for an
+    unknown protocol.  Every host calls it before it creates agents, so that all of them
+    accept the same options.
+    """
+    info = PROTOCOLS.get(name)
+    if info is None:
+        known = ", ".join(sorted(PROTOCOLS))
+        raise ProtocolError(f"unknown protocol {name!r} (known: {known})")
+    return check_table(name, info.parameters, options)
+
+
+def parse_option(name: str, text: str) -> tuple[str, OptionValue]:
+    """One option of protocol ``name`` written ``KEY=VALUE`` (a command-line option),
+    checked as :func:`check_options` does; raises :class:`OptionError` (or
+    :class:`ProtocolError` for an unknown protocol)."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise OptionError(text, "must be KEY=VALUE")
+    check_options(name, {})  # the protocol's name
+    p = PROTOCOLS[name].parameters.get(key)
+    if p is None:
+        check_options(name, {key: value})  # raises: not a parameter of the protocol
+        raise AssertionError("unreachable")  # pragma: no cover
+    return key, p.parse(key, value)
 
 
 def create_agent(
@@ -107,8 +155,9 @@ def create_agent(
 
     Static protocols need ``fleet_size``; dynamic ones take None and discover the fleet
     (a value is accepted and ignored).  ``options`` are protocol parameters (keyword
-    arguments of the agent class, e.g. ``loop_s`` of ``paper-static``).  Raises
-    ProtocolError for an unknown name or a missing fleet size.
+    arguments of the agent class, e.g. ``loop_s`` of ``paper-static``), checked with
+    :func:`check_options`.  Raises ProtocolError for an unknown name or a missing fleet
+    size, :class:`OptionError` for an option the protocol does not take.
     """
     info = PROTOCOLS.get(name)
     if info is None:
@@ -116,6 +165,8 @@ def create_agent(
         raise ProtocolError(f"unknown protocol {name!r} (known: {known})")
     if info.needs_fleet_size and (fleet_size is None or fleet_size < 1):
         raise ProtocolError(f"protocol {name!r} needs the fleet size (an integer >= 1)")
+    if options:
+        options = dict(check_table(name, info.parameters, options))
     return info.factory(rng=rng, fleet_size=fleet_size, now=now, **options)
 
 
@@ -133,14 +184,20 @@ __all__ = [
     "Kind",
     "LeaveMessage",
     "Message",
+    "OptionError",
+    "OptionValue",
+    "Options",
     "PaperDynamicAgent",
     "PaperStaticAgent",
+    "Parameter",
     "PoseMessage",
     "ProtocolError",
     "ProtocolInfo",
     "StateMessage",
     "StaticMessage",
+    "check_options",
     "create_agent",
     "decode",
     "encode",
+    "parse_option",
 ]

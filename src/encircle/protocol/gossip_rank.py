@@ -59,6 +59,7 @@ from encircle.protocol.messages import (
     LeaveMessage,
     Message,
 )
+from encircle.protocol.parameters import Parameter
 
 _U64 = (1 << 64) - 1
 #: a FULL entry: (token, seq, beat)
@@ -170,6 +171,42 @@ def hold_mask(union: Sequence[int], hops: int, own: int, gap: int | None = None)
         below |= level
     keep = min(max(keep, 2), len(union))
     return union[keep - 1]
+
+
+#: The tunable parameters of :class:`GossipRankAgent` (keyword arguments, defaults, bounds):
+#: what a flight scenario's ``[protocol]`` table, ``encircle agent --protocol-option`` and
+#: ``[allocation] options`` accept.  Bounds are what the agent needs to work: a heartbeat
+#: period or tombstone lifetime of 0 would fire its timer at the same instant forever; a
+#: lease of one window (0.9-1.1 heartbeat periods) can close before a member's next
+#: heartbeat (0.9-1.1 periods apart) and expire it; ``redundancy = 0`` never repairs.
+PARAMETERS: dict[str, Parameter] = {
+    "boot_window_s": Parameter(0.5, "spread of the initial claims after boot (s)"),
+    "max_delay_s": Parameter(
+        0.03,
+        "largest network delay assumed (s): no repair before boot_window_s + this; a "
+        "sender settled longer than this drone's age + this is a pre-existing fleet",
+    ),
+    "repair_base_s": Parameter(0.1, "repair window, fixed part (s)"),
+    "repair_per_member_s": Parameter(0.01, "repair window, per member of the view (s)"),
+    "repair_max_s": Parameter(5.0, "repair window cap (s)"),
+    "redundancy": Parameter(
+        1, "equal FULL views heard that suppress one's own repair", integer=True, low=1
+    ),
+    "settle_s": Parameter(1.0, "quiet time after a change before settling (s)"),
+    "beat_s": Parameter(0.5, "heartbeat period (s)", low_open=True),
+    "lease_periods": Parameter(
+        8, "lease windows (heartbeat periods) before a silent member expires", integer=True, low=2
+    ),
+    "tombstone_ttl_s": Parameter(30.0, "how long tombstones are relayed (s)", low_open=True),
+    "beat_start_s": Parameter(2.0, "heartbeats start this long after the claim at the latest (s)"),
+    "relay_hops": Parameter(
+        32,
+        "most hops over which liveness is relayed (2: direct hearers only)",
+        integer=True,
+        low=2,
+        high=2 + MAX_RELAYED,
+    ),
+}
 
 
 class GossipRankAgent(Agent):

@@ -31,6 +31,15 @@ from collections import deque
 from encircle.errors import ProtocolError
 from encircle.protocol.base import Agent
 from encircle.protocol.messages import DynamicMessage, DynamicType, Message
+from encircle.protocol.parameters import Parameter
+
+#: The tunable parameters of :class:`PaperDynamicAgent` (see
+#: :mod:`encircle.protocol.parameters`).  A loop period of 0 would run an unfinished
+#: drone's loop (and broadcast) at the same instant forever.
+PARAMETERS: dict[str, Parameter] = {
+    "loop_s": Parameter(0.02, "main-loop period: one UPDATE per iteration at most (s)", low_open=True),
+    "start_jitter_s": Parameter(0.05, "spread of the first loop (the JOIN) after boot (s)"),
+}
 
 
 class PaperDynamicAgent(Agent):

@@ -39,8 +39,21 @@ import random
 from encircle.errors import ProtocolError
 from encircle.protocol.base import Agent
 from encircle.protocol.messages import Message, StaticMessage, bitset_to_int, int_to_bitset
+from encircle.protocol.parameters import Parameter
 
 _U64 = (1 << 64) - 1
+
+#: The tunable parameters of :class:`PaperStaticAgent` (see
+#: :mod:`encircle.protocol.parameters`).  A timeout of 0 would repeat the broadcast at the
+#: same instant forever; ``loop_s = 0`` answers every message at once (documented above).
+PARAMETERS: dict[str, Parameter] = {
+    "timeout_s": Parameter(
+        0.25, "§3.1 timeout: silence after which an unfinished drone rebroadcasts (s)",
+        low_open=True,
+    ),
+    "start_jitter_s": Parameter(0.01, "spread of the loops' start after boot (s)"),
+    "loop_s": Parameter(0.05, "loop period: one broadcast per iteration (0: answer at once) (s)"),
+}
 
 
 class PaperStaticAgent(Agent):

@@ -235,6 +235,9 @@ class Scenario:
     name: str = field(default="scenario", compare=False)
     energy: EnergySpec | None = None
     paper: PaperSpec = field(default_factory=PaperSpec)
+    #: ``[protocol]``: the chosen protocol's parameters, ``((name, value), ...)`` sorted
+    #: by name (checked against :attr:`encircle.protocol.ProtocolInfo.parameters`)
+    protocol_options: tuple[tuple[str, int | float], ...] = ()
 
 
 def controller_config(scenario: Scenario) -> ControllerConfig:
@@ -619,6 +622,22 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
     )
 
 
+def _parse_protocol(r: _Reader, fleet: FleetSpec) -> tuple[tuple[str, int | float], ...]:
+    """``[protocol]``: parameters of the fleet's protocol (``[fleet] protocol``, the
+    default one, or the one ``[paper]`` chose), each key checked against that protocol's
+    table (:func:`encircle.protocol.check_options`): an unknown key for it, a value of
+    the wrong type or out of bounds raises naming ``[protocol] KEY``."""
+    from encircle.protocol import DEFAULT_PROTOCOL, OptionError, check_options
+
+    name = fleet.protocol or DEFAULT_PROTOCOL
+    try:
+        options = check_options(name, r.table)
+    except OptionError as exc:
+        raise r.fail(exc.key, exc.what) from None
+    r.used.update(r.table)
+    return options
+
+
 def _parse_paper(r: _Reader) -> PaperSpec:
     on = r.boolean("reproduction", False)
     r.finish()
@@ -883,6 +902,7 @@ def parse_scenario(
         "events",
         "run",
         "paper",
+        "protocol",
     )
     for key in doc:
         if key not in known:
@@ -960,6 +980,7 @@ def parse_scenario(
     paper = _parse_paper(_section(doc, "paper", origin))
     if paper.reproduction:
         avoidance, fleet = _apply_paper(doc, origin, avoidance, fleet, events, energy)
+    protocol_options = _parse_protocol(_section(doc, "protocol", origin), fleet)
     _check_paper_dynamic(origin, fleet, events, network, energy)
     _check_static_joiners(origin, fleet, events, energy)
     if shape_spec.polygon is not None and "reference" not in doc:
@@ -988,6 +1009,7 @@ def parse_scenario(
         name,
         energy,
         paper,
+        protocol_options,
     )
 
 
@@ -1239,6 +1261,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         doc["events"] = events
     if s.paper.reproduction:
         doc["paper"] = {"reproduction": True}
+    if s.protocol_options:
+        doc["protocol"] = dict(s.protocol_options)
     return doc
 
 

@@ -258,6 +258,7 @@ class World:
         self.core_config = CoreConfig(
             protocol=name,
             fleet_size=scenario.fleet.drones if info.needs_fleet_size else None,
+            protocol_options=scenario.protocol_options,
             takeoff_m=climb,
             reached_m=0.5,
             min_height_m=None,
