@@ -12,7 +12,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -174,6 +174,14 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
 @status_file_option("JSON status file, rewritten every second and at exit")
 @click.option("--protocol", default=None, help="allocation protocol [default: the default one]")
 @click.option(
+    "--protocol-option",
+    "protocol_options",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="a parameter of the protocol, e.g. relay_hops=4 or beat_s=1.0 (the protocol's "
+    "table in docs/protocol.md: names, defaults, bounds); repeatable",
+)
+@click.option(
     "--on-exit",
     type=click.Choice(["land", "rtl"]),
     default="land",
@@ -258,6 +266,7 @@ def agent_cmd(
     log_path: str | None,
     status_file: str | None,
     protocol: str | None,
+    protocol_options: tuple[str, ...],
     on_exit: str,
     takeoff_m: float,
     control_hz: float,
@@ -286,6 +295,7 @@ def agent_cmd(
 
     if protocol is not None:
         check_protocol(protocol)
+    options = _protocol_options(protocol or DEFAULT_PROTOCOL, protocol_options)
     if swap_pct is not None and swap_pct <= reserve_pct:
         raise click.BadParameter(
             f"{swap_pct:g} % is not above --reserve-pct ({reserve_pct:g} %): the drone would "
@@ -317,6 +327,7 @@ def agent_cmd(
         group=MulticastConfig(group=addr, port=port, interface=interface, ttl=ttl),
         key=key,
         protocol=protocol,
+        protocol_options=options,
         on_exit=on_exit,
         takeoff_m=takeoff_m,
         control_hz=control_hz,
@@ -348,6 +359,25 @@ def agent_cmd(
             progress.stop()
     if code:
         raise click.exceptions.Exit(int(code))
+
+
+def _protocol_options(protocol: str, texts: Sequence[str]) -> tuple[tuple[str, int | float], ...]:
+    """The ``--protocol-option KEY=VALUE`` options of ``protocol``, checked against its
+    parameter table (:func:`encircle.protocol.parse_option`); ``click.BadParameter`` on
+    ``--protocol-option`` for a malformed one, a key the protocol does not have, a value
+    of the wrong type or out of bounds, or a key given twice."""
+    from encircle.protocol import OptionError, parse_option
+
+    options: dict[str, int | float] = {}
+    for text in texts:
+        try:
+            key, value = parse_option(protocol, text)
+        except OptionError as exc:
+            raise click.BadParameter(str(exc), param_hint="--protocol-option") from None
+        if key in options:
+            raise click.BadParameter(f"{key}: given twice", param_hint="--protocol-option")
+        options[key] = value
+    return tuple(sorted(options.items()))
 
 
 class _StartupProgress:
@@ -743,7 +773,8 @@ def fleet_cmd(
     PoseMessage as an operator sends it), obstacles at t_s = 0, follow, [wind], [gps]
     and [baro] (the copters' --air), and [battery] and [spares] (the copters' packs,
     the agents' reserve and swap charge; a spare takes a vacated slot or flies up as a
-    relief and takes the slot over at the tired drone's LEAVE); it prints the same
+    relief and takes the slot over at the tired drone's LEAVE), and [protocol] (the
+    protocol's parameters: every agent's --protocol-option); it prints the same
     summary keys as `encircle simulate`.  A scenario with [network] or [avoidance]
     settings, an obstacle after t_s = 0, two follow events for one drone or a static
     protocol is refused (exit 2): the processes have no such knob.  [run] dt_s and

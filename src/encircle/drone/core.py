@@ -63,7 +63,6 @@ from encircle.protocol import (
     decode,
     encode,
 )
-from encircle.protocol.parameters import Options
 from encircle.protocol.commands import MissionAdopted, MissionReassembler, OperatorEpochs
 from encircle.protocol.gossip_rank import GossipRankAgent
 from encircle.protocol.messages import (
@@ -75,6 +74,7 @@ from encircle.protocol.messages import (
 )
 from encircle.protocol.messages import CommandKind as WireCommand
 from encircle.protocol.messages import Failsafe as WireFailsafe
+from encircle.protocol.parameters import Options
 from encircle.shapes import AnyShape, Pose
 from encircle.shapes.targets import slot_targets
 from encircle.vehicle.base import VehicleState

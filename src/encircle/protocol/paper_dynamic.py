@@ -37,7 +37,9 @@ from encircle.protocol.parameters import Parameter
 #: :mod:`encircle.protocol.parameters`).  A loop period of 0 would run an unfinished
 #: drone's loop (and broadcast) at the same instant forever.
 PARAMETERS: dict[str, Parameter] = {
-    "loop_s": Parameter(0.02, "main-loop period: one UPDATE per iteration at most (s)", low_open=True),
+    "loop_s": Parameter(
+        0.02, "main-loop period: one UPDATE per iteration at most (s)", low_open=True
+    ),
     "start_jitter_s": Parameter(0.05, "spread of the first loop (the JOIN) after boot (s)"),
 }
 

@@ -48,7 +48,8 @@ _U64 = (1 << 64) - 1
 #: same instant forever; ``loop_s = 0`` answers every message at once (documented above).
 PARAMETERS: dict[str, Parameter] = {
     "timeout_s": Parameter(
-        0.25, "§3.1 timeout: silence after which an unfinished drone rebroadcasts (s)",
+        0.25,
+        "§3.1 timeout: silence after which an unfinished drone rebroadcasts (s)",
         low_open=True,
     ),
     "start_jitter_s": Parameter(0.01, "spread of the loops' start after boot (s)"),

@@ -10,6 +10,7 @@ itself.  A value is an ``int`` or a ``float`` (SI units: seconds for names endin
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -91,10 +92,8 @@ class Parameter:
             value = int(s)
         except ValueError:
             if not self.integer:
-                try:
+                with contextlib.suppress(ValueError):
                     value = float(s)
-                except ValueError:
-                    pass
         return self.check(key, value)
 
 

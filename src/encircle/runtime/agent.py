@@ -101,6 +101,7 @@ class AgentConfig:
     fleet or a skewed clock is heard before take-off;
     status_path: JSON status file rewritten every ``status_period_s`` and at exit
     (``None``: none); protocol: the allocation protocol's name (default protocol);
+    protocol_options: its parameters ``((name, value), ...)`` (:attr:`CoreConfig.protocol_options`);
     seed: seed of the protocol agent's random generator (None: from the OS).
     reserve_pct / swap_pct: the battery charges (%) at which the drone leaves and lands,
     and at which it hands its slot over to a relief (:attr:`CoreConfig.swap_pct`);
@@ -118,6 +119,7 @@ class AgentConfig:
     group: MulticastConfig
     key: bytes
     protocol: str | None = None
+    protocol_options: tuple[tuple[str, int | float], ...] = ()
     control_hz: float = 10.0
     state_hz: float = 10.0
     takeoff_m: float = 5.0
@@ -160,6 +162,7 @@ def core_config_for(config: AgentConfig) -> CoreConfig:
         obstacles = Obstacles(arr[:, :3].copy(), arr[:, 3].copy())
     return CoreConfig(
         protocol=config.protocol,
+        protocol_options=config.protocol_options,
         takeoff_m=config.takeoff_m,
         min_height_m=config.min_height_m,
         state_period_s=1.0 / config.state_hz,

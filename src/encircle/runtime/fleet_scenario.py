@@ -12,6 +12,8 @@ What a scenario becomes on real processes:
 * the fleet: ``[fleet] drones`` copters at :func:`encircle.sim.takeoff.takeoff_positions`
   (the simulator's layout), their ground ``ground_below_m`` below C; ``protocol`` is the
   agents' ``--protocol``; the agents climb to the simulator's take-off height;
+* ``[protocol]``: each key is every agent's ``--protocol-option KEY=VALUE`` (the
+  protocol's parameters, checked by the same table as the simulator's);
 * ``leave``: SIGTERM to the agent (an announced departure: LEAVE, then it lands; its
   copter is stopped once it is on the ground); ``leave`` with ``silent = true``: SIGKILL
   to the agent *and* its copter (a crash: gone from the air and the network at once);
@@ -237,6 +239,8 @@ class _Runner:
         args = ["--seed", str(seed), "--takeoff-m", repr(_climb_m(sc))]
         if sc.fleet.protocol is not None:
             args += ["--protocol", sc.fleet.protocol]
+        for key, value in sc.protocol_options:
+            args += ["--protocol-option", f"{key}={value!r}"]
         for ob in self.obstacles:
             n, e, d = ob.position_m
             args += ["--obstacle", f"{n!r},{e!r},{d!r},{ob.radius_m!r}"]

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from encircle.errors import ScenarioError
-from encircle.protocol import PROTOCOLS, create_agent, encode
+from encircle.protocol import PROTOCOLS, OptionError, check_options, create_agent, encode
 from encircle.protocol.base import Agent
 from encircle.protocol.messages import Message
 from encircle.sim.loop import ProtocolLoop
@@ -58,7 +58,10 @@ class AllocationHost:
         self.protocol = protocol
         self.medium = medium
         self.fleet_size_hint = fleet_size
-        self.agent_options = dict(agent_options or {})
+        try:  # the protocol's parameter table, before any agent exists
+            self.agent_options = dict(check_options(protocol, agent_options or {}))
+        except OptionError as exc:
+            raise ScenarioError(f"{protocol} options {exc}") from None
         self._seed = seed
         self.agents: list[Agent] = []
         self.live: set[int] = set()
@@ -288,7 +291,7 @@ class AllocationScenario:
     delay_s: tuple[float, float] = (0.001, 0.020)
     horizon_s: float = 120.0
     event_window_s: float = 10.0
-    agent_options: tuple[tuple[str, float], ...] = ()
+    agent_options: tuple[tuple[str, int | float], ...] = ()
     simultaneous_leaves: bool = False
     timing: str = "network"
     quantum_s: float = 0.001
@@ -300,6 +303,10 @@ class AllocationScenario:
             raise ScenarioError(f"unknown protocol {self.protocol!r} (known: {known})")
         if self.drones < 1:
             raise ScenarioError(f"--drones must be >= 1, got {self.drones}")
+        try:
+            check_options(self.protocol, dict(self.agent_options))
+        except OptionError as exc:
+            raise ScenarioError(f"options {exc}") from None
         for name in ("loss", "dup"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
@@ -833,10 +840,15 @@ def allocation_scenario(
     ):
         raise ScenarioError(f"{origin}: [network] delay_ms: must be [low, high], 0 <= low <= high")
     options = a.get("options", {})
-    if not isinstance(options, Mapping) or not all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) for v in options.values()
-    ):
-        raise ScenarioError(f"{origin}: [allocation] options: must be a table of numbers")
+    if not isinstance(options, Mapping):
+        raise ScenarioError(f"{origin}: [allocation] options: must be a table")
+    if protocol in PROTOCOLS:  # else validate() names the unknown protocol
+        try:
+            agent_options = check_options(protocol, options)
+        except OptionError as exc:
+            raise ScenarioError(f"{origin}: [allocation] options {exc}") from None
+    else:
+        agent_options = ()
     timing = a.get("timing", "network")
     scenario = AllocationScenario(
         protocol=protocol,
@@ -851,7 +863,7 @@ def allocation_scenario(
         delay_s=(float(delay[0]) / 1000.0, float(delay[1]) / 1000.0),
         horizon_s=num(a, "allocation", "horizon_s", 120.0),
         event_window_s=num(a, "allocation", "event_window_s", 10.0),
-        agent_options=tuple(sorted((str(k), float(v)) for k, v in options.items())),
+        agent_options=agent_options,
         simultaneous_leaves=flag(a, "allocation", "simultaneous_leaves"),
         timing=str(timing),
         quantum_s=num(a, "allocation", "quantum_s", 0.001),
