@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import integrate, signal
 
@@ -53,6 +53,7 @@ def test_dryden_constructor_time_constant_is_scale_length_over_airspeed() -> Non
 
 
 @settings(max_examples=40, deadline=None)
+@example(sigma=0.01171875, length=500.0, speed=11.1875)  # once 1.4e-5 off in one piece
 @given(
     sigma=st.floats(0.01, 10.0),
     length=st.floats(1.0, 1000.0),
@@ -62,7 +63,12 @@ def test_dryden_psd_integrates_to_the_variance_and_is_the_autocorrelation_transf
     sigma: float, length: float, speed: float
 ) -> None:
     w = WindConfig.dryden((speed, 0.0, 0.0), sigma / speed, length)
-    total, _ = integrate.quad(lambda x: float(w.gust_psd(x)), 0.0, math.inf, limit=200)
+    # split at 10/τ: quad's map of [0, ∞) alone misses a narrow peak (1.4e-5 off for
+    # L/V = 45 s); in two parts it is within 2e-9 over 3000 random (σ, L, V)
+    psd = lambda x: float(w.gust_psd(x))  # noqa: E731
+    knee = 10.0 / w.gust_tau_s
+    total = integrate.quad(psd, 0.0, knee, limit=200)[0]
+    total += integrate.quad(psd, knee, math.inf, limit=200)[0]
     assert total == pytest.approx(sigma**2, rel=1e-6)
     # Dryden's first-order form, written with L and V
     om = 0.37 / w.gust_tau_s
