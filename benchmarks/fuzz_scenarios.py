@@ -7,7 +7,8 @@ Run:  python benchmarks/fuzz_scenarios.py [--valid N] [--invalid N] [--cli-valid
 A seeded generator writes scenario documents that mix the simulator's features: any
 shape source (built-in signatures with parameters, a samples file, GeoJSON and local
 polygons; polar or elliptic, bearing or arc spacing, keep-out), pose and tilt, take-off
-patterns, the three protocols and ``[paper] reproduction``, the lossy medium (loss,
+patterns, the three protocols (gossip-rank with a ``[protocol]`` table) and ``[paper]
+reproduction``, the lossy medium (loss,
 delays, duplication, reordering, radio range, state on the medium or direct, step or
 exact events), avoidance settings, wind and gusts (or Dryden's intensity and length),
 degraded GPS (noise, bias, dropouts) and the barometer, batteries and spares with the
@@ -249,6 +250,17 @@ def valid_document(seed: int) -> Doc:
         network["loss"] = 0.0
     if network:
         doc["network"] = network
+    if r.random() < 0.2 and protocol in (None, "gossip-rank") and not paper:
+        proto: Doc = {}
+        if r.random() < 0.6:
+            proto["beat_s"] = round(r.uniform(0.25, 1.0), 2)
+        if r.random() < 0.5:
+            proto["relay_hops"] = r.randint(2, 40)
+        if r.random() < 0.4:
+            proto["lease_periods"] = r.randint(4, 12)
+        if r.random() < 0.3:
+            proto["settle_s"] = round(r.uniform(0.5, 2.0), 2)
+        doc["protocol"] = proto
     if r.random() < 0.5:
         thr = round(r.uniform(4.0, 8.0), 2)
         av: Doc = {"threshold_m": thr, "safety_radius_m": round(r.uniform(0.5, 1.5), 2)}
@@ -356,6 +368,12 @@ EXTREMES: list[tuple[str, str, Any]] = [
     ("network", "delay_ms", [0.0, 800.0]),
     ("network", "range_m", 1.0),
     ("network", "range_m", 1e-3),
+    ("protocol", "relay_hops", 2),
+    ("protocol", "relay_hops", 257),
+    ("protocol", "lease_periods", 2),
+    ("protocol", "beat_s", 0.05),
+    ("protocol", "beat_s", 5.0),
+    ("protocol", "redundancy", 5),
     ("gps", "rate_hz", 100.0),
     ("gps", "rate_hz", 0.2),
     ("gps", "noise_m", 50.0),
@@ -772,6 +790,10 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("network", "loss"): [-0.1, 0.99],
     ("network", "duplicate"): [1.5],
     ("network", "range_m"): [-10.0],
+    ("protocol", "relay_hops"): [1, 300, 4.0],
+    ("protocol", "beat_s"): [0.0, -1.0],
+    ("protocol", "lease_periods"): [1, 2.5],
+    ("protocol", "heartbeat_s"): [0.5],
     ("network", "state"): ["shared"],
     ("network", "events"): ["batch"],
     ("avoidance", "threshold_m"): [0.0, -6.0],
