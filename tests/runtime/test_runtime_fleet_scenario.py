@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from encircle.cli import main
 from encircle.errors import ScenarioError
+from encircle.protocol import parse_option
 from encircle.runtime.fleet import catches
 from encircle.runtime.fleet_scenario import _climb_m, _Runner, check_runnable
 from encircle.sim.metrics import (
@@ -175,6 +176,21 @@ def test_agent_arguments_carry_obstacles_follow_and_climb() -> None:
     # no option the scenario does not need (the agent may not know them)
     plain = _Runner(_scenario(), _NoFleet(), 5.0)  # type: ignore[arg-type]
     assert not any(a.startswith("--follow") or a == "--obstacle" for a in plain.agent_args(0, 0))
+
+
+def test_fleet_scenario_passes_the_protocol_table_to_every_agent() -> None:
+    s = _scenario("[protocol]\nrelay_hops = 4\nbeat_s = 0.75\n")
+    check_runnable(s)  # type: ignore[arg-type]  # processes can take the table
+    r = _Runner(s, _NoFleet(), 5.0)  # type: ignore[arg-type]
+    for drone in (0, 2):
+        args = list(r.agent_args(drone, 0.0))
+        given = [args[i + 1] for i, a in enumerate(args) if a == "--protocol-option"]
+        assert given == ["beat_s=0.75", "relay_hops=4"]
+        # what the agents read back is the scenario's table
+        options = tuple(parse_option("gossip-rank", g) for g in given)
+        assert options == s.protocol_options  # type: ignore[attr-defined]
+    plain = _Runner(_scenario(), _NoFleet(), 5.0)  # type: ignore[arg-type]
+    assert "--protocol-option" not in plain.agent_args(0, 0.0)
 
 
 def test_agent_seeds_stay_in_the_agents_seed_range() -> None:

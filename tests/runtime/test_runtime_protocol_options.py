@@ -3,20 +3,15 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from encircle.cli import main
 from encircle.geo import Reference
 from encircle.mission import Mission, save_mission
-from encircle.protocol import parse_option
 from encircle.runtime.agent import AgentConfig, core_config_for
-from encircle.runtime.fleet_scenario import _Runner, check_runnable
 from encircle.shapes import Pose, builtin
-from encircle.sim.scenario import parse_scenario
 
 
 @pytest.fixture
@@ -81,34 +76,3 @@ def test_agent_protocol_option_errors_are_one_line(
     for line, (_, words) in zip(err, cases, strict=True):
         assert line.startswith("encircle: error: ") and "--protocol-option" in line
         assert words in line
-
-
-class _NoFleet:
-    def __init__(self) -> None:
-        self.drones: list[Any] = []
-
-
-BASE = """
-[shape]
-kind = "circle"
-scale_m = 8.0
-[fleet]
-drones = 3
-ground_below_m = 8.0
-[run]
-duration_s = 30.0
-"""
-
-
-def test_fleet_scenario_passes_the_protocol_table_to_every_agent() -> None:
-    s = parse_scenario(tomllib.loads(BASE + "[protocol]\nrelay_hops = 4\nbeat_s = 0.75\n"))
-    check_runnable(s)  # the table is not one of the settings processes cannot take
-    r = _Runner(s, _NoFleet(), 5.0)  # type: ignore[arg-type]
-    for drone in (0, 2):
-        args = list(r.agent_args(drone, 0.0))
-        given = [args[i + 1] for i, a in enumerate(args) if a == "--protocol-option"]
-        assert given == ["beat_s=0.75", "relay_hops=4"]
-        # what the agents read back is the scenario's table
-        assert tuple(parse_option("gossip-rank", g) for g in given) == s.protocol_options
-    plain = _Runner(parse_scenario(tomllib.loads(BASE)), _NoFleet(), 5.0)  # type: ignore[arg-type]
-    assert "--protocol-option" not in plain.agent_args(0, 0.0)
