@@ -48,7 +48,8 @@ def test_gossip_rank_bounds() -> None:
     assert (t["relay_hops"].low, t["relay_hops"].high) == (2, 2 + MAX_RELAYED)
     assert t["relay_hops"].integer and t["lease_periods"].integer and t["redundancy"].integer
     assert t["lease_periods"].low == 2 and t["redundancy"].low == 1
-    assert t["beat_s"].low_open and t["tombstone_ttl_s"].low_open
+    assert t["tombstone_ttl_s"].low_open
+    assert t["beat_s"].low == 0.05 and not t["beat_s"].low_open  # 20 Hz at most
     assert PROTOCOLS["paper-dynamic"].parameters["loop_s"].low_open
     assert PROTOCOLS["paper-static"].parameters["timeout_s"].low_open
     assert not PROTOCOLS["paper-static"].parameters["loop_s"].low_open  # 0: answer at once

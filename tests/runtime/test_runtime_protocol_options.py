@@ -59,8 +59,8 @@ def test_agent_protocol_option_errors_are_one_line(
     cases = [
         (["relay_hops=1"], "relay_hops: must be an integer in [2, 257], got 1"),
         (["relay_hops=3.0"], "relay_hops: must be an integer"),
-        (["beat_s=0"], "beat_s: must be a finite number > 0"),
-        (["beat_s=nan"], "beat_s: must be a finite number > 0"),
+        (["beat_s=0"], "beat_s: must be a finite number >= 0.05"),
+        (["beat_s=nan"], "beat_s: must be a finite number >= 0.05"),
         (["nope=1"], "nope: not a parameter of protocol 'gossip-rank'"),
         (["relay_hops"], "must be KEY=VALUE"),
         (["beat_s=1", "beat_s=2"], "beat_s: given twice"),

@@ -173,10 +173,17 @@ def hold_mask(union: Sequence[int], hops: int, own: int, gap: int | None = None)
     return union[keep - 1]
 
 
+#: The shortest heartbeat period a drone takes (s): every drone beats to the whole group
+#: on one shared radio, so 20 Hz each is already 1000 datagrams a second from 50 drones
+#: (tried: the allocation converges there); a shorter period only floods the channel that
+#: also carries the neighbours' state.
+MIN_BEAT_S = 0.05
+
 #: The tunable parameters of :class:`GossipRankAgent` (keyword arguments, defaults, bounds):
 #: what a flight scenario's ``[protocol]`` table, ``encircle agent --protocol-option`` and
 #: ``[allocation] options`` accept.  Bounds are what the agent needs to work: a heartbeat
-#: period or tombstone lifetime of 0 would fire its timer at the same instant forever; a
+#: period below :data:`MIN_BEAT_S` floods the radio, a tombstone lifetime of 0 would fire
+#: its timer at the same instant forever; a
 #: lease of one window (0.9-1.1 heartbeat periods) can close before a member's next
 #: heartbeat (0.9-1.1 periods apart) and expire it; ``redundancy = 0`` never repairs.
 PARAMETERS: dict[str, Parameter] = {
@@ -193,7 +200,7 @@ PARAMETERS: dict[str, Parameter] = {
         1, "equal FULL views heard that suppress one's own repair", integer=True, low=1
     ),
     "settle_s": Parameter(1.0, "quiet time after a change before settling (s)"),
-    "beat_s": Parameter(0.5, "heartbeat period (s)", low_open=True),
+    "beat_s": Parameter(0.5, "heartbeat period (s)", low=MIN_BEAT_S),
     "lease_periods": Parameter(
         8, "lease windows (heartbeat periods) before a silent member expires", integer=True, low=2
     ),
