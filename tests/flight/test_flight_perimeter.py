@@ -115,3 +115,20 @@ def test_runs_event_is_the_simulators_own_rule() -> None:
     fired = [ev not in world._pending_events for ev in sc.events]
     assert fired == [True, True, False, False, False]
     assert [runs_event(sc, ev) for ev in sc.events] == fired
+
+
+def test_a_takeoff_area_inside_the_keep_out_warns() -> None:
+    from encircle.sim.scenario import scenario_warnings
+
+    outside = _doc(True)  # staged 80 m south of C, outside the fingers
+    assert scenario_warnings(parse_scenario(outside, origin="t")) == []
+    inside = _doc(True)
+    inside["fleet"] = {**inside["fleet"], "origin_m": [0.0, 0.0]}  # the default: C
+    inside["events"] = [{"t_s": 30.0, "join": 2}]  # joiners take off there too
+    (text,) = scenario_warnings(parse_scenario(inside, origin="t"))
+    assert text.startswith("10 of 10 drones take off inside the shape's curve")
+    assert "[fleet] origin_m" in text
+    # without a keep-out the interior may be flown: no warning
+    free = _doc(False)
+    free["fleet"] = {**free["fleet"], "origin_m": [0.0, 0.0]}
+    assert scenario_warnings(parse_scenario(free, origin="t")) == []

@@ -1271,6 +1271,28 @@ def dump_scenario(s: Scenario) -> str:
     return tomli_w.dumps(scenario_to_dict(s))
 
 
+def _takeoff_inside_warning(scenario: Scenario, events: Sequence[Event]) -> str | None:
+    """The keep-out warning of :func:`scenario_warnings` (None: every take-off point is
+    outside the shape's curve)."""
+    from encircle.shapes.geometry import interior_contains
+
+    fleet = scenario.fleet
+    total = fleet.drones + sum(ev.count for ev in events if ev.kind == "join")
+    ground = fleet.ground_positions(total, 0, scenario.run.seed)
+    points = np.column_stack([ground, np.full(len(ground), fleet.ground_below_m)])
+    try:
+        inside = int(np.count_nonzero(interior_contains(scenario.shape, points)))
+    except EncircleError:
+        return None
+    if not inside:
+        return None
+    return (
+        f"{inside} of {total} drones take off inside the shape's curve ([shape] keep_out): "
+        "they climb in the interior and fly out across it; put the take-off area outside "
+        "([fleet] origin_m, or positions_m)"
+    )
+
+
 def runs_event(scenario: Scenario, event: Event) -> bool:
     """Whether ``event`` happens in the run: at or before its last control step
     (``t_s <= duration_s - dt_s``; the simulator's last step starts there, and the
@@ -1289,6 +1311,11 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
 
     Events after the last control step (``t_s > duration_s - dt_s``) never happen in
     either host: one warning names them, and they do not count in the fleet's size.
+
+    With a keep-out (``[shape] keep_out``), drones whose take-off point (initial fleet and
+    joiners, laid out as both hosts lay them out) lies inside the shape's curve climb in
+    the interior and fly out across it: one warning counts them (the take-off area
+    defaults to C, inside a fire's perimeter; ``[fleet] origin_m`` moves it).
     """
     from encircle.shapes.feasibility import feasibility_warning
 
@@ -1307,6 +1334,10 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     for ev in events:
         n += ev.count if ev.kind == "join" else -ev.count if ev.kind == "leave" else 0
         most = max(most, n)
+    if scenario.shape_spec.keep_out:
+        text = _takeoff_inside_warning(scenario, events)
+        if text:
+            out.append(text)
     safety = scenario.avoidance.guard_radius_m or scenario.avoidance.min_threshold_m
     posed: list[tuple[str, AnyShape]] = [("", scenario.shape)]
     posed += [
