@@ -132,3 +132,23 @@ def test_a_takeoff_area_inside_the_keep_out_warns() -> None:
     free = _doc(False)
     free["fleet"] = {**free["fleet"], "origin_m": [0.0, 0.0]}
     assert scenario_warnings(parse_scenario(free, origin="t")) == []
+
+
+def test_takeoff_batches_are_where_the_world_spawns_its_drones() -> None:
+    """The take-off checks lay the batches out as the simulator does (a grid is laid
+    out per batch, so one call for all drones would put them elsewhere)."""
+    import numpy as np
+
+    from encircle.sim.scenario import _takeoff_batches
+
+    doc = _doc(True)
+    doc["events"] = [{"t_s": 0.1, "join": 3}]
+    sc = parse_scenario(doc, origin="t")
+    batches = _takeoff_batches(sc.fleet, sc.events, sc.run.seed)
+    assert [len(b) for b in batches] == [8, 3]
+    world = World(sc, record=False)
+    np.testing.assert_array_equal(world.fleet.quad.position_ned[:, :2], batches[0])
+    world.run(until_s=0.12)  # the join fires at the step of 0.1 s
+    np.testing.assert_allclose(world.fleet.quad.position_ned[8:, :2], batches[1], atol=0.01)
+    one_call = sc.fleet.ground_positions(11, 0, sc.run.seed)
+    assert not np.allclose(one_call[:8], batches[0])

@@ -1042,6 +1042,21 @@ def _carry_pose_forward(
     return out
 
 
+def _takeoff_batches(
+    fleet: FleetSpec, events: Sequence[Event], seed: int
+) -> list[NDArray[np.float64]]:
+    """The ground positions (count, 2) of each take-off batch - the initial fleet, then
+    each join event's drones - laid out as both hosts lay them out (one
+    :meth:`FleetSpec.ground_positions` call per batch, numbered on from the drones
+    launched before it)."""
+    out: list[NDArray[np.float64]] = []
+    start = 0
+    for count in [fleet.drones] + [ev.count for ev in events if ev.kind == "join"]:
+        out.append(fleet.ground_positions(count, start, seed))
+        start += count
+    return out
+
+
 def _check_takeoff_clearance(
     fleet: FleetSpec, events: Sequence[Event], safety_radius_m: float, seed: int, origin: str
 ) -> None:
@@ -1051,11 +1066,7 @@ def _check_takeoff_clearance(
     ``random`` jitter drawn from the run's seed)."""
     from encircle.sim.metrics import nearest_distances
 
-    batches = [fleet.drones] + [ev.count for ev in events if ev.kind == "join"]
-    start = 0
-    for k, count in enumerate(batches):
-        ground = fleet.ground_positions(count, start, seed)
-        start += count
+    for k, ground in enumerate(_takeoff_batches(fleet, events, seed)):
         closest = float(np.min(nearest_distances(ground), initial=math.inf))
         if closest < safety_radius_m:
             key = "positions_m" if fleet.takeoff == "explicit" else "spacing_m"
@@ -1277,9 +1288,10 @@ def _takeoff_inside_warning(scenario: Scenario, events: Sequence[Event]) -> str 
     from encircle.shapes.geometry import interior_contains
 
     fleet = scenario.fleet
-    total = fleet.drones + sum(ev.count for ev in events if ev.kind == "join")
-    ground = fleet.ground_positions(total, 0, scenario.run.seed)
-    points = np.column_stack([ground, np.full(len(ground), fleet.ground_below_m)])
+    # batch by batch, as the hosts place them (a grid is laid out for its own batch)
+    ground = np.concatenate(_takeoff_batches(fleet, events, scenario.run.seed))
+    total = len(ground)
+    points = np.column_stack([ground, np.full(total, fleet.ground_below_m)])
     try:
         inside = int(np.count_nonzero(interior_contains(scenario.shape, points)))
     except EncircleError:
