@@ -200,11 +200,21 @@ def _bits_to_bytes(bits: tuple[bool, ...]) -> bytes:
     return packed_bits(bits).to_bytes((len(bits) + 7) // 8, "little")
 
 
-def _bytes_to_bits(data: bytes, count: int) -> tuple[bool, ...]:
+def _bytes_to_int(data: bytes, count: int) -> int:
+    """A little-endian bitset of ``count`` bits as an int; no bit set beyond ``count``."""
     value = int.from_bytes(data, "little")
     if value >> count:
         raise ProtocolError("bitset has bits set beyond its length")
-    return int_to_bitset(value, count)
+    return value
+
+
+def _bytes_to_bits(data: bytes, count: int) -> tuple[bool, ...]:
+    return int_to_bitset(_bytes_to_int(data, count), count)
+
+
+def _is_bitset(value: object, count: int) -> bool:
+    """Whether ``value`` is an int bitset of ``count`` bits (not a bool, not negative)."""
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < (1 << count)
 
 
 # --------------------------------------------------------------------------- messages
@@ -440,7 +450,7 @@ def _check_levels(alive: int, relayed: tuple[int, ...], count: int) -> None:
     (the first of ``alive``), the last not equal to the one before it."""
     below = alive
     for k, level in enumerate(relayed):
-        if not isinstance(level, int) or isinstance(level, bool) or level < 0 or level >> count:
+        if not _is_bitset(level, count):
             raise ProtocolError(f"relayed level {k} must be a bitset of {count} bits")
         if below & ~level:
             raise ProtocolError(f"relayed level {k} must hold every member of the level below")
@@ -530,7 +540,7 @@ def _encode(msg: Message) -> bytes:
     if isinstance(msg, BeatMessage):
         _check_uint(msg.count, MAX_FLEET, "count")
         alive = msg.alive
-        if not isinstance(alive, int) or isinstance(alive, bool) or alive < 0 or alive >> msg.count:
+        if not _is_bitset(alive, msg.count):
             raise ProtocolError(f"alive must be a bitset of count = {msg.count} bits")
         if len(msg.relayed) > MAX_RELAYED:
             raise ProtocolError(f"a beat carries at most {MAX_RELAYED} relayed levels")
@@ -684,9 +694,7 @@ def _decode_body(kind: int, body: bytes) -> Message:
         size = (count + 7) // 8
         _expect(body, _BEAT.size + (1 + n_lv) * size, "beat")
         off = _BEAT.size
-        alive = int.from_bytes(body[off : off + size], "little")
-        if alive >> count:
-            raise ProtocolError("bitset has bits set beyond its length")
+        alive = _bytes_to_int(body[off : off + size], count)
         relayed = tuple(
             int.from_bytes(body[off + k * size : off + (k + 1) * size], "little")
             for k in range(1, n_lv + 1)
