@@ -64,6 +64,7 @@ from encircle.limits import (
 )
 
 if TYPE_CHECKING:
+    from encircle.protocol.parameters import Options, OptionValue
     from encircle.vehicle.model import QuadrotorParams
 
 _SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is reached
@@ -361,14 +362,14 @@ def agent_cmd(
         raise click.exceptions.Exit(int(code))
 
 
-def _protocol_options(protocol: str, texts: Sequence[str]) -> tuple[tuple[str, int | float], ...]:
+def _protocol_options(protocol: str, texts: Sequence[str]) -> Options:
     """The ``--protocol-option KEY=VALUE`` options of ``protocol``, checked against its
     parameter table (:func:`encircle.protocol.parse_option`); ``click.BadParameter`` on
     ``--protocol-option`` for a malformed one, a key the protocol does not have, a value
     of the wrong type or out of bounds, or a key given twice."""
     from encircle.protocol import OptionError, parse_option
 
-    options: dict[str, int | float] = {}
+    options: dict[str, OptionValue] = {}
     for text in texts:
         try:
             key, value = parse_option(protocol, text)

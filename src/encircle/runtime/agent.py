@@ -72,6 +72,7 @@ from encircle.drone import (
 )
 from encircle.errors import EncircleError
 from encircle.mission import Mission, load_mission
+from encircle.protocol.parameters import Options
 from encircle.runtime.logs import JsonLinesLog
 from encircle.runtime.security import Authenticator, Opened
 from encircle.runtime.transport import BATCH_MAX, MulticastConfig, MulticastTransport
@@ -119,7 +120,7 @@ class AgentConfig:
     group: MulticastConfig
     key: bytes
     protocol: str | None = None
-    protocol_options: tuple[tuple[str, int | float], ...] = ()
+    protocol_options: Options = ()
     control_hz: float = 10.0
     state_hz: float = 10.0
     takeoff_m: float = 5.0

@@ -33,6 +33,7 @@ from encircle.errors import ScenarioError
 from encircle.protocol import PROTOCOLS, OptionError, check_options, create_agent, encode
 from encircle.protocol.base import Agent
 from encircle.protocol.messages import Message
+from encircle.protocol.parameters import Options
 from encircle.sim.loop import ProtocolLoop
 from encircle.sim.network import BroadcastMedium, NetworkConfig
 
@@ -291,7 +292,7 @@ class AllocationScenario:
     delay_s: tuple[float, float] = (0.001, 0.020)
     horizon_s: float = 120.0
     event_window_s: float = 10.0
-    agent_options: tuple[tuple[str, int | float], ...] = ()
+    agent_options: Options = ()
     simultaneous_leaves: bool = False
     timing: str = "network"
     quantum_s: float = 0.001

@@ -17,7 +17,7 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import tomli_w
@@ -43,6 +43,9 @@ from encircle.shapes import AnyShape, Pose
 from encircle.shapes.shape import PAPER_SAMPLES
 from encircle.vehicle.air import parse_baro, parse_battery, parse_gps, parse_wind
 from encircle.vehicle.model import BatteryConfig, GpsConfig, WindConfig
+
+if TYPE_CHECKING:
+    from encircle.protocol.parameters import Options
 
 TAKEOFF_PATTERNS = ("line", "grid", "random", "explicit")
 EVENT_KINDS = ("leave", "join", "obstacle", "pose", "follow")
@@ -237,7 +240,7 @@ class Scenario:
     paper: PaperSpec = field(default_factory=PaperSpec)
     #: ``[protocol]``: the chosen protocol's parameters, ``((name, value), ...)`` sorted
     #: by name (checked against :attr:`encircle.protocol.ProtocolInfo.parameters`)
-    protocol_options: tuple[tuple[str, int | float], ...] = ()
+    protocol_options: Options = ()
 
 
 def controller_config(scenario: Scenario) -> ControllerConfig:
@@ -622,7 +625,7 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
     )
 
 
-def _parse_protocol(r: _Reader, fleet: FleetSpec) -> tuple[tuple[str, int | float], ...]:
+def _parse_protocol(r: _Reader, fleet: FleetSpec) -> Options:
     """``[protocol]``: parameters of the fleet's protocol (``[fleet] protocol``, the
     default one, or the one ``[paper]`` chose), each key checked against that protocol's
     table (:func:`encircle.protocol.check_options`): an unknown key for it, a value of
