@@ -36,7 +36,7 @@ from encircle.protocol.messages import (
 )
 from encircle.shapes import Pose, builtin
 
-HEADER = "ec03"
+HEADER = "ec04"
 
 
 def test_state_with_new_fields_exact_bytes() -> None:

@@ -24,7 +24,7 @@ from encircle.protocol import (
 )
 from encircle.protocol.messages import bitset_to_int
 
-HEADER = "ec03"
+HEADER = "ec04"
 
 
 def test_static_exact_bytes() -> None:
@@ -130,11 +130,12 @@ def test_state_and_pose_exact_bytes() -> None:
     [
         b"",
         b"\xec",
-        b"\xec\x03",
-        b"\xed\x03\x03" + bytes(18),  # bad magic
+        b"\xec\x04",
+        b"\xed\x04\x03" + bytes(18),  # bad magic
         b"\xec\x01\x03" + bytes(18),  # version 1 (before the state fields grew)
         b"\xec\x02\x05" + bytes(33),  # version 2 (a BEAT before relayed liveness)
-        b"\xec\x03\x63",  # unknown kind
+        b"\xec\x03\x07" + bytes(36),  # version 3 (before a FULL could travel in parts)
+        b"\xec\x04\x63",  # unknown kind
         bytes.fromhex(HEADER + "01" + "0002" + "0009" + "0102030405060708" + "0d"),  # short
         bytes.fromhex(HEADER + "01" + "0002" + "0009" + "0102030405060708" + "0d03"),  # bit 9
         bytes.fromhex(HEADER + "01" + "0009" + "0009" + "0102030405060708" + "0d01"),  # pos>=N

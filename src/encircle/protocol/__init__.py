@@ -29,6 +29,7 @@ from encircle.protocol import gossip_rank, paper_dynamic, paper_static
 from encircle.protocol.base import Agent
 from encircle.protocol.gossip_rank import GossipRankAgent
 from encircle.protocol.messages import (
+    MAX_PAYLOAD,
     WIRE_VERSION,
     BeatMessage,
     ClaimMessage,
@@ -43,6 +44,7 @@ from encircle.protocol.messages import (
     StaticMessage,
     decode,
     encode,
+    largest_fleet,
 )
 from encircle.protocol.paper_dynamic import PaperDynamicAgent
 from encircle.protocol.paper_static import PaperStaticAgent
@@ -60,7 +62,8 @@ class ProtocolInfo:
     """Registry entry: ``needs_fleet_size`` for static protocols; ``handles_faults`` when
     the protocol is designed for loss, crashes and partitions; ``parameters``: the
     agent's tunable keyword parameters (name -> :class:`Parameter`, the table every host
-    checks options against, see :func:`check_options`)."""
+    checks options against, see :func:`check_options`); ``sizing_kind``: the message
+    kind whose size bounds the fleet (see :attr:`max_fleet`)."""
 
     name: str
     factory: Callable[..., Agent]
@@ -69,6 +72,13 @@ class ProtocolInfo:
     handles_faults: bool
     summary: str
     parameters: Mapping[str, Parameter]
+    sizing_kind: Kind
+
+    @property
+    def max_fleet(self) -> int:
+        """The largest fleet whose every message fits one datagram (:data:`MAX_PAYLOAD`
+        bytes): a larger one could not fly on real radios, so hosts refuse it."""
+        return largest_fleet(self.sizing_kind)
 
     @property
     def assumes_total_order(self) -> bool:
@@ -86,6 +96,7 @@ PROTOCOLS: dict[str, ProtocolInfo] = {
         handles_faults=True,
         summary="rank of random claims in a gossiped, leased view (default; all faults)",
         parameters=gossip_rank.PARAMETERS,
+        sizing_kind=Kind.BEAT,
     ),
     "paper-static": ProtocolInfo(
         "paper-static",
@@ -95,6 +106,7 @@ PROTOCOLS: dict[str, ProtocolInfo] = {
         handles_faults=False,
         summary="paper Algorithm A1 + §3.1 timeout (known N; survives loss)",
         parameters=paper_static.PARAMETERS,
+        sizing_kind=Kind.STATIC,
     ),
     "paper-dynamic": ProtocolInfo(
         "paper-dynamic",
@@ -104,6 +116,7 @@ PROTOCOLS: dict[str, ProtocolInfo] = {
         handles_faults=False,
         summary="paper Algorithms A2/A3, JOIN/LEAVE/UPDATE (reliable links assumed)",
         parameters=paper_dynamic.PARAMETERS,
+        sizing_kind=Kind.DYNAMIC,
     ),
 }
 
@@ -172,6 +185,7 @@ def create_agent(
 
 __all__ = [
     "DEFAULT_PROTOCOL",
+    "MAX_PAYLOAD",
     "PROTOCOLS",
     "WIRE_VERSION",
     "Agent",

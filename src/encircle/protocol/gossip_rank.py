@@ -58,6 +58,8 @@ from encircle.protocol.messages import (
     FullMessage,
     LeaveMessage,
     Message,
+    beat_levels_fit,
+    full_parts,
 )
 from encircle.protocol.parameters import Parameter
 
@@ -526,7 +528,8 @@ class GossipRankAgent(Agent):
         self.sent["claim"] += 1
         return [ClaimMessage(self._token, self._seq, beat, self._age(now))]
 
-    def _full(self, now: float) -> FullMessage:
+    def _full(self, now: float) -> tuple[FullMessage, ...]:
+        """The FULL of our view, in as many parts as one datagram each needs."""
         assert self._seq is not None
         if self._board is not None:
             self._board.flush_beats(self)
@@ -535,10 +538,11 @@ class GossipRankAgent(Agent):
         entries = tuple((t, s, members[t]) for s, t in self._keys)
         horizon = now - self._p_ttl
         tombs = tuple((t, b) for t, b in self._dead.items() if self._dead_at.get(t, now) >= horizon)
-        self.sent["full"] += 1
-        return FullMessage(
-            self._token, self._seq, beat, self._age(now), self._digest, entries, tombs
+        parts = full_parts(
+            FullMessage(self._token, self._seq, beat, self._age(now), self._digest, entries, tombs)
         )
+        self.sent["full"] += len(parts)
+        return parts
 
     def _beat_msg(self, now: float) -> BeatMessage:
         assert self._seq is not None
@@ -549,8 +553,9 @@ class GossipRankAgent(Agent):
         relayed: list[int] = []
         cur, prev = self._relay_cur, self._relay_prev
         if cur or prev:
-            # within k hops in either window, k = 2 .. relay_hops - 1 (a receiver adds one)
-            depth = min(self._p_hops - 2, max(len(cur), len(prev)))
+            # within k hops in either window, k = 2 .. relay_hops - 1 (a receiver adds one),
+            # as many as one datagram carries (the farthest levels are left out)
+            depth = min(self._p_hops - 2, max(len(cur), len(prev)), beat_levels_fit(n))
             top_c = cur[-1] if cur else 0
             top_p = prev[-1] if prev else 0
             for j in range(depth):
@@ -597,7 +602,7 @@ class GossipRankAgent(Agent):
         if due is not None and now >= due:
             self._repair_from = None
             if self._heard_equal < self._p_k:
-                out.append(self._full(now))
+                out.extend(self._full(now))
             self._heard_equal = 0
         if (
             not self._settled
@@ -782,7 +787,7 @@ class GossipRankAgent(Agent):
     def _merge_full(self, msg: FullMessage, now: float) -> None:
         board = self._board
         before = self._version
-        if not (msg.digest == self._digest and len(msg.entries) == len(self._keys)):
+        if not (msg.digest == self._digest and msg.members == len(self._keys)):
             if board is None:
                 self._learn_many(msg.entries, now)
             else:  # the counters of known members in bulk, the rest one by one
@@ -801,6 +806,8 @@ class GossipRankAgent(Agent):
             else:
                 self._bury(t, b, now)
         if msg.digest == self._digest:
+            if msg.part != 0:
+                return  # a view in parts counts once as an equal view heard: its first part
             if self._version != before:
                 self._heard_equal = 1
             else:

@@ -4,7 +4,7 @@ Every datagram starts with a 3-byte header::
 
     offset  size  field
     0       1     magic 0xEC
-    1       1     version (WIRE_VERSION = 3)
+    1       1     version (WIRE_VERSION = 4)
     2       1     kind (see ``Kind``)
 
 followed by a kind-specific body.  All integers are big-endian (network order); floats
@@ -19,7 +19,8 @@ Kinds
 * ``StaticMessage``   - paper Algorithm A1 (known fleet size): position, array, nonce.
 * ``DynamicMessage``  - paper Algorithms A2/A3: JOIN / LEAVE / UPDATE, position, array.
 * ``ClaimMessage``    - gossip-rank: a drone's first claim (token, join sequence, beat).
-* ``FullMessage``     - gossip-rank: the sender's whole membership view + tombstones.
+* ``FullMessage``     - gossip-rank: the sender's whole membership view + tombstones (a
+  view too large for one datagram travels in parts, kind FULL_PART: :func:`full_parts`).
 * ``BeatMessage``     - gossip-rank: heartbeat with view digest and liveness level bitsets.
 * ``LeaveMessage``    - gossip-rank: announced departure.
 * ``StateMessage``    - flight layer: position/velocity (NED) and slot, >= 5 Hz.
@@ -30,7 +31,13 @@ Kinds
 
 Version history: 1 - first layout; 2 - ``StateMessage`` carries mission epoch, flight
 phase, failsafe, battery and yaw; new kinds COMMAND (18) and MISSION_CHUNK (19); 3 -
-``BeatMessage`` carries relayed liveness (hop levels after its ``alive`` bitset).
+``BeatMessage`` carries relayed liveness (hop levels after its ``alive`` bitset); 4 -
+the kind FULL_PART (7): a view whose FULL does not fit one datagram travels in parts.
+
+Every message a drone sends fits one datagram: at most :data:`MAX_PAYLOAD` bytes (the
+runtime seals each in at most 1400 bytes, below a typical MTU).  A FULL is split
+(:func:`full_parts`); a BEAT carries at most :func:`beat_levels_fit` relayed levels; the
+largest fleet each protocol's messages can describe is :func:`largest_fleet`.
 """
 
 from __future__ import annotations
@@ -49,9 +56,13 @@ import numpy as np
 from encircle.errors import ProtocolError
 
 MAGIC: Final = 0xEC
-WIRE_VERSION: Final = 3
+WIRE_VERSION: Final = 4
 #: Largest fleet / array size a datagram can describe (u16 counts).
 MAX_FLEET: Final = 65535
+#: Largest message one datagram carries (bytes): the runtime seals it into at most 1400
+#: bytes (:mod:`encircle.runtime.security` adds its 46-byte header and tag), and the
+#: simulator's medium drops a larger one as the runtime's transport refuses it.
+MAX_PAYLOAD: Final = 1354
 #: Beat value that marks a permanent tombstone (an announced LEAVE).
 LEFT_BEAT: Final = 0xFFFFFFFF
 
@@ -67,6 +78,7 @@ class Kind(IntEnum):
     FULL = 4
     BEAT = 5
     LEAVE = 6
+    FULL_PART = 7
     STATE = 16
     POSE = 17
     COMMAND = 18
@@ -265,6 +277,13 @@ class FullMessage:
     ``entries``: ((token, seq, beat), ...) of every live member the sender knows, sorted
     by (seq, token); ``tombstones``: ((token, beat), ...) members known dead as of that
     beat (``LEFT_BEAT`` = announced leave); ``digest``: the sender's view digest.
+
+    A view too large for one datagram travels in ``parts`` > 1 messages (:func:`full_parts`,
+    wire kind FULL_PART): part ``part`` (0 .. parts - 1) carries a run of the entries and
+    of the tombstones, every part the same header (token, seq, beat, age, digest) and
+    ``view_size``, the number of entries of the whole view (-1 in a whole FULL: its
+    ``len(entries)``, see :attr:`members`).  Each part is a set of facts a receiver can
+    merge on its own.
     """
 
     token: int
@@ -274,6 +293,14 @@ class FullMessage:
     digest: int
     entries: tuple[tuple[int, int, int], ...]
     tombstones: tuple[tuple[int, int], ...] = ()
+    part: int = 0
+    parts: int = 1
+    view_size: int = -1
+
+    @property
+    def members(self) -> int:
+        """The number of entries of the sender's whole view."""
+        return len(self.entries) if self.parts == 1 else self.view_size
 
 
 @dataclass(frozen=True, slots=True)
@@ -417,6 +444,8 @@ _STATIC = struct.Struct(">HHQ")  # position, N, nonce; then bitset
 _DYNAMIC = struct.Struct(">BHH")  # type, position, N; then bitset
 _CLAIM = struct.Struct(">QIIH")  # token, seq, beat, settled age (centiseconds, saturated)
 _FULL_HEAD = struct.Struct(">QIIHQHH")  # token, seq, beat, age, digest, n_entries, n_tomb
+#: ... then part, parts, entries of the whole view
+_FULL_PART_HEAD = struct.Struct(">QIIHQHHHHH")
 _ENTRY = struct.Struct(">QII")
 _TOMB = struct.Struct(">QI")
 #: token, seq, beat, age, digest, count, max_seq, relayed levels; then the bitsets
@@ -457,6 +486,17 @@ def _check_levels(alive: int, relayed: tuple[int, ...], count: int) -> None:
         below = level
     if relayed and relayed[-1] == (relayed[-2] if len(relayed) > 1 else alive):
         raise ProtocolError("the last relayed level must differ from the one below it")
+
+
+def _check_part(part: int, parts: int, view_size: int, n_entries: int) -> None:
+    """A FULL_PART's numbering: 2 <= parts, part < parts, n_entries <= view_size."""
+    _check_uint(parts, MAX_FLEET, "parts")
+    if parts < 2:
+        raise ProtocolError(f"a FULL in parts has at least 2 of them, got {parts}")
+    _check_uint(part, parts - 1, "part")
+    _check_uint(view_size, MAX_FLEET, "view_size")
+    if n_entries > view_size:
+        raise ProtocolError(f"a part of {n_entries} entries of a view of {view_size}")
 
 
 def _check_array(positions: tuple[bool, ...], position: int) -> None:
@@ -504,6 +544,66 @@ def encode(msg: Message) -> bytes:
         raise ProtocolError(f"cannot encode {type(msg).__name__}: {exc}") from None
 
 
+def full_parts(msg: FullMessage, limit: int = MAX_PAYLOAD) -> tuple[FullMessage, ...]:
+    """``msg`` (a whole FULL) as messages of at most ``limit`` bytes each: itself when it
+    fits, else parts (kind FULL_PART) carrying consecutive runs of its entries, then of
+    its tombstones, as many to a part as fit.  Merging every part is merging ``msg``."""
+    if msg.parts != 1:
+        raise ProtocolError("full_parts takes a whole FULL")
+    whole = _HEADER.size + _FULL_HEAD.size
+    n_e, n_t = len(msg.entries), len(msg.tombstones)
+    if whole + n_e * _ENTRY.size + n_t * _TOMB.size <= limit:
+        return (msg,)
+    room = limit - _HEADER.size - _FULL_PART_HEAD.size
+    if room < max(_ENTRY.size, _TOMB.size):
+        raise ProtocolError(f"no FULL part fits {limit} bytes")
+    runs: list[tuple[int, int, int, int]] = []  # entries [a, b), tombstones [c, d)
+    e = t = 0
+    while e < n_e or t < n_t or not runs:
+        left = room
+        take_e = min(n_e - e, left // _ENTRY.size)
+        left -= take_e * _ENTRY.size
+        take_t = min(n_t - t, left // _TOMB.size) if e + take_e == n_e else 0
+        runs.append((e, e + take_e, t, t + take_t))
+        e, t = e + take_e, t + take_t
+    count = len(runs)
+    if count > MAX_FLEET:
+        raise ProtocolError("a view too large for any FULL")
+    return tuple(
+        FullMessage(
+            msg.token,
+            msg.seq,
+            msg.beat,
+            msg.settled_age_s,
+            msg.digest,
+            msg.entries[a:b],
+            msg.tombstones[c:d],
+            k,
+            count,
+            n_e,
+        )
+        for k, (a, b, c, d) in enumerate(runs)
+    )
+
+
+def beat_levels_fit(count: int, limit: int = MAX_PAYLOAD) -> int:
+    """The most relayed levels a BEAT of a ``count``-member view can carry in ``limit``
+    bytes (-1: not even its ``alive`` bitset fits)."""
+    size = max(1, (count + 7) // 8)
+    room = limit - _HEADER.size - _BEAT.size
+    return min(MAX_RELAYED, room // size - 1) if room >= size else -1
+
+
+def largest_fleet(kind: Kind, limit: int = MAX_PAYLOAD) -> int:
+    """The largest fleet whose every message of ``kind`` fits ``limit`` bytes: a BEAT
+    without relayed levels (gossip-rank; its FULL is split, its levels are cut), or a
+    STATIC or DYNAMIC position array (the paper's protocols)."""
+    fixed = {Kind.BEAT: _BEAT.size, Kind.STATIC: _STATIC.size, Kind.DYNAMIC: _DYNAMIC.size}
+    if kind not in fixed:
+        raise ProtocolError(f"no fleet limit for kind {kind!r}")
+    return min(MAX_FLEET, (limit - _HEADER.size - fixed[kind]) * 8)
+
+
 def _encode(msg: Message) -> bytes:
     if isinstance(msg, StaticMessage):
         _check_array(msg.positions, msg.position)
@@ -522,18 +622,23 @@ def _encode(msg: Message) -> bytes:
     if isinstance(msg, FullMessage):
         if len(msg.entries) > MAX_FLEET or len(msg.tombstones) > MAX_FLEET:
             raise ProtocolError("too many entries for one datagram")
-        parts = [
-            _HEADER.pack(MAGIC, WIRE_VERSION, Kind.FULL),
-            _FULL_HEAD.pack(
-                msg.token,
-                msg.seq,
-                msg.beat,
-                _age_cs(msg.settled_age_s),
-                msg.digest,
-                len(msg.entries),
-                len(msg.tombstones),
-            ),
-        ]
+        fields = (
+            msg.token,
+            msg.seq,
+            msg.beat,
+            _age_cs(msg.settled_age_s),
+            msg.digest,
+            len(msg.entries),
+            len(msg.tombstones),
+        )
+        if msg.parts == 1 and msg.part == 0 and msg.view_size == -1:
+            parts = [_HEADER.pack(MAGIC, WIRE_VERSION, Kind.FULL), _FULL_HEAD.pack(*fields)]
+        else:
+            _check_part(msg.part, msg.parts, msg.view_size, len(msg.entries))
+            parts = [
+                _HEADER.pack(MAGIC, WIRE_VERSION, Kind.FULL_PART),
+                _FULL_PART_HEAD.pack(*fields, msg.part, msg.parts, msg.view_size),
+            ]
         parts.extend(_ENTRY.pack(*e) for e in msg.entries)
         parts.extend(_TOMB.pack(*t) for t in msg.tombstones)
         return b"".join(parts)
@@ -677,16 +782,27 @@ def _decode_body(kind: int, body: bytes) -> Message:
         _expect(body, _CLAIM.size, "claim")
         token, seq, beat, age = _CLAIM.unpack(body)
         return ClaimMessage(token, seq, beat, age / 100.0)
-    if kind == Kind.FULL:
-        if len(body) < _FULL_HEAD.size:
+    if kind in (Kind.FULL, Kind.FULL_PART):
+        whole = kind == Kind.FULL
+        head = _FULL_HEAD if whole else _FULL_PART_HEAD
+        if len(body) < head.size:
             raise ProtocolError("full datagram too short")
-        token, seq, beat, age, digest, n_e, n_t = _FULL_HEAD.unpack_from(body)
-        _expect(body, _FULL_HEAD.size + n_e * _ENTRY.size + n_t * _TOMB.size, "full")
-        off = _FULL_HEAD.size
+        if whole:
+            token, seq, beat, age, digest, n_e, n_t = _FULL_HEAD.unpack_from(body)
+            part, parts, view_size = 0, 1, -1
+        else:
+            token, seq, beat, age, digest, n_e, n_t, part, parts, view_size = (
+                _FULL_PART_HEAD.unpack_from(body)
+            )
+            _check_part(part, parts, view_size, n_e)
+        _expect(body, head.size + n_e * _ENTRY.size + n_t * _TOMB.size, "full")
+        off = head.size
         entries = tuple(_ENTRY.iter_unpack(body[off : off + n_e * _ENTRY.size]))
         off += n_e * _ENTRY.size
         tombs = tuple(_TOMB.iter_unpack(body[off:]))
-        return FullMessage(token, seq, beat, age / 100.0, digest, entries, tombs)
+        return FullMessage(
+            token, seq, beat, age / 100.0, digest, entries, tombs, part, parts, view_size
+        )
     if kind == Kind.BEAT:
         if len(body) < _BEAT.size:
             raise ProtocolError("beat datagram too short")

@@ -62,6 +62,7 @@ from pathlib import Path
 from encircle._io import atomic_write_text, read_input_text
 from encircle.errors import EncircleError
 from encircle.limits import MAX_KEY_FILE_BYTES
+from encircle.protocol.messages import MAX_PAYLOAD
 
 MAGIC = b"\xe5\xc1"
 VERSION = 2
@@ -71,8 +72,9 @@ KEY_ID_OFFSET = 4
 KEY_ID_SIZE = 4
 TAG_SIZE = 16  # 128-bit truncated HMAC-SHA256 tag
 OVERHEAD = HEADER_SIZE + TAG_SIZE  # 46
-MAX_DATAGRAM = 1400  # stay below a typical MTU without fragmentation
-MAX_PAYLOAD = MAX_DATAGRAM - OVERHEAD
+# a message fits MAX_PAYLOAD (the wire format's bound, which the simulator's medium
+# applies too): sealed, 1400 bytes at most, below a typical MTU without fragmentation
+MAX_DATAGRAM = MAX_PAYLOAD + OVERHEAD
 KEY_SIZE = 32
 NONCE_SIZE = 8
 WINDOW = 64  # replay window, in counter values

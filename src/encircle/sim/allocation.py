@@ -32,7 +32,7 @@ import numpy as np
 from encircle.errors import ScenarioError
 from encircle.protocol import PROTOCOLS, OptionError, check_options, create_agent, encode
 from encircle.protocol.base import Agent
-from encircle.protocol.messages import Message
+from encircle.protocol.messages import MAX_PAYLOAD, Message
 from encircle.protocol.parameters import Options
 from encircle.sim.loop import ProtocolLoop
 from encircle.sim.network import BroadcastMedium, NetworkConfig
@@ -216,6 +216,8 @@ class AllocationHost:
         for msg in out:
             payload = encode(msg)
             self.medium.broadcast(node, payload, now)
+            if len(payload) > MAX_PAYLOAD:
+                continue  # not sent (the medium counts it in stats.oversize), as on radios
             self.broadcasts += 1
             self.bytes_sent += len(payload)
             self.sent_by_kind[type(msg).__name__] += 1
@@ -304,6 +306,12 @@ class AllocationScenario:
             raise ScenarioError(f"unknown protocol {self.protocol!r} (known: {known})")
         if self.drones < 1:
             raise ScenarioError(f"--drones must be >= 1, got {self.drones}")
+        limit = PROTOCOLS[self.protocol].max_fleet
+        if self.drones + max(self.joins, 0) > limit:
+            raise ScenarioError(
+                f"--drones + --joins: {self.drones + self.joins} drones, but {self.protocol}'s "
+                f"messages describe at most {limit} in one {MAX_PAYLOAD}-byte datagram"
+            )
         try:
             check_options(self.protocol, dict(self.agent_options))
         except OptionError as exc:
@@ -368,6 +376,8 @@ class RunResult:
     movement_violations: int = 0
     events: list[tuple[float, str]] = field(default_factory=list)
     broadcasts_to_settled: int | None = None
+    #: messages too large for one datagram, never sent (none: every message fits)
+    oversize: int = 0
 
 
 def _change_plan(scenario: AllocationScenario, rng: random.Random) -> list[str]:
@@ -443,6 +453,7 @@ def run_allocation(scenario: AllocationScenario, seed: int) -> RunResult:
             movement_violations=violations,
             events=events,
             broadcasts_to_settled=settled_at,
+            oversize=medium.stats.oversize,
         )
 
     checks = violations = 0

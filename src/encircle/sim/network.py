@@ -6,7 +6,9 @@ partition group, each copy lost with probability ``loss``, delayed by a uniform 
 and - unless ``reorder`` - kept in FIFO order per (sender, receiver) pair.  With
 ``reorder`` set, FIFO order is not enforced and one copy in five gets up to four extra
 maximum delays, so later broadcasts routinely overtake earlier ones.  Per-receiver draws
-are vectorised with numpy; the whole medium is deterministic for a seed.
+are vectorised with numpy; the whole medium is deterministic for a seed.  A datagram
+larger than :data:`encircle.protocol.messages.MAX_PAYLOAD` is not sent at all (counted in
+``stats.oversize``), as the runtime's transport refuses to seal it.
 
 Node ids are the host's (any hashable); agents never see them.
 """
@@ -25,6 +27,7 @@ from numpy.typing import NDArray
 
 from encircle.errors import EncircleError
 from encircle.protocol._order import stable_argsort_float, stable_argsort_int
+from encircle.protocol.messages import MAX_PAYLOAD
 from encircle.sim.neighbours import moved_apart
 
 FloatArray = NDArray[np.float64]
@@ -85,6 +88,9 @@ class NetworkStats:
     bytes_delivered: int = 0
     dropped: int = 0
     duplicated: int = 0
+    #: datagrams refused for their size (over :data:`MAX_PAYLOAD` bytes), never sent: the
+    #: runtime's transport refuses them too (its agent logs a ``send_error``)
+    oversize: int = 0
     sent_by: dict[Hashable, int] = field(default_factory=dict)
     bytes_by: dict[Hashable, int] = field(default_factory=dict)
 
@@ -210,6 +216,9 @@ class BroadcastMedium:
         ``tag`` is handed back with every copy by :class:`BatchedMedium` (e.g. an index of
         the decoded message) and ignored here."""
         payload = bytes(payload)
+        if len(payload) > MAX_PAYLOAD:
+            self.stats.oversize += 1
+            return
         drawn = self._draw(sender, payload, now)
         if drawn is None or drawn[0].size == 0:
             return
@@ -230,6 +239,10 @@ class BroadcastMedium:
         """
         if not sends:
             return
+        if any(len(x[1]) > MAX_PAYLOAD for x in sends):
+            fit = [x for x in sends if len(x[1]) <= MAX_PAYLOAD]
+            self.stats.oversize += len(sends) - len(fit)
+            sends = fit
         if self.config.total_order:  # the order of every receiver's arrivals matters
             for sender, payload, tag in sends:
                 self.broadcast(sender, payload, now, tag)

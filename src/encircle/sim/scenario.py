@@ -1315,6 +1315,37 @@ def runs_event(scenario: Scenario, event: Event) -> bool:
     return event.t_s <= scenario.run.duration_s - scenario.run.dt_s + 1e-9
 
 
+def most_drones(scenario: Scenario, *, spares: bool = False) -> int:
+    """The largest number of drones the scenario flies at once (the initial fleet and the
+    events that run, :func:`runs_event`), plus its spares with ``spares`` (an upper bound
+    of the group's size: a spare may fly in while the drone it relieves is still in it)."""
+    n = most = scenario.fleet.drones
+    for ev in scenario.events:
+        if runs_event(scenario, ev):
+            n += ev.count if ev.kind == "join" else -ev.count if ev.kind == "leave" else 0
+            most = max(most, n)
+    if spares and scenario.energy is not None:
+        most += scenario.energy.spares
+    return most
+
+
+def check_protocol_fleet(scenario: Scenario, protocol: str) -> None:
+    """Refuse a fleet too large for ``protocol``'s messages: one that could not fly on
+    real radios (every message must fit one datagram, see
+    :attr:`encircle.protocol.ProtocolInfo.max_fleet`)."""
+    from encircle.protocol import MAX_PAYLOAD, PROTOCOLS
+
+    limit = PROTOCOLS[protocol].max_fleet
+    peak = most_drones(scenario, spares=True)
+    if peak > limit:
+        raise ScenarioError(
+            f"{scenario.name}: up to {peak} drones in one group ([fleet] drones, joins "
+            f"and [spares] count), but {protocol}'s messages describe at most {limit} in one "
+            f"{MAX_PAYLOAD}-byte datagram; fly fewer (or simulate the flight alone: "
+            "allocation direct)"
+        )
+
+
 def scenario_warnings(scenario: Scenario) -> list[str]:
     """One-line warnings about a scenario that will not fly well (empty when none).
 
@@ -1345,10 +1376,7 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
             f"{listed}{more} will not happen (lengthen the run or drop "
             f"{'it' if len(late) == 1 else 'them'})"
         )
-    n = most = scenario.fleet.drones
-    for ev in events:
-        n += ev.count if ev.kind == "join" else -ev.count if ev.kind == "leave" else 0
-        most = max(most, n)
+    most = most_drones(scenario)
     if scenario.shape_spec.keep_out:
         text = _takeoff_inside_warning(scenario, events)
         if text:

@@ -99,7 +99,7 @@ from encircle.sim.network import (
     Window,
 )
 from encircle.sim.recorder import SimResult, Trajectory
-from encircle.sim.scenario import Event, Scenario, controller_config
+from encircle.sim.scenario import Event, Scenario, check_protocol_fleet, controller_config
 from encircle.sim.takeoff import takeoff_positions
 from encircle.vehicle.base import VehicleState
 from encircle.vehicle.model import (
@@ -393,6 +393,7 @@ class World:
         return self.medium
 
     def _setup_network(self, name: str) -> None:
+        check_protocol_fleet(self.scenario, name)
         net = self.scenario.network
         info = PROTOCOLS[name]
         cfg = NetworkConfig(
@@ -1724,6 +1725,8 @@ class World:
             "allocation": self.allocation,
             "simulated_s": self.time,
             "wall_s": self.wall_s,
+            # messages too large for one datagram, never sent (as the runtime refuses them)
+            "oversize_datagrams": self.medium.stats.oversize if self.medium is not None else 0,
             "rejected_datagrams": int(
                 sum(a.rejected for a in self.agents.values())
                 + sum(c.rejected for c in self.cores.values())
