@@ -199,3 +199,20 @@ def test_an_agents_beat_carries_the_levels_that_fit(members: int) -> None:
     assert len(encode(beat)) <= MAX_PAYLOAD
     assert decode(encode(beat)) == beat
     assert beat.relayed == tuple(agent._relay_cur[: len(beat.relayed)])
+
+
+def test_the_runtime_seals_every_part_and_opens_it_to_the_same_facts() -> None:
+    from encircle.runtime.security import Authenticator
+
+    sender, receiver = Authenticator(bytes(range(32))), Authenticator(bytes(range(32)))
+    whole = _full(1000, 50)
+    with pytest.raises(ValueError, match="exceeds"):
+        sender.seal(encode(whole))
+    got = []
+    for part in full_parts(whole):
+        datagram = sender.seal(encode(part))
+        assert len(datagram) <= MAX_DATAGRAM
+        opened = receiver.open(datagram)
+        assert opened is not None
+        got.append(decode(opened.payload))
+    assert tuple(e for p in got for e in p.entries) == whole.entries
