@@ -57,6 +57,19 @@ def test_failures_are_counted(capsys: pytest.CaptureFixture[str]) -> None:
     assert doc["runs"] == 2 and doc["failures"] == 2 and doc["success_rate"] == 0.0
 
 
+def test_protocol_options_reach_the_agents(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--protocol-option`` as on ``encircle agent``: the claims spread over a 4 s boot
+    window instead of the default's, and the options are in the document."""
+    assert main(["allocate", "--drones", "10", "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out)
+    argv = ["allocate", "--drones", "10", "--json", "--protocol-option", "boot_window_s=4"]
+    assert main(argv) == 0
+    slow = json.loads(capsys.readouterr().out)
+    assert slow["scenario"]["agent_options"] == [["boot_window_s", 4.0]]
+    assert plain["scenario"]["agent_options"] == []
+    assert slow["time_to_consensus_s"]["mean"] > 2 * plain["time_to_consensus_s"]["mean"]
+
+
 def test_list(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["allocate", "--list", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
@@ -77,6 +90,10 @@ def test_list(capsys: pytest.CaptureFixture[str]) -> None:
         ["allocate", "--drones", "5", "--runs", "0"],
         ["allocate", "--drones", "2", "--leaves", "2"],
         ["allocate"],
+        ["allocate", "--drones", "5", "--protocol-option", "nope=1"],
+        ["allocate", "--drones", "5", "--protocol-option", "beat_s=0.001"],
+        ["allocate", "--drones", "5", "--protocol-option", "beat_s"],
+        ["allocate", "--drones", "5", "--protocol", "paper-static", "--protocol-option", "x=1"],
     ],
 )
 def test_bad_input_exits_2_with_one_line(

@@ -13,13 +13,16 @@ import math
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 from tqdm import tqdm
 
 from encircle._io import jsonable
 from encircle.limits import MAX_SEED
+
+if TYPE_CHECKING:
+    from encircle.protocol.parameters import Options, OptionValue
 
 T = TypeVar("T")
 F = TypeVar("F", bound=Callable[..., Any])
@@ -374,6 +377,37 @@ def check_protocol(name: str) -> None:
             f"unknown protocol {name!r} (known: {', '.join(sorted(PROTOCOLS))})",
             param_hint="--protocol",
         )
+
+
+def protocol_option_option() -> Callable[[F], F]:
+    """``--protocol-option KEY=VALUE`` (repeatable): a parameter of the protocol."""
+    return click.option(
+        "--protocol-option",
+        "protocol_options",
+        multiple=True,
+        metavar="KEY=VALUE",
+        help="a parameter of the protocol, e.g. relay_hops=4 or beat_s=1.0 (the protocol's "
+        "table in docs/protocol.md: names, defaults, bounds); repeatable",
+    )
+
+
+def parse_protocol_options(protocol: str, texts: Iterable[str]) -> Options:
+    """The ``--protocol-option KEY=VALUE`` options of ``protocol``, checked against its
+    parameter table (:func:`encircle.protocol.parse_option`); ``click.BadParameter`` on
+    ``--protocol-option`` for a malformed one, a key the protocol does not have, a value
+    of the wrong type or out of bounds, or a key given twice."""
+    from encircle.protocol import OptionError, parse_option
+
+    options: dict[str, OptionValue] = {}
+    for text in texts:
+        try:
+            key, value = parse_option(protocol, text)
+        except OptionError as exc:
+            raise click.BadParameter(str(exc), param_hint="--protocol-option") from None
+        if key in options:
+            raise click.BadParameter(f"{key}: given twice", param_hint="--protocol-option")
+        options[key] = value
+    return tuple(sorted(options.items()))
 
 
 def parse_hostport(text: str, what: str) -> tuple[str, int]:

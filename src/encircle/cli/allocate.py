@@ -17,8 +17,10 @@ from encircle.cli._common import (
     drones_option,
     json_option,
     out_dir_option,
+    parse_protocol_options,
     print_json,
     progress,
+    protocol_option_option,
     scheduler_option,
     seed_option,
 )
@@ -55,6 +57,7 @@ def _workers() -> int:
 
 @click.command("allocate")
 @click.option("--protocol", default=None, help="Protocol name (default: the best one).")
+@protocol_option_option()
 @drones_option(MAX_ALLOCATION_DRONES, "Initial fleet size N.")
 @_runs_option(1, "Seeded runs.")
 @click.option(
@@ -83,6 +86,7 @@ def _workers() -> int:
 @json_option()
 def allocate_cmd(
     protocol: str | None,
+    protocol_options: tuple[str, ...],
     drones: int | None,
     runs: int,
     loss: float,
@@ -130,6 +134,7 @@ def allocate_cmd(
     check_protocol(name)
     if drones is None:
         raise click.UsageError("--drones is required")
+    options = parse_protocol_options(name, protocol_options)
     scenario = AllocationScenario(
         protocol=name,
         drones=drones,
@@ -140,6 +145,7 @@ def allocate_cmd(
         leaves=leaves,
         crashes=crashes,
         partition_s=partition_s,
+        agent_options=options,
     )
     try:
         scenario.validate()

@@ -12,7 +12,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,8 +41,10 @@ from encircle.cli._common import (
     parse_floats,
     parse_hostport,
     parse_position,
+    parse_protocol_options,
     print_json,
     print_report,
+    protocol_option_option,
     seconds_bar,
     seed_option,
     status_file_option,
@@ -64,7 +66,6 @@ from encircle.limits import (
 )
 
 if TYPE_CHECKING:
-    from encircle.protocol.parameters import Options, OptionValue
     from encircle.vehicle.model import QuadrotorParams
 
 _SETTLE_S = 5.0  # --until-formed: keep flying this long after the formation is reached
@@ -174,14 +175,7 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
 )
 @status_file_option("JSON status file, rewritten every second and at exit")
 @click.option("--protocol", default=None, help="allocation protocol [default: the default one]")
-@click.option(
-    "--protocol-option",
-    "protocol_options",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="a parameter of the protocol, e.g. relay_hops=4 or beat_s=1.0 (the protocol's "
-    "table in docs/protocol.md: names, defaults, bounds); repeatable",
-)
+@protocol_option_option()
 @click.option(
     "--on-exit",
     type=click.Choice(["land", "rtl"]),
@@ -296,7 +290,7 @@ def agent_cmd(
 
     if protocol is not None:
         check_protocol(protocol)
-    options = _protocol_options(protocol or DEFAULT_PROTOCOL, protocol_options)
+    options = parse_protocol_options(protocol or DEFAULT_PROTOCOL, protocol_options)
     if swap_pct is not None and swap_pct <= reserve_pct:
         raise click.BadParameter(
             f"{swap_pct:g} % is not above --reserve-pct ({reserve_pct:g} %): the drone would "
@@ -360,25 +354,6 @@ def agent_cmd(
             progress.stop()
     if code:
         raise click.exceptions.Exit(int(code))
-
-
-def _protocol_options(protocol: str, texts: Sequence[str]) -> Options:
-    """The ``--protocol-option KEY=VALUE`` options of ``protocol``, checked against its
-    parameter table (:func:`encircle.protocol.parse_option`); ``click.BadParameter`` on
-    ``--protocol-option`` for a malformed one, a key the protocol does not have, a value
-    of the wrong type or out of bounds, or a key given twice."""
-    from encircle.protocol import OptionError, parse_option
-
-    options: dict[str, OptionValue] = {}
-    for text in texts:
-        try:
-            key, value = parse_option(protocol, text)
-        except OptionError as exc:
-            raise click.BadParameter(str(exc), param_hint="--protocol-option") from None
-        if key in options:
-            raise click.BadParameter(f"{key}: given twice", param_hint="--protocol-option")
-        options[key] = value
-    return tuple(sorted(options.items()))
 
 
 class _StartupProgress:
