@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from encircle.sim.scenario import load_scenario, parse_scenario
@@ -152,3 +153,26 @@ def test_takeoff_batches_are_where_the_world_spawns_its_drones() -> None:
     np.testing.assert_allclose(world.fleet.quad.position_ned[8:, :2], batches[1], atol=0.01)
     one_call = sc.fleet.ground_positions(11, 0, sc.run.seed)
     assert not np.allclose(one_call[:8], batches[0])
+
+
+def test_a_drone_climbing_inside_the_keep_out_climbs_straight_up() -> None:
+    """The keep-out acts once the climb is done, as on a real drone (whose autopilot's
+    take-off climbs straight up): its wall pushed a drone taking off inside the curve
+    sideways at full repulsion speed near the ground, into the drones parked there (a
+    fuzz document: 0.6 m from a parked joiner)."""
+    doc = _doc(True)
+    doc["fleet"] = {**doc["fleet"], "drones": 1, "origin_m": [0.0, 0.0]}
+    doc["run"]["duration_s"] = 12.0
+    world = World(parse_scenario(doc, origin="test"), record=False, tap=[0])
+    core = world.cores[0]
+    sideways: list[float] = []
+    while world.time < 12.0 and not core.climbed:
+        world.step()
+        if world.last_control is not None and not core.climbed:
+            v = world.last_control["velocity_ned"][0]
+            sideways.append(float(np.hypot(v[0], v[1])))
+    assert core.climbed and len(sideways) > 20
+    assert max(sideways) < 0.5, max(sideways)
+    world.run()  # then out of the interior at its height
+    ko = world._keep_out()
+    assert ko is not None and not ko.inside(world.fleet.quad.position_ned).any()

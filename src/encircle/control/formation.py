@@ -80,6 +80,7 @@ def formation_step(
     pairs: PairArray | None = None,
     guard_pairs: PairArray | None = None,
     keep_out: KeepOut | None = None,
+    keep_out_rows: NDArray[np.bool_] | None = None,
 ) -> tuple[VelocityCommand, PositionLoopState]:
     """Velocity + yaw setpoints for the first K of M drones.
 
@@ -115,6 +116,10 @@ def formation_step(
     keep_out : KeepOut, optional
         A shape interior not to cross: references whose straight way crosses it are
         replaced by a point along the offset curve (:func:`encircle.control.keepout.route_around`).
+    keep_out_rows : (K,) bool array, optional
+        Which commanded drones the keep-out acts on (default: all).  A drone still climbing
+        from its take-off point is left out: it climbs straight up, and the keep-out's wall
+        would push it sideways near the ground, into the drones parked there.
 
     Returns
     -------
@@ -140,9 +145,16 @@ def formation_step(
     )
     own = p[:k]
     if keep_out is not None:
-        ref = route_around(keep_out, own, ref)
-        rep = rep.copy()
-        rep[:k] += keep_out_push(keep_out, own, cfg.max_repulsion_ms)
+        if keep_out_rows is None:
+            ref = route_around(keep_out, own, ref)
+            rep = rep.copy()
+            rep[:k] += keep_out_push(keep_out, own, cfg.max_repulsion_ms)
+        elif np.any(keep_out_rows):
+            rows = np.flatnonzero(keep_out_rows)
+            ref = ref.copy()
+            ref[rows] = route_around(keep_out, own[rows], ref[rows])
+            rep = rep.copy()
+            rep[rows] += keep_out_push(keep_out, own[rows], cfg.max_repulsion_ms)
     if centre_ned is not None:
         c = np.asarray(centre_ned, dtype=np.float64)
         own = own - c

@@ -542,6 +542,11 @@ class DroneCore:
         return p
 
     @property
+    def climbing(self) -> bool:
+        """In take-off and not yet at its take-off height (the simulator's climbing rows)."""
+        return self.phase is Phase.TAKEOFF and not self.climbed
+
+    @property
     def has_target(self) -> bool:
         """True when :meth:`target_ned` is not None (a slot in a known fleet size)."""
         slot, size = self.slot, self.fleet_size
@@ -1294,7 +1299,8 @@ class DroneCore:
             centre_ned=self.centre_ned.reshape(1, 3),
             fresh=np.array([self._fresh]),
             obstacles=self.config.obstacles,
-            keep_out=self.keep_out(),
+            # not while climbing from the take-off point (formation_step's keep_out_rows)
+            keep_out=None if self.climbing else self.keep_out(),
         )
         self._fresh = False
         return [Setpoint(cmd.velocity_ned[0].copy(), float(cmd.yaw_rad[0]))]

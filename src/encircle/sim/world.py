@@ -1187,6 +1187,7 @@ class World:
                 pairs=pairs,
                 guard_pairs=guard_pairs,
                 keep_out=self._keep_out(),
+                keep_out_rows=~self._climbing,
             )
             vcmd = cmd.velocity_ned
             if self.taps:
