@@ -216,6 +216,9 @@ def _replay(
         elif kind == "state":
             sender, msg = data
             actions = fresh.on_message(msg, b"", sender, t)
+        elif kind == "fix":  # the host's record of the last accepted fix (m, s)
+            fresh.last_fix(*data)
+            actions = []
         else:
             actions = fresh.on_vehicle(data, t)
         out_bytes += [a.payload for a in actions if isinstance(a, Broadcast)]

@@ -676,7 +676,7 @@ class DroneCore:
         out.append(Takeoff(self.config.takeoff_m))
         if self.config.state_period_s is not None:
             self._next_state = now
-        if self.config.position_timeout_s is not None or self.config.neighbour_timeout_s:
+        if self._watching:
             self._next_check = now + 0.5
         self._check_allocation(now, out)
         return out
@@ -833,6 +833,21 @@ class DroneCore:
                 out.append(Log("climbed", {"height_m": float(-self.position_ned[2])}))
                 self._check_allocation(now, out)
         return out
+
+    def last_fix(self, position_ned: NDArray[np.float64], time_s: float) -> None:
+        """Take ``position_ned`` (3,) m NED, reported at ``time_s`` (s), as the last fix
+        accepted by :meth:`on_vehicle`: the fix and time its check measures the next jump
+        from.
+
+        For a host that runs the same check itself
+        (:func:`~encircle.drone.telemetry.fix_plausible`), e.g. the simulator for all
+        drones at once, and hands a core only the reports that matter (a refused fix, the
+        first plausible one after it, a climb done, a battery charge): before such a
+        report it passes the fix the core would have accepted last had it been handed
+        every report.  Nothing else changes (no phase, failsafe or log).
+        """
+        self.position_ned = np.asarray(position_ned, dtype=np.float64).reshape(3).copy()
+        self.position_s = float(time_s)
 
     def on_command(self, cmd: OperatorCommand, now: float) -> list[Action]:
         """An operator command (already authenticated by the host)."""
@@ -1493,6 +1508,8 @@ class DroneCore:
             self._resume_phase = self.phase
             self._set_phase(Phase.FAILSAFE, now, out)
             out.append(Hold(why.value))
+            if self._next_check is None:  # the hold's landing timer (failsafe_land_s)
+                self._next_check = now + 0.1
 
     def _leave_failsafe(self, now: float, out: list[Action]) -> None:
         why = self.failsafe
@@ -1500,9 +1517,18 @@ class DroneCore:
         self.failsafe_since = None
         self.revision += 1
         out.append(Log("failsafe_cleared", {"reason": why.value if why else None}))
+        if not self._watching:  # the checks ran for the hold's landing timer only
+            self._next_check = None
         if self.phase is Phase.FAILSAFE:
             self.hold_point_ned = self._here()
             self._set_phase(self._resume_phase, now, out)
+
+    @property
+    def _watching(self) -> bool:
+        """The periodic checks watch the fix's age or the neighbours (else they run only
+        while a failsafe holds, for its landing timer)."""
+        cfg = self.config
+        return cfg.position_timeout_s is not None or bool(cfg.neighbour_timeout_s)
 
     def _check_failsafes(self, now: float, out: list[Action]) -> None:
         cfg = self.config

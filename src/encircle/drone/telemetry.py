@@ -1,9 +1,15 @@
 """Telemetry checks, vectorised over drones: is a position fix fit to steer on?
 
-Both hosts call :func:`fix_plausible`: the simulator for all N drones each step, a drone
-core (N = 1) on every vehicle report.  A fix is refused when it is not finite, lies
-farther than ``max_range_m`` from the reference point, or jumped farther from the previous
-accepted fix than the vehicle could have flown (``max_speed_ms`` · elapsed + ``slack_m``).
+Both hosts call :func:`fix_plausible`: a drone core (N = 1) on every vehicle report with
+a new fix (:meth:`encircle.drone.DroneCore.on_vehicle`), and the simulator for all N
+drones at once on each control step, on the drones with a new fix, each measured from the
+fix its core accepted last (``World._check_fixes``).  The simulator hands a core only the
+reports whose fix the check refused and the first plausible one after a refusal (with
+:meth:`~encircle.drone.DroneCore.last_fix` first), so that the core's own check, and its
+``position_implausible`` failsafe, act on them.  A fix is refused when it is not finite,
+lies farther than ``max_range_m`` from the reference point, or jumped farther from the
+previous accepted fix than the vehicle could have flown (``max_speed_ms`` · elapsed +
+``slack_m``).
 """
 
 from __future__ import annotations

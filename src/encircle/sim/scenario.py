@@ -1238,6 +1238,9 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "velocity_noise_ms": s.gps.velocity_noise_ms,
             "dropout_rate_hz": s.gps.dropout_rate_hz,
             "dropout_duration_s": s.gps.dropout_duration_s,
+            "glitch_rate_hz": s.gps.glitch_rate_hz,
+            "glitch_m": s.gps.glitch_m,
+            "glitch_duration_s": s.gps.glitch_duration_s,
         },
         "baro": {
             "height": s.gps.baro.height.value,

@@ -55,8 +55,13 @@ from encircle.drone import (
     CoreConfig,
     DirectAgent,
     DroneCore,
+    Failsafe,
+    Land,
+    Log,
     OperatorCommand,
     Phase,
+    ReturnHome,
+    fix_plausible,
 )
 from encircle.drone.core import (
     HOME_RADIUS_M,
@@ -116,6 +121,8 @@ IntArray = NDArray[np.int64]
 
 __all__ = ["OPERATOR", "SimResult", "Trajectory", "World", "takeoff_positions"]
 
+#: The reasons of the cores' failsafes, as their actions carry them (reported in the events).
+_FAILSAFES = frozenset(f.value for f in Failsafe)
 #: Node id of the operator (ground station) on the medium.
 OPERATOR = "operator"
 #: Period (s) of each drone's state datagram with ``[network] state = "medium"`` (the
@@ -332,6 +339,10 @@ class World:
         self._sizes = np.zeros(0, dtype=np.int64)
         self._phase = np.zeros(0, dtype=np.int8)
         self._climbing = np.zeros(0, dtype=bool)  # in TAKEOFF, climb not yet reported
+        # each row's last fix its core accepted (m NED, s) and whether its latest was refused
+        self._fix_ned: FloatArray = np.zeros((0, 3))
+        self._fix_s: FloatArray = np.zeros(0)
+        self._refused = np.zeros(0, dtype=bool)
         self._epoch_rows = np.zeros(0, dtype=np.int64)
         self._following = np.zeros(0, dtype=bool)
         self.targets: FloatArray = np.zeros((0, 3))
@@ -484,6 +495,12 @@ class World:
                     self._boot_queue.append(d)
                     continue
             self._boot(d)
+        new = [self.cores[d] for d in ids.tolist()]  # the fixes their cores accepted
+        nan3 = np.full(3, np.nan)
+        fixes = [c.position_ned if c.position_ned is not None else nan3 for c in new]
+        self._fix_ned = np.concatenate([self._fix_ned, np.array(fixes).reshape(count, 3)])
+        self._fix_s = np.concatenate([self._fix_s, [c.position_s for c in new]])
+        self._refused = np.concatenate([self._refused, np.zeros(count, dtype=bool)])
         self.neighbours.invalidate()
         if self.allocation == "direct":
             self._direct_allocation()
@@ -550,6 +567,8 @@ class World:
         if self.state_channel is not None and not silent:  # neighbours mark it departed
             self.state_channel.forget(np.asarray(drones, dtype=np.int64))
         self.fleet = self.fleet.select(keep)
+        self._fix_ned, self._fix_s = self._fix_ned[keep], self._fix_s[keep]
+        self._refused = self._refused[keep]
         if self._battery is not None:
             self._battery = self._battery.select(keep)
             self._told_reserve = self._told_reserve[keep]
@@ -583,6 +602,12 @@ class World:
         for a in actions:
             if isinstance(a, Broadcast):
                 self._send(drone, a.payload, a.message)
+            elif isinstance(a, Log) and a.event in ("failsafe", "failsafe_cleared"):
+                what = a.event.replace("_", " ")
+                self.event_log.append((self.time, f"drone {drone} {what} ({a.fields['reason']})"))
+            elif isinstance(a, (Land, ReturnHome)) and a.reason in _FAILSAFES:
+                how = "lands" if isinstance(a, Land) else "returns home"
+                self.event_log.append((self.time, f"drone {drone} {how} ({a.reason})"))
         if core is not None and self._revisions.get(drone) != core.revision:
             self._dirty.add(drone)
 
@@ -1148,6 +1173,8 @@ class World:
         n = len(f.ids)
         if n:
             gps, fresh = self.model.gps_step(f.gps, f.quad, dt, self.rng)
+            if self._check_fixes(gps, fresh):  # refusals handed to their cores
+                f = self.fleet
             known = gps.position_ned
             # vehicle events that matter to a core: the climb is done
             if np.any(self._climbing):
@@ -1156,12 +1183,8 @@ class World:
                 if len(done):
                     self.fleet = f = replace(f, gps=gps)
                     for r in done.tolist():
-                        d = int(f.ids[r])
-                        state = self._vehicle_state(r)
-                        if d in self.taps:
-                            self.taps[d].append(("vehicle", self.time, state))
-                        self._execute(d, self.cores[d].on_vehicle(state, self.time))
-                        self._dirty.add(d)  # its climb flag changed, if nothing else
+                        self._hand_vehicle(r, self._vehicle_state(r))
+                        self._dirty.add(int(f.ids[r]))  # its climb flag changed, if nothing else
                     self._refresh_dirty()
             pairs, guard_pairs = self.neighbours.pairs(known)
             rows_p, rows_v, rows_t = known, gps.velocity_ned, self._priority
@@ -1227,6 +1250,61 @@ class World:
             self._run_protocol_until(self.time)
         self._metrics()
 
+    def _check_fixes(self, gps: GpsState, fresh: NDArray[np.bool_]) -> bool:
+        """Check the new fixes (``fresh`` (N,) rows of ``gps``) as the drones' cores do.
+
+        One :func:`~encircle.drone.telemetry.fix_plausible` for all N, each row measured
+        from the fix its core accepted last (``_fix_ned``, ``_fix_s``) over the time since.
+        Accepted fixes become the rows' last ones; a refused fix, and the first plausible
+        one after a refusal, is handed to its core (:meth:`_hand_vehicle`), whose own
+        check and failsafe (``position_implausible``: hold, cleared by a plausible fix,
+        a landing after ``failsafe_land_s``) act on it.  Returns True when some were
+        handed (``self.fleet`` then carries ``gps``).
+        """
+        ok = fix_plausible(
+            gps.position_ned,
+            self._fix_ned,
+            self.time - self._fix_s,
+            max_speed_ms=self.core_config.max_speed_ms,
+        )
+        hand = fresh & (self._refused | ~ok)
+        take = fresh & ok & ~hand
+        np.copyto(self._fix_ned, gps.position_ned, where=take[:, None])
+        np.copyto(self._fix_s, self.time, where=take)
+        if not np.any(hand):
+            return False
+        self._refused[hand] = ~ok[hand]
+        self.fleet = replace(self.fleet, gps=gps)
+        for r in np.flatnonzero(hand).tolist():
+            self._hand_vehicle(r, self._vehicle_state(r))
+            self._reschedule(int(self.fleet.ids[r]))  # a failsafe may set a timer
+        self._refresh_dirty()
+        return True
+
+    def _hand_vehicle(self, row: int, state: VehicleState) -> None:
+        """Hand fleet row ``row``'s vehicle report ``state`` to its core and execute what
+        it decides.
+
+        The core first takes the row's last accepted fix (:meth:`DroneCore.last_fix`:
+        the fix it would have accepted last had it been handed every report, as the
+        runtime hands it), so its own check measures from it; the fix it keeps is the
+        row's last one after.  Tapped drones record both inputs (``"fix"``, then
+        ``"vehicle"``).
+        """
+        d = int(self.fleet.ids[row])
+        core = self.cores[d]
+        fix, fix_s = self._fix_ned[row].copy(), float(self._fix_s[row])
+        if np.all(np.isfinite(fix)):
+            core.last_fix(fix, fix_s)
+        tap = self.taps.get(d)
+        if tap is not None:
+            tap.append(("fix", self.time, (fix, fix_s)))
+            tap.append(("vehicle", self.time, state))
+        self._execute(d, core.on_vehicle(state, self.time))
+        if core.position_ned is not None:
+            self._fix_ned[row] = core.position_ned
+            self._fix_s[row] = core.position_s
+
     # ----------------------------------------------------------------- energy
 
     def _energy_step(self, dt: float) -> None:
@@ -1257,8 +1335,7 @@ class World:
         for r in np.flatnonzero(low).tolist():
             self._told_reserve[r] = True
             d = int(f.ids[r])
-            st = replace(self._vehicle_state(r), battery_pct=float(pct[r]))
-            self._execute(d, self.cores[d].on_vehicle(st, self.time))
+            self._hand_vehicle(r, replace(self._vehicle_state(r), battery_pct=float(pct[r])))
             self.event_log.append((self.time, f"drone {d} battery reserve ({pct[r]} %)"))
         f = self.fleet  # spares may have joined
         gone: list[int] = []
@@ -1362,10 +1439,7 @@ class World:
                 battery_pct=int(min(max(float(pct[r]), 0.0), 100.0)),
             )
             if d in self._reliefs or self._told_swap[r]:
-                st = replace(self._vehicle_state(r), battery_pct=float(pct[r]))
-                if d in self.taps:
-                    self.taps[d].append(("vehicle", self.time, st))
-                self._execute(d, c.on_vehicle(st, self.time))
+                self._hand_vehicle(r, replace(self._vehicle_state(r), battery_pct=float(pct[r])))
                 self._dirty.add(d)  # its climb flag may have changed
         waiting = [(s, states[s]) for s in sorted(self._reliefs) if s in states]
         flying = (Phase.FORMING, Phase.FOLLOWING)

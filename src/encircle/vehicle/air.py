@@ -19,6 +19,9 @@ MAVLink copter) take the same settings::
     velocity_noise_ms = 0.05
     dropout_rate_hz = 0.01        # fix lost on average once per 100 s ...
     dropout_duration_s = 3.0      # ... for 3 s
+    glitch_rate_hz = 0.0          # fix jumps (multipath) per second (0: none) ...
+    glitch_m = 30.0               # ... by this far (m, a random horizontal direction) ...
+    glitch_duration_s = 5.0       # ... for this long (s)
     [baro]
     height = "baro"               # the estimate's height: "baro" (default) or "gps"
     rate_hz = 10.0                # baro readings per second (on through GPS dropouts)
@@ -214,6 +217,11 @@ def parse_gps(
         dropout_rate_hz=t.number("dropout_rate_hz", d.dropout_rate_hz, high=10.0),
         dropout_duration_s=t.number(
             "dropout_duration_s", d.dropout_duration_s, strict_low=True, high=3600.0
+        ),
+        glitch_rate_hz=t.number("glitch_rate_hz", d.glitch_rate_hz, high=1.0),
+        glitch_m=t.number("glitch_m", d.glitch_m, strict_low=True, high=1000.0),
+        glitch_duration_s=t.number(
+            "glitch_duration_s", d.glitch_duration_s, strict_low=True, high=600.0
         ),
     )
     t.finish()

@@ -33,6 +33,12 @@ optional slowly wandering bias; between fixes the receiver holds its last fix
 (:attr:`GpsState.fix_ned`).  Optional dropouts (seeded, Poisson onsets at
 ``dropout_rate_hz`` per drone, each ``dropout_duration_s`` long) suppress the fixes: the
 last fix is held, :attr:`GpsState.fix_age_s` grows and :attr:`GpsState.has_fix` is False.
+Optional glitches (multipath near smoke, terrain or buildings: the fix jumps and stays
+off; seeded, Poisson onsets at ``glitch_rate_hz`` per drone while none is on) offset the
+fixes by ``glitch_m`` in a random horizontal direction for ``glitch_duration_s``
+(:attr:`GpsState.glitch_s`, :attr:`GpsState.glitch_ned`).  The estimate below takes the
+glitched fixes as it takes the others: it has no innovation gate (an autopilot's EKF
+has one, docs/deviations.md), so it moves onto the offset with the filter's time constant.
 The velocity estimate (the flight controller's EKF) gets a small white noise and stays
 available during a dropout (inertial dead reckoning over a few seconds is not modelled as
 a drift).
@@ -268,6 +274,10 @@ class GpsConfig:
     (correlation time ``bias_tau_s``), drawn at its stationary spread when the GPS starts.
     Dropouts: each drone loses its fix at random (Poisson onsets, ``dropout_rate_hz``
     per second while it has a fix; 0 = never) for ``dropout_duration_s`` seconds.
+    Glitches (multipath: the fix jumps and stays off): Poisson onsets at
+    ``glitch_rate_hz`` per drone and second while no glitch is on (0 = never); each
+    offsets the fixes by ``glitch_m`` metres in a random horizontal direction for
+    ``glitch_duration_s`` seconds.
     ``fuse``: the position estimate fuses the fixes with the velocity estimate (the
     module docstring's filter; its process noise assumes the velocity error correlated
     over ``velocity_error_tau_s`` s); False: the estimate is the last fix, held.
@@ -283,6 +293,9 @@ class GpsConfig:
     velocity_noise_ms: float = 0.05
     dropout_rate_hz: float = 0.0
     dropout_duration_s: float = 3.0
+    glitch_rate_hz: float = 0.0
+    glitch_m: float = 30.0
+    glitch_duration_s: float = 5.0
     fuse: bool = True
     velocity_error_tau_s: float = 1.0
     baro: BaroConfig = field(default_factory=BaroConfig)
@@ -317,11 +330,18 @@ class GpsConfig:
             "bias_std_m",
             "velocity_noise_ms",
             "dropout_rate_hz",
+            "glitch_rate_hz",
         ):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0.0:
                 raise ValueError(f"GpsConfig.{name} must be >= 0, got {value}")
-        for name in ("bias_tau_s", "dropout_duration_s", "velocity_error_tau_s"):
+        for name in (
+            "bias_tau_s",
+            "dropout_duration_s",
+            "velocity_error_tau_s",
+            "glitch_m",
+            "glitch_duration_s",
+        ):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
                 raise ValueError(f"GpsConfig.{name} must be > 0, got {value}")
@@ -493,9 +513,11 @@ class GpsState:
     horizontal axis and down.  The baro (used with ``GpsConfig.baro.height`` =
     ``HeightSource.BARO``): ``baro_z_ned`` (N,) m, its last height reading as a down
     coordinate; ``baro_drift_m`` (N,) m, its drift since it was zeroed; ``baro_phase_s``
-    (N,) s, time left until its next reading.  ``fix_age_s``/``outage_s``/``variance_m2``/
-    ``baro_drift_m``/``baro_phase_s`` default to zeros, ``fix_ned`` to ``position_ned``,
-    ``baro_z_ned`` to its down column.
+    (N,) s, time left until its next reading.  A glitch (``GpsConfig.glitch_rate_hz``):
+    ``glitch_s`` (N,) s, time left in the current glitch (0: none), ``glitch_ned`` (N, 3)
+    m, its offset of the fixes (NED).  ``fix_age_s``/``outage_s``/``variance_m2``/
+    ``baro_drift_m``/``baro_phase_s``/``glitch_s``/``glitch_ned`` default to zeros,
+    ``fix_ned`` to ``position_ned``, ``baro_z_ned`` to its down column.
     """
 
     position_ned: FloatArray
@@ -509,9 +531,15 @@ class GpsState:
     baro_z_ned: FloatArray = field(default_factory=lambda: _UNSET)
     baro_drift_m: FloatArray = field(default_factory=lambda: _UNSET)
     baro_phase_s: FloatArray = field(default_factory=lambda: _UNSET)
+    glitch_s: FloatArray = field(default_factory=lambda: _UNSET)
+    glitch_ned: FloatArray = field(default_factory=lambda: _UNSET)
 
     def __post_init__(self) -> None:
         n = len(self.phase_s)
+        if self.glitch_s is _UNSET:
+            object.__setattr__(self, "glitch_s", np.zeros(n))
+        if self.glitch_ned is _UNSET:
+            object.__setattr__(self, "glitch_ned", np.zeros((n, 3)))
         if self.baro_z_ned is _UNSET:
             object.__setattr__(self, "baro_z_ned", self.position_ned[:, 2].copy())
         if self.baro_drift_m is _UNSET:
@@ -546,6 +574,8 @@ class GpsState:
             self.baro_z_ned[index],
             self.baro_drift_m[index],
             self.baro_phase_s[index],
+            self.glitch_s[index],
+            self.glitch_ned[index],
         )
 
     def concat(self, other: GpsState) -> GpsState:
@@ -562,6 +592,8 @@ class GpsState:
             np.concatenate([self.baro_z_ned, other.baro_z_ned]),
             np.concatenate([self.baro_drift_m, other.baro_drift_m]),
             np.concatenate([self.baro_phase_s, other.baro_phase_s]),
+            np.concatenate([self.glitch_s, other.glitch_s]),
+            np.concatenate([self.glitch_ned, other.glitch_ned]),
         )
 
 
@@ -772,10 +804,12 @@ class QuadrotorModel:
         dropout gets no fix (its ``position_ned`` is held, ``fix_age_s`` grows); a dropout
         starts with probability ``1 - exp(-dropout_rate_hz · dt)`` per step while the
         receiver has a fix.  With no dropouts configured the random draws are the same as
-        without the dropout model.  With the baro as the height source (the default) the
-        baro is read on its own schedule, through dropouts too, after the GPS's draws;
-        with ``HeightSource.GPS`` no baro draw is made (the results of the GPS-only model,
-        bit for bit).
+        without the dropout model.  Glitches (:meth:`_glitch_step`) offset the fixes while
+        ``glitch_s`` > 0; their draws come after the dropouts' and only with
+        ``glitch_rate_hz`` > 0 (a glitch set on the state runs its course without a draw).
+        With the baro as the height source (the default) the baro is read on its own
+        schedule, through dropouts too, after the GPS's draws; with ``HeightSource.GPS``
+        no baro draw is made (the results of the GPS-only model, bit for bit).
         """
         cfg = self.params.gps
         period = 1.0 / cfg.rate_hz
@@ -792,6 +826,10 @@ class QuadrotorModel:
         elif np.any(outage > 0.0):
             outage = np.maximum(outage - dt, 0.0)
             fresh &= outage <= 0.0
+        glitch_s, glitch_ned = gps.glitch_s, gps.glitch_ned
+        glitching = cfg.glitch_rate_hz > 0.0 or bool(np.any(glitch_s > 0.0))
+        if glitching:
+            glitch_s, glitch_ned = self._glitch_step(glitch_s, glitch_ned, dt, rng)
         bias = gps.bias_ned
         if cfg.bias_std_m > 0.0:
             a = math.exp(-dt / cfg.bias_tau_s)
@@ -807,6 +845,8 @@ class QuadrotorModel:
             noise[:, 2] *= cfg.noise_vertical_m
             fix = fix.copy()
             fix[idx] = state.position_ned[idx] + bias[idx] + noise
+            if glitching:  # the offset of a glitch on (0 where none is)
+                fix[idx] += glitch_ned[idx]
         if cfg.velocity_noise_ms > 0.0:
             velocity = rng.standard_normal(state.velocity_ned.shape)
             velocity *= cfg.velocity_noise_ms
@@ -814,7 +854,7 @@ class QuadrotorModel:
         else:
             velocity = state.velocity_ned.copy()
         age = np.where(fresh, 0.0, gps.fix_age_s + dt)
-        held = (gps.baro_z_ned, gps.baro_drift_m, gps.baro_phase_s)
+        held = (gps.baro_z_ned, gps.baro_drift_m, gps.baro_phase_s, glitch_s, glitch_ned)
         if cfg.baro.fused:
             out = GpsState(fix, velocity, bias, phase, age, outage, fix, gps.variance_m2, *held)
             return self._baro_step(gps, out, state, idx, dt, rng), fresh
@@ -824,6 +864,28 @@ class QuadrotorModel:
             ), fresh
         position, variance = self._fuse(gps, fix, velocity, idx, dt)
         return GpsState(position, velocity, bias, phase, age, outage, fix, variance, *held), fresh
+
+    def _glitch_step(
+        self, glitch_s: FloatArray, glitch_ned: FloatArray, dt: float, rng: np.random.Generator
+    ) -> tuple[FloatArray, FloatArray]:
+        """The glitches of N drones after ``dt`` seconds: (time left (N,) s, offset (N, 3) m).
+
+        A glitch on counts down (its offset 0 once over); with ``glitch_rate_hz`` > 0 one
+        starts with probability ``1 - exp(-glitch_rate_hz · dt)`` per step at each drone
+        that has none (one uniform draw per drone, then one direction per onset).
+        """
+        cfg = self.params.gps
+        left = np.maximum(glitch_s - dt, 0.0)
+        offset = np.where((left > 0.0)[:, None], glitch_ned, 0.0)
+        if cfg.glitch_rate_hz > 0.0:
+            p_start = 1.0 - math.exp(-cfg.glitch_rate_hz * dt)
+            starts = np.flatnonzero((rng.random(len(left)) < p_start) & (left <= 0.0))
+            if len(starts):
+                angle = rng.uniform(0.0, 2.0 * math.pi, len(starts))
+                offset[starts, 0] = cfg.glitch_m * np.cos(angle)
+                offset[starts, 1] = cfg.glitch_m * np.sin(angle)
+                left[starts] = cfg.glitch_duration_s
+        return left, offset
 
     def _baro_step(
         self,
