@@ -36,40 +36,31 @@ def fix_plausible(
 ) -> BoolArray:
     """Which fixes (N,) are plausible.
 
+    Each row is judged on its own (the simulator's one call for N drones gives what N
+    calls with one row give: ``tests/flight/test_flight_glitch.py``).
+
     Parameters
     ----------
     position_ned : (N, 3) array
         New fixes, m NED relative to C.
     previous_ned : (N, 3) array
-        The last accepted fixes (NaN rows: none yet, only finiteness and range count).
+        The last accepted fixes (a row with a NaN: none yet, only finiteness and range
+        count).
     elapsed_s : (N,) array
-        Time since the previous accepted fix, s.
+        Time since the previous accepted fix, s (not finite: no bound on the jump).
     max_speed_ms : float
         The vehicle's top speed (m/s); a jump beyond ``max_speed_ms · elapsed + slack_m``
         is refused.
     """
-    with np.errstate(over="ignore", invalid="ignore"):
-        return _plausible(position_ned, previous_ned, elapsed_s, max_speed_ms, slack_m, max_range_m)
-
-
-def _plausible(
-    position_ned: NDArray[np.float64],
-    previous_ned: NDArray[np.float64],
-    elapsed_s: NDArray[np.float64],
-    max_speed_ms: float,
-    slack_m: float,
-    max_range_m: float,
-) -> BoolArray:
     p = np.asarray(position_ned, dtype=np.float64).reshape(-1, 3)
     q = np.asarray(previous_ned, dtype=np.float64).reshape(-1, 3)
     dt = np.asarray(elapsed_s, dtype=np.float64).reshape(-1)
-    finite = np.all(np.isfinite(p), axis=1)
-    safe = np.where(finite[:, None], p, 0.0)
-    in_range = np.einsum("ij,ij->i", safe, safe) <= max_range_m**2
-    known = np.all(np.isfinite(q), axis=1)
-    jump = np.linalg.norm(
-        np.where(known[:, None], safe - np.where(known[:, None], q, 0.0), 0.0), axis=1
-    )
-    reach = max_speed_ms * np.maximum(np.where(np.isfinite(dt), dt, np.inf), 0.0) + slack_m
-    out: BoolArray = finite & in_range & (~known | (jump <= reach))
+    # few array operations: the simulator calls this for every drone on every step
+    with np.errstate(all="ignore"):
+        # a fix that is not finite gives a NaN or inf square: out of range
+        out: BoolArray = np.einsum("ij,ij->i", p, p) <= max_range_m * max_range_m
+        d = p - q
+        jump = np.sqrt(np.einsum("ij,ij->i", d, d))  # NaN: no previous fix (or p not finite)
+        reach = max_speed_ms * np.maximum(dt, 0.0) + slack_m
+        out &= (jump <= reach) | np.isnan(jump) | ~np.isfinite(dt)
     return out

@@ -1267,11 +1267,16 @@ class World:
             self.time - self._fix_s,
             max_speed_ms=self.core_config.max_speed_ms,
         )
-        hand = fresh & (self._refused | ~ok)
-        take = fresh & ok & ~hand
+        hand = ~ok  # (in place: this runs on every step)
+        hand |= self._refused
+        hand &= fresh
+        take = ok & fresh
+        handing = bool(hand.any())
+        if handing:
+            take &= ~hand
         np.copyto(self._fix_ned, gps.position_ned, where=take[:, None])
         np.copyto(self._fix_s, self.time, where=take)
-        if not np.any(hand):
+        if not handing:
             return False
         self._refused[hand] = ~ok[hand]
         self.fleet = replace(self.fleet, gps=gps)
