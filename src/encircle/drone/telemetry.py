@@ -47,7 +47,8 @@ def fix_plausible(
         The last accepted fixes (a row with a NaN: none yet, only finiteness and range
         count).
     elapsed_s : (N,) array
-        Time since the previous accepted fix, s (not finite: no bound on the jump).
+        Time since the previous accepted fix, s (NaN or +inf: no bound on the jump; a
+        negative time counts as 0).
     max_speed_ms : float
         The vehicle's top speed (m/s); a jump beyond ``max_speed_ms · elapsed + slack_m``
         is refused.
@@ -61,6 +62,6 @@ def fix_plausible(
         out: BoolArray = np.einsum("ij,ij->i", p, p) <= max_range_m * max_range_m
         d = p - q
         jump = np.sqrt(np.einsum("ij,ij->i", d, d))  # NaN: no previous fix (or p not finite)
-        reach = max_speed_ms * np.maximum(dt, 0.0) + slack_m
-        out &= (jump <= reach) | np.isnan(jump) | ~np.isfinite(dt)
+        reach = max_speed_ms * np.maximum(dt, 0.0) + slack_m  # NaN or inf: no bound
+        out &= ~(jump > reach)  # a NaN jump or reach compares False: no bound
     return out
