@@ -294,7 +294,7 @@ class GpsConfig:
     dropout_rate_hz: float = 0.0
     dropout_duration_s: float = 3.0
     glitch_rate_hz: float = 0.0
-    glitch_m: float = 30.0
+    glitch_m: float = 50.0
     glitch_duration_s: float = 5.0
     fuse: bool = True
     velocity_error_tau_s: float = 1.0
