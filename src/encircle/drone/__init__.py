@@ -27,7 +27,7 @@ from encircle.drone.core import (
     pose_from_message,
 )
 from encircle.drone.phase import Failsafe, Phase
-from encircle.drone.telemetry import fix_plausible
+from encircle.drone.telemetry import fix_plausible, heights_agree
 
 __all__ = [
     "Action",
@@ -48,6 +48,7 @@ __all__ = [
     "Setpoint",
     "Takeoff",
     "fix_plausible",
+    "heights_agree",
     "is_leave",
     "pose_from_message",
 ]

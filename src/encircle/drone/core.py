@@ -44,7 +44,7 @@ from encircle.control.avoidance import extrapolated
 from encircle.control.keepout import KeepOut
 from encircle.drone.actions import Action, Broadcast, Hold, Land, Log, ReturnHome, Setpoint, Takeoff
 from encircle.drone.phase import Failsafe, Phase
-from encircle.drone.telemetry import MAX_RANGE_M, fix_plausible
+from encircle.drone.telemetry import MAX_RANGE_M, fix_plausible, heights_agree
 from encircle.errors import EncircleError, ProtocolError
 from encircle.geo import Reference, geodetic_to_ned
 from encircle.mission import Mission
@@ -98,7 +98,10 @@ class CoreConfig:
     never).  neighbour_timeout_s: a neighbour unheard this long is stale (None: no
     neighbour failsafe); isolation_hold_s: all neighbours stale this long -> leave and land.
     position_timeout_s: no new fix this long -> FAILSAFE hold (None: never); max_speed_ms:
-    jumps beyond what this speed allows are refused.  obstacles: static obstacles (NED).
+    jumps beyond what this speed allows are refused.  height_gap_m / height_gap_s: the
+    estimate's height (the baro's) and the GNSS fix's apart by more than ``height_gap_m``
+    (m) on every accepted fix for longer than ``height_gap_s`` (s) -> FAILSAFE hold
+    (``height_disagreement``; None: not checked).  obstacles: static obstacles (NED).
     reserve_pct: at or below this battery charge (%) the drone leaves the fleet and
     returns to its take-off point to land (None: batteries are not watched).
     swap_pct: at or below this charge (%) a member hands its slot over to a relief that
@@ -122,6 +125,8 @@ class CoreConfig:
     isolation_hold_s: float = 10.0
     position_timeout_s: float | None = 1.0
     max_speed_ms: float = 25.0
+    height_gap_m: float | None = 15.0
+    height_gap_s: float = 5.0
     on_exit: str = "land"
     link_hold_s: float = 5.0
     failsafe_land_s: float = 30.0
@@ -144,7 +149,12 @@ class CoreConfig:
             object.__setattr__(self, "protocol_options", checked)
         if self.on_exit not in ("land", "rtl"):
             raise EncircleError(f"on_exit must be 'land' or 'rtl', got {self.on_exit!r}")
-        for name_, value in (("takeoff_m", self.takeoff_m), ("max_speed_ms", self.max_speed_ms)):
+        for name_, value in (
+            ("takeoff_m", self.takeoff_m),
+            ("max_speed_ms", self.max_speed_ms),
+            ("height_gap_m", 1.0 if self.height_gap_m is None else self.height_gap_m),
+            ("height_gap_s", self.height_gap_s),
+        ):
             if not (math.isfinite(value) and value > 0):
                 raise EncircleError(f"{name_} must be finite and > 0, got {value!r}")
 
@@ -447,6 +457,8 @@ class DroneCore:
         self.position_ned: FloatArray | None = None
         self.velocity_ned: FloatArray = np.zeros(3)
         self.position_s = -math.inf  # time of the last accepted fix
+        #: since when (s) the estimate's and the GNSS's heights disagree (None: they agree)
+        self.height_gap_since: float | None = None
         self.follow: tuple[float, float] | None = None  # (t0 s, rate rad/s)
         self.follow_base_rad = 0.0  # bearing offset accumulated by earlier following
         self.hold_point_ned: FloatArray | None = None
@@ -812,6 +824,7 @@ class DroneCore:
                 self.home_ned = self.position_ned.copy()
             if self.failsafe in (Failsafe.POSITION_STALE, Failsafe.POSITION_IMPLAUSIBLE):
                 self._leave_failsafe(now, out)
+            self._check_height(float(p[0, 2]), state.gnss_down_m, now, out)
         self.battery_pct = state.battery_pct
         yaw = float(state.attitude_rad[2]) if len(state.attitude_rad) == 3 else math.nan
         self.yaw_rad = yaw if math.isfinite(yaw) else None
@@ -834,10 +847,16 @@ class DroneCore:
                 self._check_allocation(now, out)
         return out
 
-    def last_fix(self, position_ned: NDArray[np.float64], time_s: float) -> None:
+    def last_fix(
+        self,
+        position_ned: NDArray[np.float64],
+        time_s: float,
+        height_gap_since_s: float | None = None,
+    ) -> None:
         """Take ``position_ned`` (3,) m NED, reported at ``time_s`` (s), as the last fix
         accepted by :meth:`on_vehicle`: the fix and time its check measures the next jump
-        from.
+        from; ``height_gap_since_s``: since when its heights disagree (s, None: they
+        agreed at that fix; see :attr:`CoreConfig.height_gap_m`).
 
         For a host that runs the same check itself
         (:func:`~encircle.drone.telemetry.fix_plausible`), e.g. the simulator for all
@@ -848,6 +867,29 @@ class DroneCore:
         """
         self.position_ned = np.asarray(position_ned, dtype=np.float64).reshape(3).copy()
         self.position_s = float(time_s)
+        self.height_gap_since = None if height_gap_since_s is None else float(height_gap_since_s)
+
+    def _check_height(
+        self, down_m: float, gnss_down_m: float, now: float, out: list[Action]
+    ) -> None:
+        """The accepted fix's height against the GNSS's (:func:`heights_agree`): apart for
+        longer than ``height_gap_s``, the ``height_disagreement`` failsafe; together
+        again, it clears."""
+        gap = self.config.height_gap_m
+        if gap is None:
+            return
+        agree = heights_agree(np.array([down_m]), np.array([gnss_down_m]), max_gap_m=gap)
+        if bool(agree[0]):
+            self.height_gap_since = None
+            if self.failsafe is Failsafe.HEIGHT_DISAGREEMENT:
+                self._leave_failsafe(now, out)
+            return
+        if self.height_gap_since is None:
+            self.height_gap_since = now
+        if now - self.height_gap_since > self.config.height_gap_s:
+            self._enter_failsafe(
+                Failsafe.HEIGHT_DISAGREEMENT, now, out, gap_m=round(gnss_down_m - down_m, 2)
+            )
 
     def on_command(self, cmd: OperatorCommand, now: float) -> list[Action]:
         """An operator command (already authenticated by the host)."""

@@ -41,3 +41,4 @@ class Failsafe(enum.Enum):
     LINK_LOST = "autopilot_link_lost"
     CLOCK_SKEW = "clock_skew"
     FOREIGN_FLEET = "foreign_fleet"
+    HEIGHT_DISAGREEMENT = "height_disagreement"  # baro and GNSS heights apart (telemetry)

@@ -65,3 +65,35 @@ def fix_plausible(
         reach = max_speed_ms * np.maximum(dt, 0.0) + slack_m  # NaN or inf: no bound
         out &= ~(jump > reach)  # a NaN jump or reach compares False: no bound
     return out
+
+
+def heights_agree(
+    estimate_down_m: NDArray[np.float64],
+    gnss_down_m: NDArray[np.float64],
+    *,
+    max_gap_m: float,
+) -> BoolArray:
+    """Which drones' (N,) estimated height agrees with their GNSS fix's height.
+
+    An autopilot's position estimate takes its height from the barometer (docs/flight.md,
+    "Height: the barometer"), so a baro that drifts moves the estimate's height away from
+    the GNSS's.  Both hosts call this on each accepted fix (the core of
+    :meth:`~encircle.drone.DroneCore.on_vehicle`, and the simulator for all N drones at
+    once); a drone whose heights stay apart for ``CoreConfig.height_gap_s`` is in the
+    ``height_disagreement`` failsafe.
+
+    Parameters
+    ----------
+    estimate_down_m : (N,) array
+        The estimate's down coordinate, m (GLOBAL_POSITION_INT's altitude as NED down).
+    gnss_down_m : (N,) array
+        The GNSS fix's down coordinate, m, in the same frame (GPS_RAW_INT's altitude; NaN:
+        none known, agrees).
+    max_gap_m : float
+        Heights farther apart than this (m) disagree.
+    """
+    e = np.asarray(estimate_down_m, dtype=np.float64).reshape(-1)
+    g = np.asarray(gnss_down_m, dtype=np.float64).reshape(-1)
+    with np.errstate(invalid="ignore"):
+        out: BoolArray = ~(np.abs(e - g) > max_gap_m)  # a NaN gap compares False: agrees
+    return out

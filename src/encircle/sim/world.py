@@ -62,6 +62,7 @@ from encircle.drone import (
     Phase,
     ReturnHome,
     fix_plausible,
+    heights_agree,
 )
 from encircle.drone.core import (
     HOME_RADIUS_M,
@@ -343,6 +344,8 @@ class World:
         self._fix_ned: FloatArray = np.zeros((0, 3))
         self._fix_s: FloatArray = np.zeros(0)
         self._refused = np.zeros(0, dtype=bool)
+        self._apart_since: FloatArray = np.zeros(0)  # heights apart since (s; NaN: together)
+        self._height_fs = np.zeros(0, dtype=bool)  # in the height_disagreement failsafe
         self._epoch_rows = np.zeros(0, dtype=np.int64)
         self._following = np.zeros(0, dtype=bool)
         self.targets: FloatArray = np.zeros((0, 3))
@@ -501,6 +504,8 @@ class World:
         self._fix_ned = np.concatenate([self._fix_ned, np.array(fixes).reshape(count, 3)])
         self._fix_s = np.concatenate([self._fix_s, [c.position_s for c in new]])
         self._refused = np.concatenate([self._refused, np.zeros(count, dtype=bool)])
+        self._apart_since = np.concatenate([self._apart_since, np.full(count, np.nan)])
+        self._height_fs = np.concatenate([self._height_fs, np.zeros(count, dtype=bool)])
         self.neighbours.invalidate()
         if self.allocation == "direct":
             self._direct_allocation()
@@ -519,6 +524,10 @@ class World:
             p = self.fleet.gps.position_ned[row]
             v = self.fleet.gps.velocity_ned[row]
             att = self.fleet.quad.attitude_rad[row]
+            gnss = float(self.fleet.gps.fix_ned[row, 2])
+            return VehicleState(
+                self.time, p.copy(), v.copy(), att.copy(), True, True, True, gnss_down_m=gnss
+            )
         return VehicleState(self.time, p.copy(), v.copy(), att.copy(), True, True, True)
 
     def _boot(self, drone: int) -> None:
@@ -569,6 +578,7 @@ class World:
         self.fleet = self.fleet.select(keep)
         self._fix_ned, self._fix_s = self._fix_ned[keep], self._fix_s[keep]
         self._refused = self._refused[keep]
+        self._apart_since, self._height_fs = self._apart_since[keep], self._height_fs[keep]
         if self._battery is not None:
             self._battery = self._battery.select(keep)
             self._told_reserve = self._told_reserve[keep]
@@ -1254,12 +1264,16 @@ class World:
         """Check the new fixes (``fresh`` (N,) rows of ``gps``) as the drones' cores do.
 
         One :func:`~encircle.drone.telemetry.fix_plausible` for all N, each row measured
-        from the fix its core accepted last (``_fix_ned``, ``_fix_s``) over the time since.
-        Accepted fixes become the rows' last ones; a refused fix, and the first plausible
-        one after a refusal, is handed to its core (:meth:`_hand_vehicle`), whose own
-        check and failsafe (``position_implausible``: hold, cleared by a plausible fix,
-        a landing after ``failsafe_land_s``) act on it.  Returns True when some were
-        handed (``self.fleet`` then carries ``gps``).
+        from the fix its core accepted last (``_fix_ned``, ``_fix_s``) over the time since;
+        on the accepted ones one :func:`~encircle.drone.telemetry.heights_agree` (the
+        estimate's height against the fix's, ``_apart_since``: since when they disagree).
+        Accepted fixes become the rows' last ones.  Handed to its core
+        (:meth:`_hand_vehicle`), whose own checks and failsafes act on it: a refused fix
+        and the first plausible one after a refusal (``position_implausible``: hold,
+        cleared by a plausible fix, a landing after ``failsafe_land_s``), and an accepted
+        one whose heights have disagreed for longer than ``height_gap_s``, or agree
+        again after that (``height_disagreement``).  Returns True when some were handed
+        (``self.fleet`` then carries ``gps``).
         """
         ok = fix_plausible(
             gps.position_ned,
@@ -1271,12 +1285,24 @@ class World:
         hand |= self._refused
         hand &= fresh
         take = ok & fresh
-        handing = bool(hand.any())
-        if handing:
+        take &= ~hand
+        gap = self.core_config.height_gap_m
+        if gap is not None:
+            apart = ~heights_agree(gps.position_ned[:, 2], gps.fix_ned[:, 2], max_gap_m=gap)
+            apart &= take
+            since = self._apart_since
+            if apart.any():  # a disagreement goes on, or starts now (NaN: none yet)
+                held = self.time - since > self.core_config.height_gap_s
+                due = apart & held & ~self._height_fs
+                np.copyto(since, self.time, where=apart & np.isnan(since))
+                hand |= due
+            if self._height_fs.any():  # together again after the failsafe
+                hand |= take & ~apart & self._height_fs
             take &= ~hand
+            np.copyto(since, np.nan, where=take & ~apart)
         np.copyto(self._fix_ned, gps.position_ned, where=take[:, None])
         np.copyto(self._fix_s, self.time, where=take)
-        if not handing:
+        if not hand.any():
             return False
         self._refused[hand] = ~ok[hand]
         self.fleet = replace(self.fleet, gps=gps)
@@ -1290,25 +1316,31 @@ class World:
         """Hand fleet row ``row``'s vehicle report ``state`` to its core and execute what
         it decides.
 
-        The core first takes the row's last accepted fix (:meth:`DroneCore.last_fix`:
-        the fix it would have accepted last had it been handed every report, as the
-        runtime hands it), so its own check measures from it; the fix it keeps is the
-        row's last one after.  Tapped drones record both inputs (``"fix"``, then
-        ``"vehicle"``).
+        The core first takes the row's last accepted fix and since when its heights
+        disagree (:meth:`DroneCore.last_fix`: what it would hold had it been handed
+        every report, as the runtime hands it), so its own checks measure from them;
+        what it keeps is the row's record after.  Tapped drones record both inputs
+        (``"fix"``, then ``"vehicle"``).
         """
         d = int(self.fleet.ids[row])
         core = self.cores[d]
         fix, fix_s = self._fix_ned[row].copy(), float(self._fix_s[row])
+        since = float(self._apart_since[row])
+        record = (fix, fix_s, None if math.isnan(since) else since)
         if np.all(np.isfinite(fix)):
-            core.last_fix(fix, fix_s)
+            core.last_fix(*record)
         tap = self.taps.get(d)
         if tap is not None:
-            tap.append(("fix", self.time, (fix, fix_s)))
+            tap.append(("fix", self.time, record))
             tap.append(("vehicle", self.time, state))
         self._execute(d, core.on_vehicle(state, self.time))
         if core.position_ned is not None:
             self._fix_ned[row] = core.position_ned
             self._fix_s[row] = core.position_s
+        self._apart_since[row] = (
+            math.nan if core.height_gap_since is None else core.height_gap_since
+        )
+        self._height_fs[row] = core.failsafe is Failsafe.HEIGHT_DISAGREEMENT
 
     # ----------------------------------------------------------------- energy
 

@@ -30,7 +30,10 @@ class VehicleState:
     generic flight mode the vehicle is in (:class:`Mode` value, "" unknown);
     ``height_m``: height above the take-off point (m, NaN unknown); ``link_ok``: the
     vehicle is heard; ``battery_pct``: state of charge (%), None unknown; ``refused``:
-    the reason the vehicle refused the latest request, None if it did not.
+    the reason the vehicle refused the latest request, None if it did not;
+    ``gnss_down_m``: the GNSS fix's own down coordinate (m, the frame of ``position_ned``;
+    GPS_RAW_INT's altitude), whose height the estimate's (from the baro) is checked
+    against (NaN: unknown).
     """
 
     time_s: float
@@ -45,6 +48,7 @@ class VehicleState:
     link_ok: bool = True
     battery_pct: float | None = None
     refused: str | None = None
+    gnss_down_m: float = math.nan
 
 
 class Mode(enum.Enum):

@@ -168,7 +168,8 @@ class Telemetry:
     """Latest state read from the autopilot (None / NaN until first received).
 
     lat_deg, lon_deg, alt_m: WGS84 position, altitude AMSL (m); relative_alt_m: height
-    above home (m); velocity_ned: (3,) m/s; local_ned: (3,) m from the EKF origin;
+    above home (m); gps_alt_m: the GNSS receiver's own altitude AMSL (m, GPS_RAW_INT; NaN
+    without a 3D fix); velocity_ned: (3,) m/s; local_ned: (3,) m from the EKF origin;
     attitude_rad: (roll, pitch, yaw) rad; times are the host's monotonic clock (s).
     """
 
@@ -187,6 +188,7 @@ class Telemetry:
     local_ned: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
     attitude_rad: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
     gps_fix_type: int = 0
+    gps_alt_m: float = math.nan
     satellites: int = 0
     ekf_flags: int | None = None
     home_received: bool = False
@@ -383,6 +385,7 @@ class MavlinkVehicle(Vehicle):
             t.attitude_rad = np.array([msg.roll, msg.pitch, msg.yaw], dtype=np.float64)
         elif mtype == "GPS_RAW_INT":
             t.gps_fix_type = int(msg.fix_type)
+            t.gps_alt_m = msg.alt * 1e-3 if t.gps_fix_type >= 3 else math.nan
             t.gps_seen = True
             t.satellites = int(msg.satellites_visible)
         elif mtype == "EKF_STATUS_REPORT":
@@ -561,7 +564,9 @@ class MavlinkVehicle(Vehicle):
         """Latest telemetry as a :class:`VehicleState` (never blocks; polls first).
 
         ``position_ned`` (3,) m relative to ``config.reference`` (else home; NaN before a
-        fix); ``fresh_fix`` is True when GLOBAL_POSITION_INT arrived since the last call.
+        fix); ``fresh_fix`` is True when GLOBAL_POSITION_INT arrived since the last call;
+        ``gnss_down_m``: ``position_ned``'s down moved by the GNSS altitude's difference
+        from the estimate's (GPS_RAW_INT against GLOBAL_POSITION_INT; NaN without both).
         """
         self.poll()
         t = self.telemetry
@@ -599,6 +604,7 @@ class MavlinkVehicle(Vehicle):
             link_ok=self.link_alive(),
             battery_pct=battery,
             refused=self._refused,
+            gnss_down_m=float(pos[2] + (t.alt_m - t.gps_alt_m)),
         )
 
     def send(self, command: Command) -> None:

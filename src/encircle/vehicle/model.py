@@ -1108,7 +1108,8 @@ class SimulatedQuadrotor(Vehicle):
         return self._gps
 
     def state(self) -> VehicleState:
-        """The measured state (the position estimate from the GPS fixes, the velocity estimate)."""
+        """The measured state (the position estimate from the GPS fixes, the velocity
+        estimate; ``gnss_down_m`` the last fix's down)."""
         fresh, self._fresh = self._fresh, False
         ground = self.model.params.ground_z_ned
         return VehicleState(
@@ -1121,6 +1122,7 @@ class SimulatedQuadrotor(Vehicle):
             fresh_fix=fresh,
             mode=self._flight_mode.value,
             height_m=float(ground - self._gps.position_ned[0, 2]),
+            gnss_down_m=float(self._gps.fix_ned[0, 2]),
         )
 
     def mode_name(self, mode: Mode) -> str:
