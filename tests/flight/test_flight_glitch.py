@@ -8,7 +8,10 @@
 * the failsafe: a big glitch on one drone puts its core in ``position_implausible`` in
   the simulator (the result's events), which recovers, or lands after
   ``failsafe_land_s``, exactly as a core fed every vehicle report directly does;
-* the ``[gps]`` glitch keys' bounds (one line, exit 2 on ``encircle simulate``).
+* the ``[gps]`` glitch keys' bounds (one line, exit 2 on ``encircle simulate``);
+* the baro–GNSS height cross-check (:func:`heights_agree`, both hosts): a drifting baro
+  puts a drone in ``height_disagreement`` after ``height_gap_s``, in the simulator as in
+  a core fed every report.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import math
 import random
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -26,8 +30,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from encircle.cli import main
-from encircle.drone import DroneCore, Failsafe, Land, Log, Phase, fix_plausible
-from encircle.errors import ScenarioError
+from encircle.drone import (
+    CoreConfig,
+    DroneCore,
+    Failsafe,
+    Land,
+    Log,
+    Phase,
+    fix_plausible,
+    heights_agree,
+)
+from encircle.errors import EncircleError, ScenarioError
 from encircle.mission import Mission
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
@@ -260,19 +273,20 @@ def test_the_world_refuses_the_fixes_a_core_refuses(
 # ------------------------------------------------------------------------ the failsafe
 
 
-def _fly_with_a_glitch(
-    offset_m: float, glitch_s: float, at_s: float, until_s: float
+def _fly(
+    until_s: float, at: dict[float, Callable[[World], None]], doc: dict[str, Any] | None = None
 ) -> tuple[World, list[tuple[str, float, Any]]]:
-    """Drone 1 of a seeded 4-drone run gets a glitch of ``offset_m`` north for
-    ``glitch_s`` at ``at_s``.  Returns the world and drone 1's inputs as a runtime core
-    gets them: its tapped inputs (datagrams, ticks, vehicle events) with a vehicle
-    report at every new fix (the world hands its core only some)."""
-    world = World(parse_scenario(_doc(until_s), origin="t"), record=False, tap=[1])
+    """A seeded 4-drone run to ``until_s``, ``at[t](world)`` called at t s.  Returns the
+    world and drone 1's inputs as a runtime core gets them: its tapped inputs
+    (datagrams, ticks, vehicle events) with a vehicle report at every new fix (the world
+    hands its core only some)."""
+    world = World(parse_scenario(doc or _doc(until_s), origin="t"), record=False, tap=[1])
     tap = world.taps[1]
     inputs = [e for e in tap if e[0] != "fix"]
+    when = {round(t / world.dt): act for t, act in at.items()}
     while world.step_index < round(until_s / world.dt):
-        if world.step_index == round(at_s / world.dt):
-            _glitch(world, 1, (offset_m, 0.0, 0.0), glitch_s)
+        if world.step_index in when:
+            when[world.step_index](world)
         done = len(tap)
         world.step()
         rec = world.last_control
@@ -280,13 +294,27 @@ def _fly_with_a_glitch(
         new = [e for e in tap[done:] if e[0] != "fix"]
         t = float(rec["time"])
         if rec["fresh"][row] and not any(k == "vehicle" and s == t for k, s, _ in new):
+            r = int(np.flatnonzero(world.fleet.ids == 1)[0])
             state = VehicleState(
-                t, rec["positions"][row], rec["velocities"][row], np.zeros(3), True, True
+                t,
+                rec["positions"][row],
+                rec["velocities"][row],
+                np.zeros(3),
+                True,
+                True,
+                gnss_down_m=float(world.fleet.gps.fix_ned[r, 2]),
             )
-            at = next((i for i, e in enumerate(new) if e[1] > t), len(new))
-            new.insert(at, ("vehicle", t, state))
+            at_ = next((i for i, e in enumerate(new) if e[1] > t), len(new))
+            new.insert(at_, ("vehicle", t, state))
         inputs += new
     return world, inputs
+
+
+def _fly_with_a_glitch(
+    offset_m: float, glitch_s: float, at_s: float, until_s: float
+) -> tuple[World, list[tuple[str, float, Any]]]:
+    """Drone 1 gets a glitch of ``offset_m`` north for ``glitch_s`` at ``at_s``."""
+    return _fly(until_s, {at_s: lambda w: _glitch(w, 1, (offset_m, 0.0, 0.0), glitch_s)})
 
 
 def _feed(world: World, inputs: list[tuple[str, float, Any]]) -> tuple[DroneCore, list[str]]:
@@ -310,7 +338,10 @@ def _feed(world: World, inputs: list[tuple[str, float, Any]]) -> tuple[DroneCore
         for a in actions:
             if isinstance(a, Log) and a.event in ("failsafe", "failsafe_cleared"):
                 said.append(f"{t:.2f} drone 1 {a.event.replace('_', ' ')} ({a.fields['reason']})")
-            elif isinstance(a, Land) and a.reason == "position_implausible":
+            elif isinstance(a, Land) and a.reason in (
+                "position_implausible",
+                "height_disagreement",
+            ):
                 said.append(f"{t:.2f} drone 1 lands ({a.reason})")
     return core, said
 
@@ -422,3 +453,112 @@ def test_cli_bad_glitch_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFi
     assert err.startswith("encircle: error: ") and err.count("\n") == 1
     assert "bad.toml" in err and "[gps] glitch_m: must be > 0" in err
     assert not out.exists()
+
+
+# ------------------------------------------------------------------------ the heights
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.one_of(st.floats(-300.0, 300.0), st.just(math.nan)),
+            st.one_of(st.floats(-300.0, 300.0), st.sampled_from([math.nan, math.inf])),
+        ),
+        min_size=1,
+        max_size=12,
+    ),
+    st.floats(0.1, 50.0),
+)
+def test_heights_agree_for_n_drones_as_for_one(rows: list[tuple[float, float]], gap: float) -> None:
+    est = np.array([r[0] for r in rows])
+    gnss = np.array([r[1] for r in rows])
+    all_at_once = heights_agree(est, gnss, max_gap_m=gap).tolist()
+    assert all_at_once == [
+        bool(heights_agree(est[k : k + 1], gnss[k : k + 1], max_gap_m=gap)[0])
+        for k in range(len(rows))
+    ]
+    for (e, g), agree in zip(rows, all_at_once, strict=True):
+        if math.isfinite(e) and math.isfinite(g):
+            assert agree is (abs(e - g) <= gap)
+        elif math.isnan(e) or math.isnan(g):
+            assert agree  # nothing to compare
+
+
+def _drift(world: World, drone: int, metres: float) -> None:
+    """Set ``drone``'s baro drift (m, down positive: the baro reads it lower)."""
+    g = world.fleet.gps
+    row = int(np.flatnonzero(world.fleet.ids == drone)[0])
+    drift = g.baro_drift_m.copy()
+    drift[row] = metres
+    world.fleet = replace(world.fleet, gps=replace(g, baro_drift_m=drift))
+
+
+def test_a_drifting_baro_holds_the_drone_as_a_core_fed_every_report() -> None:
+    # drone 1's baro drifts 30 m up over 10 s (from 12 s), then back over 10 s (from 30 s)
+    ramp: dict[float, Callable[[World], None]] = {}
+    for k in range(21):
+        up, down = -1.5 * k, -30.0 + 1.5 * k
+        ramp[12.0 + 0.5 * k] = lambda w, m=up: _drift(w, 1, m)
+        ramp[30.0 + 0.5 * k] = lambda w, m=down: _drift(w, 1, m)
+    world, inputs = _fly(44.0, ramp)
+    events = _events(world)
+    hold, gap = world.core_config.height_gap_s, world.core_config.height_gap_m
+    assert gap is not None and len(events) == 2, events
+    onset, back = (float(e.split()[0]) for e in events)
+    assert events[0].endswith("drone 1 failsafe (height_disagreement)")
+    assert events[1].endswith("drone 1 failsafe cleared (height_disagreement)")
+    # 15 m apart at 17 s (the estimate lags the drift a little), then held for 5 s
+    assert 17.0 + hold < onset < 18.5 + hold
+    assert 35.0 < back < 36.5  # back under 15 m
+    direct, said = _feed(world, inputs)
+    assert said == events
+    sim = world.cores[1]
+    assert direct.phase is sim.phase is Phase.FORMING and direct.failsafe is sim.failsafe is None
+    assert world.summary()["collisions"] == 0
+
+
+def test_a_scenario_with_a_baro_drifting_far_trips_the_height_failsafe() -> None:
+    doc = _doc(40.0)
+    doc["baro"] = {"drift_m": 100.0, "drift_tau_s": 600.0}  # the key's bound: 35 m at 40 s
+    res = World(parse_scenario(doc, origin="t"), record=False).run()
+    held = [e for _, e in res.events if e.endswith("failsafe (height_disagreement)")]
+    assert held, res.events
+    assert res.summary["collisions"] == 0
+    # with the check off (no height_gap_m) the same seeded flight has no failsafe
+    plain = World(parse_scenario(doc, origin="t"), record=False)
+    plain.core_config = replace(plain.core_config, height_gap_m=None)
+    for c in plain.cores.values():
+        c.config = plain.core_config
+    assert not any("failsafe" in e for _, e in plain.run().events)
+
+
+def test_the_core_holds_on_heights_apart_for_longer_than_height_gap_s() -> None:
+    scen = parse_scenario(_doc())
+    mission = Mission(scen.reference, scen.shape)
+    for config, expect in (
+        (CoreConfig(protocol="paper-static", fleet_size=1), True),
+        (CoreConfig(protocol="paper-static", fleet_size=1, height_gap_m=None), False),
+    ):
+        core = DroneCore(mission, config, rng=random.Random(0), now=0.0)
+
+        def report(t: float, gnss_down: float, core: DroneCore = core) -> None:
+            p = np.array([0.0, 0.0, -10.0])
+            core.on_vehicle(
+                VehicleState(t, p, np.zeros(3), np.zeros(3), True, True, gnss_down_m=gnss_down), t
+            )
+
+        report(0.0, -10.0)
+        core.start(0.0)
+        seen = []
+        for k in range(1, 120):  # 20 m apart from 1 s to 8 s, together after
+            t = 0.1 * k
+            report(t, -30.0 if 1.0 <= t < 8.0 else -10.2)
+            seen.append((round(t, 1), core.failsafe))
+        held = [t for t, f in seen if f is Failsafe.HEIGHT_DISAGREEMENT]
+        if expect:
+            assert held[0] == 6.1 and held[-1] == 7.9  # 5 s after the first apart fix
+        else:
+            assert not held
+    with pytest.raises(EncircleError, match="height_gap_m"):
+        CoreConfig(height_gap_m=0.0)

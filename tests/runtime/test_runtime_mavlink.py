@@ -139,6 +139,8 @@ def test_vehicle_interface_over_mavlink() -> None:
         # relative to home (no reference given): east of it, above it, like the true state
         assert np.allclose(st.position_ned, sim.position_ned, atol=1.0)
         assert st.position_ned[1] > 0.3 and st.position_ned[2] < -1.0
+        # the GNSS fix's own height (GPS_RAW_INT) beside the estimate's (the baro's)
+        assert abs(st.gnss_down_m - st.position_ned[2]) < 2.0
         with pytest.raises(NotImplementedError):
             v.send(AttitudeSetpoint(0.0, 0.0, 0.0, 9.8))
         v.land()
