@@ -9,7 +9,9 @@ reports whose fix the check refused and the first plausible one after a refusal 
 ``position_implausible`` failsafe, act on them.  A fix is refused when it is not finite,
 lies farther than ``max_range_m`` from the reference point, or jumped farther from the
 previous accepted fix than the vehicle could have flown (``max_speed_ms`` · elapsed +
-``slack_m``).
+``slack_m``).  :func:`heights_agree` compares an accepted fix's height (the estimate's,
+from the baro) with the GNSS fix's own, for the core's ``height_disagreement`` failsafe;
+the simulator calls it for all N at once in the same step.
 """
 
 from __future__ import annotations
