@@ -1308,7 +1308,6 @@ class World:
         self.fleet = replace(self.fleet, gps=gps)
         for r in np.flatnonzero(hand).tolist():
             self._hand_vehicle(r, self._vehicle_state(r))
-            self._reschedule(int(self.fleet.ids[r]))  # a failsafe may set a timer
         self._refresh_dirty()
         return True
 
@@ -1333,7 +1332,10 @@ class World:
         if tap is not None:
             tap.append(("fix", self.time, record))
             tap.append(("vehicle", self.time, state))
+        before = core.failsafe
         self._execute(d, core.on_vehicle(state, self.time))
+        if core.failsafe is not before:
+            self._reschedule(d)  # a failsafe's hold sets (or its end drops) a timer
         if core.position_ned is not None:
             self._fix_ned[row] = core.position_ned
             self._fix_s[row] = core.position_s
