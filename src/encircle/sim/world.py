@@ -346,6 +346,7 @@ class World:
         self._refused = np.zeros(0, dtype=bool)
         self._apart_since: FloatArray = np.zeros(0)  # heights apart since (s; NaN: together)
         self._height_fs = np.zeros(0, dtype=bool)  # in the height_disagreement failsafe
+        self._apart_rows = False  # some row's _apart_since is set
         self._epoch_rows = np.zeros(0, dtype=np.int64)
         self._following = np.zeros(0, dtype=bool)
         self.targets: FloatArray = np.zeros((0, 3))
@@ -1281,25 +1282,33 @@ class World:
             self.time - self._fix_s,
             max_speed_ms=self.core_config.max_speed_ms,
         )
-        hand = ~ok  # (in place: this runs on every step)
+        # (few array operations, in place where it can: this runs on every step)
+        hand = ~ok
         hand |= self._refused
         hand &= fresh
-        take = ok & fresh
-        take &= ~hand
+        take = fresh ^ hand  # fresh and not handed (hand is within fresh): accepted
         gap = self.core_config.height_gap_m
         if gap is not None:
-            apart = ~heights_agree(gps.position_ned[:, 2], gps.fix_ned[:, 2], max_gap_m=gap)
-            apart &= take
+            agree = heights_agree(gps.position_ned[:, 2], gps.fix_ned[:, 2], max_gap_m=gap)
+            apart = take > agree  # accepted, heights apart
             since = self._apart_since
+            handed = False
             if apart.any():  # a disagreement goes on, or starts now (NaN: none yet)
-                held = self.time - since > self.core_config.height_gap_s
-                due = apart & held & ~self._height_fs
+                due = apart & (self.time - since > self.core_config.height_gap_s)
+                due &= ~self._height_fs
                 np.copyto(since, self.time, where=apart & np.isnan(since))
+                self._apart_rows = True
                 hand |= due
+                handed = bool(due.any())
             if self._height_fs.any():  # together again after the failsafe
-                hand |= take & ~apart & self._height_fs
-            take &= ~hand
-            np.copyto(since, np.nan, where=take & ~apart)
+                back = take & agree & self._height_fs
+                hand |= back
+                handed = handed or bool(back.any())
+            if handed:
+                take = fresh ^ hand
+            if self._apart_rows:  # the agreeing accepted rows end their disagreement
+                np.copyto(since, np.nan, where=take & agree)
+                self._apart_rows = not bool(np.isnan(since).all())
         np.copyto(self._fix_ned, gps.position_ned, where=take[:, None])
         np.copyto(self._fix_s, self.time, where=take)
         if not hand.any():
@@ -1339,9 +1348,11 @@ class World:
         if core.position_ned is not None:
             self._fix_ned[row] = core.position_ned
             self._fix_s[row] = core.position_s
-        self._apart_since[row] = (
-            math.nan if core.height_gap_since is None else core.height_gap_since
-        )
+        if core.height_gap_since is None:
+            self._apart_since[row] = math.nan
+        else:
+            self._apart_since[row] = core.height_gap_since
+            self._apart_rows = True
         self._height_fs[row] = core.failsafe is Failsafe.HEIGHT_DISAGREEMENT
 
     # ----------------------------------------------------------------- energy
