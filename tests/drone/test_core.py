@@ -340,3 +340,14 @@ def test_neighbours_are_avoided_where_their_last_state_says_they_are_now(
         assert c.control(t, 0.1)
         want = np.array(p) + np.array(v) * min(age, cap_s)
         np.testing.assert_allclose(seen[-1][1], want, rtol=0, atol=1e-12)
+
+
+def test_every_failsafe_reason_has_its_own_wire_code() -> None:
+    """The state message names each of the core's failsafes (the station shows it): none
+    goes out as OTHER."""
+    from encircle.drone.phase import Failsafe as Reason
+    from encircle.protocol.messages import Failsafe as WireFailsafe
+
+    for reason in Reason:
+        code = WireFailsafe.__members__.get(reason.value.upper())
+        assert code is not None and code is not WireFailsafe.OTHER, reason

@@ -32,7 +32,8 @@ Kinds
 Version history: 1 - first layout; 2 - ``StateMessage`` carries mission epoch, flight
 phase, failsafe, battery and yaw; new kinds COMMAND (18) and MISSION_CHUNK (19); 3 -
 ``BeatMessage`` carries relayed liveness (hop levels after its ``alive`` bitset); 4 -
-the kind FULL_PART (7): a view whose FULL does not fit one datagram travels in parts.
+the kind FULL_PART (7): a view whose FULL does not fit one datagram travels in parts;
+the failsafe code HEIGHT_DISAGREEMENT (8) in ``StateMessage``.
 
 Every message a drone sends fits one datagram: at most :data:`MAX_PAYLOAD` bytes (the
 runtime seals each in at most 1400 bytes, below a typical MTU).  A FULL is split
@@ -125,6 +126,7 @@ class Failsafe(IntEnum):
     CLOCK_SKEW = 5
     FOREIGN_FLEET = 6
     BATTERY_RESERVE = 7
+    HEIGHT_DISAGREEMENT = 8
     OTHER = 255
 
 
