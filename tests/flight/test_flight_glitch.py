@@ -180,9 +180,9 @@ def test_glitches_off_draw_nothing_and_a_set_glitch_runs_its_course() -> None:
     assert shifted >= 20  # (a fix at 10 Hz, held between: most of the 25 steps)
 
 
-def test_glitches_off_the_world_flies_as_before() -> None:
-    # figures recorded from the code before the glitch model and the world's fix check
-    # existed (same scenario and seed): with nothing refused the check changes nothing
+def test_glitches_off_the_world_flies_as_before(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With nothing refused the world's fix check changes nothing: the same flight, bit
+    for bit, as a world whose check is switched off (degraded GPS, gusts, loss)."""
     doc = {
         "shape": {"kind": "circle", "harmonics": 8, "scale_m": 10.0},
         "fleet": {"drones": 6, "spacing_m": 3.0, "ground_below_m": 5.0},
@@ -191,16 +191,22 @@ def test_glitches_off_the_world_flies_as_before() -> None:
         "network": {"loss": 0.1},
         "run": {"duration_s": 20.0, "seed": 7, "log_rate_hz": 0.0},
     }
-    w = World(parse_scenario(doc, origin="g"), record=False)
-    s = w.run().summary
-    assert s["min_separation_m"] == 2.904364928455377
-    assert s["formation_error_m"]["rms"] == 0.745003151991308
-    assert s["messages"] == 228
-    h = hashlib.sha256()
-    for a in (w.fleet.quad.position_ned, w.fleet.gps.position_ned):
-        h.update(np.ascontiguousarray(a).tobytes())
-    assert h.hexdigest() == "47931090668d763b5d3470bab0bf0332b37abea86e80c433a694ff256a5e0681"
+
+    def flown() -> tuple[World, dict[str, Any], str]:
+        w = World(parse_scenario(doc, origin="g"), record=False)
+        s = w.run().summary
+        h = hashlib.sha256()
+        for a in (w.fleet.quad.position_ned, w.fleet.gps.position_ned):
+            h.update(np.ascontiguousarray(a).tobytes())
+        return w, s, h.hexdigest()
+
+    w, s, digest = flown()
     assert not np.any(w._refused) and not any(c.failsafe for c in w.cores.values())
+    monkeypatch.setattr(World, "_check_fixes", lambda self, gps, fresh: False)
+    _, s_off, digest_off = flown()
+    assert digest == digest_off
+    for key in ("min_separation_m", "formation_error_m", "messages", "collisions"):
+        assert s[key] == s_off[key], key
 
 
 # ------------------------------------------------------------------------ the check

@@ -198,3 +198,37 @@ def test_metrics_helpers() -> None:
     np.testing.assert_allclose(
         np.angle(np.exp(1j * (planar_bearings(m, tilted) - beta))), 0, atol=1e-9
     )
+
+
+def test_climbing_drones_fly_the_autopilots_takeoff() -> None:
+    """Until its climb is done a drone flies its autopilot's take-off, as on a real drone
+    (the runtime streams no formation setpoint before; ArduPilot's NAV_TAKEOFF climbs
+    straight up over its take-off point): the setpoints of the climbing rows are
+    :func:`hold_velocity` toward the take-off point, the simulated MAVLink autopilot's
+    own law, not the formation step's (whose avoidance pushed climbers sideways near
+    the ground, into drones parked there)."""
+    from encircle.sim.library import bench_document
+    from encircle.vehicle.autopilot import SimAutopilot, SimCopterConfig
+    from encircle.vehicle.model import hold_velocity
+
+    world = World(parse_scenario(bench_document(12, 6.0), origin="t"), record=False, tap=[0])
+    checked = 0
+    while world.time < 6.0:
+        world.step()
+        climbing = world._climbing  # as the step's formation step saw them
+        rec = world.last_control
+        if rec is None or not climbing.any() or len(rec["ids"]) != climbing.size:
+            continue
+        rows = np.flatnonzero(climbing)
+        top = np.column_stack([world._homes[rows, :2], world._top_z[rows]])
+        expected = hold_velocity(top, rec["positions"][rows])
+        np.testing.assert_array_equal(rec["velocity_ned"][rows], expected)
+        assert np.all(np.hypot(expected[:, 0], expected[:, 1]) < 0.5)
+        checked += rows.size
+    assert checked > 100
+    # one law: the simulated autopilot's take-off and holds
+    ap = SimAutopilot(SimCopterConfig())
+    target = np.array([3.0, -4.0, -5.0])
+    np.testing.assert_array_equal(
+        ap._hold_velocity(target), hold_velocity(target, ap.state.position_ned[0])[0]
+    )

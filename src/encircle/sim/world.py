@@ -115,6 +115,7 @@ from encircle.vehicle.model import (
     QuadrotorModel,
     QuadrotorParams,
     QuadState,
+    hold_velocity,
 )
 
 FloatArray = NDArray[np.float64]
@@ -1224,6 +1225,14 @@ class World:
                 keep_out_rows=~self._climbing,
             )
             vcmd = cmd.velocity_ned
+            climbing = self._climbing
+            if np.any(climbing):
+                # as on a real drone: the autopilot's take-off climbs straight up (the
+                # runtime streams no formation setpoint until the climb is done)
+                rows = np.flatnonzero(climbing)
+                vcmd = vcmd.copy()
+                top = np.column_stack([self._homes[rows, :2], self._top_z[rows]])
+                vcmd[rows] = hold_velocity(top, known[rows])
             if self.taps:
                 self.last_control = {
                     "time": self.time,

@@ -71,10 +71,14 @@ from encircle.vehicle.mavlink import (
     px4_custom_mode,
 )
 from encircle.vehicle.model import (
+    LAND_SPEED_MS,
+    RTL_SPEED_MS,
+    TAKEOFF_SPEED_MS,
     QuadrotorModel,
     QuadrotorParams,
     QuadState,
     closed_loop_velocity_step,
+    hold_velocity,
 )
 
 __all__ = ["SimAutopilot", "SimCopterConfig", "SimCopterError"]
@@ -123,9 +127,9 @@ class SimCopterConfig:
     guided_timeout_s: float = 3.0
     offboard_loss_s: float = 1.0
     disarm_delay_s: float = 10.0
-    takeoff_speed_ms: float = 2.5
-    land_speed_ms: float = 1.5
-    rtl_speed_ms: float = 5.0
+    takeoff_speed_ms: float = TAKEOFF_SPEED_MS
+    land_speed_ms: float = LAND_SPEED_MS
+    rtl_speed_ms: float = RTL_SPEED_MS
     default_stream_hz: float = 2.0
     signing_key: bytes | None = None
     seed: int = 0
@@ -534,13 +538,15 @@ class SimAutopilot:
     def _hold_velocity(
         self, target: np.ndarray[Any, np.dtype[np.float64]]
     ) -> np.ndarray[Any, np.dtype[np.float64]]:
-        err = target - self.state.position_ned[0]
-        v = 1.0 * err
-        h = math.hypot(v[0], v[1])
-        if h > self.config.rtl_speed_ms:
-            v[:2] *= self.config.rtl_speed_ms / h
-        v[2] = float(np.clip(v[2], -self.config.takeoff_speed_ms, self.config.land_speed_ms))
-        return np.asarray(v)
+        cfg = self.config
+        v = hold_velocity(
+            target,
+            self.state.position_ned[0],
+            horizontal_ms=cfg.rtl_speed_ms,
+            up_ms=cfg.takeoff_speed_ms,
+            down_ms=cfg.land_speed_ms,
+        )
+        return np.asarray(v[0])
 
     def _physics_step(self) -> None:
         cfg = self.config

@@ -1028,6 +1028,41 @@ class QuadrotorModel:
         return BatteryState(energy, battery.capacity_wh, smoothed)
 
 
+#: The simulated autopilot's own speeds (m/s): its take-off climb, its descent and its
+#: horizontal speed when it holds or returns (ArduPilot WPNAV_SPEED_UP 2.5 m/s, LAND_SPEED
+#: 0.5-1.5 m/s, RTL_SPEED 5 m/s order; :class:`encircle.vehicle.autopilot.SimCopterConfig`)
+TAKEOFF_SPEED_MS = 2.5
+LAND_SPEED_MS = 1.5
+RTL_SPEED_MS = 5.0
+
+
+def hold_velocity(
+    target_ned: FloatArray,
+    position_ned: FloatArray,
+    *,
+    horizontal_ms: float = RTL_SPEED_MS,
+    up_ms: float = TAKEOFF_SPEED_MS,
+    down_ms: float = LAND_SPEED_MS,
+) -> FloatArray:
+    """An autopilot holding (or flying to) ``target_ned`` (N, 3) m from ``position_ned``
+    (N, 3) m, as velocity setpoints (N, 3) m/s NED: 1 (m/s)/m of error, the horizontal
+    part at most ``horizontal_ms``, the vertical within ``-up_ms`` .. ``down_ms``.
+
+    The simulated MAVLink autopilot flies its take-off, holds and returns so, and the
+    flight simulator's climbing drones fly this take-off (a drone core streams no
+    setpoint before its climb is done: the autopilot's NAV_TAKEOFF climbs straight up).
+    """
+    v = np.asarray(target_ned, dtype=np.float64).reshape(-1, 3) - np.asarray(
+        position_ned, dtype=np.float64
+    ).reshape(-1, 3)
+    h = np.hypot(v[:, 0], v[:, 1])
+    over = h > horizontal_ms
+    if np.any(over):
+        v[over, :2] *= (horizontal_ms / h[over])[:, None]
+    v[:, 2] = np.clip(v[:, 2], -up_ms, down_ms)
+    return v
+
+
 def closed_loop_velocity_step(
     model: QuadrotorModel,
     state: QuadState,
