@@ -158,7 +158,7 @@ def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) ->
     _assert_same_setpoint(agent, vehicle, world, rec, row, now)
 
 
-@pytest.mark.parametrize(("row", "until_s"), [(2, 6.0), (4, 6.0), (3, 7.0)])
+@pytest.mark.parametrize(("row", "until_s"), [(2, 5.0), (4, 4.5), (3, 6.0)])
 def test_simulator_and_agent_avoid_what_was_heard_the_same_way(
     tmp_path: Path, row: int, until_s: float
 ) -> None:

@@ -317,7 +317,7 @@ class HeardRows:
         self._vel[n + kh] = vh[:, 3:6]
         self._heard_t[kh] = heard_t[hit]
         self._expiry[kh] = expiry[hit]
-        self._guard[kh] |= near_g[hit]
+        self._guard[kh] = near_g[hit]  # exact: a copy that moved away is no candidate
         slot, size = vh[:, 6].astype(np.int64), vh[:, 7].astype(np.int64)
         moved = (slot != self._slots.take(kh)) | (size != self._sizes.take(kh))
         if moved.any():
