@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import random
 import re
 import tomllib
 from pathlib import Path
@@ -30,6 +29,7 @@ from encircle.protocol import StateMessage, encode
 from encircle.runtime.agent import AgentConfig, DroneProcess
 from encircle.runtime.security import Opened
 from encircle.runtime.transport import MulticastConfig
+from encircle.sim.replay import replay_tap
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
 from encircle.vehicle.base import VehicleState
@@ -198,31 +198,13 @@ def _replay(
 ) -> tuple[DroneCore, list[bytes], list[tuple[int | None, int | None]]]:
     """A fresh core fed a tapped drone's inputs (``World.taps``) in order: the core, the
     datagrams it sent and its (slot, fleet size) after each input."""
-    seed, first = log[0][2]
-    fresh = DroneCore(world.mission, world.core_config, rng=random.Random(seed), now=log[0][1])
     out_bytes: list[bytes] = []
     slots: list[tuple[int | None, int | None]] = []
-    for kind, t, data in log:
-        if kind == "boot":
-            actions = fresh.on_vehicle(first, t)
-        elif kind == "start":
-            actions = fresh.start(t)
-        elif kind == "datagram":
-            actions = fresh.on_datagram(data, None, t)
-        elif kind == "tick":
-            actions = fresh.tick(t)
-        elif kind == "relieve":
-            actions = fresh.relieve(t)
-        elif kind == "state":
-            sender, msg = data
-            actions = fresh.on_message(msg, b"", sender, t)
-        elif kind == "fix":  # the host's record of the last accepted fix (m, s)
-            fresh.last_fix(*data)
-            actions = []
-        else:
-            actions = fresh.on_vehicle(data, t)
+    fresh: DroneCore | None = None
+    for _, actions, fresh in replay_tap(world.mission, world.core_config, log):
         out_bytes += [a.payload for a in actions if isinstance(a, Broadcast)]
         slots.append((fresh.slot, fresh.fleet_size))
+    assert fresh is not None
     return fresh, out_bytes, slots
 
 

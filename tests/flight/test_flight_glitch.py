@@ -42,6 +42,7 @@ from encircle.drone import (
 )
 from encircle.errors import EncircleError, ScenarioError
 from encircle.mission import Mission
+from encircle.sim.replay import replay_tap
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
 from encircle.vehicle.air import parse_gps
@@ -326,21 +327,10 @@ def _fly_with_a_glitch(
 def _feed(world: World, inputs: list[tuple[str, float, Any]]) -> tuple[DroneCore, list[str]]:
     """A fresh core with drone 1's seed fed ``inputs``: the core and its failsafe events
     in the world's words."""
-    seed, first = inputs[0][2]
-    core = DroneCore(world.mission, world.core_config, rng=random.Random(seed), now=inputs[0][1])
     said: list[str] = []
-    for kind, t, data in inputs:
-        if kind == "boot":
-            actions = core.on_vehicle(first, t)
-        elif kind == "start":
-            actions = core.start(t)
-        elif kind == "datagram":
-            actions = core.on_datagram(data, None, t)
-        elif kind == "tick":
-            actions = core.tick(t)
-        else:
-            assert kind == "vehicle", kind
-            actions = core.on_vehicle(data, t)
+    fed: DroneCore | None = None
+    for (_, t, _), actions, core in replay_tap(world.mission, world.core_config, inputs):
+        fed = core
         for a in actions:
             if isinstance(a, Log) and a.event in ("failsafe", "failsafe_cleared"):
                 said.append(f"{t:.2f} drone 1 {a.event.replace('_', ' ')} ({a.fields['reason']})")
@@ -349,7 +339,8 @@ def _feed(world: World, inputs: list[tuple[str, float, Any]]) -> tuple[DroneCore
                 "height_disagreement",
             ):
                 said.append(f"{t:.2f} drone 1 lands ({a.reason})")
-    return core, said
+    assert fed is not None
+    return fed, said
 
 
 def _events(world: World) -> list[str]:
