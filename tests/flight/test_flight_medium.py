@@ -299,3 +299,30 @@ def test_polling_at_the_control_step_gives_the_exact_loop_s_allocation(seed: int
     assert sorted(out["step"][0].values()) == sorted(out["exact"][0].values())
     assert out["step"][1] == out["exact"][1]
     assert abs(out["step"][2] - out["exact"][2]) <= 0.1 * out["exact"][2]
+
+
+def test_a_ring_beyond_the_relayed_hops_warns() -> None:
+    """The relay benchmark's ring (40 drones on a 300 m circle, range 120 m: two
+    neighbours heard per side, 10 hops across) is within the default 32 hops; with
+    ``relay_hops = 8`` its views split (measured: N = 39 and 40 mixed from 80 s, seed 2),
+    and the scenario says so beforehand; slots farther apart than the range warn too."""
+    from encircle.sim.scenario import scenario_warnings
+
+    def warnings(drones: int, range_m: float, **protocol: int) -> list[str]:
+        doc: dict[str, Any] = {
+            "shape": {"kind": "circle", "scale_m": 300.0},
+            "fleet": {"drones": drones, "takeoff": "grid", "spacing_m": 3.0},
+            "network": {"loss": 0.2, "range_m": range_m},
+            "run": {"duration_s": 10.0},
+        }
+        if protocol:
+            doc["protocol"] = protocol
+        return [w for w in scenario_warnings(parse_scenario(doc, origin="t")) if "range_m" in w]
+
+    assert warnings(40, 120.0) == []
+    (split,) = warnings(40, 120.0, relay_hops=8)
+    assert "about 10 hops across" in split and "relay_hops = 8" in split
+    (far,) = warnings(40, 30.0)
+    assert "47 m apart" in far
+    (cut,) = warnings(400, 12.0)  # 400 drones, 4.7 m apart: what one BEAT carries
+    assert "what one BEAT of 400 carries" in cut

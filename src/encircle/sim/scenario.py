@@ -1349,6 +1349,43 @@ def check_protocol_fleet(scenario: Scenario, protocol: str) -> None:
         )
 
 
+def _relay_warning(scenario: Scenario, drones: int) -> str | None:
+    """With a radio range, gossip-rank relays liveness over at most ``relay_hops`` hops,
+    and over no more than its BEATs carry (:func:`encircle.protocol.messages.beat_levels_fit`
+    levels + 2 hops): on a ring of ``drones`` evenly spaced over the shape's length, each
+    hearing ``k = floor(range_m / spacing)`` neighbours per side, two drones half a ring
+    apart are ``ceil(drones / 2 / k)`` hops apart.  Farther than the relay reaches, they
+    expire each other and the views split (None: the ring is within reach)."""
+    from encircle.protocol import DEFAULT_PROTOCOL, PROTOCOLS
+    from encircle.protocol.messages import beat_levels_fit
+
+    rng_m = scenario.network.range_m
+    name = scenario.fleet.protocol or DEFAULT_PROTOCOL
+    if rng_m is None or name != "gossip-rank" or drones < 3:
+        return None
+    options = dict(scenario.protocol_options)
+    hops = int(options.get("relay_hops", PROTOCOLS[name].parameters["relay_hops"].default))
+    reach = min(hops, beat_levels_fit(drones) + 2)
+    spacing = scenario.shape.length_m / drones
+    per_side = math.floor(rng_m / spacing) if spacing > 0 else drones
+    if per_side < 1:
+        return (
+            f"[network] range_m = {rng_m:g}: the {drones} slots are {spacing:.0f} m apart "
+            "along the shape, farther than the radio reaches: no drone hears its neighbours "
+            "in formation, the views split (a larger range_m, or more drones)"
+        )
+    across = math.ceil(drones / 2 / per_side)
+    if across <= reach:
+        return None
+    why = f"relay_hops = {hops}" if reach == hops else f"what one BEAT of {drones} carries"
+    return (
+        f"[network] range_m = {rng_m:g}: the formed ring is about {across} hops across "
+        f"({per_side} neighbours heard per side), beyond the {reach} hops liveness is "
+        f"relayed over ({why}): drones farther apart expire each other and the views "
+        "split (a larger range_m or [protocol] relay_hops, or fewer drones)"
+    )
+
+
 def scenario_warnings(scenario: Scenario) -> list[str]:
     """One-line warnings about a scenario that will not fly well (empty when none).
 
@@ -1360,6 +1397,10 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
 
     Events after the last control step (``t_s > duration_s - dt_s``) never happen in
     either host: one warning names them, and they do not count in the fleet's size.
+
+    With a radio range (``[network] range_m``), gossip-rank's formed ring must be within
+    the hops its liveness is relayed over: one warning when it is not (or when the slots
+    are farther apart than the range).
 
     With a keep-out (``[shape] keep_out``), drones whose take-off point (initial fleet and
     joiners, laid out as both hosts lay them out) lies inside the shape's curve climb in
@@ -1380,6 +1421,9 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
             f"{'it' if len(late) == 1 else 'them'})"
         )
     most = most_drones(scenario)
+    relay = _relay_warning(scenario, most)
+    if relay:
+        out.append(relay)
     if scenario.shape_spec.keep_out:
         text = _takeoff_inside_warning(scenario, events)
         if text:
