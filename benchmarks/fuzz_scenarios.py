@@ -436,6 +436,11 @@ def edge_document(seed: int) -> tuple[Doc, str]:
             doc.get("spares", {}).pop("swap_pct", None)
         if table == "events":
             _edge_event(r, doc, key)
+        elif table == "protocol" and (
+            doc.get("fleet", {}).get("protocol", "gossip-rank") != "gossip-rank"
+            or doc.get("paper", {}).get("reproduction")
+        ):
+            continue  # gossip-rank's parameters: a paper protocol refuses them (not an edge)
         else:
             target = doc.setdefault(table, {})
             if key == "harmonics":
