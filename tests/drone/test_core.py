@@ -351,3 +351,16 @@ def test_every_failsafe_reason_has_its_own_wire_code() -> None:
     for reason in Reason:
         code = WireFailsafe.__members__.get(reason.value.upper())
         assert code is not None and code is not WireFailsafe.OTHER, reason
+
+
+def test_last_fix_without_a_finite_position_changes_nothing() -> None:
+    """The simulator hands its record of a drone's last accepted fix, NaN before any:
+    such a record leaves the core as it was (a replay of the tap does the same)."""
+    c = core(protocol="paper-static", fleet_size=1)
+    c.on_vehicle(vstate(10.0, (0.0, 20.0, 10.0)), 10.0)
+    before = (c.position_ned.copy(), c.position_s, c.height_gap_since)  # type: ignore[union-attr]
+    c.last_fix(np.full(3, np.nan), 11.0, 5.0)
+    assert np.array_equal(c.position_ned, before[0]) and c.position_s == before[1]  # type: ignore[arg-type]
+    assert c.height_gap_since == before[2]
+    c.last_fix(np.array([1.0, 2.0, 3.0]), 12.0, None)
+    assert np.array_equal(c.position_ned, [1.0, 2.0, 3.0]) and c.position_s == 12.0  # type: ignore[arg-type]

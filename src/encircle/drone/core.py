@@ -555,7 +555,8 @@ class DroneCore:
 
     @property
     def climbing(self) -> bool:
-        """In take-off and not yet at its take-off height (the simulator's climbing rows)."""
+        """In take-off and not yet at its take-off height: the autopilot's take-off flies
+        it (the runtime streams no formation setpoint, the simulator's climbing rows)."""
         return self.phase is Phase.TAKEOFF and not self.climbed
 
     @property
@@ -844,7 +845,7 @@ class DroneCore:
             out.append(Log("battery_reserve", {"battery_pct": float(state.battery_pct)}))
             self._stop("battery_reserve", now, out, home=True)
             return out
-        if self.phase is Phase.TAKEOFF and not self.climbed and self.position_ned is not None:
+        if self.climbing and self.position_ned is not None:
             top = self.takeoff_point_ned
             if top is not None and self.position_ned[2] <= top[2] + self.config.reached_m:
                 self.climbed = True
@@ -868,9 +869,13 @@ class DroneCore:
         drones at once, and hands a core only the reports that matter (a refused fix, the
         first plausible one after it, a climb done, a battery charge): before such a
         report it passes the fix the core would have accepted last had it been handed
-        every report.  Nothing else changes (no phase, failsafe or log).
+        every report.  Nothing else changes (no phase, failsafe or log); a position that
+        is not finite (the host's record before any accepted fix) changes nothing at all.
         """
-        self.position_ned = np.asarray(position_ned, dtype=np.float64).reshape(3).copy()
+        p = np.asarray(position_ned, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(p)):
+            return
+        self.position_ned = p.copy()
         self.position_s = float(time_s)
         self.height_gap_since = None if height_gap_since_s is None else float(height_gap_since_s)
 
@@ -1025,7 +1030,7 @@ class DroneCore:
             return
         if self.stop_reason is not None or self.phase not in (Phase.TAKEOFF, Phase.HOLDING):
             return  # a failsafe, a skewed clock: wait
-        if self.phase is Phase.TAKEOFF and not self.climbed:
+        if self.climbing:
             return  # climb first, over the take-off point
         if r.pending is not None:  # a LEAVE we could not tie to our member: is it silent?
             seq, token, heard = r.pending

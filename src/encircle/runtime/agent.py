@@ -436,7 +436,7 @@ class DroneProcess:
         """One control step: the core's formation step (N = 1) -> the autopilot."""
         if not self._flying:
             return
-        if self.core.phase is Phase.TAKEOFF and not self.core.climbed:
+        if self.core.climbing:
             self._finish_climb()
             return
         actions = self.core.control(now, dt)

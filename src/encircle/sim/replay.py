@@ -29,7 +29,8 @@ def replay_tap(
 
     Kinds: ``boot`` (data: (seed, first vehicle report)), ``start``, ``datagram``
     (payload bytes), ``tick``, ``relieve``, ``state`` ((sender, StateMessage)), ``fix``
-    ((position m, time s): the host's record of the last accepted fix) and ``vehicle``
+    ((position m, time s, heights apart since s or None): the host's record of the last
+    accepted fix, :meth:`~encircle.drone.DroneCore.last_fix`) and ``vehicle``
     (a :class:`~encircle.vehicle.base.VehicleState`).
     """
     seed, first = log[0][2]

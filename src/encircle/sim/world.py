@@ -947,9 +947,7 @@ class World:
             self._reset_loop_rows(moved, epochs)
         self._slots, self._sizes, self._epoch_rows = slots.reshape(n), sizes, epochs.reshape(n)
         self._phase = np.array([PHASE_CODES[c.phase] for c in cores], dtype=np.int8).reshape(n)
-        self._climbing = np.array(
-            [c.phase is Phase.TAKEOFF and not c.climbed for c in cores], dtype=bool
-        ).reshape(n)
+        self._climbing = np.array([c.climbing for c in cores], dtype=bool).reshape(n)
         self._following = np.array([c.follow is not None for c in cores], dtype=bool).reshape(n)
         self._revisions = {d: c.revision for d, c in zip(ids, cores, strict=True)}
         self._changed = False
@@ -984,7 +982,7 @@ class World:
                 moved.append(r)
                 new_epochs[r] = e
             self._phase[r] = PHASE_CODES[c.phase]
-            self._climbing[r] = c.phase is Phase.TAKEOFF and not c.climbed
+            self._climbing[r] = c.climbing
             self._following[r] = c.follow is not None
             self._holds[r] = c.hold_point_ned if c.hold_point_ned is not None else nan3
             self._revisions[d] = c.revision
@@ -1346,8 +1344,7 @@ class World:
         fix, fix_s = self._fix_ned[row].copy(), float(self._fix_s[row])
         since = float(self._apart_since[row])
         record = (fix, fix_s, None if math.isnan(since) else since)
-        if np.all(np.isfinite(fix)):
-            core.last_fix(*record)
+        core.last_fix(*record)
         tap = self.taps.get(d)
         if tap is not None:
             tap.append(("fix", self.time, record))
