@@ -20,7 +20,13 @@ from hypothesis import strategies as st
 
 from encircle.protocol._order import stable_argsort_float, stable_argsort_int
 from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent, _full_words, _int_words
-from encircle.protocol.messages import FullMessage, bitset_to_int, int_to_bitset, packed_bits
+from encircle.protocol.messages import (
+    FullMessage,
+    bitset_to_int,
+    full_parts,
+    int_to_bitset,
+    packed_bits,
+)
 from encircle.sim.network import BatchedMedium, NetworkConfig
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
@@ -113,6 +119,46 @@ def test_bulk_agents_match_per_datagram_agents_at_every_checkpoint(
         assert board._lv >= 2  # relayed levels went through the bulk path
         agents = [a for a in world.agents.values() if isinstance(a, GossipRankAgent)]
         assert any(len(w) > 2 for a in agents for w in a._windows)
+
+
+def _states_at(doc: dict[str, Any], checkpoints: tuple[float, ...], *, bulk: bool) -> Any:
+    w = World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
+    out = []
+    for t in checkpoints:
+        w.run(until_s=t)
+        out.append(_fleet_state(w))
+    return out, w
+
+
+@pytest.mark.parametrize(("seed", "range_m"), [(4, None), (6, 9.0)])
+def test_full_parts_in_bulk_and_at_once_match_one_by_one(
+    seed: int, range_m: float | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """FULLs in parts (here of at most 230 bytes: 24 members in 3 parts): the bulk world,
+    whose agents take a run of parts at once (:meth:`GossipRankAgent._equal_part` for the
+    later parts to an equal view), leaves every agent in the state of the per-datagram
+    world whose agents take every part through ``_on_message``."""
+    import encircle.protocol.gossip_rank as gr
+
+    monkeypatch.setattr(gr, "full_parts", lambda msg: full_parts(msg, limit=230))
+    doc = _doc(24, seed, range_m)
+    cps = (0.3, 0.6, 1.0, 1.5, 2.5, 3.6, 4.5, 7.0)
+    taken = 0
+    original = GossipRankAgent._equal_part
+
+    def counted(self: GossipRankAgent, msg: FullMessage, now: float) -> bool:
+        nonlocal taken
+        ok = original(self, msg, now)
+        taken += ok
+        return ok
+
+    monkeypatch.setattr(GossipRankAgent, "_equal_part", counted)
+    fast, world = _states_at(doc, cps, bulk=True)
+    assert taken > 50 and world._board is not None and world._board.bulk_delivered > 500
+    monkeypatch.setattr(GossipRankAgent, "_equal_part", lambda self, msg, now: False)
+    slow, _ = _states_at(doc, cps, bulk=False)
+    for t, a, b in zip(cps, fast, slow, strict=True):
+        assert a == b, f"agents differ at t = {t} s"
 
 
 @settings(max_examples=12, deadline=None)

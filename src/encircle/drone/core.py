@@ -70,6 +70,7 @@ from encircle.protocol.messages import (
     ClaimMessage,
     CommandMessage,
     FlightPhase,
+    FullMessage,
     MissionChunkMessage,
 )
 from encircle.protocol.messages import CommandKind as WireCommand
@@ -711,20 +712,24 @@ class DroneCore:
         self, items: list[tuple[Message | None, bytes]], sender: Hashable, now: float
     ) -> list[Action]:
         """Decoded datagrams ``(msg, payload)`` received at the same instant, in order:
-        the same decisions as one :meth:`on_message` each; runs of CLAIMs go to the agent
-        together (:meth:`~encircle.protocol.base.Agent.receive_many`)."""
+        the same decisions as one :meth:`on_message` each; runs of CLAIMs, and runs of
+        FULLs, go to the agent together (:meth:`~encircle.protocol.base.Agent.
+        receive_many`), the allocation checked after the run (one ``slot`` log with the
+        allocation after it, where one each could log a slot held for no time)."""
         out: list[Action] = []
         agent = self.agent
         k = 0
         while k < len(items):
             j = k
-            while j < len(items) and isinstance(items[j][0], ClaimMessage):
-                j += 1
+            kind = type(items[k][0])
+            if kind is ClaimMessage or kind is FullMessage:
+                while j < len(items) and type(items[j][0]) is kind:
+                    j += 1
             if j - k >= 2 and agent is not None and sender not in self.neighbours:
                 self.heard_any = True
                 self.messages_in += j - k
-                claims: list[Message] = [m for m, _ in items[k:j] if m is not None]
-                self._emit(agent.receive_many(claims, now), out)
+                run: list[Message] = [m for m, _ in items[k:j] if m is not None]
+                self._emit(agent.receive_many(run, now), out)
                 self._check_allocation(now, out)
                 k = j
                 continue

@@ -742,10 +742,7 @@ class GossipRankAgent(Agent):
                     fast = False
                     break
         if not fast:
-            out: list[Message] = []
-            for m in messages:
-                out += self._on_message(m, now)
-            return out
+            return self._one_by_one(messages, now)
         board = self._board
         if board is not None:
             board.flush(self)
@@ -772,6 +769,55 @@ class GossipRankAgent(Agent):
         finally:
             if board is not None:
                 board.touch(self._row)
+
+    def _one_by_one(self, messages: list[Message], now: float) -> list[Message]:
+        """One :meth:`_on_message` each, but for a FULL's later part that changes nothing
+        but its sender's counter and "heard directly" bit (:meth:`_equal_part`)."""
+        out: list[Message] = []
+        board = self._board
+        flushed = False
+        for m in messages:
+            if type(m) is FullMessage and m.part != 0:
+                if board is not None and not flushed:
+                    board.flush(self)  # as _on_message does first (then nothing is pending)
+                    flushed = True
+                if self._equal_part(m, now):
+                    continue
+            out += self._on_message(m, now)
+        if flushed and board is not None:
+            board.touch(self._row)
+        return out
+
+    def _equal_part(self, msg: FullMessage, now: float) -> bool:
+        """Handle ``msg``, a FULL's part other than the first, when :meth:`_on_message`
+        would only raise its sender's counter and set its "heard directly" bit: our view
+        has its digest and count (its entries are skipped), it has no tombstones (the last
+        parts carry them), it comes from a member that is not us, we have claimed, and
+        neither :meth:`_note_group` nor :meth:`_rekey_if_needed` can act on it (only the
+        first part counts as an equal view heard).  Returns whether it was handled.
+
+        At 1000 drones the boot's FULL repairs travel in 13 parts each, and about 100 000
+        of the ~170 000 copies of parts in the first second are such parts."""
+        t = msg.token
+        b = self._members.get(t)
+        if (
+            b is None
+            or t == self._token
+            or msg.tombstones
+            or self._seq is None
+            or msg.digest != self._digest
+            or msg.members != len(self._keys)
+            or msg.settled_age_s > (now - self._boot) + self._p_delay
+            or (self._claimed_blind and self._group_max is not None)
+        ):
+            return False
+        if msg.beat > b:
+            self._members[t] = msg.beat
+        if self._first_settled is not None:
+            r = self._ranks().get(t)
+            if r is not None:
+                self._direct_cur |= 1 << r
+        return True
 
     def _learn_quiet(self, token: int, seq: int, beat: int) -> None:
         """Pre-claim learning: no timers, no settling (the view is not ours yet)."""
