@@ -55,7 +55,9 @@ MIN_DT_S = 1e-3
 MAX_SIM_STEPS = 10_000_000
 MAX_TRAJECTORY_ROWS = 20_000_000
 
-#: Agent rates (Hz) and take-off height (m).
+#: Agent rates (Hz) and take-off height (m); the drones' control rate, the runtime's and
+#: the simulator's default (``[run] control_hz``)
+DEFAULT_CONTROL_HZ = 10.0
 MIN_CONTROL_HZ = 10.0
 MAX_CONTROL_HZ = 50.0
 MIN_STATE_HZ = 5.0

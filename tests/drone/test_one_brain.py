@@ -130,7 +130,7 @@ def _assert_same_setpoint(
 ) -> None:
     """One control step of the agent at ``now`` (s) sends the simulated drone's recorded
     setpoint (velocity and yaw, to 1e-9)."""
-    agent._control_step(now, world.dt)
+    agent._control_step(now, float(rec["dt_s"]))
     assert len(vehicle.setpoints) == 1
     vel, yaw = vehicle.setpoints[0]
     np.testing.assert_allclose(vel, rec["velocity_ned"][row], rtol=0, atol=1e-9)

@@ -296,7 +296,7 @@ def _fly(
             when[world.step_index](world)
         done = len(tap)
         world.step()
-        rec = world.last_control
+        rec = world.last_fixes  # this step's fixes (the control step runs less often)
         row = rec["ids"].tolist().index(1)
         new = [e for e in tap[done:] if e[0] != "fix"]
         t = float(rec["time"])

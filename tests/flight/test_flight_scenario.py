@@ -154,6 +154,8 @@ def test_samples_file_relative_to_scenario(tmp_path: Path) -> None:
         ),
         # drones standing closer than the safety radius would "collide" before take-off
         ("[fleet]\nspacing_m = 0.8\n", "spacing_m"),
+        # the runtime's control rates: 10 to 50 Hz
+        ("[run]\ncontrol_hz = 5.0\n", "control_hz"),
         (
             '[fleet]\ntakeoff = "grid"\nspacing_m = 2.0\n[avoidance]\nsafety_radius_m = 2.5\n',
             "2.00 m",

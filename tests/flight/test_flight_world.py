@@ -232,3 +232,55 @@ def test_climbing_drones_fly_the_autopilots_takeoff() -> None:
     np.testing.assert_array_equal(
         ap._hold_velocity(target), hold_velocity(target, ap.state.position_ned[0])[0]
     )
+
+
+def test_control_step_runs_at_control_hz_and_the_autopilot_holds_its_setpoint(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``[run] control_hz = 10`` at dt 0.02 s: the drones' control step (one
+    ``formation_step`` for the fleet) runs every 5th step; in between every drone that
+    is not climbing gets the last setpoint again (the autopilot holds it), while the
+    velocity loop and the physics run at every step.  The default is the runtime's."""
+    import encircle.sim.world as world_mod
+    from encircle.limits import DEFAULT_CONTROL_HZ
+    from encircle.runtime.agent import AgentConfig
+    from encircle.runtime.fleet import FleetConfig
+    from encircle.sim.scenario import RunSpec
+
+    assert RunSpec().control_hz == DEFAULT_CONTROL_HZ
+    assert AgentConfig.control_hz == FleetConfig.control_hz == DEFAULT_CONTROL_HZ
+    assert parse_scenario(doc(), origin="t").run.control_every == round(
+        1 / (DEFAULT_CONTROL_HZ * 0.02)
+    )
+    world = World(parse_scenario(doc(run={"control_hz": 10.0}), origin="t"), record=False)
+    assert world.scenario.run.control_every == 5
+    controls: list[int] = []
+    commands: list[tuple[int, np.ndarray, np.ndarray]] = []
+    formation, velocity = world_mod.formation_step, world_mod.velocity_step
+
+    def counted(*a: Any, **k: Any) -> Any:
+        controls.append(world.step_index)
+        return formation(*a, **k)
+
+    def seen(loop: Any, vcmd: np.ndarray, *a: Any, **k: Any) -> Any:
+        commands.append((world.step_index, vcmd.copy(), world._climbing.copy()))
+        return velocity(loop, vcmd, *a, **k)
+
+    monkeypatch.setattr(world_mod, "formation_step", counted)
+    monkeypatch.setattr(world_mod, "velocity_step", seen)
+    world.run(until_s=12.0)
+    assert len(commands) == world.step_index  # the velocity loop at every step
+    assert all(i % 5 == 0 for i in controls[1:])  # no join or leave in this flight
+    assert len(controls) == world.step_index // 5 + (world.step_index % 5 > 0)
+    held = 0
+    last: np.ndarray | None = None
+    last_climbing = np.zeros(0, dtype=bool)
+    for i, vcmd, climbing in commands:
+        if i in controls:
+            last, last_climbing = vcmd, climbing
+            continue
+        assert last is not None
+        flying = ~climbing & ~last_climbing  # a climber's setpoint is its autopilot's
+        np.testing.assert_array_equal(vcmd[flying], last[flying])
+        held += int(flying.sum())
+    assert held > 1000

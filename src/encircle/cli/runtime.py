@@ -53,6 +53,7 @@ from encircle.cli._common import (
 )
 from encircle.exit_status import ExitStatus
 from encircle.limits import (
+    DEFAULT_CONTROL_HZ,
     MAX_CONTROL_HZ,
     MAX_FLEET_DURATION_S,
     MAX_FLIGHT_HEIGHT_M,
@@ -193,7 +194,7 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
 @click.option(
     "--control-hz",
     type=Finite(MIN_CONTROL_HZ, MAX_CONTROL_HZ),
-    default=10.0,
+    default=DEFAULT_CONTROL_HZ,
     show_default=True,
     help="setpoint rate (Hz; the autopilots need >= 10)",
 )

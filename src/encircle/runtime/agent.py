@@ -71,6 +71,7 @@ from encircle.drone import (
     Takeoff,
 )
 from encircle.errors import EncircleError
+from encircle.limits import DEFAULT_CONTROL_HZ
 from encircle.mission import Mission, load_mission
 from encircle.protocol.parameters import Options
 from encircle.runtime.logs import JsonLinesLog
@@ -121,7 +122,7 @@ class AgentConfig:
     key: bytes
     protocol: str | None = None
     protocol_options: Options = ()
-    control_hz: float = 10.0
+    control_hz: float = DEFAULT_CONTROL_HZ
     state_hz: float = 10.0
     takeoff_m: float = 5.0
     min_height_m: float = 2.0

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from encircle.errors import EncircleError
 from encircle.geo import Reference, geodetic_to_ned, ned_to_geodetic
+from encircle.limits import DEFAULT_CONTROL_HZ
 from encircle.mission import Mission, load_mission
 from encircle.runtime import proto
 from encircle.runtime.security import Authenticator, read_key_file, write_key_file
@@ -113,7 +114,7 @@ class FleetConfig:
     autopilot: str = "ardupilot"
     flight_height_m: float = 10.0
     spacing_m: float = 5.0
-    control_hz: float = 10.0
+    control_hz: float = DEFAULT_CONTROL_HZ
     state_hz: float = 10.0
     seed: int = 0
     python: str = sys.executable

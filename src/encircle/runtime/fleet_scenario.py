@@ -46,8 +46,8 @@ What cannot run on real processes is refused with one line (:func:`check_runnabl
 network loss/delay/duplication/reordering (loopback multicast has its own), avoidance
 settings (the agents have no such knob), an obstacle appearing after ``t_s = 0``, two
 ``follow`` events for one drone, a protocol that needs the fleet size in advance, more
-than 64 drones.  ``[run] dt_s`` and ``log_rate_hz`` are simulator settings and are
-ignored.
+than 64 drones.  ``[run] control_hz`` is the agents' control rate, as in the
+simulator; ``dt_s`` and ``log_rate_hz`` are simulator settings and are ignored.
 
 Metrics: the launcher samples every copter's *true* state (the model, no GPS noise) at
 ``sample_hz`` through its status file (SIGUSR1), and each drone's slot and fleet size
@@ -606,6 +606,7 @@ def run_scenario(
         autopilot=autopilot,
         flight_height_m=scenario.fleet.ground_below_m,
         seed=scenario.run.seed,
+        control_hz=scenario.run.control_hz,
     )
     mission = Mission(scenario.reference, scenario.shape, {"scenario": scenario.name})
     fleet = Fleet(cfg, mission=mission)

@@ -28,8 +28,10 @@ from encircle.control.config import AvoidanceConfig, ControllerConfig, PositionL
 from encircle.errors import EncircleError, ScenarioError
 from encircle.geo import Reference
 from encircle.limits import (
+    DEFAULT_CONTROL_HZ,
     MAX_ALT_M,
     MAX_ANGLE_DEG,
+    MAX_CONTROL_HZ,
     MAX_DURATION_S,
     MAX_SCALE_M,
     MAX_SEED,
@@ -37,6 +39,7 @@ from encircle.limits import (
     MAX_SIM_STEPS,
     MAX_TRAJECTORY_ROWS,
     MIN_ALT_M,
+    MIN_CONTROL_HZ,
     MIN_DT_S,
 )
 from encircle.shapes import AnyShape, Pose
@@ -181,13 +184,21 @@ class Event:
 
 @dataclass(frozen=True)
 class RunSpec:
-    """Run settings: duration and step (s), seed, log rate (Hz), formation tolerance (m)."""
+    """Run settings: duration and step (s), seed, log rate (Hz), formation tolerance (m),
+    and the drones' control rate (Hz): their control step runs every
+    :attr:`control_every` steps, as the runtime's runs at its ``control_hz``."""
 
     duration_s: float = 180.0
     dt_s: float = 0.02
     seed: int = 1
     log_rate_hz: float = 10.0
     formation_tolerance_m: float = 1.0
+    control_hz: float = DEFAULT_CONTROL_HZ
+
+    @property
+    def control_every(self) -> int:
+        """Steps per control step: ``round(1 / (control_hz · dt_s))``, at least 1."""
+        return max(1, round(1.0 / (self.control_hz * self.dt_s)))
 
 
 @dataclass(frozen=True)
@@ -930,8 +941,11 @@ def parse_scenario(
             "dt_s", f"duration_s / dt_s = {duration / dt:.3g} steps; at most {MAX_SIM_STEPS:g}"
         )
     tol = rr.number("formation_tolerance_m", 1.0, low=0.0, strict_low=True)
+    control_hz = rr.number(
+        "control_hz", DEFAULT_CONTROL_HZ, low=MIN_CONTROL_HZ, high=MAX_CONTROL_HZ
+    )
     rr.finish()
-    run = RunSpec(duration, dt, seed, log_rate, tol)
+    run = RunSpec(duration, dt, seed, log_rate, tol, control_hz)
 
     raw_events = doc.get("events", [])
     if not isinstance(raw_events, list):
@@ -1255,6 +1269,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "seed": s.run.seed,
             "log_rate_hz": s.run.log_rate_hz,
             "formation_tolerance_m": s.run.formation_tolerance_m,
+            "control_hz": s.run.control_hz,
         },
     }
     if s.energy is not None:

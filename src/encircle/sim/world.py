@@ -42,6 +42,7 @@ from encircle.control import (
     Obstacles,
     PIDState,
     PositionLoopState,
+    VelocityCommand,
     formation_step,
     pair_offsets,
     velocity_step,
@@ -229,8 +230,10 @@ class World:
         self.neighbours = VerletList(self.config.avoidance, neighbour_skin_m, neighbour_every)
         #: inputs of the tapped drones' cores, in order: (kind, time, data), for replays
         self.taps: dict[int, list[tuple[str, float, Any]]] = {d: [] for d in tap}
-        #: the inputs and outputs of the last formation step (for differential tests)
+        #: the inputs and outputs of the last control step (for differential tests)
         self.last_control: dict[str, Any] = {}
+        #: with taps, the last step's fixes: time, ids, positions, velocities, fresh
+        self.last_fixes: dict[str, Any] = {}
         self._pose_repeats: list[tuple[float, PoseMessage]] = []
 
         # shapes: pose epochs (pose, centre of the shape in the world frame)
@@ -309,6 +312,12 @@ class World:
             self._setup_network(name)
         self.state_channel: StateChannel | None = None
         self._state_every = max(1, round(STATE_PERIOD_S / self.dt))
+        #: steps per control step (``[run] control_hz``); between them the velocity
+        #: setpoints are held, as the autopilot holds the runtime's last one
+        self._control_every = scenario.run.control_every
+        self._held: tuple[VelocityCommand, NDArray[np.int64]] | None = None  # (command, ids)
+        self._held_step = 0
+        self._fresh_seen = np.zeros(0, dtype=bool)  # fixes since the last control step
         self._state_radius = 0.0  # m: heard neighbours farther than this are not used
         # (epoch, fleet size) -> (targets (size, 3) m, computed (size,)) of heard slots
         self._target_cache: dict[tuple[int, int], tuple[FloatArray, NDArray[np.bool_]]] = {}
@@ -1155,7 +1164,14 @@ class World:
     # ----------------------------------------------------------------- stepping
 
     def step(self) -> None:
-        """Advance the world by one control step ``dt``."""
+        """Advance the world by one physics step ``dt``.
+
+        The drones' control step (received state, avoidance, the position loop: the
+        drone core's :func:`~encircle.control.formation_step`) runs every
+        ``[run] control_hz``-th of a second (every ``control_every`` steps, and whenever
+        the fleet changed), as the runtime's control step does; between two, each
+        autopilot holds its last velocity and yaw setpoint, and its velocity loop, the
+        take-off climbs, the fixes, the protocol and the physics run every step."""
         dt = self.dt
         while self._pending_events and self._pending_events[0].t_s <= self.time + 1e-9:
             self._fire_event(self._pending_events.pop(0))
@@ -1197,31 +1213,64 @@ class World:
                         self._hand_vehicle(r, self._vehicle_state(r))
                         self._dirty.add(int(f.ids[r]))  # its climb flag changed, if nothing else
                     self._refresh_dirty()
-            pairs, guard_pairs = self.neighbours.pairs(known)
-            rows_p, rows_v, rows_t = known, gps.velocity_ned, self._priority
-            if self.state_channel is not None:
-                rows_p, rows_v, rows_t, pairs, guard_pairs = self._received_state(
-                    known, gps.velocity_ned
-                )
-            centres = None
-            if len(self._epochs) > 1:
-                centres = np.array([e[1] for e in self._epochs])[self._epoch_rows]
-            cmd, pos_loop = formation_step(
-                f.pos_loop,
-                rows_p,
-                rows_v,
-                np.where(self._commanded[:, None], self._references, known),
-                rows_t,
-                dt,
-                self.config,
-                centre_ned=centres,
-                fresh=fresh,
-                obstacles=self._obstacles,
-                pairs=pairs,
-                guard_pairs=guard_pairs,
-                keep_out=self._keep_out(),
-                keep_out_rows=~self._climbing,
+            if self.taps:  # every step's fixes (the control step sees those since the last)
+                self.last_fixes = {
+                    "time": self.time,
+                    "ids": f.ids.copy(),
+                    "positions": known.copy(),
+                    "velocities": gps.velocity_ned.copy(),
+                    "fresh": np.asarray(fresh).copy(),
+                }
+            every = self._control_every
+            if every > 1 and self._fresh_seen.shape == fresh.shape:
+                fresh = fresh | self._fresh_seen  # the fixes since the last control step
+            due = (
+                every == 1
+                or self._held is None
+                or self.step_index % every == 0
+                or not np.array_equal(self._held[1], f.ids)
             )
+            if due:
+                control_dt = dt * max(1, self.step_index - self._held_step)
+                if self._held is None or every == 1:
+                    control_dt = dt
+                pairs, guard_pairs = self.neighbours.pairs(known)
+                rows_p, rows_v, rows_t = known, gps.velocity_ned, self._priority
+                if self.state_channel is not None:
+                    rows_p, rows_v, rows_t, pairs, guard_pairs = self._received_state(
+                        known, gps.velocity_ned
+                    )
+                centres = None
+                if len(self._epochs) > 1:
+                    centres = np.array([e[1] for e in self._epochs])[self._epoch_rows]
+                cmd, pos_loop = formation_step(
+                    f.pos_loop,
+                    rows_p,
+                    rows_v,
+                    np.where(self._commanded[:, None], self._references, known),
+                    rows_t,
+                    control_dt,
+                    self.config,
+                    centre_ned=centres,
+                    fresh=fresh,
+                    obstacles=self._obstacles,
+                    pairs=pairs,
+                    guard_pairs=guard_pairs,
+                    keep_out=self._keep_out(),
+                    keep_out_rows=~self._climbing,
+                )
+                if every > 1:
+                    self._held = (cmd, f.ids)
+                    self._held_step = self.step_index
+                    self._fresh_seen = np.zeros(n, dtype=bool)
+            else:
+                # between control steps the autopilot holds the last setpoint (the runtime
+                # controls at its control_hz); the state datagrams still go out
+                if self.state_channel is not None:
+                    self._send_state(known, gps.velocity_ned)
+                assert self._held is not None
+                cmd, pos_loop = self._held[0], f.pos_loop
+                self._fresh_seen = fresh
             vcmd = cmd.velocity_ned
             climbing = self._climbing
             if np.any(climbing):
@@ -1231,9 +1280,10 @@ class World:
                 vcmd = vcmd.copy()
                 top = np.column_stack([self._homes[rows, :2], self._top_z[rows]])
                 vcmd[rows] = hold_velocity(top, known[rows])
-            if self.taps:
+            if self.taps and due:  # what the drones' control step computed
                 self.last_control = {
                     "time": self.time,
+                    "dt_s": control_dt,  # since the last control step
                     "ids": f.ids.copy(),
                     "positions": known.copy(),
                     "velocities": gps.velocity_ned.copy(),
@@ -1578,6 +1628,26 @@ class World:
         assert out is not None
         return out
 
+    def _send_state(self, known: FloatArray, velocity: FloatArray) -> None:
+        """The drones due this step send their measured state, position ``known`` and
+        ``velocity`` (N, 3), through the state channel (each every ``STATE_PERIOD_S``,
+        staggered by id, once it has booted)."""
+        ch = self.state_channel
+        assert ch is not None
+        f = self.fleet
+        booted = self._phase != PHASE_CODES[Phase.GROUND]
+        sending = booted & ((self.step_index + f.ids) % self._state_every == 0)
+        ch.send(
+            self.time,
+            f.ids,
+            f.quad.position_ned,
+            sending,
+            known,
+            velocity,
+            self._slots,
+            self._sizes,
+        )
+
     def _received_state(
         self, known: FloatArray, velocity: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, IntArray]:
@@ -1595,20 +1665,8 @@ class World:
         """
         ch = self.state_channel
         assert ch is not None
-        f = self.fleet
-        ids = f.ids
-        booted = self._phase != PHASE_CODES[Phase.GROUND]
-        sending = booted & ((self.step_index + ids) % self._state_every == 0)
-        ch.send(
-            self.time,
-            ids,
-            f.quad.position_ned,
-            sending,
-            known,
-            velocity,
-            self._slots,
-            self._sizes,
-        )
+        ids = self.fleet.ids
+        self._send_state(known, velocity)
         ch.receive(self.time)
         if self.step_index % 50 == 0:
             ch.purge(self.time, NEIGHBOUR_TIMEOUT_S)
