@@ -123,6 +123,7 @@ def test_inputs_are_read_with_a_size_cap(ws: Workspace, args: list[str]) -> None
         (["design", "--shape", "circle", "--samples-count", "1000000000"], "--samples-count"),
         (["targets", "@M", "--drones", "100000000"], "--drones"),
         (["bench", "sim", "--drones", "100000"], "--drones"),
+        (["bench", "sim", "--control-hz", "5"], "--control-hz"),
     ],
 )
 def test_sizes_bounded(ws: Workspace, args: list[str], match: str) -> None:

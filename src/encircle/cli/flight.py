@@ -23,7 +23,7 @@ from encircle.cli._common import (
     seed_option,
     write_json,
 )
-from encircle.limits import MAX_SIM_DRONES
+from encircle.limits import DEFAULT_CONTROL_HZ, MAX_CONTROL_HZ, MAX_SIM_DRONES, MIN_CONTROL_HZ
 
 #: Keys printed by ``simulate --json`` (the issue's contract), in order.
 SUMMARY_KEYS = (
@@ -242,9 +242,22 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         show_default=True,
         help="medium: state datagrams on the medium; direct: lossless neighbour state.",
     )
+    @click.option(
+        "--control-hz",
+        type=Finite(MIN_CONTROL_HZ, MAX_CONTROL_HZ),
+        default=DEFAULT_CONTROL_HZ,
+        show_default=True,
+        help="The drones' control rate (Hz; [run] control_hz, the runtime's --control-hz).",
+    )
     @json_option("Print JSON.")
     def bench_sim(
-        drones: int, duration_s: float, allocation: str, loss: float, state: str, as_json: bool
+        drones: int,
+        duration_s: float,
+        allocation: str,
+        loss: float,
+        state: str,
+        control_hz: float,
+        as_json: bool,
     ) -> None:
         """Time the whole simulation loop (dt = 0.02 s, avoidance included, one core).
 
@@ -253,7 +266,9 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         hands the slots out without messages (the physics-and-control-only cost); see
         docs/flight.md.
         """
-        result = bench_run(drones, duration_s, allocation, loss=loss, state=state)
+        result = bench_run(
+            drones, duration_s, allocation, loss=loss, state=state, control_hz=control_hz
+        )
         if as_json:
             print_json(result)
             return
@@ -263,7 +278,8 @@ def register(main: click.Group, reproduce: click.Group) -> None:
             else f"physics and control only, state {state}"
         )
         click.echo(
-            f"{result['drones']} drones, {result['steps']} steps of 0.02 s ({what}): "
+            f"{result['drones']} drones, {result['steps']} steps of 0.02 s ({what}, control "
+            f"at {control_hz:g} Hz): "
             f"{result['realtime_factor']:.2f}× real time, slots distinct "
             f"{result['slots_distinct']}, {result['collisions']} collisions, min separation "
             f"{result['min_separation_m']:.2f} m, {result['messages']} messages"
@@ -351,12 +367,14 @@ def bench_run(
     *,
     loss: float = 0.2,
     state: str = "medium",
+    control_hz: float = DEFAULT_CONTROL_HZ,
 ) -> dict[str, Any]:
     """Run the speed benchmark; returns {"drones", "steps", "realtime_factor", ...}.
 
     ``allocation`` "protocol": gossip-rank over the seeded medium with ``loss``;
     "direct": slots handed out (physics and control only).  ``state``: how avoidance
-    gets neighbour state (``[network] state``).
+    gets neighbour state (``[network] state``); ``control_hz``: the drones' control rate
+    (``[run] control_hz``).
     """
     from encircle.sim.library import bench_document
     from encircle.sim.scenario import parse_scenario
@@ -364,6 +382,7 @@ def bench_run(
 
     doc = bench_document(drones, duration_s)
     doc["network"] = {"loss": loss, "state": state}
+    doc["run"]["control_hz"] = control_hz
     scenario = parse_scenario(doc, origin="bench")
     world = World(scenario, allocation=allocation, record=False)
     cpu = time.process_time()
@@ -378,6 +397,7 @@ def bench_run(
         "what": "protocol" if allocation == "protocol" else "physics and control only",
         "loss": loss if allocation == "protocol" or state == "medium" else None,
         "state": state,
+        "control_hz": control_hz,
         "slots_distinct": s["slots_distinct"],
         "min_separation_m": s["min_separation_m"],
         "collisions": s["collisions"],
