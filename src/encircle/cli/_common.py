@@ -19,7 +19,7 @@ import click
 from tqdm import tqdm
 
 from encircle._io import jsonable
-from encircle.limits import MAX_SEED
+from encircle.limits import DEFAULT_CONTROL_HZ, MAX_CONTROL_HZ, MAX_SEED, MIN_CONTROL_HZ
 
 if TYPE_CHECKING:
     from encircle.protocol.parameters import Options, OptionValue
@@ -159,6 +159,18 @@ def seconds_bar(duration_s: float, desc: str) -> tqdm[Any]:
 def json_option(help_text: str = "Print one JSON document.") -> Callable[[F], F]:
     """The ``--json`` flag (as ``as_json``)."""
     return click.option("--json", "as_json", is_flag=True, help=help_text)
+
+
+def control_hz_option(help_text: str) -> Callable[[F], F]:
+    """``--control-hz HZ``: the drones' control rate (as ``control_hz``), one default for
+    the runtime and the simulator (:data:`encircle.limits.DEFAULT_CONTROL_HZ`)."""
+    return click.option(
+        "--control-hz",
+        type=Finite(MIN_CONTROL_HZ, MAX_CONTROL_HZ),
+        default=DEFAULT_CONTROL_HZ,
+        show_default=True,
+        help=help_text,
+    )
 
 
 def seed_option(

@@ -13,6 +13,7 @@ import click
 from encircle._io import Output, check_outputs, jsonable, staged_output_dir
 from encircle.cli._common import (
     Finite,
+    control_hz_option,
     drones_option,
     echo_warning,
     json_option,
@@ -23,7 +24,7 @@ from encircle.cli._common import (
     seed_option,
     write_json,
 )
-from encircle.limits import DEFAULT_CONTROL_HZ, MAX_CONTROL_HZ, MAX_SIM_DRONES, MIN_CONTROL_HZ
+from encircle.limits import DEFAULT_CONTROL_HZ, MAX_SIM_DRONES
 
 #: Keys printed by ``simulate --json`` (the issue's contract), in order.
 SUMMARY_KEYS = (
@@ -242,13 +243,7 @@ def register(main: click.Group, reproduce: click.Group) -> None:
         show_default=True,
         help="medium: state datagrams on the medium; direct: lossless neighbour state.",
     )
-    @click.option(
-        "--control-hz",
-        type=Finite(MIN_CONTROL_HZ, MAX_CONTROL_HZ),
-        default=DEFAULT_CONTROL_HZ,
-        show_default=True,
-        help="The drones' control rate (Hz; [run] control_hz, the runtime's --control-hz).",
-    )
+    @control_hz_option("The drones' control rate (Hz; [run] control_hz, as the runtime's).")
     @json_option("Print JSON.")
     def bench_sim(
         drones: int,

@@ -26,6 +26,7 @@ from encircle.cli._common import (
     autopilot_option,
     bounded_int,
     check_protocol,
+    control_hz_option,
     drones_option,
     echo_warning,
     exit_codes_epilog,
@@ -53,14 +54,11 @@ from encircle.cli._common import (
 )
 from encircle.exit_status import ExitStatus
 from encircle.limits import (
-    DEFAULT_CONTROL_HZ,
-    MAX_CONTROL_HZ,
     MAX_FLEET_DURATION_S,
     MAX_FLIGHT_HEIGHT_M,
     MAX_STATE_HZ,
     MAX_TAKEOFF_M,
     MAX_VEHICLE_SIM_S,
-    MIN_CONTROL_HZ,
     MIN_FLIGHT_HEIGHT_M,
     MIN_STATE_HZ,
     MIN_TAKEOFF_M,
@@ -191,13 +189,7 @@ def keygen_cmd(output: str, force: bool, passphrase_stdin: bool, as_json: bool) 
     show_default=True,
     help="take-off height (m)",
 )
-@click.option(
-    "--control-hz",
-    type=Finite(MIN_CONTROL_HZ, MAX_CONTROL_HZ),
-    default=DEFAULT_CONTROL_HZ,
-    show_default=True,
-    help="setpoint rate (Hz; the autopilots need >= 10)",
-)
+@control_hz_option("setpoint rate (Hz; the autopilots need >= 10)")
 @click.option(
     "--state-hz",
     type=Finite(MIN_STATE_HZ, MAX_STATE_HZ),
