@@ -317,6 +317,7 @@ class World:
         self._control_every = scenario.run.control_every
         self._held: tuple[VelocityCommand, NDArray[np.int64]] | None = None  # (command, ids)
         self._held_step = 0
+        self._purged_at = 0  # the step the state channel last forgot stale entries
         self._fresh_seen = np.zeros(0, dtype=bool)  # fixes since the last control step
         self._state_radius = 0.0  # m: heard neighbours farther than this are not used
         # (epoch, fleet size) -> (targets (size, 3) m, computed (size,)) of heard slots
@@ -1668,7 +1669,8 @@ class World:
         ids = self.fleet.ids
         self._send_state(known, velocity)
         ch.receive(self.time)
-        if self.step_index % 50 == 0:
+        if self.step_index >= self._purged_at + 50:  # about once a second at dt 0.02 s
+            self._purged_at = self.step_index
             ch.purge(self.time, NEIGHBOUR_TIMEOUT_S)
         # only what avoidance can use: heard within its search radius of the receiver
         # (a candidate set kept between steps, see encircle.sim.heard)
