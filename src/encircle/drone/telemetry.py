@@ -2,7 +2,7 @@
 
 Both hosts call :func:`fix_plausible`: a drone core (N = 1) on every vehicle report with
 a new fix (:meth:`encircle.drone.DroneCore.on_vehicle`), and the simulator for all N
-drones at once on each control step, on the drones with a new fix, each measured from the
+drones at once on each physics step, on the drones with a new fix, each measured from the
 fix its core accepted last (``World._check_fixes``).  The simulator hands a core only the
 reports whose fix the check refused and the first plausible one after a refusal (with
 :meth:`~encircle.drone.DroneCore.last_fix` first), so that the core's own check, and its

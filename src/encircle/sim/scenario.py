@@ -139,7 +139,7 @@ class NetworkSpec:
     what each drone received) or ``"direct"`` (every drone sees its neighbours' latest
     fix, lossless).
 
-    ``events``: ``"step"`` (default) - each core handles, at every control step, the
+    ``events``: ``"step"`` (default) - each core handles, at every physics step, the
     datagrams that arrived since the last step and then the deadlines that fell due,
     stamped with the step's time, as an agent polling its socket at the control rate
     does; ``"exact"`` - every arrival and every deadline at its own instant, in time order
@@ -1327,7 +1327,7 @@ def _takeoff_inside_warning(scenario: Scenario, events: Sequence[Event]) -> str 
 
 
 def runs_event(scenario: Scenario, event: Event) -> bool:
-    """Whether ``event`` happens in the run: at or before its last control step
+    """Whether ``event`` happens in the run: at or before its last physics step
     (``t_s <= duration_s - dt_s``; the simulator's last step starts there, and the
     fleet on real processes runs the same events)."""
     return event.t_s <= scenario.run.duration_s - scenario.run.dt_s + 1e-9
@@ -1410,7 +1410,7 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     the latter naming the event's time); the warning says what to do (a larger scale, or
     fewer drones).
 
-    Events after the last control step (``t_s > duration_s - dt_s``) never happen in
+    Events after the last physics step (``t_s > duration_s - dt_s``) never happen in
     either host: one warning names them, and they do not count in the fleet's size.
 
     With a radio range (``[network] range_m``), gossip-rank's formed ring must be within

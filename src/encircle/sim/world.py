@@ -9,7 +9,8 @@ failsafes, follows the border and maps its slot to a target.  The world is its h
   and calls a core only when something is due for it (a delivery, its ``next_deadline``,
   or a vehicle event that matters to it, e.g. its climb is done): one protocol event loop
   (:class:`encircle.sim.loop.ProtocolLoop`);
-* the continuous work is vectorised over all drones: each control step calls
+* the continuous work is vectorised over all drones: each control step (``[run]
+  control_hz``) calls
   :func:`encircle.control.formation_step` once for the whole fleet, with the references
   the cores decided (:func:`encircle.drone.core.references_for`) and the targets of
   :func:`encircle.shapes.targets.slot_targets`, then the velocity loop and the quadrotor
@@ -252,7 +253,7 @@ class World:
         self._sequential_boot = False
         self.medium: BroadcastMedium | None = None
         self.bulk = bulk
-        #: cores poll their protocol events once per control step ([network] events)
+        #: cores poll their protocol events once per physics step ([network] events)
         self._step_events = scenario.network.events == "step"
         self._poll_time = 0.0
         self._outbox: list[tuple[Hashable, bytes, int]] = []  # sent during a poll
