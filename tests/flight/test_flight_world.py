@@ -284,23 +284,3 @@ def test_control_step_runs_at_control_hz_and_the_autopilot_holds_its_setpoint(
         np.testing.assert_array_equal(vcmd[flying], last[flying])
         held += int(flying.sum())
     assert held > 1000
-
-
-def test_settled_drones_read_their_datagrams_once_per_control_step() -> None:
-    """As the runtime's agent (``batch_settled``): while its protocol agent is settled a
-    drone's core gets the group's datagrams once per control step (every 5th step at
-    10 Hz), in their order of arrival; before it has settled, at every step they
-    arrive."""
-    world = World(parse_scenario(doc(network={"loss": 0.1}), origin="t"), record=False, tap=[2])
-    assert world._read_every == 5
-    world.run(until_s=20.0)
-    core = world.cores[2]
-    assert core.settled
-    grams = [round(t / world.dt) for kind, t, _ in world.taps[2] if kind == "datagram"]
-    assert len(grams) > 100
-    off_tick = [s for s in grams if s % 5]
-    # early (allocating) copies arrive at any step; once settled, only at control steps
-    assert off_tick and max(off_tick) * world.dt < 12.0
-    late = [s for s in grams if s * world.dt > 12.0]
-    assert len(late) > 50 and all(s % 5 == 0 for s in late)
-    assert world.summary()["slots_distinct"]

@@ -112,37 +112,6 @@ class BroadcastMedium:
         self._counter = 0
         self._pos: FloatArray = np.full((0, 3), np.nan)  # (rows, 3) m, for range_m
         self.stats = NetworkStats()
-        #: rows that read their datagrams in one batch per read period (see
-        #: :meth:`set_read_period`); their copies arrive at the period's next tick
-        self.batched = np.zeros(0, dtype=bool)
-        self._read_every = 1
-        self._read_dt = 0.0
-
-    def set_read_period(self, every: int, dt: float) -> None:
-        """Rows flagged in :attr:`batched` read their datagrams once every ``every`` host
-        steps of ``dt`` s (at times ``k · every · dt``), as a settled runtime agent reads
-        its group once per control step: a copy to such a row that arrives at t is
-        delivered at the first such tick at or after t, copies that meet at one tick in
-        their order of arrival.  ``every`` 1: no batching."""
-        self._read_every = max(1, int(every))
-        self._read_dt = float(dt)
-
-    def _held_to_tick(self, recv: NDArray[np.int64], times: FloatArray) -> FloatArray:
-        """``times`` (K,) of copies to rows ``recv`` (K,), those to batched rows moved to
-        their next read tick (just before it, in their order: ``tick - (tick - t)·1e-6``)."""
-        every = self._read_every
-        if every <= 1 or not self.batched.any():
-            return times
-        held = self.batched[recv]
-        if not held.any():
-            return times
-        t = times[held]
-        period = every * self._read_dt
-        k = np.ceil(t / period - 1e-9)
-        tick = (k * every) * self._read_dt  # the host's own step time k·every·dt
-        out = times.copy()
-        out[held] = tick - (tick - t) * 1e-6
-        return out
 
     # ------------------------------------------------------------------ membership
     def add_node(self, node: Hashable) -> None:
@@ -156,7 +125,6 @@ class BroadcastMedium:
         self._index[node] = i
         self._nodes.append(node)
         self._live = np.append(self._live, True)
-        self.batched = np.append(self.batched, False)
         self._last_rx = np.append(self._last_rx, -math.inf)
         self._group = np.append(self._group, 0)
         if not self.config.reorder and len(self._nodes) > self._fifo.shape[0]:
@@ -348,7 +316,6 @@ class BroadcastMedium:
             fifo = self._fifo.reshape(-1)
             times = np.maximum(times, fifo[lin])
             np.maximum.at(fifo, lin, times)
-        times = self._held_to_tick(recv, times)
         return msg.astype(np.int64), recv.astype(np.int64), times
 
     def _enqueue_many(

@@ -261,10 +261,6 @@ class World:
         self._claims: ClaimBoard | None = None  # the initial cohort's CLAIMs in bulk
         self._operator_row = -1  # the medium row of the operator node
         self._mrow: dict[int, int] = {}  # drone -> medium row (drones seen by _execute)
-        self._nrow: dict[int, int] = {}  # drone -> medium row (for the read batching)
-        #: settled drones read the group once per this many steps (their control step),
-        #: as the runtime's settled agents do (``batch_settled``); 1: on arrival
-        self._read_every = scenario.run.control_every
         self._bulk_ok = np.zeros(0, dtype=bool)  # medium row -> may take the bulk path
         self._bulk_in = np.zeros(0, dtype=np.int64)  # medium row -> copies taken in bulk
         self._loop: ProtocolLoop | None = None
@@ -446,7 +442,6 @@ class World:
         else:
             self.medium = BroadcastMedium(cfg, seed=self.scenario.run.seed)
         self.medium.add_node(OPERATOR)
-        self.medium.set_read_period(self._read_every, self.dt)
         self._operator_row = int(self.medium.index_of([OPERATOR])[0])
         self._loop = ProtocolLoop(self.medium, respin_s=self.dt)
         self._protocol_name = name
@@ -639,19 +634,6 @@ class World:
                 self.event_log.append((self.time, f"drone {drone} {how} ({a.reason})"))
         if core is not None and self._revisions.get(drone) != core.revision:
             self._dirty.add(drone)
-        if core is not None and self._read_every > 1 and self.medium is not None:
-            self._note_reading(drone, core)
-
-    def _note_reading(self, drone: int, core: DroneCore) -> None:
-        """Whether ``drone`` reads its datagrams once per control step from now on: as
-        the runtime's agent (``AgentConfig.batch_settled``), while its protocol agent is
-        settled; on arrival otherwise (the medium's :attr:`~encircle.sim.network.
-        BroadcastMedium.batched`)."""
-        row = self._nrow.get(drone)
-        if row is None:
-            row = self._nrow[drone] = int(self._net.index_of([drone])[0])
-        agent = core.agent
-        self._net.batched[row] = agent is not None and agent.settled and not agent.left
 
     def _attach(self, drone: int, agent: GossipRankAgent) -> None:
         """Let ``drone``'s agent take BEATs in bulk (once, when its core has an agent)."""
