@@ -215,9 +215,8 @@ class AllocationHost:
     def _send(self, node: int, out: Sequence[Message], now: float) -> None:
         for msg in out:
             payload = encode(msg)
-            self.medium.broadcast(node, payload, now)
-            if len(payload) > MAX_PAYLOAD:
-                continue  # not sent (the medium counts it in stats.oversize), as on radios
+            if not self.medium.broadcast(node, payload, now):
+                continue  # too large: not sent (counted in stats.oversize), as on radios
             self.broadcasts += 1
             self.bytes_sent += len(payload)
             self.sent_by_kind[type(msg).__name__] += 1

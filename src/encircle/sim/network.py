@@ -211,20 +211,22 @@ class BroadcastMedium:
             np.maximum.at(self._last_rx, receivers, times)
         return receivers, times
 
-    def broadcast(self, sender: Hashable, payload: bytes, now: float, tag: int = -1) -> None:
+    def broadcast(self, sender: Hashable, payload: bytes, now: float, tag: int = -1) -> bool:
         """Send ``payload`` from ``sender`` at time ``now`` (s) to every other node;
         ``tag`` is handed back with every copy by :class:`BatchedMedium` (e.g. an index of
-        the decoded message) and ignored here."""
+        the decoded message) and ignored here.  False: refused, larger than
+        :data:`MAX_PAYLOAD` (counted in ``stats.oversize``), not sent at all."""
         payload = bytes(payload)
         if len(payload) > MAX_PAYLOAD:
             self.stats.oversize += 1
-            return
+            return False
         drawn = self._draw(sender, payload, now)
         if drawn is None or drawn[0].size == 0:
-            return
+            return True
         receivers, times = drawn
         msg = np.zeros(receivers.size, dtype=np.int64)
         self._enqueue_many([(sender, payload, tag)], [payload], msg, receivers, times, now)
+        return True
 
     def broadcast_many(self, sends: Sequence[tuple[Hashable, bytes, int]], now: float) -> None:
         """Send several datagrams ``(sender, payload, tag)`` at ``now`` (s) at once.
