@@ -530,6 +530,7 @@ class World:
         self, row: int, *, quad_row: int | None = None, quad: QuadState | None = None
     ) -> VehicleState:
         """The VehicleState a core sees for fleet row ``row`` (measured position)."""
+        gnss = math.nan  # a drone not yet in the fleet: no fix of its own yet
         if quad is not None and quad_row is not None:
             p = quad.position_ned[quad_row]
             v = quad.velocity_ned[quad_row]
@@ -539,10 +540,9 @@ class World:
             v = self.fleet.gps.velocity_ned[row]
             att = self.fleet.quad.attitude_rad[row]
             gnss = float(self.fleet.gps.fix_ned[row, 2])
-            return VehicleState(
-                self.time, p.copy(), v.copy(), att.copy(), True, True, True, gnss_down_m=gnss
-            )
-        return VehicleState(self.time, p.copy(), v.copy(), att.copy(), True, True, True)
+        return VehicleState(
+            self.time, p.copy(), v.copy(), att.copy(), True, True, True, gnss_down_m=gnss
+        )
 
     def _boot(self, drone: int) -> None:
         """Start drone ``drone``'s core now: it joins the fleet and takes off."""
@@ -1226,16 +1226,11 @@ class World:
             every = self._control_every
             if every > 1 and self._fresh_seen.shape == fresh.shape:
                 fresh = fresh | self._fresh_seen  # the fixes since the last control step
-            due = (
-                every == 1
-                or self._held is None
-                or self.step_index % every == 0
-                or not np.array_equal(self._held[1], f.ids)
-            )
+            held = self._held
+            due = held is None or self.step_index % every == 0 or not np.array_equal(held[1], f.ids)
             if due:
-                control_dt = dt * max(1, self.step_index - self._held_step)
-                if self._held is None or every == 1:
-                    control_dt = dt
+                # the time since the last control step (dt for the first)
+                control_dt = dt if held is None else dt * (self.step_index - self._held_step)
                 pairs, guard_pairs = self.neighbours.pairs(known)
                 rows_p, rows_v, rows_t = known, gps.velocity_ned, self._priority
                 if self.state_channel is not None:
@@ -1261,17 +1256,16 @@ class World:
                     keep_out=self._keep_out(),
                     keep_out_rows=~self._climbing,
                 )
+                self._held, self._held_step = (cmd, f.ids), self.step_index
                 if every > 1:
-                    self._held = (cmd, f.ids)
-                    self._held_step = self.step_index
                     self._fresh_seen = np.zeros(n, dtype=bool)
             else:
                 # between control steps the autopilot holds the last setpoint (the runtime
                 # controls at its control_hz); the state datagrams still go out
                 if self.state_channel is not None:
                     self._send_state(known, gps.velocity_ned)
-                assert self._held is not None
-                cmd, pos_loop = self._held[0], f.pos_loop
+                assert held is not None
+                cmd, pos_loop = held[0], f.pos_loop
                 self._fresh_seen = fresh
             vcmd = cmd.velocity_ned
             climbing = self._climbing
