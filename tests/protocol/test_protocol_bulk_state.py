@@ -63,8 +63,8 @@ def _state(a: GossipRankAgent) -> tuple[Any, ...]:
         list(a._keys),
         a._digest,
         sorted(a._dead.items()),
-        a._relay_cur,
-        a._relay_prev,
+        list(a._relay_cur),  # copies: the agent changes its own lists in place
+        list(a._relay_prev),
         (a._since, a._held, a._deep),
         a._direct_cur,
         a._direct_prev,
@@ -86,20 +86,27 @@ def _fleet_state(w: World) -> dict[int, tuple[Any, ...]]:
     return {d: _state(a) for d, a in sorted(w.agents.items()) if isinstance(a, GossipRankAgent)}
 
 
-def _bulk_world_after_checkpoints(doc: dict[str, Any], checkpoints: tuple[float, ...]) -> World:
-    """Fly ``doc`` with the bulk paths and with the per-datagram path side by side;
-    assert every agent's state is the same at each checkpoint (s); the bulk world."""
-    worlds = {
-        bulk: World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
-        for bulk in (True, False)
-    }
+def _states_at(
+    doc: dict[str, Any], checkpoints: tuple[float, ...], *, bulk: bool
+) -> tuple[list[dict[int, tuple[Any, ...]]], World]:
+    """Fly ``doc`` (``bulk``: with the bulk paths, else per datagram); every agent's
+    state at each checkpoint (s), and the world."""
+    w = World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
+    out = []
     for t in checkpoints:
-        states = {}
-        for bulk, w in worlds.items():
-            w.run(until_s=t)
-            states[bulk] = _fleet_state(w)
-        assert states[True] == states[False], f"agents differ at t = {t} s"
-    return worlds[True]
+        w.run(until_s=t)
+        out.append(_fleet_state(w))
+    return out, w
+
+
+def _bulk_world_after_checkpoints(doc: dict[str, Any], checkpoints: tuple[float, ...]) -> World:
+    """Fly ``doc`` with the bulk paths and with the per-datagram path; assert every
+    agent's state is the same at each checkpoint (s); the bulk world."""
+    fast, world = _states_at(doc, checkpoints, bulk=True)
+    slow, _ = _states_at(doc, checkpoints, bulk=False)
+    for t, a, b in zip(checkpoints, fast, slow, strict=True):
+        assert a == b, f"agents differ at t = {t} s"
+    return world
 
 
 @pytest.mark.parametrize(("seed", "range_m"), [(3, None), (11, None), (5, 9.0)])
@@ -119,15 +126,6 @@ def test_bulk_agents_match_per_datagram_agents_at_every_checkpoint(
         assert board._lv >= 2  # relayed levels went through the bulk path
         agents = [a for a in world.agents.values() if isinstance(a, GossipRankAgent)]
         assert any(len(w) > 2 for a in agents for w in a._windows)
-
-
-def _states_at(doc: dict[str, Any], checkpoints: tuple[float, ...], *, bulk: bool) -> Any:
-    w = World(parse_scenario(doc, origin="t"), record=False, bulk=bulk)
-    out = []
-    for t in checkpoints:
-        w.run(until_s=t)
-        out.append(_fleet_state(w))
-    return out, w
 
 
 @pytest.mark.parametrize(("seed", "range_m"), [(4, None), (6, 9.0)])
