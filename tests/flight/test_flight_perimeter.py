@@ -166,10 +166,13 @@ def test_a_drone_climbing_inside_the_keep_out_climbs_straight_up() -> None:
     world = World(parse_scenario(doc, origin="test"), record=False, tap=[0])
     core = world.cores[0]
     sideways: list[float] = []
+    seen = None
     while world.time < 12.0 and not core.climbed:
         world.step()
-        if world.last_control is not None and not core.climbed:
-            v = world.last_control["velocity_ned"][0]
+        rec = world.last_control
+        if rec and rec is not seen and not core.climbed:  # each control step once
+            seen = rec
+            v = rec["velocity_ned"][0]
             sideways.append(float(np.hypot(v[0], v[1])))
     assert core.climbed and len(sideways) > 20
     assert max(sideways) < 0.5, max(sideways)

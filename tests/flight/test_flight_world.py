@@ -213,11 +213,15 @@ def test_climbing_drones_fly_the_autopilots_takeoff() -> None:
 
     world = World(parse_scenario(bench_document(12, 6.0), origin="t"), record=False, tap=[0])
     checked = 0
+    seen: dict[str, Any] | None = None
     while world.time < 6.0:
         world.step()
         climbing = world._climbing  # as the step's formation step saw them
         rec = world.last_control
-        if rec is None or not climbing.any() or len(rec["ids"]) != climbing.size:
+        if rec is seen:  # no control step in this step (the autopilot held its setpoint)
+            continue
+        seen = rec
+        if not rec or not climbing.any() or len(rec["ids"]) != climbing.size:
             continue
         rows = np.flatnonzero(climbing)
         top = np.column_stack([world._homes[rows, :2], world._top_z[rows]])
