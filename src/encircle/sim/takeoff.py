@@ -50,7 +50,8 @@ def takeoff_positions(
             pts[~inside, 1] = extra * spacing_m
         return pts
     if pattern == "line":
-        return np.stack([np.zeros(count), (idx - (width - 1) / 2.0) * spacing_m], axis=1) + o
+        line: FloatArray = np.stack([np.zeros(count), (idx - (width - 1) / 2.0) * spacing_m], 1)
+        return line + o
     cols = max(1, math.ceil(math.sqrt(width)))
     rows_, cols_ = idx // cols, idx % cols
     pts = np.stack([-rows_ * spacing_m, (cols_ - (cols - 1) / 2.0) * spacing_m], axis=1)
