@@ -158,18 +158,33 @@ def test_simulator_and_agent_give_the_same_setpoint(tmp_path: Path, row: int) ->
     _assert_same_setpoint(agent, vehicle, world, rec, row, now)
 
 
-@pytest.mark.parametrize(("row", "until_s"), [(2, 5.0), (4, 4.5), (3, 6.0)])
+@pytest.mark.parametrize(
+    ("row", "until_s", "capped"), [(2, 4.0, True), (4, 4.5, False), (3, 6.0, True)]
+)
 def test_simulator_and_agent_avoid_what_was_heard_the_same_way(
-    tmp_path: Path, row: int, until_s: float
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, row: int, until_s: float, capped: bool
 ) -> None:
     """State on the lossy medium (the default): the states the simulated drone had heard,
     fed to a runtime agent *at the times they were heard*, give the same setpoint while
     avoidance acts on them (a heard neighbour within D̄, leaving the 3 m take-off grid):
-    both dead-reckon the same stale states the same way."""
+    both dead-reckon the same stale states the same way.  In two of the cases the
+    approach cap cuts the drone's attraction at that control step (``capped``)."""
+    import encircle.control.formation as formation
+
+    cut: list[np.ndarray] = []
+    real_cap = formation.approach_cap
+
+    def recording_cap(v: np.ndarray, *args: Any, **kw: Any) -> np.ndarray:
+        out = real_cap(v, *args, **kw)
+        cut[:] = [np.any(np.abs(out - v) > 1e-9, axis=1)]
+        return out
+
+    monkeypatch.setattr(formation, "approach_cap", recording_cap)
     scen = parse_scenario(_doc(network={"loss": 0.3}), origin="test")
     assert scen.network.state == "medium"
     world = World(scen, tap=[row])
     world.run(until_s=until_s)
+    assert bool(cut[0][row]) is capped  # the last control step's cap (the simulator's)
     rec = world.last_control
     assert world.cores[rec["ids"].tolist()[row]].phase is Phase.FORMING
     pairs = rec["heard_pairs"]

@@ -312,3 +312,74 @@ def test_nearest_guard_never_closes_in() -> None:
     away = np.array([[-5.0, 0, 0], [5.0, 0, 0], [0, 0, 0]])
     np.testing.assert_array_equal(nearest_guard(away, p, cfg), away)  # already leaving
     assert np.array_equal(nearest_guard(v, p, AvoidanceConfig(guard_radius_m=0.0)), v)
+
+
+def test_approach_speed_limit_stops_in_half_the_room() -> None:
+    from encircle.control import approach_speed_limit
+
+    cfg = AvoidanceConfig(safety_radius_m=1.0, approach_decel_ms2=3.0)
+    d = np.array([0.5, 1.0, 2.0, 4.0, 6.0])
+    tau = 0.3
+    v = approach_speed_limit(d, cfg, tau)
+    np.testing.assert_array_equal(v[:2], 0.0)  # inside the safety radius: no approach
+    # braking after tau at a covers half the room beyond the safety radius
+    room = d - 1.0
+    np.testing.assert_allclose((v * tau + v**2 / (2 * 3.0))[2:], room[2:] / 2, rtol=1e-12)
+    assert np.all(np.diff(v) >= 0)
+
+
+_cap_positions = arrays(
+    np.float64, st.tuples(st.integers(2, 9), st.just(3)), elements=st.floats(-6, 6)
+)
+
+
+@given(_cap_positions, st.data(), st.floats(0.0, 0.5))
+def test_approach_cap_meets_every_limit(p: np.ndarray, data: st.DataObject, tau: float) -> None:
+    from encircle.control import approach_cap, approach_speed_limit
+
+    cfg = AvoidanceConfig()
+    v = data.draw(arrays(np.float64, p.shape, elements=st.floats(-15, 15)))
+    capped = approach_cap(v, p, cfg, latency_s=tau)
+    for a in range(len(p)):
+        for b in range(len(p)):
+            off = p[b] - p[a]
+            d = float(np.linalg.norm(off))
+            if a == b or d >= cfg.threshold_m or d <= 1e-9:
+                continue
+            limit = float(approach_speed_limit(np.array([d]), cfg, tau)[0])
+            before = float(v[a] @ off / d)
+            after = float(capped[a] @ off / d)
+            assert after <= limit + 1e-9
+            assert after <= max(before, limit) + 1e-9  # it never speeds an approach up
+
+
+@given(_cap_positions, st.data())
+def test_approach_cap_is_per_drone(p: np.ndarray, data: st.DataObject) -> None:
+    """A drone capped alone (the others' setpoints zero, as in the runtime) gets the row
+    the whole fleet capped together gives it (as in the simulator)."""
+    from encircle.control import approach_cap
+
+    cfg = AvoidanceConfig()
+    v = data.draw(arrays(np.float64, p.shape, elements=st.floats(-15, 15)))
+    together = approach_cap(v, p, cfg, latency_s=0.3)
+    for a in range(len(p)):
+        alone = np.zeros_like(v)
+        alone[a] = v[a]
+        np.testing.assert_allclose(approach_cap(alone, p, cfg, latency_s=0.3)[a], together[a])
+
+
+def test_approach_cap_leaves_slow_or_leaving_setpoints_and_turns_off() -> None:
+    from encircle.control import approach_cap
+
+    cfg = AvoidanceConfig()
+    p = np.array([[0.0, 0, 0], [3.0, 0, 0], [30.0, 0, 0]])
+    v = np.array([[6.0, 0, 0], [0.0, 0.5, 0], [-9.0, 0, 0]])
+    v0 = v.copy()
+    c = approach_cap(v, p, cfg, latency_s=0.3)
+    np.testing.assert_array_equal(v, v0)  # a new array
+    assert c[0, 0] < 6.0 and c[0, 1] == 0.0  # only the component toward drone 1 is cut
+    np.testing.assert_array_equal(c[1:], v[1:])  # slow, and beyond the threshold
+    away = np.array([[-6.0, 0, 0], [6.0, 0, 0], [0.0, 0, 0]])
+    np.testing.assert_array_equal(approach_cap(away, p, cfg, latency_s=0.3), away)
+    off = AvoidanceConfig(approach_decel_ms2=0.0)
+    np.testing.assert_array_equal(approach_cap(v, p, off, latency_s=0.3), v)

@@ -15,6 +15,8 @@ no randomness.  Typical use for N drones::
 """
 
 from encircle.control.avoidance import (
+    approach_cap,
+    approach_speed_limit,
     candidate_pairs,
     nearest_guard,
     obstacle_repulsion,
@@ -62,6 +64,8 @@ __all__ = [
     "SmoothingConfig",
     "VelocityCommand",
     "VelocityLoopConfig",
+    "approach_cap",
+    "approach_speed_limit",
     "candidate_pairs",
     "formation_step",
     "in_linear_region",

@@ -405,6 +405,92 @@ def obstacle_repulsion(
     return np.asarray(v.sum(axis=1))
 
 
+def approach_speed_limit(
+    distance_m: NDArray[np.float64], config: AvoidanceConfig, latency_s: float
+) -> FloatArray:
+    """The fastest a drone may approach a neighbour ``distance_m`` (P,) m away (m/s, >= 0).
+
+    Each drone of a pair keeps half of the gap beyond ``safety_radius_m`` to stop its own
+    approach in: after ``latency_s`` (the time until its next setpoint, plus the vehicle's
+    response) it brakes at ``approach_decel_ms2``, so ``v·τ + v²/(2a) = (D - d_s)/2``, i.e.
+    ``v = a·(√(τ² + (D - d_s)/a) - τ)``.  The two halves add up: a pair that both keep it
+    stops apart, whatever the other drones push.
+    """
+    a = config.approach_decel_ms2
+    tau = max(latency_s, 0.0)
+    room = np.maximum(np.asarray(distance_m, dtype=np.float64) - config.safety_radius_m, 0.0)
+    return np.asarray(a * (np.sqrt(tau * tau + room / a) - tau))
+
+
+def approach_cap(
+    velocity_ned: NDArray[np.float64],
+    positions_ned: NDArray[np.float64],
+    config: AvoidanceConfig | None = None,
+    *,
+    latency_s: float = 0.0,
+    pairs: PairArray | None = None,
+) -> FloatArray:
+    """Speed and separation monitoring on velocity setpoints (N, 3) m/s NED.
+
+    For every pair of drones (``positions_ned`` (N, 3) m) closer than ``threshold_m``,
+    each drone's setpoint component toward the other is cut to
+    :func:`approach_speed_limit` of their distance.  The repulsions of eq. (16) from a
+    crowd can cancel and let the position loop drive a drone into its nearest neighbour
+    (fast, after a take-off); this cap cannot be cancelled.  A setpoint that moves away,
+    or approaches slowly enough, is unchanged; the corrections of several neighbours add
+    up, and a drone they still leave too fast toward one of them is slowed as a whole, so
+    that every pair meets its limit.  Each drone's result depends on its own setpoint
+    only (and the positions), so a drone that caps itself alone gets what the whole fleet
+    capped together gives it.  ``pairs`` (i < j) are optional candidate pairs covering
+    ``threshold_m``.  ``approach_decel_ms2 = 0`` turns it off.  Returns a new array.
+    The formation step applies it to the position loop's attraction only
+    (:func:`encircle.control.formation.formation_step`).
+    """
+    cfg = config if config is not None else AvoidanceConfig()
+    v = np.array(velocity_ned, dtype=np.float64)
+    p = np.asarray(positions_ned, dtype=np.float64)
+    n = len(p)
+    if cfg.approach_decel_ms2 <= 0.0 or n < 2:
+        return v
+    radius = cfg.threshold_m
+    if pairs is None:
+        pairs = candidate_pairs(p, radius, cfg)
+    if len(pairs) == 0:
+        return v
+    i: AnyArray = np.ascontiguousarray(pairs[:, 0], dtype=np.intp)
+    j: AnyArray = np.ascontiguousarray(pairs[:, 1], dtype=np.intp)
+    off = p.take(j, axis=0) - p.take(i, axis=0)  # from i toward j
+    dist = np.sqrt(np.einsum("ij,ij->i", off, off))
+    near = np.flatnonzero((dist < radius) & (dist > 1e-9))
+    if len(near) == 0:
+        return v
+    i, j, off, dist = i.take(near), j.take(near), off.take(near, axis=0), dist.take(near)
+    u = off / dist[:, None]
+    limit = approach_speed_limit(dist, cfg, latency_s)
+    # i's speed toward j, and j's toward i, beyond the limit
+    over_i = np.maximum(np.einsum("ij,ij->i", v.take(i, axis=0), u) - limit, 0.0)
+    over_j = np.maximum(-np.einsum("ij,ij->i", v.take(j, axis=0), u) - limit, 0.0)
+    if not (over_i.any() or over_j.any()):
+        return v
+    for axis in range(3):
+        v[:, axis] -= np.bincount(i, weights=over_i * u[:, axis], minlength=n)
+        v[:, axis] += np.bincount(j, weights=over_j * u[:, axis], minlength=n)
+    # Summed corrections can leave a drone with neighbours on several sides still too
+    # fast toward one of them (cutting its approach to one moves it toward another).
+    # Stopping meets every limit (all >= 0), so scaling such a drone's setpoint down by
+    # the smallest limit / approach ratio meets them all.
+    app_i = np.einsum("ij,ij->i", v.take(i, axis=0), u)
+    app_j = -np.einsum("ij,ij->i", v.take(j, axis=0), u)
+    bad_i = app_i > limit + 1e-12
+    bad_j = app_j > limit + 1e-12
+    if bad_i.any() or bad_j.any():
+        scale = np.ones(n)
+        np.minimum.at(scale, i[bad_i], limit[bad_i] / app_i[bad_i])
+        np.minimum.at(scale, j[bad_j], limit[bad_j] / app_j[bad_j])
+        v *= scale[:, None]
+    return v
+
+
 def nearest_guard(
     velocity_ned: NDArray[np.float64],
     positions_ned: NDArray[np.float64],

@@ -35,6 +35,7 @@ the drone to C: the camera keeps pointing at the reference point.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -186,6 +187,7 @@ def position_step(
     *,
     repulsion_ned: NDArray[np.float64] | None = None,
     fresh: NDArray[np.bool_] | None = None,
+    attraction_filter: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
 ) -> tuple[VelocityCommand, PositionLoopState]:
     """One step of the outer loop for N drones.
 
@@ -207,6 +209,10 @@ def position_step(
         second term with its sign.
     fresh : (N,) bool array, optional
         Which drones have a new GPS fix this step (the smoothers only predict otherwise).
+    attraction_filter : callable, optional
+        Applied to the attraction ((N, 3) m/s NED, after its speed limits) before the
+        repulsion is added; returns a new (N, 3) array (the formation step's approach cap,
+        :func:`encircle.control.avoidance.approach_cap`).
 
     Returns
     -------
@@ -254,9 +260,13 @@ def position_step(
         # avoidance first: the attraction only gets the horizontal speed left over
         budget = np.maximum(pcfg.max_speed_ms - rep_h, 0.0)
         _limit_speed_inplace(v, budget, pcfg.max_vz_ms, v_h)
+        if attraction_filter is not None:
+            v = attraction_filter(v)
         v += rep
         vmax = pcfg.max_avoid_vz_ms
         np.minimum(np.maximum(v[:, 2], -vmax), vmax, out=v[:, 2])
+    elif attraction_filter is not None:
+        v = attraction_filter(v)
     # yaw toward C, with the target's opposite bearing within 0.5 m of C
     yaw = np.arctan2(-p[:, 1], -p[:, 0])
     near = np.hypot(p[:, 0], p[:, 1]) < 0.5

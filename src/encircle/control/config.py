@@ -167,6 +167,11 @@ class AvoidanceConfig:
     the two targets.  ``lookahead_s`` (s) treats a pair closing at speed c as
     ``lookahead_s · c`` closer (needs the velocities).  ``guard_radius_m`` is the radius
     of :func:`encircle.control.avoidance.nearest_guard` (0 disables it).
+    ``approach_decel_ms2`` (m/s²) and ``approach_lag_s`` (s) set the approach cap,
+    :func:`encircle.control.avoidance.approach_cap`: closer than ``threshold_m``, a drone
+    approaches a neighbour no faster than it can stop from, braking at
+    ``approach_decel_ms2`` after its next control step plus ``approach_lag_s``, in half
+    the room beyond ``safety_radius_m`` (0 disables it).
     ``extrapolate_max_s`` (s): a neighbour's state received ``a`` seconds ago is avoided
     at its dead-reckoned position ``p + v · min(a, extrapolate_max_s)``
     (:func:`encircle.control.avoidance.extrapolated`; 0: as last heard).  ``kdtree_above``
@@ -186,6 +191,8 @@ class AvoidanceConfig:
     vertical_weight: float = 1.0
     lookahead_s: float = 0.5
     guard_radius_m: float = 2.5
+    approach_decel_ms2: float = 3.0
+    approach_lag_s: float = 0.2
     extrapolate_max_s: float = 0.25
     kdtree_above: int = 64
 
@@ -206,6 +213,8 @@ class AvoidanceConfig:
             "vertical_weight",
             "lookahead_s",
             "guard_radius_m",
+            "approach_decel_ms2",
+            "approach_lag_s",
             "extrapolate_max_s",
         ):
             value = getattr(self, name)

@@ -26,7 +26,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from encircle.control.avoidance import PairArray, nearest_guard, repulsion_velocity
+from encircle.control.avoidance import (
+    PairArray,
+    approach_cap,
+    nearest_guard,
+    repulsion_velocity,
+)
 from encircle.control.cascade import PositionLoopState, VelocityCommand, position_step
 from encircle.control.config import ControllerConfig
 from encircle.control.keepout import KeepOut, keep_out_push, route_around
@@ -159,7 +164,29 @@ def formation_step(
         c = np.asarray(centre_ned, dtype=np.float64)
         own = own - c
         ref = ref - c
-    cmd, new_state = position_step(state, own, ref, dt, config, repulsion_ned=rep[:k], fresh=fresh)
+    # the vehicle holds a setpoint until the next step (dt), then takes a while to follow
+    # the next one: the approach cap's latency
+    latency = dt + cfg.approach_lag_s
+
+    def cap(attraction: NDArray[np.float64]) -> NDArray[np.float64]:
+        # the attraction only: the repulsion (an escape from one neighbour) is never cut
+        # for the sake of another; the rows beyond k (neighbours) hold no setpoint here
+        if len(p) > k:
+            full = np.zeros((len(p), 3))
+            full[:k] = attraction
+            return approach_cap(full, p, cfg, latency_s=latency, pairs=pairs)[:k]
+        return approach_cap(attraction, p, cfg, latency_s=latency, pairs=pairs)
+
+    cmd, new_state = position_step(
+        state,
+        own,
+        ref,
+        dt,
+        config,
+        repulsion_ned=rep[:k],
+        fresh=fresh,
+        attraction_filter=cap if cfg.approach_decel_ms2 > 0.0 else None,
+    )
     if len(p) > k:
         # the guard looks at every drone; only the commanded rows' setpoints are kept
         full = np.zeros((len(p), 3))

@@ -206,7 +206,8 @@ class PaperSpec:
     """``[paper] reproduction = true``: the paper's own configuration instead of ours.
 
     * shapes: eq. (3) read literally (``method = "paper"``), no Lanczos smoothing;
-    * avoidance: the plain eq. (16–18): no look-ahead, no nearest guard, no target-aware
+    * avoidance: the plain eq. (16–18): no look-ahead, no approach cap, no nearest guard,
+      no target-aware
       threshold, no swirl (:data:`PAPER_AVOIDANCE`), and no speed cap or avoidance
       priority in the position loop (:func:`controller_config`);
     * protocols: ``paper-dynamic`` (A2/A3) when the scenario has joins or leaves (or
@@ -222,6 +223,7 @@ PAPER_AVOIDANCE: Mapping[str, Any] = {
     "target_aware": False,
     "lookahead_s": 0.0,
     "guard_radius_m": 0.0,
+    "approach_decel_ms2": 0.0,
     "extrapolate_max_s": 0.0,
 }
 
