@@ -383,3 +383,31 @@ def test_approach_cap_leaves_slow_or_leaving_setpoints_and_turns_off() -> None:
     np.testing.assert_array_equal(approach_cap(away, p, cfg, latency_s=0.3), away)
     off = AvoidanceConfig(approach_decel_ms2=0.0)
     np.testing.assert_array_equal(approach_cap(v, p, off, latency_s=0.3), v)
+
+
+@given(
+    arrays(np.float64, st.tuples(st.integers(2, 90), st.just(3)), elements=st.floats(-12, 12)),
+    st.data(),
+)
+def test_repulsion_hands_the_cap_every_pair_within_the_threshold(
+    p: np.ndarray, data: st.DataObject
+) -> None:
+    """``near_out`` holds every candidate pair closer than D̄ in float64, also for fleets
+    above ``kdtree_above`` (float32 pair arithmetic), so the approach cap measured on it
+    is the cap measured on all candidates."""
+    from encircle.control import approach_cap
+
+    cfg = AvoidanceConfig()
+    v = data.draw(arrays(np.float64, p.shape, elements=st.floats(-9, 9)))
+    pairs = candidate_pairs(p, 14.0, cfg)
+    near: list[np.ndarray] = []
+    repulsion_velocity(p, cfg, pairs=pairs, velocities_ned=v, near_out=near)
+    got = {tuple(x) for x in near[0].tolist()} if near else set()
+    for a, b in pairs.tolist():
+        if np.linalg.norm(p[b] - p[a]) < cfg.threshold_m:
+            assert (a, b) in got
+    sub = near[0] if near else np.zeros((0, 2), dtype=np.intp)
+    np.testing.assert_array_equal(
+        approach_cap(v, p, cfg, latency_s=0.3, pairs=sub),
+        approach_cap(v, p, cfg, latency_s=0.3, pairs=pairs),
+    )

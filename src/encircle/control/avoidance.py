@@ -203,6 +203,7 @@ def repulsion_velocity(
     obstacle_radii_m: NDArray[np.float64] | None = None,
     pairs: PairArray | None = None,
     velocities_ned: NDArray[np.float64] | None = None,
+    near_out: list[PairArray] | None = None,
 ) -> FloatArray:
     """The repulsive velocities (N, 3) m/s NED of a whole fleet (eq. 16–18).
 
@@ -226,6 +227,11 @@ def repulsion_velocity(
     velocities_ned : (N, 3) array, optional
         Velocities (m/s NED, from the state broadcasts); with ``lookahead_s > 0`` a pair
         closing at speed c is treated as if ``lookahead_s · c`` metres closer.
+    near_out : list, optional
+        If given, the pairs (P', 2) the repulsion kept (closer than ``threshold_m``, or
+        closing to within it with the look-ahead) are appended to it: every pair closer
+        than ``threshold_m``, for :func:`approach_cap` (which need not measure the other
+        candidates again).
 
     Returns
     -------
@@ -242,7 +248,7 @@ def repulsion_velocity(
     if pairs.dtype.kind not in "iu":
         pairs = np.asarray(pairs, dtype=np.int64)
     # _fleet_pairs returns a new array (zero + terms, exactly as summing into zeros)
-    out = _fleet_pairs(p, pairs, targets_ned, cfg, velocities_ned) if len(pairs) else None
+    out = _fleet_pairs(p, pairs, targets_ned, cfg, velocities_ned, near_out) if len(pairs) else None
     if out is None:
         out = np.zeros((n, 3))
     if obstacles_ned is not None and len(obstacles_ned):
@@ -276,8 +282,10 @@ def _fleet_pairs(
     targets_ned: NDArray[np.float64] | None,
     cfg: AvoidanceConfig,
     velocities_ned: NDArray[np.float64] | None = None,
+    near_out: list[PairArray] | None = None,
 ) -> FloatArray:
-    """Sum of the pair terms (N, 3) for candidate pairs (P, 2); a new array."""
+    """Sum of the pair terms (N, 3) for candidate pairs (P, 2); a new array (``near_out``:
+    see :func:`repulsion_velocity`)."""
     n = len(p)
     out = np.zeros((n, 3))
     # large fleets: pair arithmetic in float32 (millimetre precision at kilometres, half
@@ -309,6 +317,11 @@ def _fleet_pairs(
     else:
         dist_eff = dist
     near = dist_eff < cfg.threshold_m
+    if near_out is not None:
+        # with a margin for the float32 distances of large fleets: a superset of the
+        # pairs closer than threshold_m in float64
+        wide = np.flatnonzero(near | (dist < cfg.threshold_m + 1e-3))
+        near_out.append(np.column_stack((i.take(wide), j.take(wide))))
     if not near.all():
         idx = np.flatnonzero(near)
         i, j = i.take(idx), j.take(idx)

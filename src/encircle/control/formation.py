@@ -139,6 +139,8 @@ def formation_step(
     cfg = config.avoidance
     targets = np.asarray(slot_targets_ned, dtype=np.float64)
     obs = obstacles if obstacles is not None and len(obstacles) else None
+    # the pairs the repulsion found within D̄: the approach cap's (measured once)
+    near: list[PairArray] = []
     rep = repulsion_velocity(
         p,
         cfg,
@@ -147,6 +149,7 @@ def formation_step(
         obstacle_radii_m=obs.radii_m if obs is not None else None,
         pairs=pairs,
         velocities_ned=v,
+        near_out=near,
     )
     own = p[:k]
     if keep_out is not None:
@@ -167,6 +170,7 @@ def formation_step(
     # the vehicle holds a setpoint until the next step (dt), then takes a while to follow
     # the next one: the approach cap's latency
     latency = dt + cfg.approach_lag_s
+    cap_pairs = near[0] if near else np.zeros((0, 2), dtype=np.intp)
 
     def cap(attraction: NDArray[np.float64]) -> NDArray[np.float64]:
         # the attraction only: the repulsion (an escape from one neighbour) is never cut
@@ -174,8 +178,8 @@ def formation_step(
         if len(p) > k:
             full = np.zeros((len(p), 3))
             full[:k] = attraction
-            return approach_cap(full, p, cfg, latency_s=latency, pairs=pairs)[:k]
-        return approach_cap(attraction, p, cfg, latency_s=latency, pairs=pairs)
+            return approach_cap(full, p, cfg, latency_s=latency, pairs=cap_pairs)[:k]
+        return approach_cap(attraction, p, cfg, latency_s=latency, pairs=cap_pairs)
 
     cmd, new_state = position_step(
         state,
