@@ -1,6 +1,6 @@
 """Runtime figures: a real 8-process fleet on loopback, measured end to end.
 
-    python benchmarks/bench_runtime.py [--drones 8] [--json-only]
+    python benchmarks/bench_runtime.py [--drones 8] [--shape pear] [--scale 14] [--port 14690]
 
 Launches ``--drones`` simulated MAVLink copters and as many agent processes (the code
 path of ``encircle fleet``), then measures:
