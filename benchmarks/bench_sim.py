@@ -29,6 +29,8 @@ sweep in the real-air issue's strong air instead: a 6 m/s mean wind from a seede
 direction with 2 m/s gusts, GPS σ 0.5 m (horizontal and vertical) with a 0.3 m bias,
 20 % loss on the protocol and the state datagrams, state on the medium; collisions are
 counted on true positions and the margin is the minimum separation over all flights.
+``--control-hz`` sets the drones' control rate in the safety sweep (``[run] control_hz``,
+default the runtime's 10 Hz).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ import time
 from collections.abc import Iterable, Iterator
 from typing import Any
 
+from encircle.limits import DEFAULT_CONTROL_HZ, MAX_CONTROL_HZ, MIN_CONTROL_HZ
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
 from encircle.sweep import Task, run_tasks
@@ -55,10 +58,13 @@ SHAPES = ("pear", "astroid", "peanut", "circle", "ellipse", "cardioid")
 STRONG_AIR = {"wind_ms": 6.0, "gust_ms": 2.0, "gps_noise_m": 0.5, "gps_bias_m": 0.3, "loss": 0.2}
 
 
-def safety_document(seed: int, state: str | None = None, air: str = "mild") -> dict[str, Any]:
+def safety_document(
+    seed: int, state: str | None = None, air: str = "mild", control_hz: float | None = None
+) -> dict[str, Any]:
     """A random scenario of the safety sweep (seeded); ``state``: ``[network] state``;
     ``air``: ``"mild"`` (winds up to 2 m/s per axis, gusts up to 1 m/s, default GPS) or
-    ``"strong"`` (:data:`STRONG_AIR`, state on the medium)."""
+    ``"strong"`` (:data:`STRONG_AIR`, state on the medium); ``control_hz``: ``[run]
+    control_hz`` (default: the scenario default, the runtime's 10 Hz)."""
     r = random.Random(seed)
     drones = r.randint(20, 50)
     leave = r.randint(1, drones // 3)
@@ -108,17 +114,21 @@ def safety_document(seed: int, state: str | None = None, air: str = "mild") -> d
         doc["network"] = {"loss": STRONG_AIR["loss"], "delay_ms": [1.0, 30.0], "state": "medium"}
     elif air != "mild":
         raise ValueError(f"air must be 'mild' or 'strong', got {air!r}")
+    if control_hz is not None:
+        doc["run"]["control_hz"] = control_hz
     return doc
 
 
 SAFETY_METRICS = ("min_separation_m", "collisions", "drones_final", "slots_distinct")
 
 
-def safety_tasks(count: int, state: str | None = None, air: str = "mild") -> list[Task]:
+def safety_tasks(
+    count: int, state: str | None = None, air: str = "mild", control_hz: float | None = None
+) -> list[Task]:
     """The sweep's tasks: scenario ``seed`` for seed = 0 .. count - 1."""
     tasks = []
     for seed in range(count):
-        doc = safety_document(seed, state, air)
+        doc = safety_document(seed, state, air, control_hz)
         params = {"seed": seed, "drones": doc["fleet"]["drones"], "loss": doc["network"]["loss"]}
         tasks.append(Task.make("flight", doc, params, SAFETY_METRICS, index=seed))
     return tasks
@@ -130,6 +140,7 @@ def safety(
     scheduler: str | None = None,
     state: str | None = None,
     air: str = "mild",
+    control_hz: float | None = None,
 ) -> dict[str, Any]:
     """The sweep on the sweep engine (each scenario is seeded and single-threaded, so the
     figures do not depend on the number of workers)."""
@@ -141,7 +152,7 @@ def safety(
 
     start = time.perf_counter()
     done = run_tasks(
-        safety_tasks(count, state, air),
+        safety_tasks(count, state, air, control_hz),
         engine="dask",
         workers=None if scheduler else workers,
         scheduler=scheduler,
@@ -166,6 +177,7 @@ def safety(
         "engine": done.engine,
         "state": "medium" if air == "strong" else (state or "scenario default"),
         "air": STRONG_AIR if air == "strong" else "mild",
+        "control_hz": control_hz if control_hz is not None else DEFAULT_CONTROL_HZ,
         "wall_s": time.perf_counter() - start,
         "pass": collisions == 0 and worst >= 1.0,
     }
@@ -298,14 +310,23 @@ def main() -> int:
     ap.add_argument(
         "--air", choices=["mild", "strong"], default="mild", help="air of the safety sweep"
     )
+    ap.add_argument(
+        "--control-hz",
+        type=float,
+        default=None,
+        help=f"the drones' control rate in the safety sweep ([run] control_hz, "
+        f"{MIN_CONTROL_HZ:g}-{MAX_CONTROL_HZ:g}; default {DEFAULT_CONTROL_HZ:g})",
+    )
     args = ap.parse_args()
+    if args.control_hz is not None and not MIN_CONTROL_HZ <= args.control_hz <= MAX_CONTROL_HZ:
+        ap.error(f"--control-hz must be in [{MIN_CONTROL_HZ:g}, {MAX_CONTROL_HZ:g}]")
     if args.air == "strong" and args.state == "direct":
         ap.error("--air strong flies with the state on the medium")
     n_safety = args.safety if args.safety is not None else (10 if args.quick else 100)
     result: dict[str, Any] = {}
     if args.safety_only:
         result["safety"] = safety(
-            n_safety, max(1, args.workers), args.scheduler, args.state, args.air
+            n_safety, max(1, args.workers), args.scheduler, args.state, args.air, args.control_hz
         )
         result["pass"] = bool(result["safety"]["pass"])
         print(json.dumps(result, indent=2, allow_nan=False, default=float))
@@ -315,7 +336,7 @@ def main() -> int:
     if not args.speed:
         result["accuracy"] = accuracy()
         result["safety"] = safety(
-            n_safety, max(1, args.workers), args.scheduler, args.state, args.air
+            n_safety, max(1, args.workers), args.scheduler, args.state, args.air, args.control_hz
         )
         ok = ok and result["safety"]["pass"] and result["accuracy"]["pass"]
     result["pass"] = bool(ok)
