@@ -371,3 +371,45 @@ def test_battery_config_and_start_validate() -> None:
     b = QuadrotorModel().battery_start(3, capacity_wh=np.array([10.0, 20.0, 30.0]), soc=0.5)
     assert isinstance(b, BatteryState) and b.energy_wh.tolist() == [5.0, 10.0, 15.0]
     assert np.all(np.isinf(b.remaining_s))  # no power drawn yet
+
+
+def test_takeoff_drift_from_the_gps_error() -> None:
+    from encircle.sim.scenario import TAKEOFF_DRIFT_SIGMAS, takeoff_drift_m
+    from encircle.vehicle.model import GpsConfig
+
+    strong = GpsConfig(noise_horizontal_m=0.5, noise_vertical_m=0.5, bias_std_m=0.3)
+    k = strong.steady_gain(0.5)
+    sigma_e = math.sqrt(0.3**2 + 0.25 * k / (2.0 - k))
+    assert takeoff_drift_m(strong) == pytest.approx(TAKEOFF_DRIFT_SIGMAS * math.sqrt(2) * sigma_e)
+    assert 1.2 < takeoff_drift_m(strong) < 1.4
+    bare = replace(strong, fuse=False)  # the held fixes: the white noise unfiltered
+    assert takeoff_drift_m(bare) == pytest.approx(3.0 * math.sqrt(2 * (0.25 + 0.09)))
+    assert takeoff_drift_m(GpsConfig(noise_horizontal_m=0.0, bias_std_m=0.0)) == 0.0
+
+
+def test_takeoff_spacing_warning() -> None:
+    """Take-off points too close for the declared GPS error warn, naming the distance and
+    the spacing to use; the default GPS or a wide enough layout does not."""
+    from encircle.sim.scenario import parse_scenario, scenario_warnings
+
+    def warned(fleet: dict[str, object], gps: dict[str, float] | None = None) -> list[str]:
+        doc: dict[str, object] = {
+            "shape": {"kind": "circle", "scale_m": 40.0},
+            "fleet": {"drones": 20, **fleet},
+            "run": {"duration_s": 10.0, "seed": 57},
+        }
+        if gps is not None:
+            doc["gps"] = gps
+        return [w for w in scenario_warnings(parse_scenario(doc, origin="t")) if "take off" in w]
+
+    strong = {"noise_m": 0.5, "bias_m": 0.3}
+    (text,) = warned({"takeoff": "random", "spacing_m": 2.75}, strong)
+    assert "two drones of the initial fleet take off" in text
+    assert "drift 1.3 m" in text and "at least 3.9 m ([fleet] spacing_m)" in text
+    (grid,) = warned({"takeoff": "grid", "spacing_m": 2.0}, strong)
+    assert "take off 2.00 m apart" in grid and "at least 2.3 m ([fleet] spacing_m)" in grid
+    assert warned({"takeoff": "grid", "spacing_m": 2.5}, strong) == []
+    assert warned({"takeoff": "random", "spacing_m": 2.75}) == []  # the default GPS
+    close = {"takeoff": "explicit", "positions_m": [[0.0, 0.0], [0.0, 1.5]], "drones": 2}
+    (explicit,) = warned(close, strong)
+    assert "([fleet] positions_m)" in explicit

@@ -1328,6 +1328,60 @@ def _takeoff_inside_warning(scenario: Scenario, events: Sequence[Event]) -> str 
     )
 
 
+#: The drift toward each other of two drones holding their own GPS positions that the
+#: take-off warning allows for, in standard deviations of their relative error per axis
+#: (the 99th percentile of a 2D relative offset is 3.03 of them)
+TAKEOFF_DRIFT_SIGMAS = 3.0
+
+
+def takeoff_drift_m(gps: GpsConfig) -> float:
+    """How far (m) two drones climbing side by side on their autopilots can drift toward
+    each other from the GPS alone: each holds its own estimated position, whose error per
+    horizontal axis is σ_e = √(σ_b² + σ²·K/(2 − K)) (the bias, and the white noise as the
+    estimate filters it with its steady gain K; unfiltered with ``fuse = False``), so
+    their relative error per axis is √2·σ_e; the drift is
+    :data:`TAKEOFF_DRIFT_SIGMAS` of that."""
+    sigma = gps.noise_horizontal_m
+    if gps.fuse and sigma > 0.0:
+        k = gps.steady_gain(sigma)
+        white = sigma * sigma * k / (2.0 - k)
+    else:
+        white = sigma * sigma
+    return TAKEOFF_DRIFT_SIGMAS * math.sqrt(2.0 * (gps.bias_std_m**2 + white))
+
+
+def _takeoff_spacing_warning(scenario: Scenario, events: Sequence[Event]) -> str | None:
+    """The take-off warning of :func:`scenario_warnings` (None: every batch is spaced
+    for the declared GPS error)."""
+    fleet = scenario.fleet
+    safety = scenario.avoidance.safety_radius_m
+    need = safety + takeoff_drift_m(scenario.gps)
+    from encircle.sim.metrics import nearest_distances
+
+    worst: tuple[float, int] | None = None
+    for k, ground in enumerate(_takeoff_batches(fleet, events, scenario.run.seed)):
+        closest = float(np.min(nearest_distances(ground), initial=math.inf))
+        if closest < need and (worst is None or closest < worst[0]):
+            worst = (closest, k)
+    if worst is None:
+        return None
+    closest, k = worst
+    who = "two drones of the initial fleet" if k == 0 else f"two joiners of join event #{k}"
+    if fleet.takeoff == "explicit":
+        advice = f"put them at least {need:.1f} m apart ([fleet] positions_m)"
+    else:
+        # the random layout keeps 0.6 of its spacing, the others all of it
+        factor = 0.6 if fleet.takeoff == "random" else 1.0
+        advice = f"space them at least {need / factor:.1f} m ([fleet] spacing_m)"
+    return (
+        f"{who} take off {closest:.2f} m apart: they climb side by side on "
+        f"their autopilots (no avoidance before the climb is done), each holding its own "
+        f"GPS position, and the declared GPS error ([gps] noise_m, bias_m) lets them drift "
+        f"{need - safety:.1f} m toward each other, within [avoidance] safety_radius_m "
+        f"({safety:g} m); {advice}"
+    )
+
+
 def runs_event(scenario: Scenario, event: Event) -> bool:
     """Whether ``event`` happens in the run: at or before its last physics step
     (``t_s <= duration_s - dt_s``; the simulator's last step starts there, and the
@@ -1419,6 +1473,11 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     the hops its liveness is relayed over: one warning when it is not (or when the slots
     are farther apart than the range).
 
+    Take-off: two drones of one batch (the initial fleet, each join) standing closer than
+    the safety radius plus :func:`takeoff_drift_m` of the scenario's GPS climb into each
+    other's safety radius on the GPS error alone: one warning names the closest pair's
+    distance and the spacing to use.
+
     With a keep-out (``[shape] keep_out``), drones whose take-off point (initial fleet and
     joiners, laid out as both hosts lay them out) lies inside the shape's curve climb in
     the interior and fly out across it: one warning counts them (the take-off area
@@ -1445,6 +1504,9 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
         text = _takeoff_inside_warning(scenario, events)
         if text:
             out.append(text)
+    text = _takeoff_spacing_warning(scenario, events)
+    if text:
+        out.append(text)
     safety = scenario.avoidance.guard_radius_m or scenario.avoidance.min_threshold_m
     posed: list[tuple[str, AnyShape]] = [("", scenario.shape)]
     posed += [
