@@ -411,3 +411,27 @@ def test_repulsion_hands_the_cap_every_pair_within_the_threshold(
         approach_cap(v, p, cfg, latency_s=0.3, pairs=sub),
         approach_cap(v, p, cfg, latency_s=0.3, pairs=pairs),
     )
+
+
+def test_scenario_sets_the_approach_cap() -> None:
+    """``[avoidance] approach_decel_ms2``: parsed, dumped and parsed again; 0 turns the
+    cap off; out of range is refused naming the key."""
+    import tomllib
+
+    from encircle.errors import ScenarioError
+    from encircle.sim.scenario import dump_scenario, parse_scenario
+
+    def doc(**avoidance: float) -> dict[str, object]:
+        return {
+            "shape": {"kind": "circle", "scale_m": 20.0},
+            "fleet": {"drones": 4},
+            "avoidance": avoidance,
+            "run": {"duration_s": 5.0},
+        }
+
+    assert parse_scenario(doc()).avoidance.approach_decel_ms2 == 3.0
+    off = parse_scenario(doc(approach_decel_ms2=0.0))
+    assert off.avoidance.approach_decel_ms2 == 0.0
+    assert parse_scenario(tomllib.loads(dump_scenario(off))).avoidance == off.avoidance
+    with pytest.raises(ScenarioError, match="approach_decel_ms2"):
+        parse_scenario(doc(approach_decel_ms2=25.0))

@@ -62,6 +62,7 @@ def test_paper_section_selects_the_paper_configuration() -> None:
     [
         ({"avoidance": {"swirl": 0.3}}, "swirl"),
         ({"avoidance": {"target_aware": True}}, "target_aware"),
+        ({"avoidance": {"approach_decel_ms2": 3.0}}, "approach_decel_ms2"),
         ({"fleet": {**SMALL["fleet"], "protocol": "gossip-rank"}}, "not one of the paper"),
         ({"paper": {"reproduction": True, "year": 2023}}, "year: unknown key"),
     ],

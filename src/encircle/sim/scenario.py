@@ -626,6 +626,7 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
     aware = r.boolean("target_aware", d.target_aware)
     min_thr = r.number("min_threshold_m", min(d.min_threshold_m, thr), low=0.0, strict_low=True)
     extrapolate = r.number("extrapolate_max_s", d.extrapolate_max_s, low=0.0, high=5.0)
+    approach = r.number("approach_decel_ms2", d.approach_decel_ms2, low=0.0, high=20.0)
     r.finish()
     return AvoidanceConfig(
         threshold_m=thr,
@@ -635,6 +636,7 @@ def _parse_avoidance(r: _Reader) -> AvoidanceConfig:
         target_aware=aware,
         min_threshold_m=min(min_thr, thr),
         extrapolate_max_s=extrapolate,
+        approach_decel_ms2=approach,
     )
 
 
@@ -674,6 +676,11 @@ def _apply_paper(
     given = doc.get("avoidance", {})
     if given.get("swirl", 0.0) != 0.0:
         raise ScenarioError(f"{origin}: [avoidance] swirl: the paper's law has none ([paper])")
+    if given.get("approach_decel_ms2", 0.0) != 0.0:
+        raise ScenarioError(
+            f"{origin}: [avoidance] approach_decel_ms2: the paper's law has no approach cap "
+            "([paper])"
+        )
     if given.get("target_aware", False):
         raise ScenarioError(
             f"{origin}: [avoidance] target_aware: the paper's law has no target-aware "
@@ -1238,6 +1245,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "target_aware": a.target_aware,
             "min_threshold_m": a.min_threshold_m,
             "extrapolate_max_s": a.extrapolate_max_s,
+            "approach_decel_ms2": a.approach_decel_ms2,
         },
         "wind": {
             "mean_ms": list(s.wind.mean_ned[:2]),
