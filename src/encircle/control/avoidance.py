@@ -228,10 +228,9 @@ def repulsion_velocity(
         Velocities (m/s NED, from the state broadcasts); with ``lookahead_s > 0`` a pair
         closing at speed c is treated as if ``lookahead_s · c`` metres closer.
     near_out : list, optional
-        If given, the pairs (P', 2) the repulsion kept (closer than ``threshold_m``, or
-        closing to within it with the look-ahead) are appended to it: every pair closer
-        than ``threshold_m``, for :func:`approach_cap` (which need not measure the other
-        candidates again).
+        If given, the candidate pairs (P', 2) closer than ``threshold_m`` (+ 1 mm, for the
+        float32 distances of large fleets) as measured here are appended to it, for
+        :func:`approach_cap` (which need not measure the other candidates again).
 
     Returns
     -------
@@ -318,9 +317,9 @@ def _fleet_pairs(
         dist_eff = dist
     near = dist_eff < cfg.threshold_m
     if near_out is not None:
-        # with a margin for the float32 distances of large fleets: a superset of the
-        # pairs closer than threshold_m in float64
-        wide = np.flatnonzero(near | (dist < cfg.threshold_m + 1e-3))
+        # 1 mm beyond the threshold for the float32 distances of large fleets: a superset
+        # of the pairs closer than threshold_m in float64
+        wide = np.flatnonzero(dist < cfg.threshold_m + 1e-3)
         near_out.append(np.column_stack((i.take(wide), j.take(wide))))
     if not near.all():
         idx = np.flatnonzero(near)

@@ -207,9 +207,8 @@ class PaperSpec:
 
     * shapes: eq. (3) read literally (``method = "paper"``), no Lanczos smoothing;
     * avoidance: the plain eq. (16–18): no look-ahead, no approach cap, no nearest guard,
-      no target-aware
-      threshold, no swirl (:data:`PAPER_AVOIDANCE`), and no speed cap or avoidance
-      priority in the position loop (:func:`controller_config`);
+      no target-aware threshold, no swirl (:data:`PAPER_AVOIDANCE`), and no speed cap or
+      avoidance priority in the position loop (:func:`controller_config`);
     * protocols: ``paper-dynamic`` (A2/A3) when the scenario has joins or leaves (or
       spares, which take off as joiners), ``paper-static`` (A1 + timeout) otherwise.
     """
@@ -1083,6 +1082,17 @@ def _takeoff_batches(
     return out
 
 
+def _takeoff_clearances(fleet: FleetSpec, events: Sequence[Event], seed: int) -> list[float]:
+    """The distance (m) between the closest two drones of each take-off batch
+    (:func:`_takeoff_batches`; inf for a batch of one)."""
+    from encircle.sim.metrics import nearest_distances
+
+    return [
+        float(np.min(nearest_distances(ground), initial=math.inf))
+        for ground in _takeoff_batches(fleet, events, seed)
+    ]
+
+
 def _check_takeoff_clearance(
     fleet: FleetSpec, events: Sequence[Event], safety_radius_m: float, seed: int, origin: str
 ) -> None:
@@ -1090,10 +1100,7 @@ def _check_takeoff_clearance(
     closer than the safety radius on the ground: the metrics would count a collision
     before anything flew.  The batches are laid out as both hosts lay them out (the
     ``random`` jitter drawn from the run's seed)."""
-    from encircle.sim.metrics import nearest_distances
-
-    for k, ground in enumerate(_takeoff_batches(fleet, events, seed)):
-        closest = float(np.min(nearest_distances(ground), initial=math.inf))
+    for k, closest in enumerate(_takeoff_clearances(fleet, events, seed)):
         if closest < safety_radius_m:
             key = "positions_m" if fleet.takeoff == "explicit" else "spacing_m"
             who = "the initial fleet" if k == 0 else f"the joiners of join event #{k}"
@@ -1364,16 +1371,11 @@ def _takeoff_spacing_warning(scenario: Scenario, events: Sequence[Event]) -> str
     fleet = scenario.fleet
     safety = scenario.avoidance.safety_radius_m
     need = safety + takeoff_drift_m(scenario.gps)
-    from encircle.sim.metrics import nearest_distances
-
-    worst: tuple[float, int] | None = None
-    for k, ground in enumerate(_takeoff_batches(fleet, events, scenario.run.seed)):
-        closest = float(np.min(nearest_distances(ground), initial=math.inf))
-        if closest < need and (worst is None or closest < worst[0]):
-            worst = (closest, k)
-    if worst is None:
+    clearances = _takeoff_clearances(fleet, events, scenario.run.seed)
+    k = int(np.argmin(clearances))
+    closest = clearances[k]
+    if closest >= need:
         return None
-    closest, k = worst
     who = "two drones of the initial fleet" if k == 0 else f"two joiners of join event #{k}"
     if fleet.takeoff == "explicit":
         advice = f"put them at least {need:.1f} m apart ([fleet] positions_m)"
