@@ -132,7 +132,13 @@ def union_levels(windows: Iterable[tuple[int, ...]]) -> list[int]:
     ws = list(windows)
     if not ws:
         return []
-    depth = max(len(w) for w in ws)
+    depth = max(map(len, ws))
+    if depth <= 2:  # the usual case (everybody within two hops): one pass, no indexing
+        a = b = 0
+        for w in ws:
+            a |= w[0]
+            b |= w[-1]
+        return [a] if a == b else [a, b]
     out = []
     for k in range(depth):
         v = 0
@@ -1288,12 +1294,15 @@ class BeatBoard:
                     # are already whole (supersets of the alive bits: soon whole too)
                     deep = ~self._whole[rows]
                     if deep.any():
-                        first = np.repeat(deep, np.diff(np.append(starts, rs.size)))
-                        rs2 = rs[first]
-                        starts2 = np.flatnonzero(np.concatenate([[True], rs2[1:] != rs2[:-1]]))
-                        rows2 = rs2[starts2]
+                        if deep.all():  # the usual case: every receiver, the same runs
+                            rows2, starts2, deep_picked = rows, starts, picked
+                        else:
+                            first = ~self._whole[rs]  # per copy: its receiver's ``deep``
+                            rs2 = rs[first]
+                            starts2 = np.flatnonzero(np.concatenate([[True], rs2[1:] != rs2[:-1]]))
+                            rows2, deep_picked = rs2[starts2], picked[first]
                         words2 = np.bitwise_or.reduceat(
-                            self._rec_alive[picked[first], 1:], starts2, axis=0
+                            self._rec_alive[deep_picked, 1:], starts2, axis=0
                         )
                         lv = self._alive[rows2, 1:] | words2
                         self._alive[rows2, 1:] = lv

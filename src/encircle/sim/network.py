@@ -317,7 +317,10 @@ class BroadcastMedium:
             lin = rows[msg] * self._fifo.shape[1] + recv
             fifo = self._fifo.reshape(-1)
             times = np.maximum(times, fifo[lin])
-            np.maximum.at(fifo, lin, times)
+            if cfg.duplicate > 0.0:  # a pair may repeat: the later copy wins
+                np.maximum.at(fifo, lin, times)
+            else:  # one copy per pair: times >= fifo[lin] already
+                fifo[lin] = times
         return msg.astype(np.int64), recv.astype(np.int64), times
 
     def _enqueue_many(
@@ -743,6 +746,8 @@ class StateChannel:
         self._gv: FloatArray = z((0, _VALUE_COLS))
         self._gh: FloatArray = z(0)
         self._pending: deque[_StateChunk] = deque()
+        # (list generation, sending mask bytes -> (pair rows, sender rows, receiver rows))
+        self._sel_cache: tuple[int, dict[bytes, tuple[NDArray[np.intp], ...]]] = (-1, {})
         #: moves whenever table rows are renumbered or entries forgotten (a new Verlet
         #: list, :meth:`forget`, ghosts purged): row numbers from before are void
         self.revision = 0
@@ -839,15 +844,26 @@ class StateChannel:
         self._refresh_pairs(ids, true_ned)
         if nsend == 0 or len(ids) < 2:
             return
-        # the senders' pairs are contiguous runs of the sender-major list
-        due = np.flatnonzero(sending)
-        first = self._start.take(due)
-        cnt = self._start.take(due + 1) - first
-        total = int(cnt.sum())
-        if total == 0:
+        # the senders' pairs are contiguous runs of the sender-major list; the senders of
+        # a step repeat with the stagger, so their pairs are kept while the list holds
+        cache = self._sel_cache
+        if cache[0] != self._gen:
+            cache = self._sel_cache = (self._gen, {})
+        mask = sending.tobytes()
+        hit = cache[1].get(mask)
+        if hit is None:
+            due = np.flatnonzero(sending)
+            first = self._start.take(due)
+            cnt = self._start.take(due + 1) - first
+            total = int(cnt.sum())
+            sel = np.repeat(first - (np.cumsum(cnt) - cnt), cnt) + np.arange(total, dtype=np.intp)
+            hit = (sel, np.repeat(due, cnt), self._r.take(sel))
+            if len(cache[1]) >= 64:
+                cache[1].clear()
+            cache[1][mask] = hit
+        sel, s, r = hit
+        if sel.size == 0:
             return
-        sel = np.repeat(first - (np.cumsum(cnt) - cnt), cnt) + np.arange(total, dtype=np.intp)
-        s, r = np.repeat(due, cnt), self._r.take(sel)
         tc = np.ascontiguousarray(true_ned.T)
         dd = tc[0].take(s) - tc[0].take(r)
         dd *= dd

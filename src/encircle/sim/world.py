@@ -140,6 +140,20 @@ NEIGHBOUR_TIMEOUT_S = 3.0
 STATE_MARGIN_M = 5.0
 
 
+def _phase_table(phases: tuple[Phase, ...]) -> NDArray[np.bool_]:
+    """(phase codes,) True at the codes of ``phases`` (a row's phase code indexes it)."""
+    table = np.zeros(len(PHASE_CODES), dtype=bool)
+    table[[PHASE_CODES[p] for p in phases]] = True
+    table.flags.writeable = False
+    return table
+
+
+#: by phase code: flying in the formation (forming, following, holding)
+_FLYING_CODE = _phase_table((Phase.FORMING, Phase.FOLLOWING, Phase.HOLDING))
+#: by phase code: a member of the formation (not returning, landing or gone)
+_MEMBER_CODE = ~_phase_table((Phase.RETURNING, Phase.LANDING, Phase.LEFT))
+
+
 @dataclass
 class _Fleet:
     """Per-drone arrays (rows aligned) of the drones currently in the world."""
@@ -257,6 +271,10 @@ class World:
         self._step_events = scenario.network.events == "step"
         self._poll_time = 0.0
         self._outbox: list[tuple[Hashable, bytes, int]] = []  # sent during a poll
+        # moves with every send, deadline and removal: a poll at the instant of the last
+        # one, with nothing moved since, has nothing to do (see step())
+        self._proto_moves = 0
+        self._polled: tuple[float, int] | None = None  # (time, _proto_moves) of the last
         self._board: BeatBoard | None = None
         self._claims: ClaimBoard | None = None  # the initial cohort's CLAIMs in bulk
         self._operator_row = -1  # the medium row of the operator node
@@ -577,6 +595,7 @@ class World:
             self._revisions.pop(d, None)
             assert self._loop is not None
             self._loop.forget(d)
+            self._proto_moves += 1
             if d in self._boot_queue:  # never joined: nothing to announce
                 self._boot_queue.remove(d)
                 self._net.remove_node(d)
@@ -659,6 +678,7 @@ class World:
         poll at this instant ends (:meth:`_flush_outbox`): every datagram of a poll is
         drawn on the medium at once."""
         net = self._net
+        self._proto_moves += 1
         tag = -1
         board = self._board
         if (
@@ -690,6 +710,7 @@ class World:
             self._net.broadcast_many(sends, self.time)
 
     def _reschedule(self, drone: int) -> None:
+        self._proto_moves += 1
         if self._loop is not None:
             core = self.cores.get(drone)
             self._loop.schedule(drone, core.next_deadline if core is not None else None)
@@ -930,9 +951,10 @@ class World:
             self._loop.run_step(t_end, self._deliver, self._fire, poll)
             self._flush_outbox()
             self.time = saved
-            return
-        window = self._deliver_window if self._board is not None else None
-        self._loop.run_until(t_end, self._deliver, self._fire, window)
+        else:
+            window = self._deliver_window if self._board is not None else None
+            self._loop.run_until(t_end, self._deliver, self._fire, window)
+        self._polled = (t_end, self._proto_moves)
 
     # ----------------------------------------------------------------- decisions -> rows
 
@@ -1108,6 +1130,7 @@ class World:
     # ----------------------------------------------------------------- events
 
     def _fire_event(self, ev: Event) -> None:
+        self._proto_moves += 1
         self.event_log.append((self.time, _describe(ev)))
         if ev.kind == "leave":
             present = self.fleet.ids.tolist()
@@ -1188,7 +1211,11 @@ class World:
                 self._net.set_positions(
                     self._net.index_of(ids.tolist()), self.fleet.quad.position_ned
                 )
-            self._run_protocol_until(self.time)
+            # the last step's poll was at this instant: unless something was sent,
+            # scheduled or removed since, nothing is due (copies arrive after a delay > 0,
+            # and that poll left no deadline at or before it)
+            if self._polled != (self.time, self._proto_moves):
+                self._run_protocol_until(self.time)
         if self._changed:
             self._refresh()
         elif self._dirty:
@@ -1563,14 +1590,12 @@ class World:
             self._reschedule(d)
 
     def _flying_rows(self) -> NDArray[np.bool_]:
-        codes = [PHASE_CODES[p] for p in (Phase.FORMING, Phase.FOLLOWING, Phase.HOLDING)]
-        return np.isin(self._phase, codes)
+        return _FLYING_CODE.take(self._phase)
 
     def _members(self) -> NDArray[np.bool_]:
         """Rows that are part of the formation (not returning, landing or gone, and not a
         relief waiting to take a slot over)."""
-        codes = [PHASE_CODES[p] for p in (Phase.RETURNING, Phase.LANDING, Phase.LEFT)]
-        member = ~np.isin(self._phase, codes)
+        member = _MEMBER_CODE.take(self._phase)
         if self._reliefs:
             member &= ~np.isin(self.fleet.ids, list(self._reliefs))
         return member
@@ -1716,7 +1741,16 @@ class World:
         if not (due_log or due_metric):
             return
         sparse_check = n > cfg.kdtree_above and self.step_index % 50 == 0
-        wanted = (due_log and self.record) or n <= 200 or sparse_check
+        # the pairs above hold every pair that can be closer than ``exact_m``: below it,
+        # the minimum is exact already and the nearest distances cannot lower it
+        exact_m = (
+            NEAR_RADIUS_M
+            if self.neighbours.active and n > cfg.kdtree_above
+            else cfg.threshold_m + self.neighbours.skin
+        )
+        wanted = (due_log and self.record) or (
+            (n <= 200 or sparse_check) and self.min_separation >= exact_m
+        )
         nearest = self._nearest(p) if wanted else None
         if n >= 2 and nearest is not None:
             m = float(nearest.min())
