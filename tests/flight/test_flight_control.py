@@ -368,6 +368,27 @@ def test_approach_cap_is_per_drone(p: np.ndarray, data: st.DataObject) -> None:
         np.testing.assert_allclose(approach_cap(alone, p, cfg, latency_s=0.3)[a], together[a])
 
 
+@given(_cap_positions, st.data())
+def test_cap_and_guard_take_fewer_setpoints_than_positions(
+    p: np.ndarray, data: st.DataObject
+) -> None:
+    """Setpoints for the first K rows only (the rest: neighbours as heard, no setpoint)
+    give exactly the first K rows of the same call with zero setpoints for the rest."""
+    from encircle.control import approach_cap, nearest_guard
+
+    cfg = AvoidanceConfig()
+    k = data.draw(st.integers(0, len(p)))
+    v = data.draw(arrays(np.float64, (k, 3), elements=st.floats(-15, 15)))
+    padded = np.zeros_like(p)
+    padded[:k] = v
+    capped = approach_cap(v, p, cfg, latency_s=0.3)
+    assert capped.shape == (k, 3)
+    np.testing.assert_array_equal(capped, approach_cap(padded, p, cfg, latency_s=0.3)[:k])
+    guarded = nearest_guard(v, p, cfg)
+    assert guarded.shape == (k, 3)
+    np.testing.assert_array_equal(guarded, nearest_guard(padded, p, cfg)[:k])
+
+
 def test_approach_cap_leaves_slow_or_leaving_setpoints_and_turns_off() -> None:
     from encircle.control import approach_cap
 

@@ -434,6 +434,17 @@ def approach_speed_limit(
     return np.asarray(a * (np.sqrt(tau * tau + room / a) - tau))
 
 
+def _setpoints(v: NDArray[np.float64], rows: AnyArray) -> NDArray[np.float64]:
+    """``v``'s rows ``rows`` (R, 3), zero for the rows at or beyond ``len(v)`` (no
+    setpoint)."""
+    k = len(v)
+    if not len(rows) or int(rows.max()) < k:
+        return v.take(rows, axis=0)
+    out = v.take(np.minimum(rows, k - 1), axis=0)
+    out[rows >= k] = 0.0
+    return out
+
+
 def approach_cap(
     velocity_ned: NDArray[np.float64],
     positions_ned: NDArray[np.float64],
@@ -457,12 +468,17 @@ def approach_cap(
     ``threshold_m``.  ``approach_decel_ms2 = 0`` turns it off.  Returns a new array.
     The formation step applies it to the position loop's attraction only
     (:func:`encircle.control.formation.formation_step`).
+
+    ``velocity_ned`` may hold fewer rows K than the positions: rows K.. of
+    ``positions_ned`` (e.g. neighbours as heard) then have no setpoint (zero velocity:
+    they are obstacles that move by themselves) and the result has K rows, the first K
+    of what zero setpoints for them would give.
     """
     cfg = config if config is not None else AvoidanceConfig()
     v = np.array(velocity_ned, dtype=np.float64)
     p = np.asarray(positions_ned, dtype=np.float64)
-    n = len(p)
-    if cfg.approach_decel_ms2 <= 0.0 or n < 2:
+    n, k = len(p), len(v)
+    if cfg.approach_decel_ms2 <= 0.0 or n < 2 or k == 0:
         return v
     radius = cfg.threshold_m
     if pairs is None:
@@ -479,24 +495,25 @@ def approach_cap(
     i, j, off, dist = i.take(near), j.take(near), off.take(near, axis=0), dist.take(near)
     u = off / dist[:, None]
     limit = approach_speed_limit(dist, cfg, latency_s)
-    # i's speed toward j, and j's toward i, beyond the limit
-    over_i = np.maximum(np.einsum("ij,ij->i", v.take(i, axis=0), u) - limit, 0.0)
-    over_j = np.maximum(-np.einsum("ij,ij->i", v.take(j, axis=0), u) - limit, 0.0)
+    # i's speed toward j, and j's toward i, beyond the limit (a row without a setpoint
+    # does not move: it is over no limit and gets no correction)
+    over_i = np.maximum(np.einsum("ij,ij->i", _setpoints(v, i), u) - limit, 0.0)
+    over_j = np.maximum(-np.einsum("ij,ij->i", _setpoints(v, j), u) - limit, 0.0)
     if not (over_i.any() or over_j.any()):
         return v
     for axis in range(3):
-        v[:, axis] -= np.bincount(i, weights=over_i * u[:, axis], minlength=n)
-        v[:, axis] += np.bincount(j, weights=over_j * u[:, axis], minlength=n)
+        v[:, axis] -= np.bincount(i, weights=over_i * u[:, axis], minlength=k)[:k]
+        v[:, axis] += np.bincount(j, weights=over_j * u[:, axis], minlength=k)[:k]
     # Summed corrections can leave a drone with neighbours on several sides still too
     # fast toward one of them (cutting its approach to one moves it toward another).
     # Stopping meets every limit (all >= 0), so scaling such a drone's setpoint down by
     # the smallest limit / approach ratio meets them all.
-    app_i = np.einsum("ij,ij->i", v.take(i, axis=0), u)
-    app_j = -np.einsum("ij,ij->i", v.take(j, axis=0), u)
+    app_i = np.einsum("ij,ij->i", _setpoints(v, i), u)
+    app_j = -np.einsum("ij,ij->i", _setpoints(v, j), u)
     bad_i = app_i > limit + 1e-12
     bad_j = app_j > limit + 1e-12
     if bad_i.any() or bad_j.any():
-        scale = np.ones(n)
+        scale = np.ones(k)
         np.minimum.at(scale, i[bad_i], limit[bad_i] / app_i[bad_i])
         np.minimum.at(scale, j[bad_j], limit[bad_j] / app_j[bad_j])
         v *= scale[:, None]
@@ -519,13 +536,15 @@ def nearest_guard(
     this term cannot be cancelled.  It does not change a setpoint that already moves away
     fast enough, and is symmetric for a pair that are each other's nearest neighbour.
     ``pairs`` are optional candidate pairs (i < j) covering the guard radius.  Returns a
-    new array.
+    new array.  ``velocity_ned`` may hold fewer rows K than the positions: rows K.. of
+    ``positions_ned`` are only neighbours (they count as nearest drones, get no setpoint)
+    and the result has K rows, the first K of the whole fleet's.
     """
     cfg = config if config is not None else AvoidanceConfig()
     v = np.array(velocity_ned, dtype=np.float64)
     p = np.asarray(positions_ned, dtype=np.float64)
     radius = cfg.guard_radius_m
-    if radius <= 0.0 or len(p) < 2:
+    if radius <= 0.0 or len(p) < 2 or len(v) == 0:
         return v
     if pairs is None:
         pairs = candidate_pairs(p, radius, cfg)
@@ -548,6 +567,7 @@ def nearest_guard(
     me, other, d = me.take(order), other.take(order), d.take(order)
     first = np.ones(len(me), dtype=bool)
     first[1:] = me[1:] != me[:-1]
+    first &= me < len(v)  # the rows with a setpoint
     me, other, d = me[first], other[first], d[first]
     away = p[me] - p[other]
     coincident = d < 1e-9

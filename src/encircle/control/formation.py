@@ -175,10 +175,6 @@ def formation_step(
     def cap(attraction: NDArray[np.float64]) -> NDArray[np.float64]:
         # the attraction only: the repulsion (an escape from one neighbour) is never cut
         # for the sake of another; the rows beyond k (neighbours) hold no setpoint here
-        if len(p) > k:
-            full = np.zeros((len(p), 3))
-            full[:k] = attraction
-            return approach_cap(full, p, cfg, latency_s=latency, pairs=cap_pairs)[:k]
         return approach_cap(attraction, p, cfg, latency_s=latency, pairs=cap_pairs)
 
     cmd, new_state = position_step(
@@ -191,11 +187,7 @@ def formation_step(
         fresh=fresh,
         attraction_filter=cap if cfg.approach_decel_ms2 > 0.0 else None,
     )
-    if len(p) > k:
-        # the guard looks at every drone; only the commanded rows' setpoints are kept
-        full = np.zeros((len(p), 3))
-        full[:k] = cmd.velocity_ned
-        guarded = nearest_guard(full, p, cfg, pairs=guard_pairs)[:k]
-    else:
-        guarded = nearest_guard(cmd.velocity_ned, p, cfg, pairs=guard_pairs)
+    # the guard looks at every drone (the neighbours' rows too); only the commanded
+    # rows have setpoints
+    guarded = nearest_guard(cmd.velocity_ned, p, cfg, pairs=guard_pairs)
     return VelocityCommand(guarded, cmd.yaw_rad), new_state

@@ -243,7 +243,12 @@ class HeardRows:
             h_pos, h_vel = h_pos.take(k, axis=0), h_vel.take(k, axis=0)
         n, c = ids.size, table.size
         self._c = 0
-        self._allocate(n, c + c // 4 + 64)
+        # every field of the first c entries is written below: the buffers are kept while
+        # they fit (the same own rows, room for c, at most twice the room wanted)
+        want = c + c // 4 + 64
+        cap = self._table.size
+        if not (self._pos.shape[0] == n + cap and want <= cap <= 2 * want):
+            self._allocate(n, want)
         self._c = c
         self._table[:c], self._recv[:c] = table, recv
         self._slots[:c], self._sizes[:c] = h_slot, h_size
