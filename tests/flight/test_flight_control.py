@@ -389,6 +389,29 @@ def test_cap_and_guard_take_fewer_setpoints_than_positions(
     np.testing.assert_array_equal(guarded, nearest_guard(padded, p, cfg)[:k])
 
 
+@given(_cap_positions, st.data())
+def test_repulsion_of_the_first_rows_only(p: np.ndarray, data: st.DataObject) -> None:
+    """``rows=k``: exactly the first k rows of the whole fleet's repulsion (targets,
+    look-ahead, obstacles and heard-style pairs included), without the others' sums."""
+    from encircle.control.avoidance import candidate_pairs, repulsion_velocity
+
+    cfg = AvoidanceConfig(lookahead_s=0.3)
+    k = data.draw(st.integers(0, len(p)))
+    v = data.draw(arrays(np.float64, p.shape, elements=st.floats(-5, 5)))
+    t = p + data.draw(arrays(np.float64, p.shape, elements=st.floats(-1, 1)))
+    kw = {
+        "targets_ned": t,
+        "velocities_ned": v,
+        "obstacles_ned": np.array([[1.0, 2.0, 0.0]]),
+        "obstacle_radii_m": np.array([0.5]),
+    }
+    pairs = candidate_pairs(p, 20.0, cfg) if data.draw(st.booleans()) else None
+    whole = repulsion_velocity(p, cfg, pairs=pairs, **kw)
+    part = repulsion_velocity(p, cfg, pairs=pairs, rows=k, **kw)
+    assert part.shape == (k, 3)
+    np.testing.assert_array_equal(part, whole[:k])
+
+
 def test_approach_cap_leaves_slow_or_leaving_setpoints_and_turns_off() -> None:
     from encircle.control import approach_cap
 

@@ -204,6 +204,7 @@ def repulsion_velocity(
     pairs: PairArray | None = None,
     velocities_ned: NDArray[np.float64] | None = None,
     near_out: list[PairArray] | None = None,
+    rows: int | None = None,
 ) -> FloatArray:
     """The repulsive velocities (N, 3) m/s NED of a whole fleet (eq. 16–18).
 
@@ -231,27 +232,35 @@ def repulsion_velocity(
         If given, the candidate pairs (P', 2) closer than ``threshold_m`` (+ 1 mm, for the
         float32 distances of large fleets) as measured here are appended to it, for
         :func:`approach_cap` (which need not measure the other candidates again).
+    rows : int, optional
+        Only the first ``rows`` drones' repulsions are wanted (the other rows are
+        neighbours as heard, which take no setpoint): the result has ``rows`` rows, the
+        first of the whole fleet's, and the other rows' sums are not formed.
 
     Returns
     -------
-    (N, 3) array
+    (N, 3) array (or (rows, 3))
         Sum over neighbours (and obstacles) of the pair terms; zero for a drone with no
         neighbour closer than its thresholds.  Inputs are not modified.
     """
     cfg = config if config is not None else AvoidanceConfig()
     p = np.asarray(positions_ned, dtype=np.float64)
-    n = len(p)
+    n = len(p) if rows is None else min(max(int(rows), 0), len(p))
     if pairs is None:
         pairs = candidate_pairs(p, search_radius(cfg, velocities_ned is not None), cfg)
     pairs = np.asarray(pairs)
     if pairs.dtype.kind not in "iu":
         pairs = np.asarray(pairs, dtype=np.int64)
     # _fleet_pairs returns a new array (zero + terms, exactly as summing into zeros)
-    out = _fleet_pairs(p, pairs, targets_ned, cfg, velocities_ned, near_out) if len(pairs) else None
+    out = (
+        _fleet_pairs(p, pairs, targets_ned, cfg, velocities_ned, near_out, n)
+        if len(pairs)
+        else None
+    )
     if out is None:
         out = np.zeros((n, 3))
     if obstacles_ned is not None and len(obstacles_ned):
-        out += obstacle_repulsion(p, obstacles_ned, obstacle_radii_m, cfg)
+        out += obstacle_repulsion(p[:n], obstacles_ned, obstacle_radii_m, cfg)
     return out
 
 
@@ -282,14 +291,15 @@ def _fleet_pairs(
     cfg: AvoidanceConfig,
     velocities_ned: NDArray[np.float64] | None = None,
     near_out: list[PairArray] | None = None,
+    rows: int | None = None,
 ) -> FloatArray:
-    """Sum of the pair terms (N, 3) for candidate pairs (P, 2); a new array (``near_out``:
-    see :func:`repulsion_velocity`)."""
-    n = len(p)
+    """Sum of the pair terms (R, 3) of the first R = ``rows`` (default N) drones for
+    candidate pairs (P, 2); a new array (``near_out``: see :func:`repulsion_velocity`)."""
+    n = len(p) if rows is None else rows
     out = np.zeros((n, 3))
     # large fleets: pair arithmetic in float32 (millimetre precision at kilometres, half
     # the memory traffic of the gathers); small fleets stay in float64
-    work = np.float32 if n > cfg.kdtree_above else np.float64
+    work = np.float32 if len(p) > cfg.kdtree_above else np.float64
     pc = _columns(p, work)
     cols = (pc[0], pc[1], pc[2])
     # np.take works on intp indices (others are converted at every call); no copy when the
@@ -376,9 +386,18 @@ def _fleet_pairs(
         sw = cfg.swirl * inv
         vx = vx + sw * dy
         vy = vy - sw * dx
-    for axis, v in enumerate((vx, vy, vz)):
-        out[:, axis] = np.bincount(i, weights=v, minlength=n) - np.bincount(
-            j, weights=v, minlength=n
+    if n < len(p):  # only the first n sums: the pairs' ends among them, in their order
+        mi, mj = np.flatnonzero(i < n), np.flatnonzero(j < n)
+        if len(mi) < len(i):
+            i, vi = i.take(mi), tuple(v.take(mi) for v in (vx, vy, vz))
+        else:
+            vi = (vx, vy, vz)
+        j, vj = j.take(mj), tuple(v.take(mj) for v in (vx, vy, vz))
+    else:
+        vi = vj = (vx, vy, vz)
+    for axis in range(3):
+        out[:, axis] = np.bincount(i, weights=vi[axis], minlength=n) - np.bincount(
+            j, weights=vj[axis], minlength=n
         )
     return out
 

@@ -150,6 +150,7 @@ def formation_step(
         pairs=pairs,
         velocities_ned=v,
         near_out=near,
+        rows=k,
     )
     own = p[:k]
     if keep_out is not None:
