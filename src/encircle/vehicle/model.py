@@ -945,13 +945,21 @@ class QuadrotorModel:
                 variance[rows, 1] = (1.0 - gain) * prior
                 z = position[rows, 2]
                 position[rows, 2] = z + gain * (reading[rows] - z)
-        return replace(
-            new,
-            position_ned=position,
-            variance_m2=variance,
-            baro_z_ned=reading,
-            baro_drift_m=drift,
-            baro_phase_s=b_phase,
+        # (the fields in order, not dataclasses.replace: this runs on every step)
+        return GpsState(
+            position,
+            new.velocity_ned,
+            new.bias_ned,
+            new.phase_s,
+            new.fix_age_s,
+            new.outage_s,
+            new.fix_ned,
+            variance,
+            reading,
+            drift,
+            b_phase,
+            new.glitch_s,
+            new.glitch_ned,
         )
 
     def _fuse(
