@@ -909,7 +909,8 @@ class World:
         if not drones.all():
             r, tags, times = r[drones], tags[drones], times[drones]
         self._board.apply(r, tags, times)
-        np.add.at(self._bulk_in, r, 1)
+        if r.size:  # (a bincount: several times faster than np.add.at, same counts)
+            self._bulk_in += np.bincount(r, minlength=self._bulk_in.size)
 
     def _flush_bulk_counts(self) -> None:
         """Credit the cores with the copies the board took for them (messages_in)."""
