@@ -517,19 +517,18 @@ class DroneCore:
     @property
     def next_deadline(self) -> float | None:
         """When :meth:`tick` must be called next (s), None when nothing is scheduled."""
-        times = [
-            t
-            for t in (
-                self.agent.next_deadline if self.agent is not None else None,
-                self._next_state,
-                self._next_pose,
-                self._next_check,
-                self._next_relief,
-                self._next_leave,
-            )
-            if t is not None
-        ]
-        return min(times) if times else None
+        # the earliest of those set (a loop, not a list and min(): it runs at every event)
+        best = self.agent.next_deadline if self.agent is not None else None
+        for t in (
+            self._next_state,
+            self._next_pose,
+            self._next_check,
+            self._next_relief,
+            self._next_leave,
+        ):
+            if t is not None and (best is None or t < best):
+                best = t
+        return best
 
     def bearing_offset_rad(self, now: float) -> float:
         """The border-following bearing offset φ (rad) at time ``now``."""

@@ -370,12 +370,20 @@ class GossipRankAgent(Agent):
             return None
         if self._seq is None:
             return None if self._deferred else self._claim_at
-        times = [t for t in (self._repair_deadline(), self._next_beat) if t]
+        # the earliest of those due (a loop, not a list and min(): it runs at every event)
+        best: float | None = None
+        for t in (self._repair_deadline(), self._next_beat):
+            if t and (best is None or t < best):
+                best = t
         if self._first_settled is None:
-            times.append(self._claimed_at + self._p_beat_start)
+            t = self._claimed_at + self._p_beat_start
+            if best is None or t < best:
+                best = t
         if not self._settled and self._repair_from is None:
-            times.append(self._last_change + self._p_settle)
-        return min(times) if times else None
+            t = self._last_change + self._p_settle
+            if best is None or t < best:
+                best = t
+        return best
 
     # ------------------------------------------------------------------ hand-over
     def defer_claim(self) -> None:
