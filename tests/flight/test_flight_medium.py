@@ -148,6 +148,63 @@ def test_bulk_path_gives_the_per_datagram_results(state: str, events: str) -> No
     assert runs[True] == runs[False]
 
 
+@pytest.mark.parametrize("duplicate", [0.05, 0.0])
+def test_skipped_start_of_step_polls_change_nothing(
+    duplicate: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A step skips its first poll when nothing was sent, scheduled or removed since the
+    last poll at that instant; polling every time gives the same flight, bit for bit
+    (leaves, a silent crash, a join and a pose command; with and without duplicated
+    copies)."""
+    real = World._run_protocol_until
+    runs, polls = {}, {}
+    for skip in (True, False):
+        count = 0
+
+        def poll(self: World, t_end: float, skip: bool = skip) -> None:
+            nonlocal count
+            count += 1
+            real(self, t_end)
+            if not skip:
+                self._polled = None  # never "nothing moved": every poll runs
+
+        monkeypatch.setattr(World, "_run_protocol_until", poll)
+        doc = _world_doc(state="medium", duplicate=duplicate)
+        doc["run"]["duration_s"] = 18.0  # re-converged after the join at 8 s
+        # the operator's pose command goes out at the event's step (and its repeats)
+        doc["events"].append({"t_s": 10.0, "pose": {"scale_m": 32.0, "rotation_deg": 10.0}})
+        w = World(parse_scenario(doc, origin="t"), record=False)
+        s = w.run().summary
+        assert s["slots_distinct"] and s["collisions"] == 0
+        runs[skip], polls[skip] = _fingerprint(w), count
+    assert runs[True] == runs[False]
+    assert polls[True] < 0.6 * polls[False]  # most first polls had nothing to do
+
+
+@pytest.mark.parametrize("state", ["direct", "medium"])
+def test_minimum_separation_of_a_sparse_fleet(state: str) -> None:
+    """No pair ever comes within the exact pairs' radius (threshold + skin): the minimum
+    separation comes from the nearest distances, at least as small as any sample's."""
+    positions = [[0.0, 0.0], [25.0, 0.0], [0.0, 30.0], [40.0, 40.0]]
+    doc = {
+        "shape": {"kind": "circle", "harmonics": 4, "scale_m": 60.0},
+        "fleet": {"drones": 4, "takeoff": "explicit", "positions_m": positions},
+        "network": {"loss": 0.1, "state": state},
+        "run": {"duration_s": 6.0, "dt_s": 0.02, "seed": 3, "log_rate_hz": 10.0},
+    }
+    res = World(parse_scenario(doc, origin="t"), record=True).run()
+    p = res.trajectory.position_ned.reshape(-1, 4, 3)
+    gaps = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=3)
+    gaps[:, np.arange(4), np.arange(4)] = np.inf
+    sampled = float(gaps.min())
+    assert sampled > 9.0  # beyond threshold + skin: never an exact pair
+    got = res.summary["min_separation_m"]
+    assert sampled - 1.0 <= got <= sampled + 1e-9
+    # unrecorded (the speed runs): the same minimum, from the metric steps' nearest distances
+    plain = World(parse_scenario(doc, origin="t"), record=False).run().summary
+    assert plain["min_separation_m"] == got
+
+
 def test_state_channel_near_rows_inner_subset_and_ghosts() -> None:
     """near(): the heard rows within the radius of their receiver (not stale), the inner
     subset by position in them, and ghosts (pairs gone from the list) after the listed."""
