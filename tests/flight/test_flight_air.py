@@ -385,6 +385,16 @@ def test_takeoff_drift_from_the_gps_error() -> None:
     bare = replace(strong, fuse=False)  # the held fixes: the white noise unfiltered
     assert takeoff_drift_m(bare) == pytest.approx(3.0 * math.sqrt(2 * (0.25 + 0.09)))
     assert takeoff_drift_m(GpsConfig(noise_horizontal_m=0.0, bias_std_m=0.0)) == 0.0
+    # gusts push each drone its own way: added in quadrature
+    from encircle.sim.scenario import TAKEOFF_GUST_DRIFT_S
+    from encircle.vehicle.model import WindConfig
+
+    gusty = WindConfig(gust_std_ms=2.0)
+    both = math.hypot(takeoff_drift_m(strong), 2.0 * TAKEOFF_GUST_DRIFT_S)
+    assert takeoff_drift_m(strong, gusty) == pytest.approx(both)
+    assert takeoff_drift_m(strong, WindConfig(gust_std_ms=0.0)) == takeoff_drift_m(strong)
+    calm_gps = GpsConfig(noise_horizontal_m=0.0, bias_std_m=0.0)
+    assert takeoff_drift_m(calm_gps, gusty) == pytest.approx(0.5)
 
 
 def test_takeoff_spacing_warning() -> None:
@@ -410,6 +420,27 @@ def test_takeoff_spacing_warning() -> None:
     assert "take off 2.00 m apart" in grid and "at least 2.3 m ([fleet] spacing_m)" in grid
     assert warned({"takeoff": "grid", "spacing_m": 2.5}, strong) == []
     assert warned({"takeoff": "random", "spacing_m": 2.75}) == []  # the default GPS
+    # the default GPS, a 1.3 m grid: calm air does not warn, 2 m/s gusts do
+    tight = {"takeoff": "grid", "spacing_m": 1.3}
+    assert warned(tight) == []
+    doc_wind = {"noise_m": 0.15}
+    gust_text = [
+        w
+        for w in scenario_warnings(
+            parse_scenario(
+                {
+                    "shape": {"kind": "circle", "scale_m": 40.0},
+                    "fleet": {"drones": 20, **tight},
+                    "gps": doc_wind,
+                    "wind": {"gust_std_ms": 2.0},
+                    "run": {"duration_s": 10.0, "seed": 57},
+                },
+                origin="t",
+            )
+        )
+        if "take off" in w
+    ]
+    assert len(gust_text) == 1 and "gusts ([wind] gust_std_ms)" in gust_text[0]
     close = {"takeoff": "explicit", "positions_m": [[0.0, 0.0], [0.0, 1.5]], "drones": 2}
     (explicit,) = warned(close, strong)
     assert "([fleet] positions_m)" in explicit

@@ -1347,22 +1347,33 @@ def _takeoff_inside_warning(scenario: Scenario, events: Sequence[Event]) -> str 
 #: take-off warning allows for, in standard deviations of their relative error per axis
 #: (the 99th percentile of a 2D relative offset is 3.03 of them)
 TAKEOFF_DRIFT_SIGMAS = 3.0
+#: The drift toward each other (m) of two drones climbing side by side per m/s of gust
+#: standard deviation (``[wind] gust_std_ms``), s: measured with perfect GPS, 20 drones in
+#: a 4 m grid over seeds 0-5, the neighbouring pairs while both climbed: at most 0.17 m
+#: at 1 m/s, 0.33 m at 2 m/s, 0.38 m at 2 m/s in a 6 m/s mean wind, 0.51 m at 3 m/s
+TAKEOFF_GUST_DRIFT_S = 0.25
 
 
-def takeoff_drift_m(gps: GpsConfig) -> float:
+def takeoff_drift_m(gps: GpsConfig, wind: WindConfig | None = None) -> float:
     """How far (m) two drones climbing side by side on their autopilots can drift toward
-    each other from the GPS alone: each holds its own estimated position, whose error per
-    horizontal axis is σ_e = √(σ_b² + σ²·K/(2 − K)) (the bias, and the white noise as the
-    estimate filters it with its steady gain K; unfiltered with ``fuse = False``), so
-    their relative error per axis is √2·σ_e; the drift is
-    :data:`TAKEOFF_DRIFT_SIGMAS` of that."""
+    each other: each holds its own estimated position, whose error per horizontal axis is
+    σ_e = √(σ_b² + σ²·K/(2 − K)) (the bias, and the white noise as the estimate filters
+    it with its steady gain K; unfiltered with ``fuse = False``), so their relative error
+    per axis is √2·σ_e, of which :data:`TAKEOFF_DRIFT_SIGMAS` are allowed; and with
+    ``wind``, the gusts push each its own way, :data:`TAKEOFF_GUST_DRIFT_S` × the gust
+    standard deviation, added in quadrature (independent of the GPS errors; measured
+    with σ 0.5 m + 0.3 m bias, 2 m/s gusts in a 6 m/s mean wind: at most 1.05 m against
+    1.40 m allowed, and 1.02 m in calm air against 1.31 m)."""
     sigma = gps.noise_horizontal_m
     if gps.fuse and sigma > 0.0:
         k = gps.steady_gain(sigma)
         white = sigma * sigma * k / (2.0 - k)
     else:
         white = sigma * sigma
-    return TAKEOFF_DRIFT_SIGMAS * math.sqrt(2.0 * (gps.bias_std_m**2 + white))
+    drift = TAKEOFF_DRIFT_SIGMAS * math.sqrt(2.0 * (gps.bias_std_m**2 + white))
+    if wind is None:
+        return drift
+    return math.hypot(drift, TAKEOFF_GUST_DRIFT_S * wind.gust_std_ms)
 
 
 def _takeoff_spacing_warning(scenario: Scenario, events: Sequence[Event]) -> str | None:
@@ -1370,7 +1381,7 @@ def _takeoff_spacing_warning(scenario: Scenario, events: Sequence[Event]) -> str
     for the declared GPS error)."""
     fleet = scenario.fleet
     safety = scenario.avoidance.safety_radius_m
-    need = safety + takeoff_drift_m(scenario.gps)
+    need = safety + takeoff_drift_m(scenario.gps, scenario.wind)
     clearances = _takeoff_clearances(fleet, events, scenario.run.seed)
     k = int(np.argmin(clearances))
     closest = clearances[k]
@@ -1386,7 +1397,8 @@ def _takeoff_spacing_warning(scenario: Scenario, events: Sequence[Event]) -> str
     return (
         f"{who} take off {closest:.2f} m apart: they climb side by side on "
         f"their autopilots (no avoidance before the climb is done), each holding its own "
-        f"GPS position, and the declared GPS error ([gps] noise_m, bias_m) lets them drift "
+        f"GPS position, and the declared GPS error ([gps] noise_m, bias_m) and gusts "
+        f"([wind] gust_std_ms) let them drift "
         f"{need - safety:.1f} m toward each other, within [avoidance] safety_radius_m "
         f"({safety:g} m); {advice}"
     )
