@@ -233,6 +233,49 @@ def test_state_channel_near_rows_inner_subset_and_ghosts() -> None:
     assert np.allclose(d[inner], 2.0) and inner.size == 2
 
 
+def test_state_channel_keeps_the_latest_arrival_of_a_pair() -> None:
+    """Two sends by the same drones before one receive: each pair keeps the copy that
+    arrived last (as a UDP socket gives them), whichever send it came from; sends by
+    other drones (the stagger's phases) never meet in one pair."""
+    ids = np.arange(3, dtype=np.int64)
+    true = np.array([[0.0, 0, -5], [3.0, 0, -5], [6.0, 0, -5]])
+    vel, slot, size = np.zeros((3, 3)), np.array([0, 1, 2]), np.full(3, 3)
+    everyone = np.ones(3, dtype=bool)
+    reordered = 0
+    for seed in range(20):
+        ch = StateChannel(NetworkConfig(delay_s=(0.001, 0.5)), seed, reach_m=8.0)
+        ch.send(0.0, ids, true, everyone, true, vel, slot, size)
+        ch.send(0.01, ids, true, everyone, true + 1.0, vel, slot, size)
+        (t1, _, k1, _, _, _), (t2, _, k2, _, _, _) = ch._pending
+        ch.receive(10.0)
+        heard = ch.heard(10.0, None)
+        got = {
+            (int(r), int(q)): float(x)
+            for r, q, x in zip(heard.receiver, heard.sender, heard.position_ned[:, 1], strict=True)
+        }
+        first = dict(zip(k1.tolist(), t1.tolist(), strict=True))
+        for key, t in zip(k2.tolist(), t2.tolist(), strict=True):
+            pair = (key & 0xFFFFFFFF, key >> 32)
+            late_first = first.get(key, -1.0) > t
+            reordered += late_first
+            assert got[pair] == (0.0 if late_first else 1.0)
+    assert reordered > 0  # the first send's copy arrived last in some pairs
+    # one phase each: no drone in both sends, no pair met, each its own copy
+    ch = StateChannel(NetworkConfig(delay_s=(0.001, 0.5)), 0, reach_m=8.0)
+    ch.send(0.0, ids, true, np.array([True, False, True]), true, vel, slot, size)
+    ch.send(0.01, ids, true, np.array([False, True, False]), true + 1.0, vel, slot, size)
+    ch.receive(10.0)
+    heard = ch.heard(10.0, None)
+    assert sorted(zip(heard.sender.tolist(), heard.position_ned[:, 1].tolist())) == [
+        (0, 0.0),
+        (0, 0.0),
+        (1, 1.0),
+        (1, 1.0),
+        (2, 0.0),
+        (2, 0.0),
+    ]
+
+
 def test_state_channel_delivers_to_near_pairs_with_loss() -> None:
     ids = np.arange(4, dtype=np.int64)
     true = np.array([[0.0, 0, -5], [5.0, 0, -5], [10.0, 0, -5], [500.0, 0, -5]])

@@ -685,11 +685,22 @@ class HeardState:
 #: State copies in flight, one chunk per send: arrival times (K,) s, table rows (K,), pair
 #: keys (K,), the table's generation when they were sent, values (K, 8) (position,
 #: velocity, slot, fleet size)
-_StateChunk = tuple[FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray]
+#: (arrival times, table rows, pair keys, list generation, values, the sending drones' ids)
+_StateChunk = tuple[
+    FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
+]
 
 #: Columns of a state value row: position (3) m, velocity (3) m/s, slot, fleet size (-1:
 #: none; small integers, exact in float64)
 _VALUE_COLS = 8
+
+
+def _repeats(values: NDArray[np.int64] | NDArray[np.intp]) -> bool:
+    """Whether some value of the (K,) integers occurs twice (a sort: any range of ids)."""
+    if values.size < 2:
+        return False
+    v = np.sort(values)
+    return bool(np.any(v[1:] == v[:-1]))
 
 
 class StateChannel:
@@ -901,27 +912,32 @@ class StateChannel:
         state = np.empty((len(ids), _VALUE_COLS))
         state[:, :3], state[:, 3:6] = position_ned, velocity_ned
         state[:, 6], state[:, 7] = slot, fleet_size
-        self._pending.append((now + delays, sel, self._key[sel], self._gen, state.take(s, axis=0)))
+        senders = ids.take(np.flatnonzero(sending))  # each once: its pairs are distinct
+        self._pending.append(
+            (now + delays, sel, self._key[sel], self._gen, state.take(s, axis=0), senders)
+        )
 
     def receive(self, now: float) -> None:
         """Deliver every pending copy due at or before ``now`` (s) into the table (the rows
         written are left in :attr:`written`)."""
         self.written = np.zeros(0, dtype=np.intp)
         parts: list[tuple[FloatArray, NDArray[np.intp], FloatArray]] = []
+        senders: list[NDArray[np.int64]] = []
         kept: deque[_StateChunk] = deque()
         for chunk in self._pending:
-            t, idx, key, gen, vv = chunk
+            t, idx, key, gen, vv, snd = chunk
             due = t <= now
             if not due.any():
                 kept.append(chunk)
                 continue
             if not due.all():
                 late = ~due
-                kept.append((t[late], idx[late], key[late], gen, vv[late]))
+                kept.append((t[late], idx[late], key[late], gen, vv[late], snd))
                 t, idx, key, vv = t[due], idx[due], key[due], vv[due]
             if gen != self._gen:
                 idx = self._index_of(key)
             parts.append((t, idx, vv))
+            senders.append(snd)
         self._pending = kept
         if not parts:
             return
@@ -938,8 +954,13 @@ class StateChannel:
         if t.size == 0:
             return
         # the latest arrival per pair wins (and only it is written); one send lists a pair
-        # at most once, so only copies of several sends can meet
-        if len(parts) > 1 and int(np.bincount(idx, minlength=1).max()) > 1:
+        # at most once, so only copies of sends by one drone can meet: when no drone sent
+        # in two of the sends (the usual case: the stagger's phases), no pair repeats
+        if (
+            len(parts) > 1
+            and _repeats(np.concatenate(senders))
+            and int(np.bincount(idx, minlength=1).max()) > 1
+        ):
             order = np.lexsort((t, idx))
             idx, t, vv = idx[order], t[order], vv[order]
             last = np.ones(idx.size, dtype=bool)
@@ -962,9 +983,9 @@ class StateChannel:
         gone = np.isin(self._gk >> 32, ids) | np.isin(self._gk & 0xFFFFFFFF, ids)
         self._gh[gone] = -math.inf
         kept: deque[_StateChunk] = deque()
-        for t, idx, key, gen, vv in self._pending:
+        for t, idx, key, gen, vv, snd in self._pending:
             k = ~np.isin(key & 0xFFFFFFFF, ids)
-            kept.append((t[k], idx[k], key[k], gen, vv[k]))
+            kept.append((t[k], idx[k], key[k], gen, vv[k], snd))
         self._pending = kept
         self.revision += 1
 
