@@ -266,7 +266,7 @@ def test_state_channel_keeps_the_latest_arrival_of_a_pair() -> None:
     ch.send(0.01, ids, true, np.array([False, True, False]), true + 1.0, vel, slot, size)
     ch.receive(10.0)
     heard = ch.heard(10.0, None)
-    assert sorted(zip(heard.sender.tolist(), heard.position_ned[:, 1].tolist())) == [
+    assert sorted(zip(heard.sender.tolist(), heard.position_ned[:, 1].tolist(), strict=True)) == [
         (0, 0.0),
         (0, 0.0),
         (1, 1.0),
