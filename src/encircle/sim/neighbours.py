@@ -92,9 +92,18 @@ class VerletList:
         self._age += 1
         return self.pairs_all, self.near_pairs
 
+    def _listed(self, n: int) -> bool:
+        """True when :meth:`metric_pairs` of ``n`` drones answers from the kept list."""
+        return self.pairs_all is not None and n > self.config.kdtree_above
+
     def metric_pairs(self, positions: FloatArray) -> NDArray[np.integer[Any]]:
         """Pairs that can be closer than the threshold now (for the exact minimum)."""
         cfg = self.config
-        if self.pairs_all is not None and len(positions) > cfg.kdtree_above:
+        if self._listed(len(positions)):
             return self.near_pairs
         return candidate_pairs(positions, cfg.threshold_m + self.skin, cfg)
+
+    def metric_radius_m(self, n: int) -> float:
+        """The distance (m) below which :meth:`metric_pairs` of ``n`` drones holds every
+        pair: a minimum separation below it is exact from those pairs alone."""
+        return NEAR_RADIUS_M if self._listed(n) else self.config.threshold_m + self.skin

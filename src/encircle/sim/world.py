@@ -1742,13 +1742,9 @@ class World:
         if not (due_log or due_metric):
             return
         sparse_check = n > cfg.kdtree_above and self.step_index % 50 == 0
-        # the pairs above hold every pair that can be closer than ``exact_m``: below it,
-        # the minimum is exact already and the nearest distances cannot lower it
-        exact_m = (
-            NEAR_RADIUS_M
-            if self.neighbours.active and n > cfg.kdtree_above
-            else cfg.threshold_m + self.neighbours.skin
-        )
+        # the pairs above hold every pair closer than their radius: below it, the minimum
+        # is exact already and the nearest distances cannot lower it
+        exact_m = self.neighbours.metric_radius_m(n)
         wanted = (due_log and self.record) or (
             (n <= 200 or sparse_check) and self.min_separation >= exact_m
         )
