@@ -684,8 +684,7 @@ class HeardState:
 
 #: State copies in flight, one chunk per send: arrival times (K,) s, table rows (K,), pair
 #: keys (K,), the table's generation when they were sent, values (K, 8) (position,
-#: velocity, slot, fleet size)
-#: (arrival times, table rows, pair keys, list generation, values, the sending drones' ids)
+#: velocity, slot, fleet size), the ids of the drones that sent (each once)
 _StateChunk = tuple[
     FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
 ]
@@ -693,6 +692,10 @@ _StateChunk = tuple[
 #: Columns of a state value row: position (3) m, velocity (3) m/s, slot, fleet size (-1:
 #: none; small integers, exact in float64)
 _VALUE_COLS = 8
+
+#: A send's selection from the Verlet list: pair rows, sender rows, receiver rows (P,),
+#: and the senders' ids (each once: their pairs are distinct)
+_Selection = tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.int64]]
 
 
 def _repeats(values: NDArray[np.int64] | NDArray[np.intp]) -> bool:
@@ -757,8 +760,9 @@ class StateChannel:
         self._gv: FloatArray = z((0, _VALUE_COLS))
         self._gh: FloatArray = z(0)
         self._pending: deque[_StateChunk] = deque()
-        # (list generation, sending mask bytes -> (pair rows, sender rows, receiver rows))
-        self._sel_cache: tuple[int, dict[bytes, tuple[NDArray[np.intp], ...]]] = (-1, {})
+        # (list generation, sending mask bytes -> (pair rows, sender rows, receiver rows,
+        # sender ids))
+        self._sel_cache: tuple[int, dict[bytes, _Selection]] = (-1, {})
         #: moves whenever table rows are renumbered or entries forgotten (a new Verlet
         #: list, :meth:`forget`, ghosts purged): row numbers from before are void
         self.revision = 0
@@ -868,11 +872,11 @@ class StateChannel:
             cnt = self._start.take(due + 1) - first
             total = int(cnt.sum())
             sel = np.repeat(first - (np.cumsum(cnt) - cnt), cnt) + np.arange(total, dtype=np.intp)
-            hit = (sel, np.repeat(due, cnt), self._r.take(sel))
+            hit = (sel, np.repeat(due, cnt), self._r.take(sel), ids.take(due))
             if len(cache[1]) >= 64:
                 cache[1].clear()
             cache[1][mask] = hit
-        sel, s, r = hit
+        sel, s, r, senders = hit
         if sel.size == 0:
             return
         tc = np.ascontiguousarray(true_ned.T)
@@ -912,7 +916,6 @@ class StateChannel:
         state = np.empty((len(ids), _VALUE_COLS))
         state[:, :3], state[:, 3:6] = position_ned, velocity_ned
         state[:, 6], state[:, 7] = slot, fleet_size
-        senders = ids.take(np.flatnonzero(sending))  # each once: its pairs are distinct
         self._pending.append(
             (now + delays, sel, self._key[sel], self._gen, state.take(s, axis=0), senders)
         )
