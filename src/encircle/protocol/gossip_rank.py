@@ -932,6 +932,11 @@ def _int_words(value: int, words: int) -> NDArray[np.uint64]:
     return np.frombuffer(value.to_bytes(words * 8, "little"), dtype="<u8").astype(np.uint64)
 
 
+def _run_starts(sorted_rows: NDArray[np.int64]) -> NDArray[np.intp]:
+    """Where each run of equal values of ``sorted_rows`` (K,) (K >= 1) starts."""
+    return np.flatnonzero(np.concatenate([[True], sorted_rows[1:] != sorted_rows[:-1]]))
+
+
 def _full_words(counts: NDArray[np.int64], words: int) -> NDArray[np.uint64]:
     """(K, words) the bitsets with the low ``counts[k]`` bits set (64-bit words, little
     endian as :func:`_int_words`)."""
@@ -1289,7 +1294,7 @@ class BeatBoard:
                 rb, ib = rb[more], ib[more]
                 order = stable_argsort_int(rb)
                 rs = rb[order]
-                starts = np.flatnonzero(np.concatenate([[True], rs[1:] != rs[:-1]]))
+                starts = _run_starts(rs)
                 picked = ib[order]
                 rows = rs[starts]
                 full = self._full_words(self.count[rows])
@@ -1307,7 +1312,7 @@ class BeatBoard:
                         else:
                             first = ~self._whole[rs]  # per copy: its receiver's ``deep``
                             rs2 = rs[first]
-                            starts2 = np.flatnonzero(np.concatenate([[True], rs2[1:] != rs2[:-1]]))
+                            starts2 = _run_starts(rs2)
                             rows2, deep_picked = rs2[starts2], picked[first]
                         words2 = np.bitwise_or.reduceat(
                             self._rec_alive[deep_picked, 1:], starts2, axis=0

@@ -1378,7 +1378,7 @@ def takeoff_drift_m(gps: GpsConfig, wind: WindConfig | None = None) -> float:
 
 def _takeoff_spacing_warning(scenario: Scenario, events: Sequence[Event]) -> str | None:
     """The take-off warning of :func:`scenario_warnings` (None: every batch is spaced
-    for the declared GPS error)."""
+    for the declared GPS error and gusts)."""
     fleet = scenario.fleet
     safety = scenario.avoidance.safety_radius_m
     need = safety + takeoff_drift_m(scenario.gps, scenario.wind)
@@ -1496,8 +1496,8 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     are farther apart than the range).
 
     Take-off: two drones of one batch (the initial fleet, each join) standing closer than
-    the safety radius plus :func:`takeoff_drift_m` of the scenario's GPS climb into each
-    other's safety radius on the GPS error alone: one warning names the closest pair's
+    the safety radius plus :func:`takeoff_drift_m` of the scenario's GPS and gusts climb
+    into each other's safety radius on those alone: one warning names the closest pair's
     distance and the spacing to use.
 
     With a keep-out (``[shape] keep_out``), drones whose take-off point (initial fleet and
