@@ -207,28 +207,32 @@ def test_minimum_separation_of_a_sparse_fleet(state: str) -> None:
 
 def test_state_channel_near_rows_inner_subset_and_ghosts() -> None:
     """near(): the heard rows within the radius of their receiver (not stale), the inner
-    subset by position in them, and ghosts (pairs gone from the list) after the listed."""
+    subset flagged, their values, and ghosts (pairs gone from the list) after the listed."""
     ids = np.arange(3, dtype=np.int64)
     true = np.array([[0.0, 0, -5], [2.0, 0, -5], [6.0, 0, -5]])
     vel, slot, size = np.zeros((3, 3)), np.array([0, 1, 2]), np.full(3, 3)
     ch = StateChannel(NetworkConfig(delay_s=(0.001, 0.002)), 0, reach_m=8.0, skin_m=1.0)
     ch.send(0.0, ids, true, np.ones(3, dtype=bool), true, vel, slot, size)
     ch.receive(0.01)
-    table, recv, inner = ch.near(0.01, 3.0, ids, true, 5.0, 2.5)
-    heard = ch.rows(table)[0]
-    d = np.linalg.norm(heard - true[recv], axis=1)
+    radii = (5.0, 2.5, 0.0, 0.0)  # R, guard radius, no margin, no dead reckoning
+    table, recv, flags, values, heard_t = ch.near(0.01, 3.0, ids, true, radii)
+    inner = np.flatnonzero(flags)
+    assert np.array_equal(values, ch.table()[0][table])
+    assert np.array_equal(heard_t, ch.table()[1][table])
+    d = np.linalg.norm(values[:, :3] - true[recv], axis=1)
     assert sorted(np.round(d, 6).tolist()) == [2.0, 2.0, 4.0, 4.0]  # 0-2 (6 m) too far
     assert np.allclose(np.sort(d[inner]), [2.0, 2.0])
     assert np.all(np.diff(inner) > 0)
-    assert ch.near(5.0, 3.0, ids, true, 5.0, 2.5)[0].size == 0  # all stale
+    assert ch.near(5.0, 3.0, ids, true, radii)[0].size == 0  # all stale
     # drone 2 flies off: the list is searched again and its entries stay as ghosts
     far = true.copy()
     far[2] = [60.0, 0, -5]
     ch.send(0.02, ids, far, np.zeros(3, dtype=bool), far, vel, slot, size)
-    table, recv, inner = ch.near(0.02, 3.0, ids, true, 5.0, 2.5)
+    table, recv, flags, values, _ = ch.near(0.02, 3.0, ids, true, radii)
+    inner = np.flatnonzero(flags)
     assert ch._gk.size == 4  # what 2 heard of 0 and 1, and they of 2
     assert int(table[-1]) >= ch._key.size and np.all(np.diff(table) > 0)  # ghosts last
-    d = np.linalg.norm(ch.rows(table)[0] - true[recv], axis=1)
+    d = np.linalg.norm(values[:, :3] - true[recv], axis=1)
     assert sorted(np.round(d, 6).tolist()) == [2.0, 2.0, 4.0, 4.0]
     assert np.allclose(d[inner], 2.0) and inner.size == 2
 
@@ -246,7 +250,7 @@ def test_state_channel_keeps_the_latest_arrival_of_a_pair() -> None:
         ch = StateChannel(NetworkConfig(delay_s=(0.001, 0.5)), seed, reach_m=8.0)
         ch.send(0.0, ids, true, everyone, true, vel, slot, size)
         ch.send(0.01, ids, true, everyone, true + 1.0, vel, slot, size)
-        (t1, _, k1, _, _, _), (t2, _, k2, _, _, _) = ch._pending
+        (t1, _, k1, _, _, _, _), (t2, _, k2, _, _, _, _) = ch._pending
         ch.receive(10.0)
         heard = ch.heard(10.0, None)
         got = {

@@ -30,17 +30,19 @@ def _exact(
     ids: NDArray[np.int64],
     own: NDArray[np.float64],
     extrapolate_s: float,
-) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+) -> tuple[
+    NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]
+]:
     """The exact selection at ``now``: every entry heard within the timeout whose
     (dead-reckoned) position is within RADIUS of its receiver; (table rows, receiver
-    rows, the positions in those within GUARD, the rows' positions)."""
-    table, recv, _ = ch.near(now, TIMEOUT, ids, own, 1e6)
-    hp, hv, _, _ = ch.rows(table)
-    p = extrapolated(hp, hv, now - ch.heard_times(table), extrapolate_s)
+    rows, the positions in those within GUARD, the rows' positions, their values as
+    heard (K, 8))."""
+    table, recv, _, h, heard_t = ch.near(now, TIMEOUT, ids, own, (1e6, 0.0, 0.0, 0.0))
+    p = extrapolated(h[:, :3], h[:, 3:6], now - heard_t, extrapolate_s)
     d = np.linalg.norm(p - own[recv], axis=1)
     keep = d <= RADIUS
     inner = np.flatnonzero(d[keep] <= GUARD)
-    return table[keep], recv[keep], inner, p[keep]
+    return table[keep], recv[keep], inner, p[keep], h[keep]
 
 
 def _run(
@@ -96,8 +98,8 @@ def _run(
         assert np.array_equal(p[:n], own) and np.array_equal(v[:n], vel)
         assert np.array_equal(pairs[:, 1], n + np.arange(len(pairs)))
         # the exact selection of this step
-        table, recv, inner, hp = _exact(ch, now, ids, own, extrapolate_s)
-        _, hv, hs, hz = ch.rows(table)
+        table, recv, inner, hp, h = _exact(ch, now, ids, own, extrapolate_s)
+        hv, hs, hz = h[:, 3:6], h[:, 6].astype(np.int64), h[:, 7].astype(np.int64)
         ht = _targets(epochs[recv], hs, hz)
         # every exact entry is in the set, with its values (keyed by table row)
         where = {int(r): k for k, r in enumerate(heard._table[: len(heard)].tolist())}
@@ -174,7 +176,7 @@ def test_a_receiver_flying_to_a_silent_neighbour_finds_it() -> None:
         _, _, _, pairs, _ = heard.update(
             now, ids, pos, np.zeros((2, 3)), np.zeros((2, 3)), zero2, _targets
         )
-        exact = ch.near(now, 3.0, ids, pos, RADIUS)[0]
+        exact = ch.near(now, 3.0, ids, pos, (RADIUS, 0.0, 0.0, 0.0))[0]
         assert set(exact.tolist()) <= set(heard._table[: len(heard)].tolist())
         assert len(pairs) == len(heard)
         found |= exact.size > 0

@@ -228,19 +228,13 @@ class HeardRows:
         targets: TargetsFn,
     ) -> None:
         ch = self.channel
-        m = self.margin_m
-        drift = self.extrapolate_s * ch.speed_bound() if self.extrapolate_s > 0.0 else 0.0
-        table, recv, inner = ch.near(
-            now, self.timeout_s, ids, own, self.radius_m + m + drift, self.guard_m + m + drift
+        table, recv, inner, h, heard_t = ch.near(
+            now,
+            self.timeout_s,
+            ids,
+            own,
+            (self.radius_m, self.guard_m, self.margin_m, self.extrapolate_s),
         )
-        h_pos, h_vel, h_slot, h_size = ch.rows(table)
-        if drift > 0.0:  # each entry's own reach: R + margin + its drift by dead reckoning
-            keep, guard = self._reach(h_pos - own.take(recv, axis=0), h_vel)
-            k = np.flatnonzero(keep)
-            inner = np.flatnonzero(guard.take(k))
-            table, recv = table.take(k), recv.take(k)
-            h_slot, h_size = h_slot.take(k), h_size.take(k)
-            h_pos, h_vel = h_pos.take(k, axis=0), h_vel.take(k, axis=0)
         n, c = ids.size, table.size
         self._c = 0
         # every field of the first c entries is written below: the buffers are kept while
@@ -250,18 +244,18 @@ class HeardRows:
         if not (self._pos.shape[0] == n + cap and want <= cap <= 2 * want):
             self._allocate(n, want)
         self._c = c
+        h_slot, h_size = h[:, 6].astype(np.int64), h[:, 7].astype(np.int64)
         self._table[:c], self._recv[:c] = table, recv
         self._slots[:c], self._sizes[:c] = h_slot, h_size
-        self._heard_t[:c] = ch.heard_times(table)
+        self._heard_t[:c] = heard_t
         self._expiry[:c] = self._heard_t[:c] + self.timeout_s
-        self._guard[:c] = False
-        self._guard[inner] = True
+        self._guard[:c] = inner
         listed = ch.listed_count
         self._pos_of = np.full(listed, -1, dtype=np.intp)
         in_list = table < listed
         self._pos_of[table[in_list]] = np.flatnonzero(in_list)
-        self._hpos[:c] = h_pos
-        self._vel[n : n + c] = h_vel
+        self._hpos[:c] = h[:, :3]
+        self._vel[n : n + c] = h[:, 3:6]
         self._tgt[n : n + c] = targets(epoch_rows.take(recv), h_slot, h_size)
         self._pairs[:c, 0] = recv
         self._pairs[:c, 1] = n + np.arange(c, dtype=np.intp)
@@ -271,20 +265,6 @@ class HeardRows:
         self._revision = ch.revision
         self._age = 0
         self.refreshes += 1
-
-    def _reach(
-        self, offset: FloatArray, velocity: FloatArray
-    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-        """(K,) which entries (heard ``offset`` (K, 3) m from their receiver, moving at
-        ``velocity`` (K, 3) m/s) are within R + margin + their dead-reckoning drift, and
-        which within the guard radius + margin + drift."""
-        dd = np.einsum("ij,ij->i", offset, offset)
-        drift = self.margin_m
-        if self.extrapolate_s > 0.0:
-            drift = drift + self.extrapolate_s * np.sqrt(np.einsum("ij,ij->i", velocity, velocity))
-        reach = self.radius_m + drift
-        guard = self.guard_m + drift
-        return dd <= reach * reach, dd <= guard * guard
 
     def _expire(self, now: float) -> None:
         """Entries of the set not heard within the timeout become inert: their rows move
@@ -304,47 +284,53 @@ class HeardRows:
     ) -> None:
         """The entries the last receive rewrote: new values for those in the set, and
         those now within R + margin of their receiver join it."""
+        from encircle.sim.kernels import arrivals
+
         ch = self.channel
         w = ch.written
         if w.size == 0:
             return
         n = self._ids.size
-        k = self._pos_of.take(w)
-        hit = k >= 0
-        values = ch.values(w)  # (W, 8): position, velocity, slot, size
-        recv = ch.receivers(w)
-        near_r, near_g = self._reach(values[:, :3] - own.take(recv, axis=0), values[:, 3:6])
-        heard_t = ch.heard_times(w)
-        expiry = heard_t + self.timeout_s
-        kh = k[hit]
-        vh = values[hit]
-        self._hpos[kh] = vh[:, :3]
-        self._vel[n + kh] = vh[:, 3:6]
-        self._heard_t[kh] = heard_t[hit]
-        self._expiry[kh] = expiry[hit]
-        self._guard[kh] = near_g[hit]  # exact: a copy that moved away is no candidate
-        slot, size = vh[:, 6].astype(np.int64), vh[:, 7].astype(np.int64)
-        moved = (slot != self._slots.take(kh)) | (size != self._sizes.take(kh))
-        if moved.any():
-            km = kh[moved]
-            self._slots[km], self._sizes[km] = slot[moved], size[moved]
+        tv, th, r = ch.table()
+        km, join, join_guard = arrivals(
+            w,
+            self._pos_of,
+            tv,
+            th,
+            r,
+            np.ascontiguousarray(own),
+            n,
+            (
+                self._hpos,
+                self._vel,
+                self._heard_t,
+                self._expiry,
+                self._guard,
+                self._slots,
+                self._sizes,
+            ),
+            (self.radius_m, self.guard_m, self.margin_m, self.extrapolate_s),
+            self.timeout_s,
+        )
+        if km.size:  # a new slot or fleet size: a new target
             self._tgt[n + km] = targets(
-                epoch_rows.take(self._recv.take(km)), slot[moved], size[moved]
+                epoch_rows.take(self._recv.take(km)), self._slots.take(km), self._sizes.take(km)
             )
-        join = np.flatnonzero(~hit & near_r)
         if not join.size:
             return
         c, add = self._c, join.size
         if c + add > self._table.size:
             self._allocate(n, c + add + (c + add) // 4 + 64)
-        rows, vj, r = w.take(join), values.take(join, axis=0), recv.take(join)
+        rows = w.take(join)
+        vj, r = ch.values(rows), ch.receivers(rows)
+        heard_t = ch.heard_times(rows)
         new = slice(c, c + add)
         slot, size = vj[:, 6].astype(np.int64), vj[:, 7].astype(np.int64)
         self._table[new], self._recv[new] = rows, r
         self._slots[new], self._sizes[new] = slot, size
-        self._expiry[new] = expiry.take(join)
-        self._heard_t[new] = heard_t.take(join)
-        self._guard[new] = near_g.take(join)
+        self._expiry[new] = heard_t + self.timeout_s
+        self._heard_t[new] = heard_t
+        self._guard[new] = join_guard
         self._pos_of[rows] = np.arange(c, c + add, dtype=np.intp)
         self._hpos[new] = vj[:, :3]
         self._vel[n + c : n + c + add] = vj[:, 3:6]

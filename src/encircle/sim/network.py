@@ -683,10 +683,17 @@ class HeardState:
 
 
 #: State copies in flight, one chunk per send: arrival times (K,) s, table rows (K,), pair
-#: keys (K,), the table's generation when they were sent, values (K, 8) (position,
-#: velocity, slot, fleet size), the ids of the drones that sent (each once)
+#: keys (K,), the table's generation when they were sent, the send's state (N, 8)
+#: (position, velocity, slot, fleet size of every drone, once), each copy's sender row in
+#: it (K,), the ids of the drones that sent (each once)
 _StateChunk = tuple[
-    FloatArray, NDArray[np.intp], NDArray[np.int64], int, FloatArray, NDArray[np.int64]
+    FloatArray,
+    NDArray[np.intp],
+    NDArray[np.int64],
+    int,
+    FloatArray,
+    NDArray[np.intp],
+    NDArray[np.int64],
 ]
 
 #: Columns of a state value row: position (3) m, velocity (3) m/s, slot, fleet size (-1:
@@ -737,6 +744,9 @@ class StateChannel:
             raise NetworkError(f"reach_m must be finite and > 0, got {reach_m!r}")
         if not (math.isfinite(skin_m) and skin_m > 0):
             raise NetworkError(f"skin_m must be finite and > 0, got {skin_m!r}")
+        from encircle.sim import kernels
+
+        kernels.warm()  # the compiled loops this channel runs (see encircle.sim.kernels)
         self.config = config
         rng_m = config.range_m
         self.reach_m = float(reach_m if rng_m is None else min(reach_m, rng_m))
@@ -879,26 +889,15 @@ class StateChannel:
         sel, s, r, senders = hit
         if sel.size == 0:
             return
-        tc = np.ascontiguousarray(true_ned.T)
-        dd = tc[0].take(s) - tc[0].take(r)
-        dd *= dd
-        for axis in (1, 2):
-            x = tc[axis].take(s) - tc[axis].take(r)
-            x *= x
-            dd += x
-        within = dd <= self.reach_m * self.reach_m
-        if not within.all():
-            sel, s = sel[within], s[within]
-        n = sel.size
-        if n == 0:
-            return
+        from encircle.sim.kernels import within_kept
+
         cfg = self.config
         rng = self._rng
-        if cfg.loss > 0.0:
-            keep = rng.random(n) >= cfg.loss
-            self.stats.dropped += int(n - keep.sum())
-            sel, s = sel[keep], s[keep]
-            n = sel.size
+        # within reach at send time (true positions), then each such copy lost or not
+        tc = np.ascontiguousarray(true_ned.T)
+        sel, s, within = within_kept(sel, s, r, tc, self.reach_m, cfg.loss, rng)
+        n = sel.size
+        self.stats.dropped += within - n
         dup = np.zeros(n, dtype=bool)
         if cfg.duplicate > 0.0 and n:
             dup = rng.random(n) < cfg.duplicate
@@ -913,68 +912,58 @@ class StateChannel:
             delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
         if n == 0:
             return
+        # the send's state once (N, 8); each copy keeps its sender's row in it
         state = np.empty((len(ids), _VALUE_COLS))
         state[:, :3], state[:, 3:6] = position_ned, velocity_ned
         state[:, 6], state[:, 7] = slot, fleet_size
-        self._pending.append(
-            (now + delays, sel, self._key[sel], self._gen, state.take(s, axis=0), senders)
-        )
+        self._pending.append((now + delays, sel, self._key[sel], self._gen, state, s, senders))
 
     def receive(self, now: float) -> None:
         """Deliver every pending copy due at or before ``now`` (s) into the table (the rows
         written are left in :attr:`written`)."""
+        from encircle.sim.kernels import deliver
+
         self.written = np.zeros(0, dtype=np.intp)
-        parts: list[tuple[FloatArray, NDArray[np.intp], FloatArray]] = []
+        # (arrival times, table rows (-1: not listed), the send's state, sender rows)
+        parts: list[tuple[FloatArray, NDArray[np.intp], FloatArray, NDArray[np.intp]]] = []
         senders: list[NDArray[np.int64]] = []
         kept: deque[_StateChunk] = deque()
         for chunk in self._pending:
-            t, idx, key, gen, vv, snd = chunk
+            t, idx, key, gen, state, s, snd = chunk
             due = t <= now
             if not due.any():
                 kept.append(chunk)
                 continue
             if not due.all():
                 late = ~due
-                kept.append((t[late], idx[late], key[late], gen, vv[late], snd))
-                t, idx, key, vv = t[due], idx[due], key[due], vv[due]
+                kept.append((t[late], idx[late], key[late], gen, state, s[late], snd))
+                t, idx, key, s = t[due], idx[due], key[due], s[due]
             if gen != self._gen:
                 idx = self._index_of(key)
-            parts.append((t, idx, vv))
+            parts.append((t, idx, state, s))
             senders.append(snd)
         self._pending = kept
         if not parts:
             return
-        if len(parts) == 1:
-            t, idx, vv = parts[0]
-        else:
-            t = np.concatenate([p[0] for p in parts])
-            idx = np.concatenate([p[1] for p in parts])
-            vv = np.concatenate([p[2] for p in parts])
-        self.stats.delivered += int(t.size)
-        listed = idx >= 0  # a pair that left the list: farther than avoidance can care
-        if not listed.all():
-            t, idx, vv = t[listed], idx[listed], vv[listed]
-        if t.size == 0:
-            return
+        self.stats.delivered += sum(p[0].size for p in parts)
         # the latest arrival per pair wins (and only it is written); one send lists a pair
         # at most once, so only copies of sends by one drone can meet: when no drone sent
         # in two of the sends (the usual case: the stagger's phases), no pair repeats
-        if (
-            len(parts) > 1
-            and _repeats(np.concatenate(senders))
-            and int(np.bincount(idx, minlength=1).max()) > 1
-        ):
-            order = np.lexsort((t, idx))
-            idx, t, vv = idx[order], t[order], vv[order]
-            last = np.ones(idx.size, dtype=bool)
-            last[:-1] = idx[1:] != idx[:-1]
-            idx, t, vv = idx[last], t[last], vv[last]
-        later = t >= self._th[idx]
-        if not later.all():
-            idx, t, vv = idx[later], t[later], vv[later]
-        self._tv[idx] = vv
-        self._th[idx] = t
-        self.written = idx
+        if len(parts) > 1 and _repeats(np.concatenate(senders)):
+            t = np.concatenate([p[0] for p in parts])
+            idx = np.concatenate([p[1] for p in parts])
+            listed = idx >= 0  # a pair that left the list: farther than avoidance can care
+            if int(np.bincount(idx[listed], minlength=1).max(initial=0)) > 1:
+                vv = np.concatenate([p[2].take(p[3], axis=0) for p in parts])
+                t, idx, vv = t[listed], idx[listed], vv[listed]
+                order = np.lexsort((t, idx))
+                idx, t, vv = idx[order], t[order], vv[order]
+                last = np.ones(idx.size, dtype=bool)
+                last[:-1] = idx[1:] != idx[:-1]
+                idx, t, vv = idx[last], t[last], vv[last]
+                parts = [(t, idx, vv, np.arange(idx.size, dtype=np.intp))]
+        # each copy that arrives at or after what its row holds is written
+        self.written = deliver(self._tv, self._th, [(p[1], p[0], p[2], p[3]) for p in parts])
 
     def forget(self, ids: NDArray[np.int64]) -> None:
         """Drop what anybody knows of, or was sending to, drones ``ids`` (they left)."""
@@ -986,9 +975,9 @@ class StateChannel:
         gone = np.isin(self._gk >> 32, ids) | np.isin(self._gk & 0xFFFFFFFF, ids)
         self._gh[gone] = -math.inf
         kept: deque[_StateChunk] = deque()
-        for t, idx, key, gen, vv, snd in self._pending:
+        for t, idx, key, gen, state, s, snd in self._pending:
             k = ~np.isin(key & 0xFFFFFFFF, ids)
-            kept.append((t[k], idx[k], key[k], gen, vv[k], snd))
+            kept.append((t[k], idx[k], key[k], gen, state, s[k], snd))
         self._pending = kept
         self.revision += 1
 
@@ -1007,77 +996,37 @@ class StateChannel:
         timeout_s: float,
         ids: NDArray[np.int64],
         own_ned: FloatArray,
-        radius_m: float,
-        inner_m: float = 0.0,
-    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-        """Table rows heard within ``timeout_s`` of ``now`` whose heard position is within
-        ``radius_m`` of its receiver's ``own_ned`` (N, 3) (rows of ``ids``, the fleet of the
-        last :meth:`send`); returns (table rows (P,), receiver rows (P,), the positions in
-        those (ascending) of the rows within ``inner_m`` too), or empty arrays when the
-        list is not for ``ids``."""
-        empty = np.zeros(0, dtype=np.intp)
-        if self._ids.size != ids.size or not np.array_equal(self._ids, ids):
-            return empty, empty, empty
-        # every listed row at once (most are live), column by column: far or stale rows
-        # fail the test
-        own = np.ascontiguousarray(own_ned.T)
-        r, tv = self._r, self._tv
-        dd = tv[:, 0] - own[0].take(r)
-        dd *= dd
-        for axis in (1, 2):
-            x = tv[:, axis] - own[axis].take(r)
-            x *= x
-            dd += x
-        ok = dd <= radius_m * radius_m
-        ok &= self._th >= now - timeout_s
-        rows = np.flatnonzero(ok)
-        recv = self._r.take(rows)
-        inner = np.flatnonzero(dd.take(rows) <= inner_m * inner_m)
-        if self._gk.size:
-            gl = np.flatnonzero(self._gh >= now - timeout_s)
-            gr = self._gr[gl]
-            d = self._gv[gl, :3] - own_ned[gr]
-            gdd = np.einsum("ij,ij->i", d, d)
-            gok = np.flatnonzero(gdd <= radius_m * radius_m)
-            g_inner = rows.size + np.flatnonzero(gdd.take(gok) <= inner_m * inner_m)
-            rows = np.concatenate([rows, self._key.size + gl.take(gok)]).astype(np.intp)
-            recv = np.concatenate([recv, gr.take(gok)]).astype(np.intp)
-            inner = np.concatenate([inner, g_inner]).astype(np.intp)
-        return rows, recv, inner
+        radii: tuple[float, float, float, float],
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.bool_], FloatArray, FloatArray]:
+        """The entries heard within ``timeout_s`` of ``now`` that are near their receiver
+        (``own_ned`` (N, 3) m, rows of ``ids``, the fleet of the last :meth:`send`):
+        :func:`encircle.sim.kernels.near` with ``radii`` (R, guard radius, margin m,
+        dead-reckoning bound s).  Returns table rows (P,) (ghosts numbered from
+        :attr:`listed_count`), receiver rows (P,), guard flags (P,), values (P, 8) and
+        arrival times (P,) s; empty when the list is not for ``ids``."""
+        from encircle.sim.kernels import near
 
-    def rows(
-        self, table_rows: NDArray[np.intp]
-    ) -> tuple[FloatArray, FloatArray, NDArray[np.int64], NDArray[np.int64]]:
-        """Heard position (P, 3) m, velocity (P, 3) m/s, slot and fleet size (P,) of
-        ``table_rows`` (ascending, as :meth:`near` returns them: ghost rows last)."""
-        m = self._key.size
-        if self._gk.size and table_rows.size and int(table_rows[-1]) >= m:
-            # ghost rows come last (see near()): two takes, no masks
-            cut = int(np.searchsorted(table_rows, m))
-            v = np.concatenate(
-                [
-                    self._tv.take(table_rows[:cut], axis=0),
-                    self._gv.take(table_rows[cut:] - m, axis=0),
-                ]
-            )
-        else:
-            v = self._tv.take(table_rows, axis=0)
-        s = v[:, 6:].astype(np.int64)
-        return v[:, :3], v[:, 3:6], s[:, 0], s[:, 1]
+        if self._ids.size != ids.size or not np.array_equal(self._ids, ids):
+            e = np.zeros(0, dtype=np.intp)
+            return e, e, np.zeros(0, dtype=bool), np.zeros((0, _VALUE_COLS)), np.zeros(0)
+        return near(
+            (self._tv, self._th, self._r),
+            (self._gv, self._gh, self._gr),
+            np.ascontiguousarray(own_ned, dtype=np.float64),
+            now - timeout_s,
+            radii,
+        )
 
     @property
     def listed_count(self) -> int:
         """Rows of the Verlet list (table rows at or above are ghosts)."""
         return int(self._key.size)
 
-    def speed_bound(self) -> float:
-        """The largest speed (m/s) of any entry of the table (0 when empty)."""
-        best = 0.0
-        for v in (self._tv, self._gv):
-            if len(v):
-                w = v[:, 3:6]
-                best = max(best, float(np.max(np.einsum("ij,ij->i", w, w))))
-        return math.sqrt(best)
+    def table(self) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
+        """The listed table itself (not copies; read only): values (M, 8) (position,
+        velocity, slot, fleet size), arrival times (M,) s (-inf: nothing heard) and
+        receiver rows (M,)."""
+        return self._tv, self._th, self._r
 
     def values(self, listed_rows: NDArray[np.intp]) -> FloatArray:
         """(K, 8) position, velocity, slot, fleet size of listed table rows."""

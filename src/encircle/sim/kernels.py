@@ -1,0 +1,429 @@
+"""Compiled loops of the simulator's state channel (numba, compiled on first use and cached).
+
+The neighbour state datagrams of ``[network] state = "medium"`` are about 550 000 copies
+per simulated second at 1000 drones (every drone sends at 10 Hz to the ~55 drones within
+the state reach).  Each copy is drawn, filed, delivered and tested against its receiver's
+avoidance radius; as numpy passes that was some 200 ns per copy, most of it in masks,
+fancy-index gathers and scatters of 8-column rows.  These loops do the same per copy in
+one pass each.
+
+Every kernel computes *exactly* what the numpy code it replaced computed, in the same
+order: the same float expressions (``(x·x + y·y) + z·z``, the same association of the
+radii's sums), the same draws from the same ``numpy.random.Generator`` (numba draws from
+the generator's own bit generator, so a kernel's ``rng.random()`` is the next value
+numpy's ``rng.random(n)`` would have given).  ``tests/sim/test_kernels.py`` checks each
+against a numpy reference, and the seeded flights give the same outcome to the last
+digit (docs/flight.md).  ``NUMBA_DISABLE_JIT=1`` runs them as plain Python (slow; for
+debugging).
+
+These are the simulator's medium and its bookkeeping only: nothing here runs on a drone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _jit(f: _F) -> _F:
+    """numba's ``njit`` (cached), typed as the function it compiles."""
+    return cast(_F, njit(cache=True, nogil=True)(f))
+
+
+@_jit
+def _within(
+    sel: IntArray, s: IntArray, r: IntArray, tc: FloatArray, reach2: float
+) -> tuple[IntArray, IntArray]:
+    n = sel.size
+    out_sel = np.empty(n, dtype=np.intp)
+    out_s = np.empty(n, dtype=np.intp)
+    k = 0
+    for i in range(n):
+        a = s[i]
+        b = r[i]
+        x = tc[0, a] - tc[0, b]
+        dd = x * x
+        x = tc[1, a] - tc[1, b]
+        dd += x * x
+        x = tc[2, a] - tc[2, b]
+        dd += x * x
+        if dd <= reach2:
+            out_sel[k] = sel[i]
+            out_s[k] = a
+            k += 1
+    return out_sel[:k], out_s[:k]
+
+
+@_jit
+def _kept(sel: IntArray, s: IntArray, u: FloatArray, loss: float) -> tuple[IntArray, IntArray]:
+    n = sel.size
+    out_sel = np.empty(n, dtype=np.intp)
+    out_s = np.empty(n, dtype=np.intp)
+    k = 0
+    for i in range(n):
+        if u[i] >= loss:
+            out_sel[k] = sel[i]
+            out_s[k] = s[i]
+            k += 1
+    return out_sel[:k], out_s[:k]
+
+
+def within_kept(
+    sel: IntArray,
+    s: IntArray,
+    r: IntArray,
+    tc: FloatArray,
+    reach_m: float,
+    loss: float,
+    rng: np.random.Generator,
+) -> tuple[IntArray, IntArray, int]:
+    """The copies of one send that are within reach and not lost.
+
+    ``sel`` (K,) pair rows, ``s``/``r`` (K,) their sender and receiver rows, ``tc``
+    (3, N) true positions (m, NED, one row per axis), ``reach_m`` the reach (m).  The W
+    pairs within reach draw ``rng.random(W)`` (none when ``loss`` is 0); a pair is lost
+    when its draw is below ``loss``.  Returns the kept pair rows, their sender rows and
+    W."""
+    w_sel, w_s = _within(sel, s, r, tc, reach_m * reach_m)
+    within = int(w_sel.size)
+    if loss > 0.0 and within:
+        w_sel, w_s = _kept(w_sel, w_s, rng.random(within), loss)
+    return w_sel, w_s, within
+
+
+@_jit
+def _deliver(
+    tv: FloatArray,
+    th: FloatArray,
+    idx: IntArray,
+    t: FloatArray,
+    state: FloatArray,
+    s: IntArray,
+    out: IntArray,
+    k: int,
+) -> int:
+    cols = tv.shape[1]
+    for i in range(idx.size):
+        j = idx[i]
+        if j < 0 or not t[i] >= th[j]:
+            continue
+        th[j] = t[i]
+        a = s[i]
+        for c in range(cols):
+            tv[j, c] = state[a, c]
+        out[k] = j
+        k += 1
+    return k
+
+
+def deliver(
+    tv: FloatArray,
+    th: FloatArray,
+    parts: list[tuple[IntArray, FloatArray, FloatArray, IntArray]],
+) -> IntArray:
+    """File delivered copies into the table, in place: each part's copies ``(table rows
+    (K,) (-1: not listed, skipped), arrival times (K,) s, the send's state rows (N, C),
+    each copy's row in them (K,))`` write ``tv[row] = state[s]`` and ``th[row] = t`` when
+    they arrive at or after what the row holds.  No table row may occur twice among the
+    parts.  Returns the rows written, in order."""
+    out = np.empty(sum(p[0].size for p in parts), dtype=np.intp)
+    k = 0
+    for idx, t, state, s in parts:
+        k = int(_deliver(tv, th, idx, t, state, s, out, k))
+    return out[:k]
+
+
+@_jit
+def _reach(
+    ox: float, oy: float, oz: float, vx: float, vy: float, vz: float, c: FloatArray
+) -> tuple[bool, bool]:
+    # c: radius R, guard radius, margin, extrapolate_s (HeardRows._reach's expressions)
+    dd = ox * ox
+    dd += oy * oy
+    dd += oz * oz
+    drift = c[2]
+    if c[3] > 0.0:
+        vv = vx * vx
+        vv += vy * vy
+        vv += vz * vz
+        drift = drift + c[3] * np.sqrt(vv)
+    reach = c[0] + drift
+    guard = c[1] + drift
+    return dd <= reach * reach, dd <= guard * guard
+
+
+@_jit
+def _arrivals(
+    w: IntArray,
+    pos_of: IntArray,
+    tv: FloatArray,
+    th: FloatArray,
+    r: IntArray,
+    own: FloatArray,
+    n: int,
+    hpos: FloatArray,
+    vel: FloatArray,
+    heard_t: FloatArray,
+    expiry: FloatArray,
+    guard: NDArray[np.bool_],
+    slots: NDArray[np.int64],
+    sizes: NDArray[np.int64],
+    c: FloatArray,
+    timeout_s: float,
+) -> tuple[IntArray, IntArray, NDArray[np.bool_]]:
+    moved = np.empty(w.size, dtype=np.intp)
+    join = np.empty(w.size, dtype=np.intp)
+    join_guard = np.empty(w.size, dtype=np.bool_)
+    nm = 0
+    nj = 0
+    for i in range(w.size):
+        row = w[i]
+        k = pos_of[row]
+        rr = r[row]
+        near_r, near_g = _reach(
+            tv[row, 0] - own[rr, 0],
+            tv[row, 1] - own[rr, 1],
+            tv[row, 2] - own[rr, 2],
+            tv[row, 3],
+            tv[row, 4],
+            tv[row, 5],
+            c,
+        )
+        if k >= 0:
+            for a in range(3):
+                hpos[k, a] = tv[row, a]
+                vel[n + k, a] = tv[row, 3 + a]
+            heard_t[k] = th[row]
+            expiry[k] = th[row] + timeout_s
+            guard[k] = near_g
+            slot = np.int64(tv[row, 6])
+            size = np.int64(tv[row, 7])
+            if slot != slots[k] or size != sizes[k]:
+                slots[k] = slot
+                sizes[k] = size
+                moved[nm] = k
+                nm += 1
+        elif near_r:
+            join[nj] = i
+            join_guard[nj] = near_g
+            nj += 1
+    return moved[:nm], join[:nj], join_guard[:nj]
+
+
+def arrivals(
+    w: IntArray,
+    pos_of: IntArray,
+    tv: FloatArray,
+    th: FloatArray,
+    r: IntArray,
+    own: FloatArray,
+    n: int,
+    buffers: tuple[
+        FloatArray,
+        FloatArray,
+        FloatArray,
+        FloatArray,
+        NDArray[np.bool_],
+        NDArray[np.int64],
+        NDArray[np.int64],
+    ],
+    radii: tuple[float, float, float, float],
+    timeout_s: float,
+) -> tuple[IntArray, IntArray, NDArray[np.bool_]]:
+    """The heard rows' update for the table rows ``w`` (W,) a receive just wrote
+    (:meth:`encircle.sim.heard.HeardRows._take_arrivals`).
+
+    ``pos_of`` (M,) each listed table row's entry in the candidate set (-1: none);
+    ``tv`` (M, 8), ``th`` (M,), ``r`` (M,) the state table's values, arrival times and
+    receiver rows; ``own`` (N, 3) the receivers' positions (m); ``buffers`` the set's
+    heard positions (C, 3), velocities (n + C, 3) (own rows first), heard times, expiry
+    times, guard flags, slots and fleet sizes, updated in place for the entries hit;
+    ``radii`` R, the guard radius, the margin (m) and the dead-reckoning bound (s).
+
+    Returns the entries whose slot or fleet size changed (their targets are void), and
+    for the rows not in the set that are within R + margin + drift of their receiver
+    (they join it): their positions in ``w`` and whether each is a guard candidate."""
+    hpos, vel, heard_t, expiry, guard, slots, sizes = buffers
+    c = np.array(radii, dtype=np.float64)
+    return _arrivals(
+        w,
+        pos_of,
+        tv,
+        th,
+        r,
+        own,
+        n,
+        hpos,
+        vel,
+        heard_t,
+        expiry,
+        guard,
+        slots,
+        sizes,
+        c,
+        timeout_s,
+    )
+
+
+@_jit
+def _max_speed2(t: FloatArray) -> float:
+    best = 0.0
+    for j in range(t.shape[0]):
+        vv = t[j, 3] * t[j, 3]
+        vv += t[j, 4] * t[j, 4]
+        vv += t[j, 5] * t[j, 5]
+        best = max(best, vv)
+    return best
+
+
+@_jit
+def _near_rows(
+    t: FloatArray,
+    h: FloatArray,
+    r: IntArray,
+    first: int,
+    own: FloatArray,
+    oldest: float,
+    c: FloatArray,
+    drift: float,
+    out: tuple[IntArray, IntArray, NDArray[np.bool_], FloatArray, FloatArray],
+    k: int,
+) -> int:
+    rows, recv, guard, vals, times = out
+    radius = c[0] + c[2] + drift
+    inner = c[1] + c[2] + drift
+    r2 = radius * radius
+    i2 = inner * inner
+    cols = t.shape[1]
+    for j in range(h.size):
+        if not h[j] >= oldest:
+            continue
+        rr = r[j]
+        ox = t[j, 0] - own[rr, 0]
+        oy = t[j, 1] - own[rr, 1]
+        oz = t[j, 2] - own[rr, 2]
+        dd = ox * ox
+        dd += oy * oy
+        dd += oz * oz
+        if not dd <= r2:
+            continue
+        g_ok = dd <= i2
+        if drift > 0.0:  # each entry's own reach: R + margin + its drift
+            near_r, g_ok = _reach(ox, oy, oz, t[j, 3], t[j, 4], t[j, 5], c)
+            if not near_r:
+                continue
+        rows[k] = first + j
+        recv[k] = rr
+        guard[k] = g_ok
+        for a in range(cols):
+            vals[k, a] = t[j, a]
+        times[k] = h[j]
+        k += 1
+    return k
+
+
+@_jit
+def _near(
+    tv: FloatArray,
+    th: FloatArray,
+    r: IntArray,
+    gv: FloatArray,
+    gh: FloatArray,
+    gr: IntArray,
+    own: FloatArray,
+    oldest: float,
+    c: FloatArray,
+) -> tuple[IntArray, IntArray, NDArray[np.bool_], FloatArray, FloatArray]:
+    # c: radius R, guard radius, margin, extrapolate_s
+    m = th.size
+    size = m + gh.size
+    # the largest speed of any entry (the set's common reach)
+    drift = 0.0
+    if c[3] > 0.0:
+        drift = c[3] * np.sqrt(max(_max_speed2(tv), _max_speed2(gv)))
+    out = (
+        np.empty(size, dtype=np.intp),
+        np.empty(size, dtype=np.intp),
+        np.empty(size, dtype=np.bool_),
+        np.empty((size, tv.shape[1])),
+        np.empty(size),
+    )
+    k = _near_rows(tv, th, r, 0, own, oldest, c, drift, out, 0)
+    k = _near_rows(gv, gh, gr, m, own, oldest, c, drift, out, k)
+    rows, recv, guard, vals, times = out
+    return rows[:k], recv[:k], guard[:k], vals[:k], times[:k]
+
+
+def near(
+    table: tuple[FloatArray, FloatArray, IntArray],
+    ghosts: tuple[FloatArray, FloatArray, IntArray],
+    own: FloatArray,
+    oldest_s: float,
+    radii: tuple[float, float, float, float],
+) -> tuple[IntArray, IntArray, NDArray[np.bool_], FloatArray, FloatArray]:
+    """The heard rows' candidate set at a refresh
+    (:meth:`encircle.sim.heard.HeardRows._refresh`).
+
+    ``table`` and ``ghosts``: values (M, 8) / (G, 8), arrival times and receiver rows of
+    the listed entries and of the ghosts; ``own`` (N, 3) the receivers' positions (m);
+    ``oldest_s`` the oldest arrival still fresh (s); ``radii`` R, the guard radius, the
+    margin (m) and the dead-reckoning bound e (s).  An entry is in the set when heard at
+    or after ``oldest_s`` and within R + margin + e·v_max of its receiver (v_max the
+    largest speed of any entry), and, when e·v_max > 0, within R + margin + e·|v| (its own
+    drift); a guard candidate when within the guard radius + margin + the same drift.
+
+    Returns the entries' table rows (ghost rows numbered from M, listed rows first, both
+    ascending), receiver rows, guard flags, values (P, 8) and arrival times (P,) s."""
+    tv, th, r = (np.ascontiguousarray(a) for a in table)
+    gv, gh, gr = (np.ascontiguousarray(a) for a in ghosts)
+    c = np.array(radii, dtype=np.float64)
+    return _near(tv, th, r, gv, gh, gr, own, oldest_s, c)
+
+
+def warm() -> None:
+    """Load (or, on a machine's first run, compile) every kernel now, on tiny inputs of
+    the types the simulator passes, so that a flight's first step does not pay for it.
+    Compiled code is cached beside this module (numba's cache): about 0.1 s to load, some
+    seconds to compile."""
+    i = np.zeros(1, dtype=np.intp)
+    f = np.zeros(1)
+    rows = np.zeros((1, 8))
+    own = np.zeros((1, 3))
+    tc = np.zeros((3, 1))
+    _within(i, i, i, tc, 1.0)
+    _kept(i, i, f, 0.5)
+    _deliver(rows.copy(), np.full(1, -np.inf), i, f, rows, i, np.empty(1, dtype=np.intp), 0)
+    radii = np.array([1.0, 1.0, 1.0, 0.5])
+    _near(rows, f, i, rows, f, i, own, 0.0, radii)
+    b = np.zeros(1, dtype=np.bool_)
+    n = np.zeros(1, dtype=np.int64)
+    _arrivals(
+        i,
+        i,
+        rows,
+        f,
+        i,
+        own,
+        0,
+        own.copy(),
+        np.zeros((1, 3)),
+        f.copy(),
+        f.copy(),
+        b,
+        n,
+        n.copy(),
+        radii,
+        1.0,
+    )
+
+
+__all__ = ["arrivals", "deliver", "near", "warm", "within_kept"]
