@@ -210,3 +210,29 @@ def test_arrivals_update_the_set_as_the_numpy_passes_did(
     assert np.array_equal(got_join, join) and np.array_equal(got_guard, near_g[join])
     for a, b in zip(buffers, want, strict=True):
         assert np.array_equal(a, b)
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m_old=st.integers(0, 40), m_new=st.integers(0, 40))
+def test_carry_moves_what_was_heard_as_the_numpy_search_did(
+    seed: int, m_old: int, m_new: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    universe = np.arange(60, dtype=np.int64) * 7 + (3 << 32)
+    old_key = np.sort(rng.choice(universe, m_old, replace=False))
+    new_key = np.sort(rng.choice(universe, m_new, replace=False))
+    old_tv = rng.normal(size=(m_old, 8))
+    old_th = np.where(rng.random(m_old) < 0.3, -np.inf, rng.random(m_old))
+    # numpy: each heard entry searched in the new keys
+    want_tv, want_th = np.zeros((m_new, 8)), np.full(m_new, -np.inf)
+    heard = np.flatnonzero(old_th > -np.inf)
+    listed = np.zeros(heard.size, dtype=bool)
+    if heard.size and m_new:
+        at = np.minimum(np.searchsorted(new_key, old_key[heard]), m_new - 1)
+        listed = new_key[at] == old_key[heard]
+        want_tv[at[listed]] = old_tv[heard[listed]]
+        want_th[at[listed]] = old_th[heard[listed]]
+    tv, th = np.zeros((m_new, 8)), np.full(m_new, -np.inf)
+    lost = kernels.carry((old_key, old_tv, old_th), (new_key, tv, th))
+    assert np.array_equal(lost, heard[~listed])
+    assert np.array_equal(tv, want_tv) and np.array_equal(th, want_th)

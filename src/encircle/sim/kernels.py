@@ -383,10 +383,51 @@ def near(
 
     Returns the entries' table rows (ghost rows numbered from M, listed rows first, both
     ascending), receiver rows, guard flags, values (P, 8) and arrival times (P,) s."""
-    tv, th, r = (np.ascontiguousarray(a) for a in table)
-    gv, gh, gr = (np.ascontiguousarray(a) for a in ghosts)
     c = np.array(radii, dtype=np.float64)
-    return _near(tv, th, r, gv, gh, gr, own, oldest_s, c)
+    flat = np.ascontiguousarray
+    (tv, th, r), (gv, gh, gr) = table, ghosts
+    return _near(flat(tv), flat(th), flat(r), flat(gv), flat(gh), flat(gr), own, oldest_s, c)
+
+
+@_jit
+def _carry(
+    old_key: NDArray[np.int64],
+    old_tv: FloatArray,
+    old_th: FloatArray,
+    new_key: NDArray[np.int64],
+    new_tv: FloatArray,
+    new_th: FloatArray,
+) -> IntArray:
+    lost = np.empty(old_key.size, dtype=np.intp)
+    nl = 0
+    j = 0
+    m = new_key.size
+    cols = old_tv.shape[1]
+    for i in range(old_key.size):
+        if not old_th[i] > -np.inf:
+            continue
+        k = old_key[i]
+        while j < m and new_key[j] < k:
+            j += 1
+        if j < m and new_key[j] == k:
+            for c in range(cols):
+                new_tv[j, c] = old_tv[i, c]
+            new_th[j] = old_th[i]
+        else:
+            lost[nl] = i
+            nl += 1
+    return lost[:nl]
+
+
+def carry(
+    old: tuple[NDArray[np.int64], FloatArray, FloatArray],
+    new: tuple[NDArray[np.int64], FloatArray, FloatArray],
+) -> IntArray:
+    """What a new Verlet list keeps of the old one's heard entries: ``old`` and ``new``
+    are (pair keys (M,) ascending, values (M, 8), arrival times (M,) s, -inf: nothing
+    heard).  Each old entry heard goes to the new row of its key, in place; returns the
+    old rows heard whose pair is no longer listed (they become ghosts), ascending."""
+    return _carry(*old, *new)
 
 
 def warm() -> None:
@@ -404,6 +445,8 @@ def warm() -> None:
     _deliver(rows.copy(), np.full(1, -np.inf), i, f, rows, i, np.empty(1, dtype=np.intp), 0)
     radii = np.array([1.0, 1.0, 1.0, 0.5])
     _near(rows, f, i, rows, f, i, own, 0.0, radii)
+    key = np.zeros(1, dtype=np.int64)
+    _carry(key, rows, f, key, rows.copy(), f.copy())
     b = np.zeros(1, dtype=np.bool_)
     n = np.zeros(1, dtype=np.int64)
     _arrivals(
@@ -426,4 +469,4 @@ def warm() -> None:
     )
 
 
-__all__ = ["arrivals", "deliver", "near", "warm", "within_kept"]
+__all__ = ["arrivals", "carry", "deliver", "near", "warm", "within_kept"]

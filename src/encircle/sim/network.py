@@ -798,35 +798,36 @@ class StateChannel:
         m = key.size
         tv, th = np.zeros((m, _VALUE_COLS)), np.full(m, -math.inf)
         # what was heard (listed entries, then ghosts) goes to the new list or stays a
-        # ghost; values move by index (one take and one put per source)
-        old_t = np.flatnonzero(self._th > -math.inf)
+        # ghost: the listed ones by a merge of the two sorted key lists, the ghosts (few)
+        # by a search
+        from encircle.sim.kernels import carry
+
+        lost = carry((self._key, self._tv, self._th), (key, tv, th))
         old_g = np.flatnonzero(self._gh > -math.inf)
-        ok_key = np.concatenate([self._key.take(old_t), self._gk.take(old_g)])
-        nt = old_t.size
-        listed = np.zeros(ok_key.size, dtype=bool)
-        if ok_key.size and m:
-            at = np.minimum(np.searchsorted(key, ok_key), m - 1)
-            listed = key.take(at) == ok_key
-            lt, lg = listed[:nt], listed[nt:]
-            dst_t, dst_g = at[:nt][lt], at[nt:][lg]
-            tv[dst_t] = self._tv.take(old_t[lt], axis=0)
-            th[dst_t] = self._th.take(old_t[lt])
-            if dst_g.size:
-                tv[dst_g] = self._gv.take(old_g[lg], axis=0)
-                th[dst_g] = self._gh.take(old_g[lg])
-        ghost = np.flatnonzero(~listed)
-        g_key = ok_key.take(ghost)
-        g_recv = g_key & 0xFFFFFFFF
+        gk = self._gk.take(old_g)
+        listed_g = np.zeros(gk.size, dtype=bool)
+        if gk.size and m:
+            at = np.minimum(np.searchsorted(key, gk), m - 1)
+            listed_g = key.take(at) == gk
+            dst = at[listed_g]
+            tv[dst] = self._gv.take(old_g[listed_g], axis=0)
+            th[dst] = self._gh.take(old_g[listed_g])
+        # the new ghosts: the listed entries no longer listed, then the old ghosts still
+        # unlisted, while their receiver is in the fleet
+        stay = old_g[~listed_g]
+        ok_key = np.concatenate([self._key.take(lost), self._gk.take(stay)])
+        g_recv = ok_key & 0xFFFFFFFF
         g_row = np.minimum(np.searchsorted(ids, g_recv), max(ids.size - 1, 0))
         present = ids[g_row] == g_recv if ids.size else np.zeros(g_recv.size, dtype=bool)
-        gsel = ghost[present]
+        gsel = np.flatnonzero(present)
+        nt = lost.size
         from_t = gsel < nt
         gv = np.empty((gsel.size, _VALUE_COLS))
         gh = np.empty(gsel.size)
-        gv[from_t] = self._tv.take(old_t.take(gsel[from_t]), axis=0)
-        gh[from_t] = self._th.take(old_t.take(gsel[from_t]))
-        gv[~from_t] = self._gv.take(old_g.take(gsel[~from_t] - nt), axis=0)
-        gh[~from_t] = self._gh.take(old_g.take(gsel[~from_t] - nt))
+        gv[from_t] = self._tv.take(lost.take(gsel[from_t]), axis=0)
+        gh[from_t] = self._th.take(lost.take(gsel[from_t]))
+        gv[~from_t] = self._gv.take(stay.take(gsel[~from_t] - nt), axis=0)
+        gh[~from_t] = self._gh.take(stay.take(gsel[~from_t] - nt))
         self._gk, self._gr = ok_key.take(gsel), g_row[present].astype(np.intp)
         self._gv, self._gh = gv, gh
         self._ids, self._at = ids.copy(), true_ned.copy()
