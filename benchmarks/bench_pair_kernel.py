@@ -1,8 +1,9 @@
 """What a compiled avoidance pair kernel would buy: numba against the numpy pair terms.
 
 Run: ``python benchmarks/bench_pair_kernel.py [--drones 200] [--steps 40]`` - prints one
-JSON document.  numba is not a dependency of encircle; without it the document says so
-and nothing is timed (``pip install numba`` to run it).
+JSON document.  numba is a dependency of encircle for the simulator's state channel
+(``encircle.sim.kernels``), not for the avoidance the drones run, which this compares;
+without numba the document says so and nothing is timed.
 
 The inputs are real: the ``_fleet_pairs`` calls (positions, velocities, priority targets
 and candidate pairs, own rows and heard rows) of ``encircle bench sim``'s run (a 3 m
