@@ -250,7 +250,8 @@ def test_state_channel_keeps_the_latest_arrival_of_a_pair() -> None:
         ch = StateChannel(NetworkConfig(delay_s=(0.001, 0.5)), seed, reach_m=8.0)
         ch.send(0.0, ids, true, everyone, true, vel, slot, size)
         ch.send(0.01, ids, true, everyone, true + 1.0, vel, slot, size)
-        (t1, _, k1, _, _, _, _), (t2, _, k2, _, _, _, _) = ch._pending
+        (t1, i1, keys1, _, _, _, _), (t2, i2, keys2, _, _, _, _) = ch._pending
+        k1, k2 = keys1[i1], keys2[i2]
         ch.receive(10.0)
         heard = ch.heard(10.0, None)
         got = {

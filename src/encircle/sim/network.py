@@ -682,8 +682,10 @@ class HeardState:
     heard_s: FloatArray
 
 
-#: State copies in flight, one chunk per send: arrival times (K,) s, table rows (K,), pair
-#: keys (K,), the table's generation when they were sent, the send's state (N, 8)
+#: State copies in flight, one chunk per send: arrival times (K,) s, table rows (K,), the
+#: pair keys of the list they were sent on (M,) (a row's key: ``keys[row]``; the list's
+#: own array, never written), the table's generation when they were sent, the send's
+#: state (N, 8)
 #: (position, velocity, slot, fleet size of every drone, once), each copy's sender row in
 #: it (K,), the ids of the drones that sent (each once)
 _StateChunk = tuple[
@@ -917,7 +919,7 @@ class StateChannel:
         state = np.empty((len(ids), _VALUE_COLS))
         state[:, :3], state[:, 3:6] = position_ned, velocity_ned
         state[:, 6], state[:, 7] = slot, fleet_size
-        self._pending.append((now + delays, sel, self._key[sel], self._gen, state, s, senders))
+        self._pending.append((now + delays, sel, self._key, self._gen, state, s, senders))
 
     def receive(self, now: float) -> None:
         """Deliver every pending copy due at or before ``now`` (s) into the table (the rows
@@ -930,17 +932,17 @@ class StateChannel:
         senders: list[NDArray[np.int64]] = []
         kept: deque[_StateChunk] = deque()
         for chunk in self._pending:
-            t, idx, key, gen, state, s, snd = chunk
+            t, idx, keys, gen, state, s, snd = chunk
             due = t <= now
             if not due.any():
                 kept.append(chunk)
                 continue
             if not due.all():
                 late = ~due
-                kept.append((t[late], idx[late], key[late], gen, state, s[late], snd))
-                t, idx, key, s = t[due], idx[due], key[due], s[due]
-            if gen != self._gen:
-                idx = self._index_of(key)
+                kept.append((t[late], idx[late], keys, gen, state, s[late], snd))
+                t, idx, s = t[due], idx[due], s[due]
+            if gen != self._gen:  # sent on another list: its rows by their keys
+                idx = self._index_of(keys.take(idx))
             parts.append((t, idx, state, s))
             senders.append(snd)
         self._pending = kept
@@ -976,9 +978,9 @@ class StateChannel:
         gone = np.isin(self._gk >> 32, ids) | np.isin(self._gk & 0xFFFFFFFF, ids)
         self._gh[gone] = -math.inf
         kept: deque[_StateChunk] = deque()
-        for t, idx, key, gen, state, s, snd in self._pending:
-            k = ~np.isin(key & 0xFFFFFFFF, ids)
-            kept.append((t[k], idx[k], key[k], gen, state, s[k], snd))
+        for t, idx, keys, gen, state, s, snd in self._pending:
+            k = ~np.isin(keys.take(idx) & 0xFFFFFFFF, ids)
+            kept.append((t[k], idx[k], keys, gen, state, s[k], snd))
         self._pending = kept
         self.revision += 1
 
