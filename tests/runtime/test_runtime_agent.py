@@ -201,3 +201,21 @@ def test_a_climb_cut_short_is_finished_not_held(tmp_path: Path, agent_rig: Agent
         real.close()
         sim.close()
         agent.log.close()
+
+
+def test_a_drone_process_never_loads_numba() -> None:
+    """The compiled loops are the simulator's (its state channel and BEAT board): the
+    modules a drone process runs (agent, drone core, formation step, MAVLink) and the
+    command line load no numba."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, encircle.cli, encircle.runtime.agent, encircle.runtime.fleet, "
+        "encircle.drone.core, encircle.control.formation, encircle.vehicle.mavlink, "
+        "encircle.protocol.gossip_rank; print('numba' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert out.stdout.strip() == "False"

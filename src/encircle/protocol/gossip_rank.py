@@ -48,7 +48,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from encircle.protocol._order import stable_argsort_int
 from encircle.protocol.base import Agent
 from encircle.protocol.messages import (
     LEFT_BEAT,
@@ -932,11 +931,6 @@ def _int_words(value: int, words: int) -> NDArray[np.uint64]:
     return np.frombuffer(value.to_bytes(words * 8, "little"), dtype="<u8").astype(np.uint64)
 
 
-def _run_starts(sorted_rows: NDArray[np.int64]) -> NDArray[np.intp]:
-    """Where each run of equal values of ``sorted_rows`` (K,) (K >= 1) starts."""
-    return np.flatnonzero(np.concatenate([[True], sorted_rows[1:] != sorted_rows[:-1]]))
-
-
 def _full_words(counts: NDArray[np.int64], words: int) -> NDArray[np.uint64]:
     """(K, words) the bitsets with the low ``counts[k]`` bits set (64-bit words, little
     endian as :func:`_int_words`)."""
@@ -990,6 +984,9 @@ class BeatBoard:
     """
 
     def __init__(self) -> None:
+        from encircle.protocol import _board
+
+        _board.warm()  # the compiled apply (a host of many agents: the simulator)
         self._agents: list[GossipRankAgent | None] = []
         self._dirty: set[int] = set()
         self._seen: dict[int, tuple[int, int, int, bool, bool, bool]] = {}  # row -> _seen()
@@ -1273,57 +1270,34 @@ class BeatBoard:
         r = np.asarray(receivers, dtype=np.int64)
         if not r.size:
             return
-        i = np.asarray(tags, dtype=np.int64) % _REC_CAP
-        # 1-D ufunc.at on the flat matrix (several times faster than a 2-D index)
-        np.maximum.at(
-            self._beats.reshape(-1), r * self._cap + self._rec_sender[i], self._rec_beat[i]
+        # one compiled pass (encircle.protocol._board): every effect is a maximum or an OR
+        from encircle.protocol._board import beat_apply
+
+        beat_apply(
+            r,
+            np.asarray(tags, dtype=np.int64) % _REC_CAP,
+            np.asarray(times, dtype=np.float64),
+            self._beats,
+            (
+                self._rec_sender,
+                self._rec_beat,
+                self._rec_rank,
+                self._rec_age,
+                self._rec_top,
+                self._rec_alive,
+            ),
+            (self.beating, self.count, self.boot, self.slack),
+            (
+                self._has_beats,
+                self._has_bits,
+                self._direct,
+                self._alive,
+                self._full,
+                self._whole,
+                self._gmax,
+            ),
+            self._lv,
         )
-        self._has_beats[r] = True
-        b = self.beating[r]
-        if b.any():
-            rb, ib = r[b], i[b]
-            rank = self._rec_rank[ib]
-            bit = np.left_shift(np.uint64(1), (rank & 63).astype(np.uint64))
-            np.bitwise_or.at(self._direct.reshape(-1), rb * self._w + (rank >> 6), bit)
-            self._has_bits[rb] = True
-            # OR the senders' alive bitsets per receiver (sort by receiver, reduce runs),
-            # but for receivers whose pending bits already hold their whole view (the
-            # usual case: an OR of a few bitsets of a settled fleet is full)
-            more = ~self._full[rb]
-            if more.any():
-                rb, ib = rb[more], ib[more]
-                order = stable_argsort_int(rb)
-                rs = rb[order]
-                starts = _run_starts(rs)
-                picked = ib[order]
-                rows = rs[starts]
-                full = self._full_words(self.count[rows])
-                words = np.bitwise_or.reduceat(self._rec_alive[picked, 0], starts, axis=0)
-                alive = self._alive[rows, 0] | words
-                self._alive[rows, 0] = alive
-                self._full[rows] = np.all(alive == full, axis=1)
-                if self._lv:
-                    # the relayed levels, but for receivers whose pending relayed levels
-                    # are already whole (supersets of the alive bits: soon whole too)
-                    deep = ~self._whole[rows]
-                    if deep.any():
-                        if deep.all():  # the usual case: every receiver, the same runs
-                            rows2, starts2, deep_picked = rows, starts, picked
-                        else:
-                            first = ~self._whole[rs]  # per copy: its receiver's ``deep``
-                            rs2 = rs[first]
-                            starts2 = _run_starts(rs2)
-                            rows2, deep_picked = rs2[starts2], picked[first]
-                        words2 = np.bitwise_or.reduceat(
-                            self._rec_alive[deep_picked, 1:], starts2, axis=0
-                        )
-                        lv = self._alive[rows2, 1:] | words2
-                        self._alive[rows2, 1:] = lv
-                        whole = full[deep] if full.shape[0] > 1 else full
-                        self._whole[rows2] = np.all(lv[:, 0] == whole, axis=1)
-        older = self._rec_age[i] > (times - self.boot[r]) + self.slack[r]
-        if older.any():
-            np.maximum.at(self._gmax, r[older], self._rec_top[i[older]])
         self.bulk_delivered += int(r.size)
 
     def flush(self, agent: GossipRankAgent) -> None:

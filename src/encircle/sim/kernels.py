@@ -21,22 +21,13 @@ These are the simulator's medium and its bookkeeping only: nothing here runs on 
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
-
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from encircle._numba import jit as _jit
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
-
-_F = TypeVar("_F", bound=Callable[..., Any])
-
-
-def _jit(f: _F) -> _F:
-    """numba's ``njit`` (cached), typed as the function it compiles."""
-    return cast(_F, njit(cache=True, nogil=True)(f))
 
 
 @_jit
