@@ -111,3 +111,51 @@ def test_beat_apply_is_the_numpy_apply(
     for name in _FIELDS:
         assert np.array_equal(getattr(board, name), getattr(other, name)), name
     assert board.bulk_delivered == copies
+
+
+def _numpy_eligible(
+    b: BeatBoard, r: NDArray[np.int64], g: NDArray[np.int64], times: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """BeatBoard.eligible as numpy passes (the code the kernel replaced)."""
+    ok = (g >= 0) & (r < b._cap)
+    if not ok.any():
+        return ok
+    i = g % _REC_CAP
+    rr = np.where(ok, r, 0)
+    ok &= b._rec_id[i] == g
+    ok &= b.ready[rr]
+    ok &= b.digest[rr] == b._rec_digest[i]
+    ok &= b.count[rr] == b._rec_count[i]
+    ok &= b.token[rr] != b._rec_token[i]
+    older = b._rec_age[i] > (times - b.boot[rr]) + b.slack[rr]
+    ok &= ~(older & b.blind[rr])
+    return ok
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 12), copies=st.integers(1, 80))
+def test_beat_eligible_is_the_numpy_test(seed: int, rows: int, copies: int) -> None:
+    rng = np.random.default_rng(seed)
+    b = _board(rng, rows, 100, 1)
+    n, k = b._cap, 64
+    # views and records drawn from few values, so that many copies match
+    b.ready[:] = rng.random(n) < 0.8
+    b.blind[:] = rng.random(n) < 0.5
+    b.digest[:] = rng.integers(0, 3, n).astype(np.uint64)
+    b.count[:] = rng.integers(4, 7, n)
+    b.token[:] = rng.integers(0, 4, n).astype(np.uint64)
+    b._rec_id[:k] = np.arange(k) + _REC_CAP * rng.integers(0, 2, k)
+    b._rec_digest[:k] = rng.integers(0, 3, k).astype(np.uint64)
+    b._rec_count[:k] = rng.integers(4, 7, k)
+    b._rec_token[:k] = rng.integers(0, 4, k).astype(np.uint64)
+    b._dirty.clear()  # no agents to re-read
+    r = rng.integers(0, n + 2, copies).astype(np.int64)  # a few rows beyond the board
+    g = rng.integers(-2, k, copies).astype(np.int64) + _REC_CAP * rng.integers(0, 2, copies)
+    times = rng.uniform(0, 10, copies)
+    assert np.array_equal(b.eligible(r, g, times), _numpy_eligible(b, r, g, times))
+
+
+def test_the_compiled_board_has_the_boards_ring_size() -> None:
+    from encircle.protocol import _board
+
+    assert _board._REC == _REC_CAP

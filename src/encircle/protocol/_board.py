@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from encircle._numba import jit
 
 _ONES = np.uint64(0xFFFFFFFFFFFFFFFF)
+_REC = 1 << 14  # the board's ring of BEAT records (gossip_rank._REC_CAP)
 
 
 @jit
@@ -115,6 +116,54 @@ def beat_apply(
             whole[row] = is_whole
 
 
+@jit
+def beat_eligible(
+    r: NDArray[np.int64],
+    g: NDArray[np.int64],
+    times: NDArray[np.float64],
+    cap: int,
+    rec: tuple[
+        NDArray[np.int64],
+        NDArray[np.uint64],
+        NDArray[np.int64],
+        NDArray[np.uint64],
+        NDArray[np.float64],
+    ],
+    rows: tuple[
+        NDArray[np.bool_],
+        NDArray[np.uint64],
+        NDArray[np.int64],
+        NDArray[np.uint64],
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+    ],
+) -> NDArray[np.bool_]:
+    """(K,) which copies (receiver rows ``r``, tags ``g``, arrival times s) the board may
+    take (:meth:`~encircle.protocol.gossip_rank.BeatBoard.eligible`): ``rec`` the records'
+    ids, digests, counts, tokens and settled ages; ``rows`` each row's ready flag, view
+    digest, count and token, boot time, slack and blind flag; ``cap`` the rows."""
+    rec_id, rec_digest, rec_count, rec_token, rec_age = rec
+    ready, digest, count, token, boot, slack, blind = rows
+    out = np.zeros(r.size, dtype=np.bool_)
+    for k in range(r.size):
+        row = r[k]
+        tag = g[k]
+        if tag < 0 or row >= cap:
+            continue
+        j = tag % _REC
+        if rec_id[j] != tag or not ready[row]:
+            continue
+        if digest[row] != rec_digest[j] or count[row] != rec_count[j]:
+            continue
+        if token[row] == rec_token[j]:
+            continue
+        if blind[row] and rec_age[j] > (times[k] - boot[row]) + slack[row]:
+            continue
+        out[k] = True
+    return out
+
+
 def warm() -> None:
     """Load (or, on a machine's first run, compile) :func:`beat_apply` now, on the types
     :class:`~encircle.protocol.gossip_rank.BeatBoard` passes."""
@@ -132,6 +181,8 @@ def warm() -> None:
         (b, b.copy(), u, np.zeros((1, 1, 1), dtype=np.uint64), b.copy(), b.copy(), i.copy()),
         0,
     )
+    u64 = np.zeros(1, dtype=np.uint64)
+    beat_eligible(i, i, f, 1, (i, u64, i, u64, f), (b, u64, i, u64, f, f, b))
 
 
-__all__ = ["beat_apply", "warm"]
+__all__ = ["beat_apply", "beat_eligible", "warm"]

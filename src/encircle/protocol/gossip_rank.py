@@ -922,7 +922,9 @@ class GossipRankAgent(Agent):
 
 # ------------------------------------------------------------------ bulk reception
 
-_REC_CAP = 1 << 14  # beat records kept for copies in flight (ring; a stale tag is refused)
+#: beat records kept for copies in flight (ring; a stale tag is refused); the compiled
+#: board (encircle.protocol._board) has the same constant
+_REC_CAP = 1 << 14
 
 
 def _int_words(value: int, words: int) -> NDArray[np.uint64]:
@@ -1243,21 +1245,16 @@ class BeatBoard:
         may take: the receiver is attached, claimed and not left, its view has the BEAT's
         digest and count, the BEAT is not its own and does not make it re-claim."""
         self._sync()
-        r = np.asarray(receivers, dtype=np.int64)
-        g = np.asarray(tags, dtype=np.int64)
-        ok = (g >= 0) & (r < self._cap)
-        if not ok.any():
-            return ok
-        i = g % _REC_CAP
-        rr = np.where(ok, r, 0)
-        ok &= self._rec_id[i] == g
-        ok &= self.ready[rr]
-        ok &= self.digest[rr] == self._rec_digest[i]
-        ok &= self.count[rr] == self._rec_count[i]
-        ok &= self.token[rr] != self._rec_token[i]
-        older = self._rec_age[i] > (times - self.boot[rr]) + self.slack[rr]
-        ok &= ~(older & self.blind[rr])
-        return ok
+        from encircle.protocol._board import beat_eligible
+
+        return beat_eligible(
+            np.asarray(receivers, dtype=np.int64),
+            np.asarray(tags, dtype=np.int64),
+            np.asarray(times, dtype=np.float64),
+            self._cap,
+            (self._rec_id, self._rec_digest, self._rec_count, self._rec_token, self._rec_age),
+            (self.ready, self.digest, self.count, self.token, self.boot, self.slack, self.blind),
+        )
 
     def apply(
         self,
