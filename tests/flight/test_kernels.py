@@ -236,3 +236,52 @@ def test_carry_moves_what_was_heard_as_the_numpy_search_did(
     lost = kernels.carry((old_key, old_tv, old_th), (new_key, tv, th))
     assert np.array_equal(lost, heard[~listed])
     assert np.array_equal(tv, want_tv) and np.array_equal(th, want_th)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    nodes=st.integers(1, 9),
+    loss=st.sampled_from([0.0, 0.3, 1.0]),
+    delay=st.sampled_from([(0.001, 0.02), (0.005, 0.005)]),
+    reorder=st.booleans(),
+    total_order=st.booleans(),
+    rounds=st.integers(1, 12),
+)
+def test_a_compiled_medium_round_is_the_numpy_round(
+    seed: int,
+    nodes: int,
+    loss: float,
+    delay: tuple[float, float],
+    reorder: bool,
+    total_order: bool,
+    rounds: int,
+) -> None:
+    """The medium's rounds drawn by the compiled loops and by numpy alone: the same
+    copies at the same times, the same counters, the random stream left in one place."""
+    from encircle.sim.network import BatchedMedium, NetworkConfig
+
+    cfg = NetworkConfig(loss=loss, delay_s=delay, reorder=reorder, total_order=total_order)
+    media = [BatchedMedium(cfg, seed), BatchedMedium(cfg, seed)]
+    media[1]._compiled = False
+    for m in media:
+        for node in range(nodes):
+            m.add_node(node)
+    plan = np.random.default_rng(seed)
+    now = 0.0
+    for step in range(rounds):
+        now += 0.01
+        if step == 3 and nodes > 2:
+            for m in media:
+                m.crash(1)
+        senders = plan.integers(0, nodes, int(plan.integers(1, 4))).tolist()
+        sends = [(s, bytes([s, step]), step) for s in senders]
+        got = []
+        for m in media:
+            m.broadcast_many(sends, now)
+            got.append([(d.time, d.receiver, d.payload) for d in m.pop_due(now + 0.005)])
+        assert got[0] == got[1]
+    rest = [[(d.time, d.receiver, d.payload) for d in m.pop_due(now + 10.0)] for m in media]
+    assert rest[0] == rest[1]
+    assert media[0].stats == media[1].stats
+    assert media[0]._rng.random() == media[1]._rng.random()

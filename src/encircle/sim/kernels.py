@@ -421,6 +421,73 @@ def carry(
     return _carry(*old, *new)
 
 
+@_jit
+def _round_pairs(
+    live: NDArray[np.bool_], rows: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    m = rows.size
+    out_m = np.empty(m * live.size, dtype=np.int64)
+    out_r = np.empty(m * live.size, dtype=np.int64)
+    k = 0
+    for q in range(m):
+        s = rows[q]
+        for c in range(live.size):
+            if live[c] and c != s:
+                out_m[k] = q
+                out_r[k] = c
+                k += 1
+    return out_m[:k], out_r[:k]
+
+
+@_jit
+def _fifo_times(
+    fifo: FloatArray,
+    rows: NDArray[np.int64],
+    msg: NDArray[np.int64],
+    recv: NDArray[np.int64],
+    times: FloatArray,
+) -> None:
+    for k in range(msg.size):
+        s = rows[msg[k]]
+        c = recv[k]
+        t = times[k]
+        if fifo[s, c] > t:
+            t = fifo[s, c]
+        fifo[s, c] = t
+        times[k] = t
+
+
+def round_copies(
+    live: NDArray[np.bool_],
+    rows: NDArray[np.int64],
+    loss: float,
+    rng: np.random.Generator,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+    """The copies of one broadcast round on the seeded medium (no partition, no radio
+    range): every live node but the sender hears each datagram of the senders ``rows``
+    (M,), datagram-major, receivers in row order; the N copies draw ``rng.random(N)`` (none
+    when ``loss`` is 0) and a copy is lost when its draw is below ``loss``.  Returns the
+    kept copies' datagram indices and receiver rows, and N."""
+    msg, recv = _round_pairs(live, rows)
+    n = int(msg.size)
+    if loss > 0.0 and n:
+        msg, recv = _kept(msg, recv, rng.random(n), loss)
+    return msg, recv, n
+
+
+def fifo_times(
+    fifo: FloatArray,
+    rows: NDArray[np.int64],
+    msg: NDArray[np.int64],
+    recv: NDArray[np.int64],
+    times: FloatArray,
+) -> None:
+    """Each copy (datagram ``msg``, receiver ``recv``; sender ``rows[msg]``) arrives no
+    earlier than the last copy of its (sender, receiver) pair: ``times`` (K,) s raised to
+    ``fifo[sender, receiver]`` and written back there, in place.  One copy per pair."""
+    _fifo_times(fifo, rows, msg, recv, times)
+
+
 def warm() -> None:
     """Load (or, on a machine's first run, compile) every kernel now, on tiny inputs of
     the types the simulator passes, so that a flight's first step does not pay for it.
@@ -439,6 +506,9 @@ def warm() -> None:
     key = np.zeros(1, dtype=np.int64)
     _carry(key, rows, f, key, rows.copy(), f.copy())
     b = np.zeros(1, dtype=np.bool_)
+    _round_pairs(b, key)
+    _kept(key, key, f, 0.5)
+    _fifo_times(np.zeros((1, 1)), key, key, key, f.copy())
     n = np.zeros(1, dtype=np.int64)
     _arrivals(
         i,
@@ -460,4 +530,13 @@ def warm() -> None:
     )
 
 
-__all__ = ["arrivals", "carry", "deliver", "near", "warm", "within_kept"]
+__all__ = [
+    "arrivals",
+    "carry",
+    "deliver",
+    "fifo_times",
+    "near",
+    "round_copies",
+    "warm",
+    "within_kept",
+]

@@ -112,6 +112,9 @@ class BroadcastMedium:
         self._counter = 0
         self._pos: FloatArray = np.full((0, 3), np.nan)  # (rows, 3) m, for range_m
         self.stats = NetworkStats()
+        #: draw a round with the compiled loops where they apply (False: numpy only;
+        #: both give the same copies and draws, see tests)
+        self._compiled = True
 
     # ------------------------------------------------------------------ membership
     def add_node(self, node: Hashable) -> None:
@@ -277,6 +280,10 @@ class BroadcastMedium:
         index (K,), receiver row (K,), arrival time (K,) s), sorted by datagram; None:
         no copy."""
         cfg = self.config
+        if self._compiled and not (
+            now < self._partition_until or cfg.range_m is not None or cfg.duplicate > 0.0
+        ):
+            return self._draw_round(rows, now)
         m = rows.size
         mask = np.broadcast_to(self._live, (m, self._live.size)).copy()
         mask[np.arange(m), rows] = False
@@ -322,6 +329,33 @@ class BroadcastMedium:
             else:  # one copy per pair: times >= fifo[lin] already
                 fifo[lin] = times
         return msg.astype(np.int64), recv.astype(np.int64), times
+
+    def _draw_round(
+        self, rows: NDArray[np.int64], now: float
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray] | None:
+        """:meth:`_draw_many` without a partition, a radio range or duplication, its
+        per-copy steps compiled (:mod:`encircle.sim.kernels`): the same copies, the same
+        draws in the same order, the same arrival times."""
+        from encircle.sim.kernels import fifo_times, round_copies
+
+        cfg = self.config
+        rng = self._rng
+        msg, recv, n = round_copies(self._live, rows, cfg.loss, rng)
+        if n == 0:
+            return None
+        self.stats.dropped += n - int(msg.size)
+        n = int(msg.size)
+        if n == 0:
+            return None
+        lo, hi = cfg.delay_s
+        delays = rng.uniform(lo, hi, n) if hi > lo else np.full(n, lo)
+        if cfg.reorder:
+            late = rng.random(n) < 0.2
+            delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
+        times = now + delays
+        if not cfg.reorder:  # FIFO per pair (one datagram per sender in a round)
+            fifo_times(self._fifo, rows, msg, recv, times)
+        return msg, recv, times
 
     def _enqueue_many(
         self,
