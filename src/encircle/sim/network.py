@@ -314,12 +314,7 @@ class BroadcastMedium:
             order = stable_argsort_int(msg)
             msg, recv = msg[order], recv[order]
             n = recv.size
-        lo, hi = cfg.delay_s
-        delays = rng.uniform(lo, hi, n) if hi > lo else np.full(n, lo)
-        if cfg.reorder:
-            late = rng.random(n) < 0.2
-            delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
-        times = now + delays
+        times = self._arrivals(n, now)
         if not cfg.reorder:  # FIFO per pair (one datagram per sender in a round)
             lin = rows[msg] * self._fifo.shape[1] + recv
             fifo = self._fifo.reshape(-1)
@@ -347,15 +342,21 @@ class BroadcastMedium:
         n = int(msg.size)
         if n == 0:
             return None
+        times = self._arrivals(n, now)
+        if not cfg.reorder:  # FIFO per pair (one datagram per sender in a round)
+            fifo_times(self._fifo, rows, msg, recv, times)
+        return msg, recv, times
+
+    def _arrivals(self, n: int, now: float) -> FloatArray:
+        """Arrival times (n,) s of n copies sent at ``now``: the delay draws, then the
+        reorder draws (a fifth of the copies held back up to four maximum delays)."""
+        cfg, rng = self.config, self._rng
         lo, hi = cfg.delay_s
         delays = rng.uniform(lo, hi, n) if hi > lo else np.full(n, lo)
         if cfg.reorder:
             late = rng.random(n) < 0.2
             delays = delays + late * rng.uniform(0.0, 4.0 * max(hi, 1e-3), n)
-        times = now + delays
-        if not cfg.reorder:  # FIFO per pair (one datagram per sender in a round)
-            fifo_times(self._fifo, rows, msg, recv, times)
-        return msg, recv, times
+        return now + delays
 
     def _enqueue_many(
         self,
