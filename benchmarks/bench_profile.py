@@ -62,8 +62,10 @@ def profile(drones: int, duration_s: float, boot_s: float = 1.0) -> dict[str, An
         setattr(med, name, _timed(acc, "medium", getattr(med, name)))
     ch = w.state_channel
     assert isinstance(ch, StateChannel)
-    for name in ("send", "receive", "purge"):
-        setattr(ch, name, _timed(acc, "state_channel", getattr(ch, name)))
+    # the sends are made outside the received-state rows, the rest inside them
+    ch.send = _timed(acc, "state_send", ch.send)  # type: ignore[method-assign]
+    for name in ("receive", "purge"):
+        setattr(ch, name, _timed(acc, "state_heard", getattr(ch, name)))
     for name in ("_refresh", "_refresh_dirty", "_refresh_targets"):
         setattr(w, name, _timed(acc, "decisions", getattr(w, name)))
     w._metrics = _timed(acc, "metrics", w._metrics)  # type: ignore[method-assign]
@@ -90,8 +92,8 @@ def profile(drones: int, duration_s: float, boot_s: float = 1.0) -> dict[str, An
     parts = {
         "medium": acc["medium"],
         "protocol": acc["_protocol_total"] - medium_in_protocol,
-        "state_channel": acc["state_channel"],
-        "received_rows": acc["_received_total"] - acc["state_channel"],
+        "state_channel": acc["state_send"] + acc["state_heard"],
+        "received_rows": acc["_received_total"] - acc["state_heard"],
         "formation_step": acc["formation_step"],
         "physics": acc["physics"],
         "metrics": acc["metrics"],
