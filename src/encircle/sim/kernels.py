@@ -152,6 +152,19 @@ def _reach(
     return dd <= reach * reach, dd <= guard * guard
 
 
+#: the candidate set's buffers :func:`arrivals` updates in place: heard positions (C, 3),
+#: velocities (n + C, 3), heard times (C,), expiry times (C,), guard flags, slots, sizes
+_Buffers = tuple[
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    NDArray[np.bool_],
+    NDArray[np.int64],
+    NDArray[np.int64],
+]
+
+
 @_jit
 def _arrivals(
     w: IntArray,
@@ -161,16 +174,11 @@ def _arrivals(
     r: IntArray,
     own: FloatArray,
     n: int,
-    hpos: FloatArray,
-    vel: FloatArray,
-    heard_t: FloatArray,
-    expiry: FloatArray,
-    guard: NDArray[np.bool_],
-    slots: NDArray[np.int64],
-    sizes: NDArray[np.int64],
+    buffers: _Buffers,
     c: FloatArray,
     timeout_s: float,
 ) -> tuple[IntArray, IntArray, NDArray[np.bool_]]:
+    hpos, vel, heard_t, expiry, guard, slots, sizes = buffers
     moved = np.empty(w.size, dtype=np.intp)
     join = np.empty(w.size, dtype=np.intp)
     join_guard = np.empty(w.size, dtype=np.bool_)
@@ -218,15 +226,7 @@ def arrivals(
     r: IntArray,
     own: FloatArray,
     n: int,
-    buffers: tuple[
-        FloatArray,
-        FloatArray,
-        FloatArray,
-        FloatArray,
-        NDArray[np.bool_],
-        NDArray[np.int64],
-        NDArray[np.int64],
-    ],
+    buffers: _Buffers,
     radii: tuple[float, float, float, float],
     timeout_s: float,
 ) -> tuple[IntArray, IntArray, NDArray[np.bool_]]:
@@ -243,26 +243,8 @@ def arrivals(
     Returns the entries whose slot or fleet size changed (their targets are void), and
     for the rows not in the set that are within R + margin + drift of their receiver
     (they join it): their positions in ``w`` and whether each is a guard candidate."""
-    hpos, vel, heard_t, expiry, guard, slots, sizes = buffers
     c = np.array(radii, dtype=np.float64)
-    return _arrivals(
-        w,
-        pos_of,
-        tv,
-        th,
-        r,
-        own,
-        n,
-        hpos,
-        vel,
-        heard_t,
-        expiry,
-        guard,
-        slots,
-        sizes,
-        c,
-        timeout_s,
-    )
+    return _arrivals(w, pos_of, tv, th, r, own, n, buffers, c, timeout_s)
 
 
 @_jit
@@ -510,24 +492,8 @@ def warm() -> None:
     _kept(key, key, f, 0.5)
     _fifo_times(np.zeros((1, 1)), key, key, key, f.copy())
     n = np.zeros(1, dtype=np.int64)
-    _arrivals(
-        i,
-        i,
-        rows,
-        f,
-        i,
-        own,
-        0,
-        own.copy(),
-        np.zeros((1, 3)),
-        f.copy(),
-        f.copy(),
-        b,
-        n,
-        n.copy(),
-        radii,
-        1.0,
-    )
+    buffers = (own.copy(), np.zeros((1, 3)), f.copy(), f.copy(), b, n, n.copy())
+    _arrivals(i, i, rows, f, i, own, 0, buffers, radii, 1.0)
 
 
 __all__ = [
