@@ -285,3 +285,29 @@ def test_a_compiled_medium_round_is_the_numpy_round(
     assert rest[0] == rest[1]
     assert media[0].stats == media[1].stats
     assert media[0]._rng.random() == media[1]._rng.random()
+
+
+def test_warm_compiles_every_signature_a_flight_uses() -> None:
+    """A lossy protocol flight with the state on the medium calls each kernel with the
+    types its module's ``warm()`` compiled at the world's build: nothing is compiled in
+    flight (where it would cost a first run seconds, and count in the instructions)."""
+    import pytest
+
+    from encircle.protocol import _board
+    from encircle.sim.library import bench_document
+    from encircle.sim.scenario import parse_scenario
+    from encircle.sim.world import World
+
+    if not hasattr(_board.beat_eligible, "signatures"):
+        pytest.skip("NUMBA_DISABLE_JIT: nothing is compiled")
+    doc = bench_document(30, 3.0)
+    doc["network"] = {"loss": 0.2, "state": "medium"}
+    world = World(parse_scenario(doc, origin="test"), record=False)
+    compiled = [
+        f for mod in (kernels, _board) for f in vars(mod).values() if hasattr(f, "signatures")
+    ]
+    before = {f.__name__: len(f.signatures) for f in compiled}
+    summary = world.run().summary
+    assert summary["messages"] > 0
+    after = {f.__name__: len(f.signatures) for f in compiled}
+    assert after == before

@@ -1247,10 +1247,11 @@ class BeatBoard:
         self._sync()
         from encircle.protocol._board import beat_eligible
 
+        # contiguous, as warm() compiles it (a window's columns can be strided views)
         return beat_eligible(
-            np.asarray(receivers, dtype=np.int64),
-            np.asarray(tags, dtype=np.int64),
-            np.asarray(times, dtype=np.float64),
+            np.ascontiguousarray(receivers, dtype=np.int64),
+            np.ascontiguousarray(tags, dtype=np.int64),
+            np.ascontiguousarray(times, dtype=np.float64),
             self._cap,
             (self._rec_id, self._rec_digest, self._rec_count, self._rec_token, self._rec_age),
             (self.ready, self.digest, self.count, self.token, self.boot, self.slack, self.blind),
@@ -1264,7 +1265,7 @@ class BeatBoard:
     ) -> None:
         """Record the effect of copies that :meth:`eligible` accepted (in time order, with
         no other event of their receivers in between)."""
-        r = np.asarray(receivers, dtype=np.int64)
+        r = np.ascontiguousarray(receivers, dtype=np.int64)  # as warm() compiles it
         if not r.size:
             return
         # one compiled pass (encircle.protocol._board): every effect is a maximum or an OR
@@ -1273,7 +1274,7 @@ class BeatBoard:
         beat_apply(
             r,
             np.asarray(tags, dtype=np.int64) % _REC_CAP,
-            np.asarray(times, dtype=np.float64),
+            np.ascontiguousarray(times, dtype=np.float64),
             self._beats,
             (
                 self._rec_sender,
