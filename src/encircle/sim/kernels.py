@@ -9,9 +9,8 @@ one pass each.
 
 Every kernel computes *exactly* what the numpy code it replaced computed, in the same
 order: the same float expressions (``(x·x + y·y) + z·z``, the same association of the
-radii's sums), the same draws from the same ``numpy.random.Generator`` (numba draws from
-the generator's own bit generator, so a kernel's ``rng.random()`` is the next value
-numpy's ``rng.random(n)`` would have given).  ``tests/sim/test_kernels.py`` checks each
+radii's sums), and the same draws: no kernel draws, the callers draw with numpy's
+``rng.random(n)`` as before and hand the draws in.  ``tests/flight/test_kernels.py`` checks each
 against a numpy reference, and the seeded flights give the same outcome to the last
 digit (docs/flight.md).  ``NUMBA_DISABLE_JIT=1`` runs them as plain Python (slow; for
 debugging).
