@@ -12,7 +12,9 @@ same count for the same code and inputs whatever else the machine does.  The run
 ``bench_sim.py``'s speed scenario (``encircle.sim.library.bench_document``: a 3 m
 take-off grid to a circle, dt 0.02 s); the figure is the count of the whole run less the
 count of a process that builds the same world and stops (interpreter start, imports,
-set-up), so it is the flight alone.
+set-up), so it is the flight alone.  Each counted process compiles the simulator's numba
+kernels afresh into a cache of its own (valgrind's CPU is not the one a cache was built
+for), in its set-up: the same work in both processes, so it cancels.
 
 ``--ref DIR`` also counts the source tree ``DIR`` (a checkout of another commit, its
 package under ``DIR/src``) on the same run, and reports the change.  Both runs must give
@@ -73,7 +75,13 @@ def count(
     env = dict(os.environ)
     if src is not None:
         env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
+    # the same set-up work in the run and in the bare process counted beside it: string
+    # hashing seeded alike, and each with a cache of compiled kernels of its own (shared,
+    # the one that compiled second could load what the other wrote, and the difference of
+    # the two counts would not be the flight)
+    env["PYTHONHASHSEED"] = "0"
     with tempfile.TemporaryDirectory() as tmp:
+        env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba")
         cmd = [
             "valgrind",
             "--tool=callgrind",
