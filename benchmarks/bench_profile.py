@@ -5,7 +5,8 @@ JSON document.  The run is ``encircle bench sim``'s (``encircle.sim.library.
 bench_document``: a 3 m take-off grid to a circle, dt 0.02 s, gossip-rank over the seeded
 medium at 20 % loss, state datagrams on the medium); each part is timed with
 ``time.process_time`` around the functions that make it (a wrapper per call, far cheaper
-than a profiler, so the shares are those of the plain run):
+than a profiler, so the shares are those of the plain run; a part timed inside another,
+such as a core decision re-read during a poll, is charged to itself only):
 
 * ``medium``: drawing and filing the copies (``broadcast_many``), taking them out (``peek``,
   ``consume``);
@@ -39,14 +40,26 @@ from encircle.sim.network import BatchedMedium, StateChannel
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
 
+#: the timed parts running now, innermost last: each with the time its nested parts took
+_OPEN: list[list[float]] = []
+
 
 def _timed(acc: Counter[str], part: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` charging its CPU time to ``part``, less what the timed parts it calls took
+    (each part's own time: a core decision made inside a poll is not also the poll's)."""
+
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        nested = [0.0]
+        _OPEN.append(nested)
         t = time.process_time()
         try:
             return fn(*args, **kwargs)
         finally:
-            acc[part] += time.process_time() - t
+            spent = time.process_time() - t
+            _OPEN.pop()
+            acc[part] += spent - nested[0]
+            if _OPEN:
+                _OPEN[-1][0] += spent
 
     return wrapper
 
@@ -88,12 +101,11 @@ def profile(drones: int, duration_s: float, boot_s: float = 1.0) -> dict[str, An
         total = time.process_time() - t0
     finally:
         world_module.formation_step, world_module.velocity_step = saved
-    medium_in_protocol = acc["medium"]  # every medium call is made inside a poll
-    parts = {
+    parts = {  # each part's own time (_timed): they add up to the run's, "other" aside
         "medium": acc["medium"],
-        "protocol": acc["_protocol_total"] - medium_in_protocol,
+        "protocol": acc["_protocol_total"],
         "state_channel": acc["state_send"] + acc["state_heard"],
-        "received_rows": acc["_received_total"] - acc["state_heard"],
+        "received_rows": acc["_received_total"],
         "formation_step": acc["formation_step"],
         "physics": acc["physics"],
         "metrics": acc["metrics"],
