@@ -4,6 +4,7 @@ passes they replaced gave: the same rows, the same floats, the same random draws
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
@@ -287,27 +288,44 @@ def test_a_compiled_medium_round_is_the_numpy_round(
     assert media[0]._rng.random() == media[1]._rng.random()
 
 
-def test_warm_compiles_every_signature_a_flight_uses() -> None:
-    """A lossy protocol flight with the state on the medium calls each kernel with the
-    types its module's ``warm()`` compiled at the world's build: nothing is compiled in
-    flight (where it would cost a first run seconds, and count in the instructions)."""
-    import pytest
+_FLIGHT = """
+import json, sys
+from encircle.protocol import _board
+from encircle.sim import kernels
+from encircle.sim.library import bench_document
+from encircle.sim.scenario import parse_scenario
+from encircle.sim.world import World
 
-    from encircle.protocol import _board
-    from encircle.sim.library import bench_document
-    from encircle.sim.scenario import parse_scenario
-    from encircle.sim.world import World
+doc = bench_document(30, 3.0)
+doc["network"] = {"loss": 0.2, "state": sys.argv[1]}
+world = World(parse_scenario(doc, origin="test"), record=False)
+compiled = [f for m in (kernels, _board) for f in vars(m).values() if hasattr(f, "signatures")]
+before = {f.__name__: len(f.signatures) for f in compiled}
+messages = world.run().summary["messages"]
+after = {f.__name__: len(f.signatures) for f in compiled}
+print(json.dumps({"jit": bool(compiled), "messages": messages, "before": before, "after": after}))
+"""
 
-    if not hasattr(_board.beat_eligible, "signatures"):
+
+@pytest.mark.parametrize("state", ["medium", "direct"])
+def test_warm_compiles_every_signature_a_flight_uses(state: str) -> None:
+    """A lossy protocol flight, the state on the medium or direct, calls each kernel with
+    the types the world's build compiled (its media's ``warm()``): nothing is compiled in
+    flight (where it would cost a first run seconds, and count in the instructions).  In
+    a fresh interpreter, so that no other test has compiled anything first."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _FLIGHT, state],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    if not got["jit"]:
         pytest.skip("NUMBA_DISABLE_JIT: nothing is compiled")
-    doc = bench_document(30, 3.0)
-    doc["network"] = {"loss": 0.2, "state": "medium"}
-    world = World(parse_scenario(doc, origin="test"), record=False)
-    compiled = [
-        f for mod in (kernels, _board) for f in vars(mod).values() if hasattr(f, "signatures")
-    ]
-    before = {f.__name__: len(f.signatures) for f in compiled}
-    summary = world.run().summary
-    assert summary["messages"] > 0
-    after = {f.__name__: len(f.signatures) for f in compiled}
-    assert after == before
+    assert got["messages"] > 0
+    assert got["after"] == got["before"]

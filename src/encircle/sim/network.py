@@ -115,6 +115,9 @@ class BroadcastMedium:
         #: draw a round with the compiled loops where they apply (False: numpy only;
         #: both give the same copies and draws, see tests)
         self._compiled = True
+        from encircle.sim import kernels
+
+        kernels.warm()  # loaded here, not at the first round of a flight
 
     # ------------------------------------------------------------------ membership
     def add_node(self, node: Hashable) -> None:
