@@ -10,7 +10,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from encircle.protocol.gossip_rank import _REC_CAP, BeatBoard, _full_words
+from encircle.protocol.gossip_rank import _REC_CAP, BeatBoard
+
+
+def _full_words(counts: NDArray[np.int64], words: int) -> NDArray[np.uint64]:
+    """(K, words) the bitsets with the low ``counts[k]`` bits set (64-bit words, little
+    endian): the numpy code the board's apply used before it was compiled."""
+    left = np.clip(counts[:, None] - 64 * np.arange(words)[None, :], 0, 64).astype(np.uint64)
+    ones = np.uint64(0xFFFFFFFFFFFFFFFF)
+    # a shift by 64 is undefined: full words apart, the complement of ones << left
+    return np.where(left >= 64, ones, ~(ones << np.minimum(left, np.uint64(63))))
+
 
 _FIELDS = ("_beats", "_has_beats", "_has_bits", "_direct", "_alive", "_full", "_whole", "_gmax")
 

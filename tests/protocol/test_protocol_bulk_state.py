@@ -18,8 +18,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from encircle.protocol._board import _full_word
 from encircle.protocol._order import stable_argsort_float, stable_argsort_int
-from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent, _full_words, _int_words
+from encircle.protocol.gossip_rank import BeatBoard, GossipRankAgent
 from encircle.protocol.messages import (
     FullMessage,
     bitset_to_int,
@@ -208,8 +209,9 @@ def test_fast_float_argsort_is_the_stable_argsort(seed: int, size: int, ties: bo
 @given(st.integers(0, 300))
 def test_full_words_are_the_packed_full_bitset(count: int) -> None:
     words = (count + 63) // 64 + 1
-    want = _int_words((1 << count) - 1, words)
-    assert _full_words(np.array([count]), words)[0].tolist() == want.tolist()
+    full = (1 << count) - 1
+    want = [(full >> (64 * k)) & 0xFFFFFFFFFFFFFFFF for k in range(words)]
+    assert [int(_full_word(count, k)) for k in range(words)] == want
 
 
 @settings(max_examples=300, deadline=None)

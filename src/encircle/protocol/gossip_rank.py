@@ -927,21 +927,6 @@ class GossipRankAgent(Agent):
 _REC_CAP = 1 << 14
 
 
-def _int_words(value: int, words: int) -> NDArray[np.uint64]:
-    """The bitset ``value`` (bit ``i`` of the int) as ``words`` little-endian 64-bit
-    words."""
-    return np.frombuffer(value.to_bytes(words * 8, "little"), dtype="<u8").astype(np.uint64)
-
-
-def _full_words(counts: NDArray[np.int64], words: int) -> NDArray[np.uint64]:
-    """(K, words) the bitsets with the low ``counts[k]`` bits set (64-bit words, little
-    endian as :func:`_int_words`)."""
-    left = np.clip(counts[:, None] - 64 * np.arange(words)[None, :], 0, 64).astype(np.uint64)
-    ones = np.uint64(0xFFFFFFFFFFFFFFFF)
-    # a shift by 64 is undefined: full words apart, the complement of ones << left
-    return np.where(left >= 64, ones, ~(ones << np.minimum(left, np.uint64(63))))
-
-
 _FullColumns = tuple[
     FullMessage,
     int,
@@ -992,7 +977,6 @@ class BeatBoard:
         self._agents: list[GossipRankAgent | None] = []
         self._dirty: set[int] = set()
         self._seen: dict[int, tuple[int, int, int, bool, bool, bool]] = {}  # row -> _seen()
-        self._full_of: dict[tuple[int, int], NDArray[np.uint64]] = {}  # _full_words cache
         self._cap = 0
         self._w = 1  # 64-bit words per bitset
         z = np.zeros
@@ -1122,19 +1106,6 @@ class BeatBoard:
         self._col_token[row] = np.uint64(token)
         self._col_of[token] = row
         self._col_gen += 1
-
-    def _full_words(self, counts: NDArray[np.int64]) -> NDArray[np.uint64]:
-        """:func:`_full_words` of ``counts`` (K,), (1, words) when they are all equal."""
-        c = int(counts[0])
-        if counts.size > 1 and bool(np.any(counts != c)):
-            return _full_words(counts, self._w)
-        key = (c, self._w)
-        words = self._full_of.get(key)
-        if words is None:
-            if len(self._full_of) > 64:
-                self._full_of.clear()
-            words = self._full_of[key] = _full_words(counts[:1], self._w)
-        return words
 
     def touch(self, row: int) -> None:
         """The agent at ``row`` ran an event: re-read its view before the next bulk test."""
