@@ -431,3 +431,46 @@ def test_a_ring_beyond_the_relayed_hops_warns() -> None:
     assert "47 m apart" in far
     (cut,) = warnings(400, 12.0)  # 400 drones, 4.7 m apart: what one BEAT carries
     assert "what one BEAT of 400 carries" in cut
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**16))
+def test_state_channel_reused_table_buffers_hold_what_fresh_ones_would(seed: int) -> None:
+    """A new Verlet list reuses the buffers of the table before the last one: a moving
+    fleet's tables and candidate sets are what fresh (zeroed) arrays give, though the
+    reused rows held other pairs' values (and unheard rows are read: the common reach
+    takes the largest speed of every row)."""
+    rng = np.random.default_rng(seed)
+    n = 12
+    ids = np.arange(n, dtype=np.int64)
+    pos = rng.uniform(-6.0, 6.0, (n, 3))
+    vel = rng.uniform(-4.0, 4.0, (n, 3))
+    slot, size = np.arange(n), np.full(n, n)
+    cfg = NetworkConfig(loss=0.3, delay_s=(0.001, 0.03))
+    reused = StateChannel(cfg, seed, reach_m=6.0, skin_m=1.0)
+    fresh = StateChannel(cfg, seed, reach_m=6.0, skin_m=1.0)
+
+    def new_table(m: int) -> tuple[Any, Any]:
+        return np.zeros((m, 8)), np.full(m, -np.inf)
+
+    fresh._new_table = new_table  # type: ignore[method-assign]
+    buffers: list[Any] = []  # the table's buffers at each new list
+    for step in range(60):
+        now = 0.02 * step
+        pos = pos + vel * 0.02
+        vel = np.where(np.abs(pos) > 8.0, -vel, vel)
+        sending = rng.random(n) < 0.5
+        for ch in (reused, fresh):
+            ch.send(now, ids, pos, sending, pos, vel, slot, size)
+            ch.receive(now)
+        if not buffers or buffers[-1] is not reused._table_buffers:
+            buffers.append(reused._table_buffers)
+        for a, b in zip(reused.table(), fresh.table(), strict=True):
+            assert np.array_equal(a, b)
+        radii = (4.0, 2.0, 1.0, 0.25)
+        got = reused.near(now, 0.5, ids, pos, radii)
+        want = fresh.near(now, 0.5, ids, pos, radii)
+        for a, b in zip(got, want, strict=True):
+            assert np.array_equal(a, b)
+    # lists were rebuilt into the buffers of the list before last
+    assert any(b is a for a, b in zip(buffers, buffers[2:], strict=False))

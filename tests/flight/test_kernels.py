@@ -162,6 +162,14 @@ def test_near_is_the_numpy_candidate_set(
     got = kernels.near((tv, th, r), (gv, gh, gr), own, oldest, radii)
     for a, b in zip(got, (rows, recv, flags, vals, times), strict=True):
         assert np.array_equal(a, np.concatenate(b))
+    # the same into a reused workspace that holds another call's results (and room to spare)
+    work = kernels.near_buffers(m + g + 7, 8)
+    for buf in work:
+        buf[...] = 1 if buf.dtype == np.bool_ else 99
+    again = kernels.near((tv, th, r), (gv, gh, gr), own, oldest, radii, work)
+    for a, b in zip(again, (rows, recv, flags, vals, times), strict=True):
+        assert np.array_equal(a, np.concatenate(b))
+    assert all(a.base is b for a, b in zip(again, work, strict=True))
 
 
 @settings(max_examples=80, deadline=None)

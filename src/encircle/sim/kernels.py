@@ -314,25 +314,31 @@ def _near(
     own: FloatArray,
     oldest: float,
     c: FloatArray,
-) -> tuple[IntArray, IntArray, NDArray[np.bool_], FloatArray, FloatArray]:
-    # c: radius R, guard radius, margin, extrapolate_s
+    out: tuple[IntArray, IntArray, NDArray[np.bool_], FloatArray, FloatArray],
+) -> int:
+    # c: radius R, guard radius, margin, extrapolate_s; out: room for every entry
     m = th.size
-    size = m + gh.size
     # the largest speed of any entry (the set's common reach)
     drift = 0.0
     if c[3] > 0.0:
         drift = c[3] * np.sqrt(max(_max_speed2(tv), _max_speed2(gv)))
-    out = (
+    k = _near_rows(tv, th, r, 0, own, oldest, c, drift, out, 0)
+    return _near_rows(gv, gh, gr, m, own, oldest, c, drift, out, k)
+
+
+#: The results of :func:`near`: table rows, receiver rows, guard flags, values, times
+NearOut = tuple[IntArray, IntArray, NDArray[np.bool_], FloatArray, FloatArray]
+
+
+def near_buffers(size: int, cols: int) -> NearOut:
+    """Room for ``size`` entries of ``cols`` values: the ``out`` of :func:`near`."""
+    return (
         np.empty(size, dtype=np.intp),
         np.empty(size, dtype=np.intp),
         np.empty(size, dtype=np.bool_),
-        np.empty((size, tv.shape[1])),
+        np.empty((size, cols)),
         np.empty(size),
     )
-    k = _near_rows(tv, th, r, 0, own, oldest, c, drift, out, 0)
-    k = _near_rows(gv, gh, gr, m, own, oldest, c, drift, out, k)
-    rows, recv, guard, vals, times = out
-    return rows[:k], recv[:k], guard[:k], vals[:k], times[:k]
 
 
 def near(
@@ -341,7 +347,8 @@ def near(
     own: FloatArray,
     oldest_s: float,
     radii: tuple[float, float, float, float],
-) -> tuple[IntArray, IntArray, NDArray[np.bool_], FloatArray, FloatArray]:
+    out: NearOut | None = None,
+) -> NearOut:
     """The heard rows' candidate set at a refresh
     (:meth:`encircle.sim.heard.HeardRows._refresh`).
 
@@ -354,11 +361,18 @@ def near(
     drift); a guard candidate when within the guard radius + margin + the same drift.
 
     Returns the entries' table rows (ghost rows numbered from M, listed rows first, both
-    ascending), receiver rows, guard flags, values (P, 8) and arrival times (P,) s."""
+    ascending), receiver rows, guard flags, values (P, 8) and arrival times (P,) s.  With
+    ``out`` (:func:`near_buffers` with room for M + G entries) they are the first P of its
+    arrays, valid until it is used again; otherwise new arrays."""
     c = np.array(radii, dtype=np.float64)
     flat = np.ascontiguousarray
     (tv, th, r), (gv, gh, gr) = table, ghosts
-    return _near(flat(tv), flat(th), flat(r), flat(gv), flat(gh), flat(gr), own, oldest_s, c)
+    size = th.size + gh.size
+    if out is None or out[0].size < size or out[3].shape[1] != tv.shape[1]:
+        out = near_buffers(size, tv.shape[1])
+    k = _near(flat(tv), flat(th), flat(r), flat(gv), flat(gh), flat(gr), own, oldest_s, c, out)
+    rows, recv, guard, vals, times = out
+    return rows[:k], recv[:k], guard[:k], vals[:k], times[:k]
 
 
 @_jit
@@ -483,7 +497,7 @@ def warm() -> None:
     _kept(i, i, f, 0.5)
     _deliver(rows.copy(), np.full(1, -np.inf), i, f, rows, i, np.empty(1, dtype=np.intp), 0)
     radii = np.array([1.0, 1.0, 1.0, 0.5])
-    _near(rows, f, i, rows, f, i, own, 0.0, radii)
+    _near(rows, f, i, rows, f, i, own, 0.0, radii, near_buffers(2, 8))
     key = np.zeros(1, dtype=np.int64)
     _carry(key, rows, f, key, rows.copy(), f.copy())
     b = np.zeros(1, dtype=np.bool_)
@@ -501,6 +515,7 @@ __all__ = [
     "deliver",
     "fifo_times",
     "near",
+    "near_buffers",
     "round_copies",
     "warm",
     "within_kept",

@@ -21,6 +21,7 @@ import math
 from collections import deque
 from collections.abc import Collection, Hashable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +30,9 @@ from encircle.errors import EncircleError
 from encircle.protocol._order import stable_argsort_float, stable_argsort_int
 from encircle.protocol.messages import MAX_PAYLOAD
 from encircle.sim.neighbours import moved_apart
+
+if TYPE_CHECKING:
+    from encircle.sim.kernels import NearOut
 
 FloatArray = NDArray[np.float64]
 
@@ -810,6 +814,11 @@ class StateChannel:
         self._gv: FloatArray = z((0, _VALUE_COLS))
         self._gh: FloatArray = z(0)
         self._pending: deque[_StateChunk] = deque()
+        # the buffers of the table before the current one, reused by the next list; and
+        # the workspace of near(): a large fleet's fresh arrays cost a page fault per 4 kB
+        self._table_buffers: tuple[FloatArray, FloatArray] | None = None  # _tv's, _th's
+        self._spare: tuple[FloatArray, FloatArray] | None = None
+        self._near_work: NearOut | None = None
         # (list generation, sending mask bytes -> (pair rows, sender rows, receiver rows,
         # sender ids))
         self._sel_cache: tuple[int, dict[bytes, _Selection]] = (-1, {})
@@ -836,7 +845,7 @@ class StateChannel:
         s, r = (code // n).astype(np.intp), (code % n).astype(np.intp)
         key = (ids[s] << 32) | ids[r]
         m = key.size
-        tv, th = np.zeros((m, _VALUE_COLS)), np.full(m, -math.inf)
+        tv, th = self._new_table(m)
         # what was heard (listed entries, then ghosts) goes to the new list or stays a
         # ghost: the listed ones by a merge of the two sorted key lists, the ghosts (few)
         # by a search
@@ -876,6 +885,21 @@ class StateChannel:
         self._tv, self._th = tv, th
         self._gen += 1
         self.revision += 1
+
+    def _new_table(self, m: int) -> tuple[FloatArray, FloatArray]:
+        """Rows for a new list of ``m`` pairs: values 0, nothing heard (-inf).  They are the
+        buffers of the table before the current one when those fit (at 10⁶ pairs a new
+        values array is ~80 MB of fresh pages at every search); the current table's
+        become the spare."""
+        spare, self._spare = self._spare, self._table_buffers
+        if spare is None or not m <= spare[1].size <= 2 * m + 1024:
+            cap = m + m // 8 + 1024
+            spare = (np.empty((cap, _VALUE_COLS)), np.empty(cap))
+        self._table_buffers = spare
+        tv, th = spare[0][:m], spare[1][:m]
+        tv.fill(0.0)
+        th.fill(-math.inf)
+        return tv, th
 
     def _index_of(self, key: NDArray[np.int64]) -> NDArray[np.intp]:
         """Table rows of pair keys (-1: not listed)."""
@@ -1044,18 +1068,25 @@ class StateChannel:
         :func:`encircle.sim.kernels.near` with ``radii`` (R, guard radius, margin m,
         dead-reckoning bound s).  Returns table rows (P,) (ghosts numbered from
         :attr:`listed_count`), receiver rows (P,), guard flags (P,), values (P, 8) and
-        arrival times (P,) s; empty when the list is not for ``ids``."""
-        from encircle.sim.kernels import near
+        arrival times (P,) s; empty when the list is not for ``ids``.  The arrays are the
+        channel's own buffers, valid until the next call (a new ~80 MB array for the
+        values of 10⁶ pairs at every refresh was faulted in page by page)."""
+        from encircle.sim.kernels import near, near_buffers
 
         if self._ids.size != ids.size or not np.array_equal(self._ids, ids):
             e = np.zeros(0, dtype=np.intp)
             return e, e, np.zeros(0, dtype=bool), np.zeros((0, _VALUE_COLS)), np.zeros(0)
+        size = self._th.size + self._gh.size
+        work = self._near_work
+        if work is None or not size <= work[0].size <= 2 * size + 1024:
+            work = self._near_work = near_buffers(size + size // 8 + 1024, _VALUE_COLS)
         return near(
             (self._tv, self._th, self._r),
             (self._gv, self._gh, self._gr),
             np.ascontiguousarray(own_ned, dtype=np.float64),
             now - timeout_s,
             radii,
+            work,
         )
 
     @property
