@@ -1082,22 +1082,6 @@ class BeatBoard:
         self._set_column(row, agent.token)
         self._sync_row(row, agent)
 
-    def detach(self, row: int) -> None:
-        """Forget the agent at ``row`` (it left the host); its pending effects are applied."""
-        if row >= self._cap:
-            return
-        agent = self._agents[row]
-        if agent is None:
-            return
-        self.flush(agent)
-        self.flush_beats(agent)
-        self._flush_column(row)
-        agent._board, agent._row = None, -1
-        self._agents[row] = None
-        self._seen.pop(row, None)
-        self.ready[row] = False
-        self._dirty.discard(row)
-
     def _set_column(self, row: int, token: int) -> None:
         """Column ``row`` now holds the pending heartbeat counters of ``token``."""
         old = int(self._col_token[row])
