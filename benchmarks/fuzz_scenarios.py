@@ -715,10 +715,17 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
         d["shape"]["tilt"] = {"axis": [0.0, 0.0, 0.0], "angle_deg": 5.0}
 
     def underground(d: Doc) -> None:
-        d["shape"]["tilt"] = {"axis": [1.0, 0.0, 0.0], "angle_deg": 80.0}
+        # a shape of its own: a random one can be small enough (a 0.0045 scale on a
+        # sample file: 1.7 m across) that tilted by 80 degrees it stays above the ground
+        d["shape"] = {
+            "kind": "circle",
+            "scale_m": 20.0,
+            "tilt": {"axis": [1.0, 0.0, 0.0], "angle_deg": 80.0},
+        }
         fleet(d)["ground_below_m"] = 5.0
 
     def pose_underground(d: Doc) -> None:
+        d["shape"] = {"kind": "circle", "scale_m": 20.0}  # large enough to reach (above)
         fleet(d)["ground_below_m"] = 5.0
         events(d).append({"t_s": 5.0, "pose": {"tilt": {"axis": [1, 0, 0], "angle_deg": 85.0}}})
 
