@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import json
 import os
+import tomllib
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from encircle._io import atomic_output_path, atomic_write_text, staged_output_dir
+from encircle._io import (
+    atomic_output_path,
+    atomic_write_text,
+    nested_too_deeply,
+    staged_output_dir,
+)
+from encircle.limits import MAX_NESTING
 
 
 def test_atomic_write_text_replaces(tmp_path: Path) -> None:
@@ -53,3 +63,28 @@ def test_staged_output_dir_commits_on_success_only(tmp_path: Path) -> None:
     assert (out / "x.json").read_text() == "{}"
     assert (out / "sub" / "y.txt").read_text() == "y"
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    depth=st.integers(0, 2 * MAX_NESTING),
+    noise=st.text(alphabet='[]{}"\\#x ', max_size=40),
+)
+def test_nesting_is_counted_outside_strings(depth: int, noise: str) -> None:
+    """JSON and TOML nested ``depth`` deep, with brackets, quotes and a comment sign in a
+    string: refused exactly when deeper than the limit, whatever the string holds."""
+    value = json.dumps(noise)  # a JSON string; also a TOML basic string
+    doc = "[" * depth + value + "]" * depth
+    assert nested_too_deeply(doc, "json") == (depth > MAX_NESTING)
+    assert json.loads(doc) is not None  # (parsable at these depths)
+    toml = f"a = {doc}\n# {'[' * 200}\nb = '''{'{' * 100}'''\n"
+    assert nested_too_deeply(toml, "toml") == (depth > MAX_NESTING)
+    if depth:  # a TOML array holds values: its parse agrees
+        tomllib.loads(toml)
+
+
+def test_nesting_check_is_quick_on_large_flat_files() -> None:
+    ring = [[1e-5 * i, 45.0 + 1e-5 * i] for i in range(20_000)]
+    geojson = json.dumps({"type": "Polygon", "coordinates": [ring], "name": "[" * 100})
+    assert not nested_too_deeply(geojson, "json")
+    assert nested_too_deeply("[" * 1_000_000, "json")

@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -44,7 +45,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from encircle.errors import EncircleError
-from encircle.limits import MAX_INPUT_BYTES
+from encircle.limits import MAX_INPUT_BYTES, MAX_NESTING
 
 PathLike = str | os.PathLike[str]
 
@@ -129,6 +130,44 @@ def read_input_text(
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise error(f"{path}: {what} is not UTF-8 text") from None
+
+
+#: Every byte but the four brackets (bytes.translate deletes them: a fast filter)
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+#: What the brackets inside do not nest: JSON strings; TOML strings (the four kinds)
+#: and comments
+_JSON_SKIPPED = re.compile(r'"(?:[^"\\]|\\.)*"')
+_TOML_SKIPPED = re.compile(
+    r'"""[\s\S]*?"""|\'\'\'[\s\S]*?\'\'\'|"(?:[^"\\\n]|\\.)*"|\'[^\'\n]*\'|#[^\n]*'
+)
+
+
+def _bracket_depth(text: str) -> int:
+    """The deepest running count of opening minus closing brackets in ``text``."""
+    import numpy as np
+
+    brackets = text.encode("utf-8", "surrogatepass").translate(None, _NOT_BRACKETS)
+    if not brackets:
+        return 0
+    step = np.zeros(256, dtype=np.int64)
+    step[list(b"[{")], step[list(b"]}")] = 1, -1
+    return max(0, int(np.cumsum(step[np.frombuffer(brackets, dtype=np.uint8)]).max()))
+
+
+def nested_too_deeply(text: str, syntax: Literal["json", "toml"]) -> bool:
+    """Whether arrays and tables nest more than :data:`~encircle.limits.MAX_NESTING`
+    levels deep in JSON or TOML ``text``.
+
+    The parsers recurse once per level: a file of 10⁵ ``[`` would take them to Python's
+    recursion limit, where the interpreter's own clean-up can fail too and print
+    "Exception ignored" lines beside the command's one-line error.  Callers refuse such
+    a text before parsing it.  Brackets inside strings (and TOML comments) do not
+    count; they are only looked for when the brackets alone nest too deeply.
+    """
+    if _bracket_depth(text) <= MAX_NESTING:
+        return False  # the brackets in strings can only have added to it
+    skipped = _JSON_SKIPPED if syntax == "json" else _TOML_SKIPPED
+    return _bracket_depth(skipped.sub("", text)) > MAX_NESTING
 
 
 # --------------------------------------------------------------------------- checking

@@ -23,6 +23,9 @@ from __future__ import annotations
 MAX_INPUT_BYTES = 16 * 1024 * 1024
 #: Largest key file read, bytes (a key file is 130 bytes).
 MAX_KEY_FILE_BYTES = 64 * 1024
+#: Deepest nesting of arrays and tables in a JSON or TOML input (a GeoJSON
+#: FeatureCollection of MultiPolygons needs 6): the parsers recurse once per level.
+MAX_NESTING = 64
 
 #: Simulated fleet size (``simulate``, ``bench sim``, ``targets``).
 MAX_SIM_DRONES = 10_000

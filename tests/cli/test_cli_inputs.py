@@ -90,6 +90,19 @@ def test_deeply_nested_geojson(ws: Workspace) -> None:
     refused(ws, ["design", "--polygon", deep], "nested too deeply")
 
 
+@pytest.mark.parametrize("what", ["scenario", "mission", "sweep"])
+def test_deeply_nested_toml_is_refused_before_parsing(ws: Workspace, what: str) -> None:
+    """A TOML file nested 10⁵ deep is refused by its nesting, not at Python's recursion
+    limit (where the interpreter's clean-up could print more lines beside the error)."""
+    deep = write(ws, f"deep-{what}.toml", "a = " + "[" * 100_000)
+    args = {
+        "scenario": ["simulate", deep, "--json"],
+        "mission": [*agent_args(ws)[:1], "--mission", deep, *agent_args(ws)[3:]],
+        "sweep": ["sweep", deep, "--out", str(ws.root / "sweep-out")],
+    }[what]
+    refused(ws, args, "nested too deeply (more than 64 levels")
+
+
 # ---------------------------------------------------------------- item 10: size caps
 
 

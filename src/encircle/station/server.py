@@ -32,7 +32,7 @@ from typing import Any
 
 from aiohttp import web
 
-from encircle._io import atomic_write_text
+from encircle._io import atomic_write_text, nested_too_deeply
 from encircle.errors import EncircleError
 from encircle.geo import geodetic_to_ned
 from encircle.mission import Mission, dumps_mission, mission_to_dict
@@ -343,6 +343,10 @@ class Station:
             text = await request.text()
         except web.HTTPRequestEntityTooLarge:
             raise _json_error(413, "the command is larger than 1 MiB") from None
+        if nested_too_deeply(text, "json"):
+            raise _json_error(
+                400, "the body is nested too deeply (more than {MAX_NESTING} levels of brackets)"
+            )
         try:
             doc = json.loads(text, parse_constant=_reject_constant)
         except (ValueError, UnicodeDecodeError, RecursionError) as exc:

@@ -37,8 +37,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from encircle._io import read_input_text
+from encircle._io import nested_too_deeply, read_input_text
 from encircle.errors import ScenarioError
+from encircle.limits import MAX_NESTING
 
 KINDS = ("flight", "allocation")
 
@@ -334,6 +335,11 @@ def parse_spec(
         if not path.is_absolute():
             path = here / path
         text = read_input_text(path, f"the base scenario of {origin}", error=ScenarioError)
+        if nested_too_deeply(text, "toml"):
+            raise ScenarioError(
+                f"{origin}: base: {path}: nested too deeply "
+                f"(more than {MAX_NESTING} levels of brackets)"
+            )
         try:
             base = tomllib.loads(text)
         except (tomllib.TOMLDecodeError, RecursionError) as exc:
@@ -407,6 +413,8 @@ def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a spec file (errors name the file and the key)."""
     p = Path(path)
     text = read_input_text(p, "sweep spec", error=ScenarioError)  # size-capped
+    if nested_too_deeply(text, "toml"):
+        raise ScenarioError(f"{p}: nested too deeply (more than {MAX_NESTING} levels of brackets)")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

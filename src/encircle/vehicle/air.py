@@ -54,7 +54,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from encircle._io import nested_too_deeply
 from encircle.errors import ScenarioError
+from encircle.limits import MAX_NESTING
 from encircle.vehicle.model import (
     BaroConfig,
     BatteryConfig,
@@ -294,7 +296,12 @@ def load_air(path: str | Path) -> AirConfig:
     """:func:`parse_air` of a TOML file, e.g. a scenario (its other tables are ignored)."""
     p = Path(path)
     try:
-        doc = tomllib.loads(p.read_bytes().decode("utf-8"))
+        text = p.read_bytes().decode("utf-8")
+        if nested_too_deeply(text, "toml"):
+            raise ScenarioError(
+                f"{p}: nested too deeply (more than {MAX_NESTING} levels of brackets)"
+            )
+        doc = tomllib.loads(text)
     except OSError as exc:
         raise ScenarioError(f"{p}: cannot read ({exc.strerror})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
