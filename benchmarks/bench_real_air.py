@@ -24,7 +24,10 @@ beside ``vertical_error_rms_m``, and ``spacing_bias_floor_max_deg``, the spacing
 the targets moved by minus the biases; ``spacing_bias_expected_mean_deg`` and
 ``spacing_bias_expected_p_le_2deg``, the mean spacing error of the final targets under
 2000 fresh draws of independent biases (one instant each) and the fraction of draws at or
-below 2° (what the bias alone makes of the spacing target); ``estimate_error_rms_m`` is
+below 2° (what the bias alone makes of the spacing target), and
+``spacing_bias_expected_by_common`` the same if a fraction 0.5, 0.8 or 0.9 of each
+axis's bias variance were common to all drones (an analysis of the final targets only:
+the simulator's bias is independent per drone); ``estimate_error_rms_m`` is
 the RMS error of the position estimate the drones control on, ``spacing_median_deg`` the
 median over the window of the spacing error (the summary's figure is its maximum).
 ``--bias-m 0`` flies the same air without the GPS bias.
@@ -40,6 +43,7 @@ import time
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
@@ -67,13 +71,17 @@ def real_air_document(
 
 
 def expected_bias_spacing_deg(
-    world: World, bias_m: float, seed: int, draws: int = 2000
+    world: World, bias_m: float, seed: int, draws: int = 2000, common: float = 0.0
 ) -> tuple[float, float]:
-    """The spacing error (°) of the final targets moved by independent biases alone.
+    """The spacing error (°) of the final targets moved by the biases alone.
 
     ``draws`` sets of biases, N(0, ``bias_m``²) per drone and axis (the GPS's
     stationary spread), each at one instant: the mean spacing error and the fraction of
-    draws at or below 2°.  (nan, nan) when the fleet has no distinct slots.
+    draws at or below 2°.  ``common``: the fraction of each axis's bias variance that all
+    drones share (0: independent, the simulator's model; receivers tens of metres apart
+    share most of their slow error: the satellites' orbits and clocks, the atmosphere),
+    ``b_i = bias_m (√(1 − c) e_i + √c g)``.  (nan, nan) when the fleet has no distinct
+    slots.
     """
     member = world._members()
     slots, sizes = world._slots[member], world._sizes[member]
@@ -82,15 +90,22 @@ def expected_bias_spacing_deg(
         return math.nan, math.nan
     targets = world.targets[member]
     rng = np.random.default_rng(1000 + seed)
+
+    def draw() -> NDArray[np.float64]:
+        own = rng.standard_normal(targets.shape)
+        if common <= 0.0:
+            return own * bias_m  # (the draws of the independent model, as before)
+        shared = rng.standard_normal(3)
+        return (math.sqrt(1.0 - common) * own + math.sqrt(common) * shared) * bias_m
+
     errors = np.degrees(
-        [
-            world.spacing_error(
-                targets - rng.standard_normal(targets.shape) * bias_m, slots, sizes, member
-            )
-            for _ in range(draws)
-        ]
+        [world.spacing_error(targets - draw(), slots, sizes, member) for _ in range(draws)]
     )
     return float(np.mean(errors)), float(np.mean(errors <= 2.0))
+
+
+#: Common-mode fractions of the bias for ``spacing_bias_expected_by_common``
+COMMON_FRACTIONS = (0.5, 0.8, 0.9)
 
 
 def run_one(seed: int, state: str, bias_m: float = 0.3, height: str = "baro") -> dict[str, Any]:
@@ -140,6 +155,9 @@ def run_one(seed: int, state: str, bias_m: float = 0.3, height: str = "baro") ->
         sample(world)
     s = world.summary()
     expected = expected_bias_spacing_deg(world, bias_m, seed)
+    by_common = {
+        str(c): expected_bias_spacing_deg(world, bias_m, seed, common=c) for c in COMMON_FRACTIONS
+    }
     rms = float(s["formation_error_m"]["rms"])
     spacing = float(s["spacing_error_deg"]["max"])
     return {
@@ -155,6 +173,9 @@ def run_one(seed: int, state: str, bias_m: float = 0.3, height: str = "baro") ->
         "spacing_bias_floor_max_deg": math.degrees(max(bias_spacing, default=math.nan)),
         "spacing_bias_expected_mean_deg": expected[0],
         "spacing_bias_expected_p_le_2deg": expected[1],
+        # the same floor if that fraction of the bias were common to all drones:
+        # {fraction: (mean spacing error °, fraction of draws <= 2°)}
+        "spacing_bias_expected_by_common": by_common,
         "spacing_median_deg": math.degrees(float(np.median(true_spacing)))
         if true_spacing
         else math.nan,
