@@ -337,3 +337,36 @@ def test_warm_compiles_every_signature_a_flight_uses(state: str) -> None:
         pytest.skip("NUMBA_DISABLE_JIT: nothing is compiled")
     assert got["messages"] > 0
     assert got["after"] == got["before"]
+
+
+_NO_CACHE = """
+import sys
+import numba.core.caching as caching
+
+caching.CacheImpl._locator_classes = []  # nowhere to cache, as for a read-only install
+from encircle.protocol import _board
+from encircle.sim import kernels
+from encircle.sim.library import bench_document
+from encircle.sim.scenario import parse_scenario
+from encircle.sim.world import World
+
+doc = bench_document(12, 2.0)
+doc["network"] = {"loss": 0.2, "state": "medium"}
+s = World(parse_scenario(doc, origin="test"), record=False).run().summary
+compiled = [f for m in (kernels, _board) for f in vars(m).values() if hasattr(f, "signatures")]
+print(s["messages"], s["collisions"], len(compiled))
+"""
+
+
+def test_kernels_compile_without_a_cache_when_there_is_nowhere_to_keep_one() -> None:
+    """With no cache directory numba refuses ``cache=True``; the loops are compiled in
+    the process instead and a flight runs (it raised a traceback before)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _NO_CACHE], capture_output=True, text=True, timeout=180
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    messages, collisions, count = out.stdout.split()
+    assert int(messages) > 0 and collisions == "0" and int(count) > 5
