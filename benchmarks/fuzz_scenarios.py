@@ -725,9 +725,12 @@ def _contradictions() -> list[tuple[str, Callable[[random.Random, Doc], None]]]:
         fleet(d)["ground_below_m"] = 5.0
 
     def pose_underground(d: Doc) -> None:
-        d["shape"] = {"kind": "circle", "scale_m": 20.0}  # large enough to reach (above)
+        # a 20 m circle, and its scale in the event itself: an earlier pose's scale is
+        # carried forward
+        d["shape"] = {"kind": "circle", "scale_m": 20.0}
         fleet(d)["ground_below_m"] = 5.0
-        events(d).append({"t_s": 5.0, "pose": {"tilt": {"axis": [1, 0, 0], "angle_deg": 85.0}}})
+        tilt = {"axis": [1, 0, 0], "angle_deg": 85.0}
+        events(d).append({"t_s": 5.0, "pose": {"scale_m": 20.0, "tilt": tilt}})
 
     def too_many_steps(d: Doc) -> None:
         d.setdefault("run", {}).update(duration_s=3.0e6, dt_s=0.001)

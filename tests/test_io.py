@@ -88,3 +88,26 @@ def test_nesting_check_is_quick_on_large_flat_files() -> None:
     geojson = json.dumps({"type": "Polygon", "coordinates": [ring], "name": "[" * 100})
     assert not nested_too_deeply(geojson, "json")
     assert nested_too_deeply("[" * 1_000_000, "json")
+
+
+DEEP = "[" * (MAX_NESTING + 6)
+
+
+@pytest.mark.parametrize(
+    ("toml", "deep"),
+    [
+        # multi-line strings: an escaped triple quote inside, closings of 4 and 5 quotes
+        ('a = """x \\""" ' + DEEP + ' y"""\nb = 1\n', False),
+        ('s = """"q" ' + DEEP + '""""  # "z\n', False),
+        ("s = '''' " + DEEP + "'''' # 'z " + DEEP + "\n", False),
+        ('s = """""x' + DEEP + '"""""\n', False),
+        ("s = '''''x" + DEEP + "'''''\n", False),
+        ('s = """x\\\\"""\nb = "' + DEEP + '"\n', False),
+        # a string that would end early must not hide real nesting after it
+        ('a = """x\\""" y"""\nb = ' + "[" * 10_000 + "]" * 10_000 + '\nc = """ z """\n', True),
+    ],
+)
+def test_toml_strings_of_every_kind_hide_their_brackets(toml: str, deep: bool) -> None:
+    if not deep:
+        tomllib.loads(toml)  # valid TOML, as written
+    assert nested_too_deeply(toml, "toml") == deep

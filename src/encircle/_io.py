@@ -134,11 +134,14 @@ def read_input_text(
 
 #: Every byte but the four brackets (bytes.translate deletes them: a fast filter)
 _NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
-#: What the brackets inside do not nest: JSON strings; TOML strings (the four kinds)
-#: and comments
+#: What the brackets inside do not nest: JSON strings; TOML strings (the four kinds:
+#: multi-line ones with their escapes and their closings of 3 to 5 quotes, 1 or 2 of
+#: them content) and comments
 _JSON_SKIPPED = re.compile(r'"(?:[^"\\]|\\.)*"')
 _TOML_SKIPPED = re.compile(
-    r'"""[\s\S]*?"""|\'\'\'[\s\S]*?\'\'\'|"(?:[^"\\\n]|\\.)*"|\'[^\'\n]*\'|#[^\n]*'
+    r'"""(?:[^"\\]|\\[\s\S]|""?(?!"))*"{3,5}'
+    r"|'''(?:[^']|''?(?!'))*'{3,5}"
+    r'|"(?:[^"\\\n]|\\.)*"|\'[^\'\n]*\'|#[^\n]*'
 )
 
 

@@ -16,9 +16,9 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 
 def jit(f: _F) -> _F:
     """``numba.njit(cache=True, nogil=True)``, typed as the function it compiles.  The
-    compiled code is cached beside the module, or where numba finds room (its cache:
-    ``NUMBA_CACHE_DIR``, else the user's cache directory); ``NUMBA_DISABLE_JIT=1`` runs
-    the plain Python function instead.
+    compiled code is cached where numba's cache finds room: ``NUMBA_CACHE_DIR`` when it
+    is set, else beside the module, else the user's cache directory;
+    ``NUMBA_DISABLE_JIT=1`` runs the plain Python function instead.
 
     With nowhere to cache (a read-only install run by a user without a writable home, as
     a service or in a read-only container) numba refuses ``cache=True`` with a

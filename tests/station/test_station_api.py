@@ -213,7 +213,7 @@ def test_bad_inputs_get_4xx_and_change_nothing() -> None:
         code, body = await rig.post(None, raw="{kind: pose")
         assert code == 400 and "not valid JSON" in body["error"]
         code, body = await rig.post(None, raw="[" * 100_000 + "]" * 100_000)
-        assert code == 400 and "nested too deeply" in body["error"]
+        assert code == 400 and "nested too deeply (more than 64 levels" in body["error"]
         # too large: the body (1 MiB) and an upload (512 KiB)
         code, body = await rig.post({"kind": "mission", "csv": "x" * (1 << 20)})
         assert code == 413 and "1 MiB" in body["error"]

@@ -362,8 +362,9 @@ def near(
 
     Returns the entries' table rows (ghost rows numbered from M, listed rows first, both
     ascending), receiver rows, guard flags, values (P, 8) and arrival times (P,) s.  With
-    ``out`` (:func:`near_buffers` with room for M + G entries) they are the first P of its
-    arrays, valid until it is used again; otherwise new arrays."""
+    ``out`` (:func:`near_buffers`) that has room for M + G entries of 8 values they are
+    the first P of its arrays, valid until it is used again; otherwise (no ``out``, or
+    one too small) new arrays."""
     c = np.array(radii, dtype=np.float64)
     flat = np.ascontiguousarray
     (tv, th, r), (gv, gh, gr) = table, ghosts

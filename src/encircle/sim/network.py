@@ -1097,7 +1097,8 @@ class StateChannel:
     def table(self) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
         """The listed table itself (not copies; read only): values (M, 8) (position,
         velocity, slot, fleet size), arrival times (M,) s (-inf: nothing heard) and
-        receiver rows (M,)."""
+        receiver rows (M,).  Valid until the next :meth:`send` (a new pair list reuses
+        the buffers of the list before it)."""
         return self._tv, self._th, self._r
 
     def values(self, listed_rows: NDArray[np.intp]) -> FloatArray:

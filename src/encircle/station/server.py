@@ -35,6 +35,7 @@ from aiohttp import web
 from encircle._io import atomic_write_text, nested_too_deeply
 from encircle.errors import EncircleError
 from encircle.geo import geodetic_to_ned
+from encircle.limits import MAX_NESTING
 from encircle.mission import Mission, dumps_mission, mission_to_dict
 from encircle.protocol.messages import encode
 from encircle.runtime.security import Authenticator, Opened
@@ -345,7 +346,7 @@ class Station:
             raise _json_error(413, "the command is larger than 1 MiB") from None
         if nested_too_deeply(text, "json"):
             raise _json_error(
-                400, "the body is nested too deeply (more than {MAX_NESTING} levels of brackets)"
+                400, f"the body is nested too deeply (more than {MAX_NESTING} levels of brackets)"
             )
         try:
             doc = json.loads(text, parse_constant=_reject_constant)
