@@ -436,13 +436,17 @@ def _round_pairs(
 
 
 @_jit
-def _fifo_times(
+def fifo_times(
     fifo: FloatArray,
     rows: NDArray[np.int64],
     msg: NDArray[np.int64],
     recv: NDArray[np.int64],
     times: FloatArray,
 ) -> None:
+    """Each copy (datagram ``msg``, receiver ``recv``; sender ``rows[msg]``) arrives no
+    earlier than the last copy of its (sender, receiver) pair: ``times`` (K,) s raised to
+    ``fifo[sender, receiver]`` and written back there, in place.  One copy per pair.
+    (Compiled itself: a wrapper would only repeat its signature.)"""
     for k in range(msg.size):
         s = rows[msg[k]]
         c = recv[k]
@@ -471,19 +475,6 @@ def round_copies(
     return msg, recv, n
 
 
-def fifo_times(
-    fifo: FloatArray,
-    rows: NDArray[np.int64],
-    msg: NDArray[np.int64],
-    recv: NDArray[np.int64],
-    times: FloatArray,
-) -> None:
-    """Each copy (datagram ``msg``, receiver ``recv``; sender ``rows[msg]``) arrives no
-    earlier than the last copy of its (sender, receiver) pair: ``times`` (K,) s raised to
-    ``fifo[sender, receiver]`` and written back there, in place.  One copy per pair."""
-    _fifo_times(fifo, rows, msg, recv, times)
-
-
 def warm() -> None:
     """Load (or, on a machine's first run, compile) every kernel now, on tiny inputs of
     the types the simulator passes, so that a flight's first step does not pay for it.
@@ -504,7 +495,7 @@ def warm() -> None:
     b = np.zeros(1, dtype=np.bool_)
     _round_pairs(b, key)
     _kept(key, key, f, 0.5)
-    _fifo_times(np.zeros((1, 1)), key, key, key, f.copy())
+    fifo_times(np.zeros((1, 1)), key, key, key, f.copy())
     n = np.zeros(1, dtype=np.int64)
     buffers = (own.copy(), np.zeros((1, 3)), f.copy(), f.copy(), b, n, n.copy())
     _arrivals(i, i, rows, f, i, own, 0, buffers, radii, 1.0)
