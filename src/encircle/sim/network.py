@@ -749,6 +749,18 @@ _VALUE_COLS = 8
 _Selection = tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.int64]]
 
 
+def _reusable(have: int, want: int) -> bool:
+    """Whether a buffer of ``have`` rows serves ``want``: room enough, not wastefully
+    more (at most twice, plus slack for small fleets)."""
+    return want <= have <= 2 * want + 1024
+
+
+def _room(want: int) -> int:
+    """The rows of a new buffer for ``want``: an eighth to spare, so that a slowly
+    growing list is not reallocated at every search."""
+    return want + want // 8 + 1024
+
+
 def _repeats(values: NDArray[np.int64] | NDArray[np.intp]) -> bool:
     """Whether some value of the (K,) integers occurs twice (a sort: any range of ids)."""
     if values.size < 2:
@@ -892,8 +904,8 @@ class StateChannel:
         values array is ~80 MB of fresh pages at every search); the current table's
         become the spare."""
         spare, self._spare = self._spare, self._table_buffers
-        if spare is None or not m <= spare[1].size <= 2 * m + 1024:
-            cap = m + m // 8 + 1024
+        if spare is None or not _reusable(spare[1].size, m):
+            cap = _room(m)
             spare = (np.empty((cap, _VALUE_COLS)), np.empty(cap))
         self._table_buffers = spare
         tv, th = spare[0][:m], spare[1][:m]
@@ -1078,8 +1090,8 @@ class StateChannel:
             return e, e, np.zeros(0, dtype=bool), np.zeros((0, _VALUE_COLS)), np.zeros(0)
         size = self._th.size + self._gh.size
         work = self._near_work
-        if work is None or not size <= work[0].size <= 2 * size + 1024:
-            work = self._near_work = near_buffers(size + size // 8 + 1024, _VALUE_COLS)
+        if work is None or not _reusable(work[0].size, size):
+            work = self._near_work = near_buffers(_room(size), _VALUE_COLS)
         return near(
             (self._tv, self._th, self._r),
             (self._gv, self._gh, self._gr),
