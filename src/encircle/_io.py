@@ -173,6 +173,18 @@ def nested_too_deeply(text: str, syntax: Literal["json", "toml"]) -> bool:
     return _bracket_depth(skipped.sub("", text)) > MAX_NESTING
 
 
+#: The refusal of :func:`check_nesting`, after the input's name
+NESTED_TOO_DEEPLY = f"nested too deeply (more than {MAX_NESTING} levels of brackets)"
+
+
+def check_nesting(
+    text: str, syntax: Literal["json", "toml"], where: str, error: type[Exception]
+) -> None:
+    """Raise ``error("<where>: nested too deeply ...")`` when :func:`nested_too_deeply`."""
+    if nested_too_deeply(text, syntax):
+        raise error(f"{where}: {NESTED_TOO_DEEPLY}")
+
+
 # --------------------------------------------------------------------------- checking
 
 

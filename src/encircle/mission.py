@@ -54,10 +54,10 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from encircle._io import atomic_write_text, nested_too_deeply, read_input_bytes
+from encircle._io import atomic_write_text, check_nesting, read_input_bytes
 from encircle.errors import EncircleError, MissionError
 from encircle.geo import Reference
-from encircle.limits import MAX_ALT_M, MAX_ANGLE_DEG, MAX_NESTING, MAX_SCALE_M, MIN_ALT_M
+from encircle.limits import MAX_ALT_M, MAX_ANGLE_DEG, MAX_SCALE_M, MIN_ALT_M
 from encircle.shapes import METHODS, Harmonics, Pose, Shape
 from encircle.shapes.curve import ShapeKind
 from encircle.shapes.elliptic import PARAMETERS, EllipticHarmonics, EllipticShape
@@ -356,10 +356,7 @@ def _pose(f: _Fields, doc: Mapping[str, Any]) -> Pose:
 
 def loads_mission(text: str, where: str = "<mission>") -> Mission:
     """Parse mission TOML text; ``where`` names the file in errors."""
-    if nested_too_deeply(text, "toml"):
-        raise MissionError(
-            f"{where}: nested too deeply (more than {MAX_NESTING} levels of brackets)"
-        )
+    check_nesting(text, "toml", where, MissionError)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

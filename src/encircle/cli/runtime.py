@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from encircle._io import Output, check_outputs, nested_too_deeply
+from encircle._io import NESTED_TOO_DEEPLY, Output, check_outputs, nested_too_deeply
 from encircle.cli._common import (
     COMMON_EXIT_CODES,
     CommandFailed,
@@ -56,7 +56,6 @@ from encircle.exit_status import ExitStatus
 from encircle.limits import (
     MAX_FLEET_DURATION_S,
     MAX_FLIGHT_HEIGHT_M,
-    MAX_NESTING,
     MAX_STATE_HZ,
     MAX_TAKEOFF_M,
     MAX_VEHICLE_SIM_S,
@@ -661,10 +660,7 @@ def _vehicle_air(air_file: str | None, overrides: dict[tuple[str, str], Any]) ->
         try:
             text = data.decode("utf-8")
             if nested_too_deeply(text, "toml"):
-                raise click.BadParameter(
-                    f"--air: {air_file} is nested too deeply "
-                    f"(more than {MAX_NESTING} levels of brackets)"
-                )
+                raise click.BadParameter(f"--air: {air_file} is {NESTED_TOO_DEEPLY}")
             raw = tomllib.loads(text)
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise click.BadParameter(f"--air: {air_file} is not valid TOML ({exc})") from None

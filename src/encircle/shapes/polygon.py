@@ -28,10 +28,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from encircle._io import nested_too_deeply
+from encircle._io import check_nesting
 from encircle.errors import ShapeError
 from encircle.geo import Reference, geodetic_to_ned, ned_to_geodetic
-from encircle.limits import MAX_NESTING, MAX_SCALE_M
+from encircle.limits import MAX_SCALE_M
 from encircle.shapes.samples import SampledSignature
 
 TWO_PI = 2.0 * math.pi
@@ -172,10 +172,7 @@ def parse_polygon(
     """Parse GeoJSON, local-metre JSON or CSV polygon text (see module docstring)."""
     stripped = text.lstrip()
     if stripped.startswith(("{", "[")):
-        if nested_too_deeply(text, "json"):
-            raise ShapeError(
-                f"{where}: nested too deeply (more than {MAX_NESTING} levels of brackets)"
-            )
+        check_nesting(text, "json", where, ShapeError)
         try:
             doc = json.loads(text)
         except json.JSONDecodeError as exc:

@@ -23,7 +23,7 @@ import numpy as np
 import tomli_w
 from numpy.typing import NDArray
 
-from encircle._io import nested_too_deeply, read_input_bytes, read_input_text
+from encircle._io import check_nesting, read_input_bytes, read_input_text
 from encircle.control.config import AvoidanceConfig, ControllerConfig, PositionLoopConfig
 from encircle.errors import EncircleError, ScenarioError
 from encircle.geo import Reference
@@ -33,7 +33,6 @@ from encircle.limits import (
     MAX_ANGLE_DEG,
     MAX_CONTROL_HZ,
     MAX_DURATION_S,
-    MAX_NESTING,
     MAX_SCALE_M,
     MAX_SEED,
     MAX_SIM_DRONES,
@@ -1143,10 +1142,7 @@ def load_scenario(path: str | Path, *, paper: bool = False) -> Scenario:
     data = read_input_bytes(p, "scenario", error=ScenarioError)
     try:
         text = data.decode("utf-8")
-        if nested_too_deeply(text, "toml"):
-            raise ScenarioError(
-                f"{p}: nested too deeply (more than {MAX_NESTING} levels of brackets)"
-            )
+        check_nesting(text, "toml", str(p), ScenarioError)
         doc = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{p}: not valid TOML ({exc})") from None

@@ -21,10 +21,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from encircle._io import nested_too_deeply
+from encircle._io import check_nesting
 from encircle.errors import EncircleError
 from encircle.geo import geodetic_to_ned, ned_to_geodetic
-from encircle.limits import MAX_NESTING
 from encircle.mission import Mission, load_mission, mission_from_dict
 from encircle.shapes.targets import slot_targets
 from encircle.sim.outputs import CSV_COLUMNS
@@ -186,10 +185,7 @@ def _load_missions_json(path: Path) -> list[tuple[float, Mission]]:
     """The station recording's mission timeline: [{"t_s": float, "mission": {...}}, ...]."""
     try:
         text = path.read_text(encoding="utf-8")
-        if nested_too_deeply(text, "json"):
-            raise ReplayError(
-                f"{path}: nested too deeply (more than {MAX_NESTING} levels of brackets)"
-            )
+        check_nesting(text, "json", str(path), ReplayError)
         doc = json.loads(text)
         out = [
             (float(e["t_s"]), mission_from_dict(e["mission"], f"{path}[{i}]"))

@@ -32,10 +32,9 @@ from typing import Any
 
 from aiohttp import web
 
-from encircle._io import atomic_write_text, nested_too_deeply
+from encircle._io import NESTED_TOO_DEEPLY, atomic_write_text, nested_too_deeply
 from encircle.errors import EncircleError
 from encircle.geo import geodetic_to_ned
-from encircle.limits import MAX_NESTING
 from encircle.mission import Mission, dumps_mission, mission_to_dict
 from encircle.protocol.messages import encode
 from encircle.runtime.security import Authenticator, Opened
@@ -345,9 +344,7 @@ class Station:
         except web.HTTPRequestEntityTooLarge:
             raise _json_error(413, "the command is larger than 1 MiB") from None
         if nested_too_deeply(text, "json"):
-            raise _json_error(
-                400, f"the body is nested too deeply (more than {MAX_NESTING} levels of brackets)"
-            )
+            raise _json_error(400, f"the body is {NESTED_TOO_DEEPLY}")
         try:
             doc = json.loads(text, parse_constant=_reject_constant)
         except (ValueError, UnicodeDecodeError, RecursionError) as exc:

@@ -37,9 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from encircle._io import nested_too_deeply, read_input_text
+from encircle._io import check_nesting, read_input_text
 from encircle.errors import ScenarioError
-from encircle.limits import MAX_NESTING
 
 KINDS = ("flight", "allocation")
 
@@ -335,11 +334,7 @@ def parse_spec(
         if not path.is_absolute():
             path = here / path
         text = read_input_text(path, f"the base scenario of {origin}", error=ScenarioError)
-        if nested_too_deeply(text, "toml"):
-            raise ScenarioError(
-                f"{origin}: base: {path}: nested too deeply "
-                f"(more than {MAX_NESTING} levels of brackets)"
-            )
+        check_nesting(text, "toml", f"{origin}: base: {path}", ScenarioError)
         try:
             base = tomllib.loads(text)
         except (tomllib.TOMLDecodeError, RecursionError) as exc:
@@ -413,8 +408,7 @@ def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a spec file (errors name the file and the key)."""
     p = Path(path)
     text = read_input_text(p, "sweep spec", error=ScenarioError)  # size-capped
-    if nested_too_deeply(text, "toml"):
-        raise ScenarioError(f"{p}: nested too deeply (more than {MAX_NESTING} levels of brackets)")
+    check_nesting(text, "toml", str(p), ScenarioError)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -54,9 +54,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from encircle._io import nested_too_deeply
+from encircle._io import check_nesting
 from encircle.errors import ScenarioError
-from encircle.limits import MAX_NESTING
 from encircle.vehicle.model import (
     BaroConfig,
     BatteryConfig,
@@ -297,10 +296,7 @@ def load_air(path: str | Path) -> AirConfig:
     p = Path(path)
     try:
         text = p.read_bytes().decode("utf-8")
-        if nested_too_deeply(text, "toml"):
-            raise ScenarioError(
-                f"{p}: nested too deeply (more than {MAX_NESTING} levels of brackets)"
-            )
+        check_nesting(text, "toml", str(p), ScenarioError)
         doc = tomllib.loads(text)
     except OSError as exc:
         raise ScenarioError(f"{p}: cannot read ({exc.strerror})") from None
