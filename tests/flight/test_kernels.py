@@ -303,11 +303,14 @@ from encircle.sim import kernels
 from encircle.sim.library import bench_document
 from encircle.sim.scenario import parse_scenario
 from encircle.sim.world import World
+from encircle.vehicle import _kernels
 
 doc = bench_document(30, 3.0)
 doc["network"] = {"loss": 0.2, "state": sys.argv[1]}
+doc["wind"] = {"mean_ms": [4.0, 1.0], "gust_std_ms": 1.0}
 world = World(parse_scenario(doc, origin="test"), record=False)
-compiled = [f for m in (kernels, _board) for f in vars(m).values() if hasattr(f, "signatures")]
+modules = (kernels, _board, _kernels)
+compiled = [f for m in modules for f in vars(m).values() if hasattr(f, "signatures")]
 before = {f.__name__: len(f.signatures) for f in compiled}
 messages = world.run().summary["messages"]
 after = {f.__name__: len(f.signatures) for f in compiled}
@@ -317,10 +320,11 @@ print(json.dumps({"jit": bool(compiled), "messages": messages, "before": before,
 
 @pytest.mark.parametrize("state", ["medium", "direct"])
 def test_warm_compiles_every_signature_a_flight_uses(state: str) -> None:
-    """A lossy protocol flight, the state on the medium or direct, calls each kernel with
-    the types the world's build compiled (its media's ``warm()``): nothing is compiled in
-    flight (where it would cost a first run seconds, and count in the instructions).  In
-    a fresh interpreter, so that no other test has compiled anything first."""
+    """A lossy protocol flight in gusty wind, the state on the medium or direct, calls each
+    kernel with the types the world's build compiled (its media's and the vehicles'
+    ``warm()``): nothing is compiled in flight (where it would cost a first run seconds,
+    and count in the instructions).  In a fresh interpreter, so that no other test has
+    compiled anything first."""
     import json
     import subprocess
     import sys

@@ -240,6 +240,11 @@ class World:
             battery=self.energy.battery if self.energy is not None else BatteryConfig(),
         )
         self.model = QuadrotorModel(params)
+        # the vehicles' compiled loops (a fleet of FLEET_FROM or more), loaded now and not
+        # at the first step
+        from encircle.vehicle import _kernels
+
+        _kernels.warm()
         self.rng = np.random.default_rng(scenario.run.seed)
         self._py_rng = random.Random(scenario.run.seed)
         self.neighbours = VerletList(self.config.avoidance, neighbour_skin_m, neighbour_every)

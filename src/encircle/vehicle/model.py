@@ -120,7 +120,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from encircle.control.cascade import AttitudeCommand, PIDState, velocity_step
+from encircle.control.cascade import FLEET_FROM, AttitudeCommand, PIDState, velocity_step
 from encircle.control.config import GRAVITY, ControllerConfig
 from encircle.control.smoothing import wrap_angle
 from encircle.vehicle.base import (
@@ -680,6 +680,8 @@ class QuadrotorModel:
         not modified.
         """
         prm = self.params
+        if state.n >= FLEET_FROM:
+            return self._fleet_step(state, command, dt, rng)
         att = state.attitude_rad
         k_att = 1.0 - math.exp(-dt / prm.tau_attitude_s)
         # np.minimum/np.maximum instead of np.clip: same values, less overhead
@@ -739,6 +741,56 @@ class QuadrotorModel:
                 pos[:, 2] = np.minimum(pos[:, 2], prm.ground_z_ned)
                 vel = np.where(grounded[:, None], np.minimum(vel, 0.0) * [0.0, 0.0, 1.0], vel)
         return QuadState(pos, vel, attitude, thrust, gust, state.armed.copy())
+
+    def _fleet_step(
+        self,
+        state: QuadState,
+        command: AttitudeCommand,
+        dt: float,
+        rng: np.random.Generator | None,
+    ) -> QuadState:
+        """:meth:`step` through the compiled loop (:mod:`encircle.vehicle._kernels`): the
+        same values, the same draws."""
+        from encircle.vehicle import _kernels
+
+        prm = self.params
+        wind = prm.wind
+        draws = None
+        a = sigma = 0.0
+        if rng is not None and wind.gust_std_ms > 0.0:
+            a = math.exp(-dt / wind.gust_tau_s)
+            sigma = wind.gust_std_ms * math.sqrt(1.0 - a * a)
+            draws = rng.standard_normal(state.gust_ned.shape)
+        consts = (
+            1.0 - math.exp(-dt / prm.tau_attitude_s),
+            prm.max_tilt_rad,
+            prm.tau_yaw_s,
+            prm.max_yaw_rate_rads,
+            dt,
+            prm.max_thrust_ms2,
+            1.0 - math.exp(-dt / prm.tau_thrust_s),
+            a,
+            sigma,
+            wind.vertical_fraction,
+            prm.drag_linear_s,
+            prm.drag_quadratic_m,
+            prm.gravity_ms2,
+            prm.ground_z_ned,
+        )
+        c = command
+        pos, vel, att, thrust, gust = _kernels.quad_step(
+            np.ascontiguousarray(state.position_ned, dtype=np.float64),
+            np.ascontiguousarray(state.velocity_ned, dtype=np.float64),
+            np.ascontiguousarray(state.attitude_rad, dtype=np.float64),
+            np.ascontiguousarray(state.thrust_ms2, dtype=np.float64),
+            np.ascontiguousarray(state.gust_ned, dtype=np.float64),
+            state.armed,
+            (c.roll_rad, c.pitch_rad, c.yaw_rad, c.az_ms2),
+            draws,
+            self._mean_wind(wind),
+            consts,
+        )
+        return QuadState(pos, vel, att, thrust, gust, state.armed.copy())
 
     def gps_start(self, state: QuadState, rng: np.random.Generator) -> GpsState:
         """A GPS output for N drones, first fix now, fix phases staggered at random.
