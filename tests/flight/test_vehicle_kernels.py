@@ -23,7 +23,15 @@ import encircle.control.cascade as cascade
 import encircle.vehicle.model as model
 from encircle.control.cascade import AttitudeCommand, PIDState, velocity_step
 from encircle.control.config import ControllerConfig, PIDWeights, VelocityLoopConfig
-from encircle.vehicle.model import QuadrotorModel, QuadrotorParams, QuadState, WindConfig
+from encircle.vehicle.model import (
+    BaroConfig,
+    GpsConfig,
+    HeightSource,
+    QuadrotorModel,
+    QuadrotorParams,
+    QuadState,
+    WindConfig,
+)
 
 
 def _same(a: Any, b: Any) -> None:
@@ -189,3 +197,70 @@ def test_small_fleets_and_single_copters_stay_in_numpy(monkeypatch: pytest.Monke
         PIDState.zeros(n), np.ones((n, 3)), s.velocity_ned, np.zeros(n), np.zeros(n), 0.02
     )
     QuadrotorModel().step(s, cmd, 0.02, np.random.default_rng(0))
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(8, 30),
+    bias=st.sampled_from([0.0, 0.3]),
+    velocity_noise=st.sampled_from([0.0, 0.05]),
+    dropouts=st.sampled_from([0.0, 0.5]),
+    glitches=st.sampled_from([0.0, 0.3]),
+    noise=st.sampled_from([0.0, 0.5]),
+    dt=st.sampled_from([0.02, 0.05]),
+)
+def test_fleet_gps_is_the_numpy_gps(
+    seed: int,
+    n: int,
+    bias: float,
+    velocity_noise: float,
+    dropouts: float,
+    glitches: float,
+    noise: float,
+    dt: float,
+) -> None:
+    """gps_step (baro height, fused estimate: the default sensors) over 40 steps of a
+    moving fleet, with and without bias, velocity noise, dropouts, glitches and white
+    noise (σ = 0: gain 1): the same fixes, estimate, schedules and draws at every step."""
+    gps_cfg = GpsConfig(
+        noise_horizontal_m=noise,
+        noise_vertical_m=noise,
+        bias_std_m=bias,
+        velocity_noise_ms=velocity_noise,
+        dropout_rate_hz=dropouts,
+        dropout_duration_s=0.5,
+        glitch_rate_hz=glitches,
+        glitch_duration_s=0.3,
+    )
+    m = QuadrotorModel(QuadrotorParams(gps=gps_cfg))
+    rng = np.random.default_rng(seed)
+    state = _state(rng, n, 0.0)
+    start = m.gps_start(state, rng)
+    r1, r2 = np.random.default_rng(seed + 1), np.random.default_rng(seed + 1)
+    g1 = g2 = start
+    for k in range(40):
+        moved = replace(state, position_ned=state.position_ned + 0.1 * k)
+        g1, f1 = m.gps_step(g1, moved, dt, r1)
+        with pytest.MonkeyPatch.context() as mp:
+            _numpy_path(mp)
+            g2, f2 = m.gps_step(g2, moved, dt, r2)
+        _same(g1, g2)
+        _same(f1, f2)
+    assert r1.random() == r2.random()
+
+
+def test_other_sensor_setups_keep_the_numpy_gps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The GPS height and the bare receiver (no estimate) have no compiled loop."""
+    from encircle.vehicle import _kernels
+
+    def refuse(*_: Any) -> Any:
+        raise AssertionError("a compiled loop ran")
+
+    monkeypatch.setattr(_kernels, "gps_schedule", refuse)
+    n = 20
+    state = QuadState.at_rest(np.zeros((n, 3)))
+    for cfg in (GpsConfig(fuse=False), GpsConfig(baro=BaroConfig(height=HeightSource.GPS))):
+        m = QuadrotorModel(QuadrotorParams(gps=cfg))
+        rng = np.random.default_rng(0)
+        m.gps_step(m.gps_start(state, rng), state, 0.02, rng)

@@ -23,6 +23,7 @@ These are simulated vehicles only: nothing here runs on a drone.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -140,6 +141,14 @@ def _quad(
         out_pos[i, 2] = pz
 
 
+def _c(a: NDArray[Any]) -> NDArray[Any]:
+    """``a`` as a writable C-contiguous array (one type per argument for the loops: no
+    signature is compiled in flight), without a copy when it is one."""
+    if a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, order="C")
+
+
 def _plain(x: FloatArray | float, n: int) -> FloatArray:
     """``x`` as a writable C-contiguous float64 (n,) array (one type for the loop: no
     signature is compiled in flight), without a copy when it is one."""
@@ -176,18 +185,18 @@ def quad_step(
     new_gust = np.empty((n, 3)) if draws is not None else gust
     c = [_plain(x, n) for x in command]
     _quad(
-        pos,
-        vel,
-        att,
-        thrust,
-        gust,
-        np.ascontiguousarray(armed, dtype=np.bool_),
+        _c(pos),
+        _c(vel),
+        _c(att),
+        _c(thrust),
+        _c(gust),
+        _c(np.asarray(armed, dtype=np.bool_)),
         c[0],
         c[1],
         c[2],
         c[3],
         draws if draws is not None else np.empty((0, 3)),
-        mean,
+        _c(mean),
         np.array(consts, dtype=np.float64),
         *out,
         new_gust,
@@ -269,11 +278,11 @@ def velocity_loop(
     body = np.empty((n, 3))
     new_integral = np.empty((n, 3)) if any_ki else integral
     _velocity(
-        setpoint,
-        velocity,
-        np.ascontiguousarray(yaw, dtype=np.float64),
-        integral,
-        previous,
+        _c(setpoint),
+        _c(velocity),
+        _c(yaw),
+        _c(integral),
+        _c(previous),
         kp,
         ki,
         kd,
@@ -286,6 +295,219 @@ def velocity_loop(
         new_integral,
     )
     return cmd[0], cmd[1], cmd[2], body, new_integral
+
+
+@_jit
+def _gps_schedule(
+    phase: FloatArray,
+    outage: FloatArray,
+    b_phase: FloatArray,
+    u: FloatArray,
+    consts: FloatArray,
+    out_phase: FloatArray,
+    out_outage: FloatArray,
+    out_b_phase: FloatArray,
+    fresh: BoolArray,
+    due: BoolArray,
+) -> tuple[int, int]:
+    dt, period, p_start, duration, b_period = consts[0], consts[1], consts[2], consts[3], consts[4]
+    dropouts = u.shape[0] == phase.shape[0]
+    k = kb = 0
+    for i in range(phase.shape[0]):
+        ph = phase[i] - dt
+        f = ph <= 0.0
+        if f:
+            ph += period
+        out_phase[i] = ph
+        o = _hi(outage[i] - dt, 0.0)
+        if dropouts and u[i] < p_start and o <= 0.0:
+            o = duration
+        out_outage[i] = o
+        f = f and o <= 0.0
+        fresh[i] = f
+        k += f
+        bp = b_phase[i] - dt
+        d = bp <= 0.0
+        if d:
+            bp += b_period
+        out_b_phase[i] = bp
+        due[i] = d
+        kb += d
+    return k, kb
+
+
+@_jit
+def _gps_fuse(
+    pos: FloatArray,
+    vel: FloatArray,
+    bias: FloatArray,
+    bias_draws: FloatArray,
+    fix: FloatArray,
+    noise: FloatArray,
+    glitch: FloatArray,
+    vel_draws: FloatArray,
+    age: FloatArray,
+    fresh: BoolArray,
+    due: BoolArray,
+    drift: FloatArray,
+    reading: FloatArray,
+    baro_draws: FloatArray,
+    estimate: FloatArray,
+    variance: FloatArray,
+    consts: FloatArray,
+    out_bias: FloatArray,
+    out_fix: FloatArray,
+    out_vel: FloatArray,
+    out_age: FloatArray,
+    out_drift: FloatArray,
+    out_reading: FloatArray,
+    out_estimate: FloatArray,
+    out_variance: FloatArray,
+) -> None:
+    dt, bias_a, bias_std, bias_s = consts[0], consts[1], consts[2], consts[3]
+    nh, nv, vn, drift_a, drift_c = consts[4], consts[5], consts[6], consts[7], consts[8]
+    noise_b, qdt, r_h, r_b = consts[9], consts[10], consts[11], consts[12]
+    new_bias = bias_draws.shape[0] == pos.shape[0]
+    noisy_vel = vel_draws.shape[0] == pos.shape[0]
+    glitching = glitch.shape[0] == pos.shape[0]
+    kf = kb = 0
+    for i in range(pos.shape[0]):
+        for a in range(3):
+            b = bias[i, a]
+            if new_bias:
+                b = b * bias_a + bias_draws[i, a] * bias_std * bias_s
+                out_bias[i, a] = b
+            v = vel_draws[i, a] * vn + vel[i, a] if noisy_vel else vel[i, a]
+            out_vel[i, a] = v
+            out_estimate[i, a] = estimate[i, a] + v * dt
+        if fresh[i]:
+            out_fix[i, 0] = (pos[i, 0] + out_bias[i, 0]) + noise[kf, 0] * nh
+            out_fix[i, 1] = (pos[i, 1] + out_bias[i, 1]) + noise[kf, 1] * nh
+            out_fix[i, 2] = (pos[i, 2] + out_bias[i, 2]) + noise[kf, 2] * nv
+            if glitching:
+                for a in range(3):
+                    out_fix[i, a] += glitch[i, a]
+            kf += 1
+            out_age[i] = 0.0
+        else:
+            for a in range(3):
+                out_fix[i, a] = fix[i, a]
+            out_age[i] = age[i] + dt
+        var_h = variance[i, 0] + qdt
+        var_v = variance[i, 1] + qdt
+        if fresh[i]:
+            total = var_h + r_h
+            gain = var_h / total if total > 0.0 else 1.0
+            var_h = (1.0 - gain) * var_h
+            for a in range(2):
+                p = out_estimate[i, a]
+                out_estimate[i, a] = p + gain * (out_fix[i, a] - p)
+        d = drift[i]
+        z_b = reading[i]
+        if due[i]:
+            d = d * drift_a + baro_draws[kb, 0] * drift_c
+            z_b = (pos[i, 2] + d) + baro_draws[kb, 1] * noise_b
+            kb += 1
+            total = var_v + r_b
+            gain = var_v / total if total > 0.0 else 1.0
+            var_v = (1.0 - gain) * var_v
+            z = out_estimate[i, 2]
+            out_estimate[i, 2] = z + gain * (z_b - z)
+        out_drift[i] = d
+        out_reading[i] = z_b
+        out_variance[i, 0] = var_h
+        out_variance[i, 1] = var_v
+
+
+def gps_schedule(
+    phase: FloatArray,
+    outage: FloatArray,
+    b_phase: FloatArray,
+    u: FloatArray | None,
+    consts: tuple[float, ...],
+) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray, BoolArray, int, int]:
+    """The receivers' and baros' schedules of one step of
+    :meth:`encircle.vehicle.model.QuadrotorModel.gps_step` (baro height, fused estimate).
+
+    ``phase``/``outage``/``b_phase`` (N,) s the time to the next fix, left in a dropout
+    and to the next baro reading; ``u`` (N,) the dropouts' uniform draws (None: no
+    dropouts are drawn); ``consts`` dt, the fix period, a dropout's onset probability in
+    the step, its duration and the baro's period (s).  Returns the new three (N,), the
+    fresh fixes and the baro readings due (N,) bool, and their counts.
+    """
+    n = phase.shape[0]
+    out = (np.empty(n), np.empty(n), np.empty(n))
+    fresh = np.empty(n, dtype=np.bool_)
+    due = np.empty(n, dtype=np.bool_)
+    k, kb = _gps_schedule(
+        _c(phase),
+        _c(outage),
+        _c(b_phase),
+        u if u is not None else np.empty(0),
+        np.array(consts, dtype=np.float64),
+        *out,
+        fresh,
+        due,
+    )
+    return out[0], out[1], out[2], fresh, due, int(k), int(kb)
+
+
+def gps_fuse(
+    arrays: tuple[FloatArray, ...],
+    fresh: BoolArray,
+    due: BoolArray,
+    draws: tuple[FloatArray | None, FloatArray, FloatArray | None, FloatArray],
+    glitch: FloatArray | None,
+    consts: tuple[float, ...],
+) -> tuple[FloatArray, ...]:
+    """The fixes, sensors and estimate of one step of
+    :meth:`encircle.vehicle.model.QuadrotorModel.gps_step` (baro height, fused estimate).
+
+    ``arrays``: the true position and velocity (N, 3), then the receivers' bias (N, 3),
+    held fixes (N, 3) and fix ages (N,), the baros' drift and reading (N,), the estimate
+    (N, 3) and its variance (N, 2); ``fresh``/``due`` (N,) from :func:`gps_schedule`;
+    ``draws`` the standard normal draws of the bias (N, 3) or None, the fixes' noise
+    (K, 3), the velocity noise (N, 3) or None and the baros (KB, 2); ``glitch`` (N, 3) m
+    the glitches' offsets while glitching, else None; ``consts`` dt, the bias's a, σ and
+    sqrt(1 - a²), σ_h, σ_v, the velocity noise σ, the drift's a and σ·sqrt(1 - a²), the
+    baro's σ, q·dt, σ_h² and σ_b².  Returns the new bias (``arrays``' own when it is not
+    drawn), fixes, velocity estimate, ages, drift, readings, estimate and variance.
+    """
+    pos, vel, bias, fix, age, drift, reading, estimate, variance = (_c(a) for a in arrays)
+    n = pos.shape[0]
+    empty3 = np.empty((0, 3))
+    bias_draws, noise, vel_draws, baro_draws = draws
+    out = (
+        np.empty((n, 3)) if bias_draws is not None else bias,
+        np.empty((n, 3)),
+        np.empty((n, 3)),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty((n, 3)),
+        np.empty((n, 2)),
+    )
+    _gps_fuse(
+        pos,
+        vel,
+        bias,
+        bias_draws if bias_draws is not None else empty3,
+        fix,
+        noise,
+        _c(glitch) if glitch is not None else empty3,
+        vel_draws if vel_draws is not None else empty3,
+        age,
+        _c(fresh),
+        _c(due),
+        drift,
+        reading,
+        baro_draws,
+        estimate,
+        variance,
+        np.array(consts, dtype=np.float64),
+        *out,
+    )
+    return out
 
 
 def warm() -> None:
@@ -301,6 +523,12 @@ def warm() -> None:
         quad_step(a, a, a, f, a, armed, (f, f, f, f), draws, fixed, consts)
     weights = (fixed, fixed, fixed, fixed, True, True, True)
     velocity_loop(a, a, f, a, a, weights, fixed, (1.0,) * 8)
+    for u in (None, f):
+        gps_schedule(f, f, f, u, (1.0,) * 5)
+    b = np.zeros(1, dtype=np.bool_)
+    arrays = (a, a, a, a, f, f, f, a, np.zeros((1, 2)))
+    for maybe in (None, a):
+        gps_fuse(arrays, b, b, (maybe, a, maybe, np.zeros((1, 2))), maybe, (1.0,) * 13)
 
 
-__all__ = ["quad_step", "velocity_loop", "warm"]
+__all__ = ["gps_fuse", "gps_schedule", "quad_step", "velocity_loop", "warm"]

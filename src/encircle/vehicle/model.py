@@ -864,6 +864,8 @@ class QuadrotorModel:
         no baro draw is made (the results of the GPS-only model, bit for bit).
         """
         cfg = self.params.gps
+        if cfg.fuse and cfg.baro.fused and state.n >= FLEET_FROM:
+            return self._fleet_gps_step(gps, state, dt, rng)
         period = 1.0 / cfg.rate_hz
         phase = gps.phase_s - dt
         fresh = phase <= 0.0
@@ -916,6 +918,93 @@ class QuadrotorModel:
             ), fresh
         position, variance = self._fuse(gps, fix, velocity, idx, dt)
         return GpsState(position, velocity, bias, phase, age, outage, fix, variance, *held), fresh
+
+    def _fleet_gps_step(
+        self, gps: GpsState, state: QuadState, dt: float, rng: np.random.Generator
+    ) -> tuple[GpsState, BoolArray]:
+        """:meth:`gps_step` with the baro as the height source and the estimate fused,
+        through the compiled loops (:mod:`encircle.vehicle._kernels`): the same values,
+        the same draws in the same order."""
+        from encircle.vehicle import _kernels
+
+        cfg = self.params.gps
+        baro = cfg.baro
+        u = None
+        p_start = 0.0
+        if cfg.dropout_rate_hz > 0.0:
+            p_start = 1.0 - math.exp(-cfg.dropout_rate_hz * dt)
+            u = rng.random(state.n)
+        phase, outage, b_phase, fresh, due, k, kb = _kernels.gps_schedule(
+            gps.phase_s,
+            gps.outage_s,
+            gps.baro_phase_s,
+            u,
+            (dt, 1.0 / cfg.rate_hz, p_start, cfg.dropout_duration_s, 1.0 / baro.rate_hz),
+        )
+        glitch_s, glitch_ned = gps.glitch_s, gps.glitch_ned
+        glitching = cfg.glitch_rate_hz > 0.0 or bool(np.any(glitch_s > 0.0))
+        if glitching:
+            glitch_s, glitch_ned = self._glitch_step(glitch_s, glitch_ned, dt, rng)
+        bias_draws = None
+        bias_a = bias_s = 0.0
+        if cfg.bias_std_m > 0.0:
+            bias_a = math.exp(-dt / cfg.bias_tau_s)
+            bias_s = math.sqrt(1.0 - bias_a * bias_a)
+            bias_draws = rng.standard_normal(gps.bias_ned.shape)
+        noise = rng.standard_normal((k, 3)) if k else np.empty((0, 3))
+        vel_draws = None
+        if cfg.velocity_noise_ms > 0.0:
+            vel_draws = rng.standard_normal(state.velocity_ned.shape)
+        baro_draws = rng.standard_normal((kb, 2)) if kb else np.empty((0, 2))
+        drift_a = math.exp(-(1.0 / baro.rate_hz) / baro.drift_tau_s)
+        bias, fix, velocity, age, drift, reading, position, variance = _kernels.gps_fuse(
+            (
+                state.position_ned,
+                state.velocity_ned,
+                gps.bias_ned,
+                gps.fix_ned,
+                gps.fix_age_s,
+                gps.baro_drift_m,
+                gps.baro_z_ned,
+                gps.position_ned,
+                gps.variance_m2,
+            ),
+            fresh,
+            due,
+            (bias_draws, noise, vel_draws, baro_draws),
+            glitch_ned if glitching else None,
+            (
+                dt,
+                bias_a,
+                cfg.bias_std_m,
+                bias_s,
+                cfg.noise_horizontal_m,
+                cfg.noise_vertical_m,
+                cfg.velocity_noise_ms,
+                drift_a,
+                baro.drift_std_m * math.sqrt(1.0 - drift_a * drift_a),
+                baro.noise_m,
+                cfg.process_noise_m2_s * dt,
+                cfg.noise_horizontal_m**2,
+                baro.noise_m**2,
+            ),
+        )
+        out = GpsState(
+            position,
+            velocity,
+            bias,
+            phase,
+            age,
+            outage,
+            fix,
+            variance,
+            reading,
+            drift,
+            b_phase,
+            glitch_s,
+            glitch_ned,
+        )
+        return out, fresh
 
     def _glitch_step(
         self, glitch_s: FloatArray, glitch_ned: FloatArray, dt: float, rng: np.random.Generator
