@@ -1,9 +1,11 @@
 """Where the simulator's time goes with the protocol on: CPU time per part of a step.
 
-Run: ``python benchmarks/bench_profile.py [--drones 1000] [--duration-s 10]`` - prints one
-JSON document.  The run is ``encircle bench sim``'s (``encircle.sim.library.
-bench_document``: a 3 m take-off grid to a circle, dt 0.02 s, gossip-rank over the seeded
-medium at 20 % loss, state datagrams on the medium); each part is timed with
+Run: ``python benchmarks/bench_profile.py [--drones 1000] [--duration-s 10] [--allocation
+protocol|direct]`` - prints one JSON document.  The run is ``encircle bench sim``'s
+(``encircle.sim.library.bench_document``: a 3 m take-off grid to a circle, dt 0.02 s,
+gossip-rank over the seeded medium at 20 % loss, state datagrams on the medium; with
+``--allocation direct`` the slots are handed out and only the state is on the medium);
+each part is timed with
 ``time.process_time`` around the functions that make it (a wrapper per call, far cheaper
 than a profiler, so the shares are those of the plain run; a part timed inside another,
 such as a core decision re-read during a poll, is charged to itself only):
@@ -64,15 +66,18 @@ def _timed(acc: Counter[str], part: str, fn: Callable[..., Any]) -> Callable[...
     return wrapper
 
 
-def profile(drones: int, duration_s: float, boot_s: float = 1.0) -> dict[str, Any]:
+def profile(
+    drones: int, duration_s: float, boot_s: float = 1.0, allocation: str = "protocol"
+) -> dict[str, Any]:
     doc = bench_document(drones, duration_s)
     doc["network"] = {"loss": 0.2, "state": "medium"}
-    w = World(parse_scenario(doc, origin="bench"), record=False)
+    w = World(parse_scenario(doc, origin="bench"), allocation=allocation, record=False)
     acc: Counter[str] = Counter()
     med = w.medium
-    assert isinstance(med, BatchedMedium)
-    for name in ("broadcast_many", "peek", "consume"):
-        setattr(med, name, _timed(acc, "medium", getattr(med, name)))
+    if allocation == "protocol":
+        assert isinstance(med, BatchedMedium)
+        for name in ("broadcast_many", "peek", "consume"):
+            setattr(med, name, _timed(acc, "medium", getattr(med, name)))
     ch = w.state_channel
     assert isinstance(ch, StateChannel)
     # the sends are made outside the received-state rows, the rest inside them
@@ -115,6 +120,7 @@ def profile(drones: int, duration_s: float, boot_s: float = 1.0) -> dict[str, An
     steps = w.step_index
     return {
         "drones": drones,
+        "allocation": allocation,
         "simulated_s": w.time,
         "cpu_s": total,
         "realtime_factor_cpu": w.time / total if total > 0 else None,
@@ -133,8 +139,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drones", type=int, default=1000)
     ap.add_argument("--duration-s", type=float, default=10.0)
+    ap.add_argument(
+        "--allocation",
+        choices=["protocol", "direct"],
+        default="protocol",
+        help="direct: slots handed out, the state still on the medium (issue 13's rows)",
+    )
     args = ap.parse_args()
-    print(json.dumps(profile(args.drones, args.duration_s), indent=2))
+    print(json.dumps(profile(args.drones, args.duration_s, allocation=args.allocation), indent=2))
     return 0
 
 

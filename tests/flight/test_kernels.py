@@ -3,6 +3,9 @@ passes they replaced gave: the same rows, the same floats, the same random draws
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -294,6 +297,41 @@ def test_a_compiled_medium_round_is_the_numpy_round(
     assert rest[0] == rest[1]
     assert media[0].stats == media[1].stats
     assert media[0]._rng.random() == media[1]._rng.random()
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(2, 30),
+    m=st.integers(1, 80),
+    work=st.sampled_from([np.float32, np.float64]),
+    nan=st.booleans(),
+)
+def test_closest_pair_is_the_numpy_minimum_and_collisions(
+    seed: int, n: int, m: int, work: type[np.floating[Any]], nan: bool
+) -> None:
+    """The world's minimum separation and collision pairs: what pair_offsets' distances,
+    np.argmin and ``dist < safety`` gave, in float32 and float64 (whole and half metres,
+    so that ties and distances exactly at the safety radius occur; a NaN position gives
+    argmin's first NaN)."""
+    from encircle.control.avoidance import pair_offsets
+
+    rng = np.random.default_rng(seed)
+    pos = rng.integers(-4, 5, (n, 3)) * 0.5
+    if nan:
+        pos[rng.integers(n)] = np.nan
+    pc = np.ascontiguousarray(pos.T, dtype=work)
+    i = rng.integers(0, n, m).astype(np.intp)
+    j = rng.integers(0, n, m).astype(np.intp)
+    safety = float(rng.choice([0.5, 1.0, 1.1, 1.5]))
+    k, closest, bad = kernels.closest_pair(pc, i, j, safety)
+    _, _, _, dist = pair_offsets((pc[0], pc[1], pc[2]), i, j)
+    assert k == int(np.argmin(dist))
+    assert closest.dtype == dist.dtype
+    assert np.array_equal(closest, dist[k], equal_nan=True)
+    for before in (0.5, 1.1, 2.0, float(dist[k]), math.inf):  # compared as numpy compared
+        assert bool(closest < before) == bool(dist[k] < before)
+    assert np.array_equal(bad, np.flatnonzero(dist < safety))
 
 
 _FLIGHT = """

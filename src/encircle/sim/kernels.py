@@ -20,6 +20,8 @@ These are the simulator's medium and its bookkeeping only: nothing here runs on 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -475,6 +477,52 @@ def round_copies(
     return msg, recv, n
 
 
+@_jit
+def _closest(
+    pc: NDArray[Any], i: IntArray, j: IntArray, safety: np.floating[Any]
+) -> tuple[int, NDArray[Any], IntArray]:
+    m = i.size
+    dist = np.empty(1, dtype=pc.dtype)
+    bad = np.empty(m, dtype=np.intp)
+    nb = 0
+    k = 0
+    best = pc[0, 0]
+    nan = False
+    for q in range(m):
+        a = i[q]
+        b = j[q]
+        x = pc[0, b] - pc[0, a]
+        y = pc[1, b] - pc[1, a]
+        z = pc[2, b] - pc[2, a]
+        d = np.sqrt(x * x + y * y + z * z)
+        if q == 0 or (not nan and (d < best or d != d)):
+            k = q
+            best = d
+            nan = d != d
+        if d < safety:
+            bad[nb] = q
+            nb += 1
+    dist[0] = best
+    return k, dist, bad[:nb]
+
+
+def closest_pair(
+    pc: NDArray[Any], i: IntArray, j: IntArray, safety_m: float
+) -> tuple[int, np.floating[Any], IntArray]:
+    """The closest of P pairs and those closer than ``safety_m`` (m), in one pass.
+
+    ``pc`` (3, N) positions (m, one row per axis; float32 or float64, the precision the
+    distances are computed in, as :func:`encircle.control.avoidance.pair_offsets`
+    computes them from the same columns), ``i``/``j`` (P,) the pairs' rows, P >= 1.
+    Returns the row of the closest pair (``np.argmin`` of the distances: the first of
+    the smallest, or the first NaN), its distance (m, a scalar of that precision, which
+    compares with a Python float as numpy's distances did) and the rows (ascending)
+    whose distance is below ``safety_m`` (compared in that precision too, as numpy
+    compares an array with a Python float)."""
+    k, dist, bad = _closest(pc, i, j, pc.dtype.type(safety_m))
+    return int(k), dist[0], bad
+
+
 def warm() -> None:
     """Load (or, on a machine's first run, compile) every kernel now, on tiny inputs of
     the types the simulator passes, so that a flight's first step does not pay for it.
@@ -499,11 +547,14 @@ def warm() -> None:
     n = np.zeros(1, dtype=np.int64)
     buffers = (own.copy(), np.zeros((1, 3)), f.copy(), f.copy(), b, n, n.copy())
     _arrivals(i, i, rows, f, i, own, 0, buffers, radii, 1.0)
+    for work in (np.float32, np.float64):
+        closest_pair(np.zeros((3, 2), dtype=work), i, i, 1.0)
 
 
 __all__ = [
     "arrivals",
     "carry",
+    "closest_pair",
     "deliver",
     "fifo_times",
     "near",

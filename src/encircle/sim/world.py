@@ -45,7 +45,6 @@ from encircle.control import (
     PositionLoopState,
     VelocityCommand,
     formation_step,
-    pair_offsets,
     velocity_step,
 )
 from encircle.control.avoidance import search_radius
@@ -1728,17 +1727,19 @@ class World:
             if len(pairs):
                 work = np.float32 if n > cfg.kdtree_above else np.float64
                 pc = np.ascontiguousarray(p.T, dtype=work)  # (3, N): one copy for 3 columns
-                _, _, _, dist = pair_offsets(
-                    (pc[0], pc[1], pc[2]),
+                # the distances as avoidance's pair_offsets computes them, in one pass
+                from encircle.sim.kernels import closest_pair
+
+                _, closest, bad = closest_pair(
+                    pc,
                     np.ascontiguousarray(pairs[:, 0], dtype=np.intp),
                     np.ascontiguousarray(pairs[:, 1], dtype=np.intp),
+                    safety,
                 )
-                k = int(np.argmin(dist))
-                if dist[k] < self.min_separation:
-                    self.min_separation = float(dist[k])
+                if closest < self.min_separation:
+                    self.min_separation = float(closest)
                     self.min_separation_time = self.time
-                bad = dist < safety
-                if np.any(bad):
+                if bad.size:
                     for i, j in pairs[bad].tolist():
                         a, b = int(f.ids[i]), int(f.ids[j])
                         self.collision_pairs.add((min(a, b), max(a, b)))
