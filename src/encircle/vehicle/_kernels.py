@@ -1,21 +1,23 @@
 """Compiled loops of the simulated vehicles of a fleet (numba, compiled once and cached).
 
-The fleet simulator steps every vehicle's velocity loop and closed-loop dynamics at each
-physics step (50 Hz): :func:`encircle.control.velocity_step` and
-:meth:`encircle.vehicle.model.QuadrotorModel.step`.  As numpy passes these are some 70
-array operations a step, whose per-call overhead dominates up to a few thousand drones.
-Here each is one pass over the drones.
+The fleet simulator steps every vehicle's velocity loop, closed-loop dynamics and
+sensors at each physics step (50 Hz): :func:`encircle.control.velocity_step`,
+:meth:`encircle.vehicle.model.QuadrotorModel.step` and, with the default sensors (the
+baro as the height source, the fused estimate), :meth:`~encircle.vehicle.model.
+QuadrotorModel.gps_step`.  As numpy passes these are over a hundred array operations a step,
+whose per-call overhead dominates up to a few thousand drones.  Here each is one or two
+passes over the drones.
 
 Each loop computes *exactly* what the numpy function computes, in the same order: the
 same float expressions and associations (``((cr·sp)·cy) + sr·sy``), numpy's NaN rules
 for ``minimum``/``maximum`` (:func:`_lo`, :func:`_hi`), the same wrap of angles, and no
-random draw (the caller draws the gusts with numpy, as the numpy function does, and hands
-them in).  ``cos``/``sin`` are the C library's, which numpy's float64 ``cos``/``sin``
-also are on the platforms encircle is tested on.  The numpy functions stay the reference
-and the path of small fleets (below
-:data:`encircle.control.cascade.FLEET_FROM` drones: a single simulated
-copter, and a drone process, never load numba); ``tests/flight/test_vehicle_kernels.py``
-checks the two against each other.
+random draw (the caller draws with numpy, the same draws in the same order as the numpy
+function, and hands them in).  ``cos``/``sin`` are the C library's, which numpy's
+float64 ``cos``/``sin`` also are on the platforms encircle is tested on.  The numpy
+functions stay the reference and the path of small fleets (below
+:data:`encircle.control.cascade.FLEET_FROM` drones: a single simulated copter, and a
+drone process, never load numba); ``tests/flight/test_vehicle_kernels.py`` checks the
+two against each other, bit for bit.
 
 These are simulated vehicles only: nothing here runs on a drone.
 """
