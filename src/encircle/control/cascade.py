@@ -363,6 +363,9 @@ def velocity_step(
 ) -> tuple[AttitudeCommand, PIDState]:
     """One step of the inner loop for N drones.
 
+    From :data:`FLEET_FROM` drones on, the same arithmetic runs as one compiled loop
+    (:mod:`encircle.vehicle._kernels`): the same values, bit for bit.
+
     Parameters
     ----------
     state : PIDState

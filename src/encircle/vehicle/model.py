@@ -677,7 +677,9 @@ class QuadrotorModel:
         """Advance N drones by ``dt`` seconds under ``command`` (each field (N,)).
 
         ``rng`` drives the gusts (none without it).  Returns a new state; the inputs are
-        not modified.
+        not modified.  From ``FLEET_FROM`` drones on (``encircle.control.cascade``) the
+        same arithmetic and draws run as one compiled loop
+        (:mod:`encircle.vehicle._kernels`): the same state, bit for bit.
         """
         prm = self.params
         if state.n >= FLEET_FROM:
@@ -852,7 +854,10 @@ class QuadrotorModel:
     ) -> tuple[GpsState, BoolArray]:
         """Advance the GPS of N drones by ``dt`` seconds.
 
-        Returns the new held output and which drones got a fix (N,) bool.  A drone in a
+        With the default sensors (baro height, fused estimate) and from ``FLEET_FROM``
+        drones on, the same arithmetic and draws run as compiled loops
+        (:mod:`encircle.vehicle._kernels`): the same output, bit for bit.  Returns the new
+        held output and which drones got a fix (N,) bool.  A drone in a
         dropout gets no fix (its ``position_ned`` is held, ``fix_age_s`` grows); a dropout
         starts with probability ``1 - exp(-dropout_rate_hz · dt)`` per step while the
         receiver has a fix.  With no dropouts configured the random draws are the same as
