@@ -386,10 +386,33 @@ def velocity_step(
     """
     cfg = config if config is not None else ControllerConfig()
     vcfg: VelocityLoopConfig = cfg.velocity
-    if len(state.integral) >= FLEET_FROM:
-        return _fleet_velocity_step(
-            state, velocity_setpoint_ned, velocity_ned, yaw_rad, yaw_setpoint_rad, dt, cfg
+    yaw_cmd = np.array(yaw_setpoint_rad, dtype=np.float64)
+    if len(state.integral) >= FLEET_FROM:  # the compiled loop: the same values
+        from encircle.vehicle import _kernels
+
+        kp, ki, kd, ilim, any_kp, any_ki, any_kd = _weight_arrays(
+            (vcfg.weights_xy, vcfg.weights_xy, vcfg.weights_z)
         )
+        roll, pitch, az, body, integral = _kernels.velocity_loop(
+            np.ascontiguousarray(velocity_setpoint_ned, dtype=np.float64),
+            np.ascontiguousarray(velocity_ned, dtype=np.float64),
+            np.asarray(yaw_rad, dtype=np.float64),
+            np.ascontiguousarray(state.integral, dtype=np.float64),
+            np.ascontiguousarray(state.previous_error, dtype=np.float64),
+            (kp, ki, kd, ilim, any_kp, any_kd and state.started and dt > 0.0, any_ki),
+            _velocity_limits(vcfg),
+            (
+                dt,
+                vcfg.max_pitch_rad,
+                vcfg.lim_vx_ms,
+                vcfg.max_roll_rad,
+                vcfg.lim_vy_ms,
+                vcfg.max_az_ms2,
+                vcfg.lim_vz_ms,
+                cfg.gravity_ms2,
+            ),
+        )
+        return AttitudeCommand(roll, pitch, yaw_cmd, az), PIDState(integral, body, True)
     e = np.asarray(velocity_setpoint_ned, dtype=np.float64) - np.asarray(
         velocity_ned, dtype=np.float64
     )
@@ -406,45 +429,4 @@ def velocity_step(
     pitch = -saturate(weighted[:, 0], vcfg.max_pitch_rad, vcfg.lim_vx_ms)
     roll = saturate(weighted[:, 1], vcfg.max_roll_rad, vcfg.lim_vy_ms)
     az = saturate(-weighted[:, 2], vcfg.max_az_ms2, vcfg.lim_vz_ms, cfg.gravity_ms2)
-    yaw_cmd = np.array(yaw_setpoint_rad, dtype=np.float64)
     return AttitudeCommand(roll, pitch, yaw_cmd, az), new_state
-
-
-def _fleet_velocity_step(
-    state: PIDState,
-    velocity_setpoint_ned: NDArray[np.float64],
-    velocity_ned: NDArray[np.float64],
-    yaw_rad: NDArray[np.float64],
-    yaw_setpoint_rad: NDArray[np.float64],
-    dt: float,
-    cfg: ControllerConfig,
-) -> tuple[AttitudeCommand, PIDState]:
-    """:func:`velocity_step` through the compiled loop (:mod:`encircle.vehicle._kernels`):
-    the same values."""
-    from encircle.vehicle import _kernels
-
-    vcfg = cfg.velocity
-    kp, ki, kd, ilim, any_kp, any_ki, any_kd = _weight_arrays(
-        (vcfg.weights_xy, vcfg.weights_xy, vcfg.weights_z)
-    )
-    roll, pitch, az, body, integral = _kernels.velocity_loop(
-        np.ascontiguousarray(velocity_setpoint_ned, dtype=np.float64),
-        np.ascontiguousarray(velocity_ned, dtype=np.float64),
-        np.asarray(yaw_rad, dtype=np.float64),
-        np.ascontiguousarray(state.integral, dtype=np.float64),
-        np.ascontiguousarray(state.previous_error, dtype=np.float64),
-        (kp, ki, kd, ilim, any_kp, any_kd and state.started and dt > 0.0, any_ki),
-        _velocity_limits(vcfg),
-        (
-            dt,
-            vcfg.max_pitch_rad,
-            vcfg.lim_vx_ms,
-            vcfg.max_roll_rad,
-            vcfg.lim_vy_ms,
-            vcfg.max_az_ms2,
-            vcfg.lim_vz_ms,
-            cfg.gravity_ms2,
-        ),
-    )
-    yaw_cmd = np.array(yaw_setpoint_rad, dtype=np.float64)
-    return AttitudeCommand(roll, pitch, yaw_cmd, az), PIDState(integral, body, True)

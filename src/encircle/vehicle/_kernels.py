@@ -161,12 +161,7 @@ def _plain(x: FloatArray | float, n: int) -> FloatArray:
 
 
 def quad_step(
-    pos: FloatArray,
-    vel: FloatArray,
-    att: FloatArray,
-    thrust: FloatArray,
-    gust: FloatArray,
-    armed: BoolArray,
+    state: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, BoolArray],
     command: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
     draws: FloatArray | None,
     mean: FloatArray,
@@ -174,18 +169,19 @@ def quad_step(
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """The closed-loop dynamics of :meth:`encircle.vehicle.model.QuadrotorModel.step`.
 
-    ``pos``/``vel``/``att``/``gust`` (N, 3), ``thrust`` (N,), ``armed`` (N,) the state;
-    ``command`` roll, pitch, yaw (rad) and Az (m/s²), each (N,); ``draws`` (N, 3) the
-    gusts' standard normal draws (None: the gusts are held); ``mean`` (3,) the mean wind
-    (m/s NED); ``consts`` k_att, max tilt, τ_yaw, max yaw rate, dt, T_max, k_T, the
-    gusts' a, σ and vertical fraction, the two drag coefficients, g and the ground's z
-    (inf: none).  Returns new (position, velocity, attitude, thrust, gust) arrays (the
-    gust array is ``gust`` itself when it is held).
+    ``state`` position, velocity, attitude (N, 3), thrust (N,), gust (N, 3) and armed
+    (N,) bool; ``command`` roll, pitch, yaw (rad) and Az (m/s²), each (N,); ``draws``
+    (N, 3) the gusts' standard normal draws (None: the gusts are held); ``mean`` (3,) the
+    mean wind (m/s NED); ``consts`` k_att, max tilt, τ_yaw, max yaw rate, dt, T_max,
+    k_T, the gusts' a, σ and vertical fraction, the two drag coefficients, g and the
+    ground's z (inf: none).  Returns new (position, velocity, attitude, thrust, gust)
+    arrays (the gust array is the state's own when it is held).
     """
+    pos, vel, att, thrust, gust, armed = state
     n = pos.shape[0]
     out = (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n))
     new_gust = np.empty((n, 3)) if draws is not None else gust
-    c = [_plain(x, n) for x in command]
+    roll, pitch, yaw, az = (_plain(x, n) for x in command)
     _quad(
         _c(pos),
         _c(vel),
@@ -193,14 +189,17 @@ def quad_step(
         _c(thrust),
         _c(gust),
         _c(np.asarray(armed, dtype=np.bool_)),
-        c[0],
-        c[1],
-        c[2],
-        c[3],
+        roll,
+        pitch,
+        yaw,
+        az,
         draws if draws is not None else np.empty((0, 3)),
         _c(mean),
         np.array(consts, dtype=np.float64),
-        *out,
+        out[0],
+        out[1],
+        out[2],
+        out[3],
         new_gust,
     )
     return out[0], out[1], out[2], out[3], new_gust
@@ -522,7 +521,7 @@ def warm() -> None:
     armed = np.zeros(1, dtype=np.bool_)
     consts = (1.0,) * 13 + (math.inf,)
     for draws in (None, a):
-        quad_step(a, a, a, f, a, armed, (f, f, f, f), draws, fixed, consts)
+        quad_step((a, a, a, f, a, armed), (f, f, f, f), draws, fixed, consts)
     weights = (fixed, fixed, fixed, fixed, True, True, True)
     velocity_loop(a, a, f, a, a, weights, fixed, (1.0,) * 8)
     for u in (None, f):

@@ -780,13 +780,9 @@ class QuadrotorModel:
             prm.ground_z_ned,
         )
         c = command
+        s = state
         pos, vel, att, thrust, gust = _kernels.quad_step(
-            np.ascontiguousarray(state.position_ned, dtype=np.float64),
-            np.ascontiguousarray(state.velocity_ned, dtype=np.float64),
-            np.ascontiguousarray(state.attitude_rad, dtype=np.float64),
-            np.ascontiguousarray(state.thrust_ms2, dtype=np.float64),
-            np.ascontiguousarray(state.gust_ned, dtype=np.float64),
-            state.armed,
+            (s.position_ned, s.velocity_ned, s.attitude_rad, s.thrust_ms2, s.gust_ned, s.armed),
             (c.roll_rad, c.pitch_rad, c.yaw_rad, c.az_ms2),
             draws,
             self._mean_wind(wind),
