@@ -53,9 +53,10 @@ from encircle.control.smoothing import DoubleExponentialSmoother, HoltState, wra
 FloatArray = NDArray[np.float64]
 
 #: Fleets of at least this many drones run :func:`velocity_step` (and the quadrotor
-#: model, :meth:`encircle.vehicle.model.QuadrotorModel.step`) through compiled loops of
-#: the same arithmetic (:mod:`encircle.vehicle._kernels`): the fleet simulator.  A single
-#: simulated copter, and a drone process, stay in numpy and never load numba.
+#: model's :meth:`~encircle.vehicle.model.QuadrotorModel.step` and, with the default
+#: sensors, its ``gps_step``) through compiled loops of the same arithmetic
+#: (:mod:`encircle.vehicle._kernels`): the fleet simulator.  A single simulated copter,
+#: and a drone process, stay in numpy and never load numba.
 FLEET_FROM = 8
 
 
