@@ -143,12 +143,12 @@ def _quad(
         out_pos[i, 2] = pz
 
 
-def _c(a: NDArray[Any]) -> NDArray[Any]:
-    """``a`` as a writable C-contiguous array (one type per argument for the loops: no
-    signature is compiled in flight), without a copy when it is one."""
-    if a.flags.c_contiguous and a.flags.writeable:
+def _c(a: NDArray[Any], dtype: type[np.generic] = np.float64) -> NDArray[Any]:
+    """``a`` as a writable C-contiguous ``dtype`` array (one type per argument for the
+    loops: no signature is compiled in flight), without a copy when it is one."""
+    if a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable:
         return a
-    return np.array(a, order="C")
+    return np.array(a, dtype=dtype, order="C")
 
 
 def _plain(x: FloatArray | float, n: int) -> FloatArray:
@@ -188,7 +188,7 @@ def quad_step(
         _c(att),
         _c(thrust),
         _c(gust),
-        _c(np.asarray(armed, dtype=np.bool_)),
+        _c(np.asarray(armed), np.bool_),
         roll,
         pitch,
         yaw,
@@ -498,8 +498,8 @@ def gps_fuse(
         _c(glitch) if glitch is not None else empty3,
         vel_draws if vel_draws is not None else empty3,
         age,
-        _c(fresh),
-        _c(due),
+        _c(fresh, np.bool_),
+        _c(due, np.bool_),
         drift,
         reading,
         baro_draws,
