@@ -264,3 +264,27 @@ def test_other_sensor_setups_keep_the_numpy_gps(monkeypatch: pytest.MonkeyPatch)
         m = QuadrotorModel(QuadrotorParams(gps=cfg))
         rng = np.random.default_rng(0)
         m.gps_step(m.gps_start(state, rng), state, 0.02, rng)
+
+
+_COPTER = """
+import sys
+from encircle.vehicle.autopilot import SimAutopilot
+
+copter = SimAutopilot()
+sent = sum(len(copter.step(0.01 * k)) for k in range(1, 300))
+print(sent, "numba" in sys.modules)
+"""
+
+
+def test_a_simulated_copter_process_loads_no_numba() -> None:
+    """A ``vehicle-sim`` copter (one vehicle, its MAVLink and its physics for 3 s) stays
+    on the numpy functions: its process never imports numba.  In a fresh interpreter."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _COPTER], capture_output=True, text=True, timeout=120, check=True
+    )
+    sent, loaded = out.stdout.split()
+    assert int(sent) > 0
+    assert loaded == "False"
