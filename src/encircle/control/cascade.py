@@ -394,12 +394,12 @@ def velocity_step(
         kp, ki, kd, ilim, any_kp, any_ki, any_kd = _weight_arrays(
             (vcfg.weights_xy, vcfg.weights_xy, vcfg.weights_z)
         )
-        roll, pitch, az, body, integral = _kernels.velocity_loop(
-            np.ascontiguousarray(velocity_setpoint_ned, dtype=np.float64),
-            np.ascontiguousarray(velocity_ned, dtype=np.float64),
-            np.asarray(yaw_rad, dtype=np.float64),
-            np.ascontiguousarray(state.integral, dtype=np.float64),
-            np.ascontiguousarray(state.previous_error, dtype=np.float64),
+        roll, pitch, az, body, integral = _kernels.velocity_loop(  # (made contiguous there)
+            np.asarray(velocity_setpoint_ned),
+            np.asarray(velocity_ned),
+            np.asarray(yaw_rad),
+            state.integral,
+            state.previous_error,
             (kp, ki, kd, ilim, any_kp, any_kd and state.started and dt > 0.0, any_ki),
             _velocity_limits(vcfg),
             (

@@ -152,12 +152,9 @@ def _c(a: NDArray[Any], dtype: type[np.generic] = np.float64) -> NDArray[Any]:
 
 
 def _plain(x: FloatArray | float, n: int) -> FloatArray:
-    """``x`` as a writable C-contiguous float64 (n,) array (one type for the loop: no
-    signature is compiled in flight), without a copy when it is one."""
+    """``x`` (a scalar or (n,)) as :func:`_c` makes it, broadcast to (n,)."""
     a = np.asarray(x, dtype=np.float64)
-    if a.shape == (n,) and a.flags.c_contiguous and a.flags.writeable:
-        return a
-    return np.array(np.broadcast_to(a, (n,)))
+    return _c(a) if a.shape == (n,) else np.array(np.broadcast_to(a, (n,)))
 
 
 def quad_step(
@@ -512,7 +509,7 @@ def gps_fuse(
 
 
 def warm() -> None:
-    """Load (or, on a machine's first run, compile) both loops now, on inputs of the
+    """Load (or, on a machine's first run, compile) every loop now, on inputs of the
     types the simulator passes, so that a flight's first step does not pay for it."""
     a = np.zeros((1, 3))
     f = np.zeros(1)

@@ -881,10 +881,7 @@ class QuadrotorModel:
         elif np.any(outage > 0.0):
             outage = np.maximum(outage - dt, 0.0)
             fresh &= outage <= 0.0
-        glitch_s, glitch_ned = gps.glitch_s, gps.glitch_ned
-        glitching = cfg.glitch_rate_hz > 0.0 or bool(np.any(glitch_s > 0.0))
-        if glitching:
-            glitch_s, glitch_ned = self._glitch_step(glitch_s, glitch_ned, dt, rng)
+        glitching, glitch_s, glitch_ned = self._glitch_step(gps, dt, rng)
         bias = gps.bias_ned
         if cfg.bias_std_m > 0.0:
             a = math.exp(-dt / cfg.bias_tau_s)
@@ -942,10 +939,7 @@ class QuadrotorModel:
             u,
             (dt, 1.0 / cfg.rate_hz, p_start, cfg.dropout_duration_s, 1.0 / baro.rate_hz),
         )
-        glitch_s, glitch_ned = gps.glitch_s, gps.glitch_ned
-        glitching = cfg.glitch_rate_hz > 0.0 or bool(np.any(glitch_s > 0.0))
-        if glitching:
-            glitch_s, glitch_ned = self._glitch_step(glitch_s, glitch_ned, dt, rng)
+        glitching, glitch_s, glitch_ned = self._glitch_step(gps, dt, rng)
         bias_draws = None
         bias_a = bias_s = 0.0
         if cfg.bias_std_m > 0.0:
@@ -1008,17 +1002,21 @@ class QuadrotorModel:
         return out, fresh
 
     def _glitch_step(
-        self, glitch_s: FloatArray, glitch_ned: FloatArray, dt: float, rng: np.random.Generator
-    ) -> tuple[FloatArray, FloatArray]:
-        """The glitches of N drones after ``dt`` seconds: (time left (N,) s, offset (N, 3) m).
+        self, gps: GpsState, dt: float, rng: np.random.Generator
+    ) -> tuple[bool, FloatArray, FloatArray]:
+        """The glitches of N drones after ``dt`` seconds: (whether any can be on, time
+        left (N,) s, offset (N, 3) m); ``gps``'s own arrays, unchanged and without a
+        draw, when none is on and none can start.
 
         A glitch on counts down (its offset 0 once over); with ``glitch_rate_hz`` > 0 one
         starts with probability ``1 - exp(-glitch_rate_hz · dt)`` per step at each drone
         that has none (one uniform draw per drone, then one direction per onset).
         """
         cfg = self.params.gps
-        left = np.maximum(glitch_s - dt, 0.0)
-        offset = np.where((left > 0.0)[:, None], glitch_ned, 0.0)
+        if not (cfg.glitch_rate_hz > 0.0 or bool(np.any(gps.glitch_s > 0.0))):
+            return False, gps.glitch_s, gps.glitch_ned
+        left = np.maximum(gps.glitch_s - dt, 0.0)
+        offset = np.where((left > 0.0)[:, None], gps.glitch_ned, 0.0)
         if cfg.glitch_rate_hz > 0.0:
             p_start = 1.0 - math.exp(-cfg.glitch_rate_hz * dt)
             starts = np.flatnonzero((rng.random(len(left)) < p_start) & (left <= 0.0))
@@ -1027,7 +1025,7 @@ class QuadrotorModel:
                 offset[starts, 0] = cfg.glitch_m * np.cos(angle)
                 offset[starts, 1] = cfg.glitch_m * np.sin(angle)
                 left[starts] = cfg.glitch_duration_s
-        return left, offset
+        return True, left, offset
 
     def _baro_step(
         self,
